@@ -1,0 +1,182 @@
+"""The two-hand model: pose vectors -> link transforms -> world points, batched on Warp.
+
+A grasp is ``[right, left]``, each ``t (3) | rot6d (6) | q (J)`` (31 numbers for the Shadow
+Hand, 62 for the pair). The root frame of a hand is its palm link. The left hand is the right
+hand's :class:`~bimanwarp.assets.HandSpec` mirrored by code (``HandModel(mirror=True)``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from .assets import HandSpec, PointSet, load_hand_spec
+from .device import resolve_device
+from .errors import BimanwarpError
+from .kernels import fk as kfk
+
+RIGHT, LEFT = 0, 1
+SIDES = ("right", "left")
+
+
+# ----------------------------------------------------------------------------- rotations
+def rot6d_from_matrix(R: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) -> (..., 6): the first two columns of R, stacked column by column."""
+    R = np.asarray(R)
+    return np.concatenate([R[..., :, 0], R[..., :, 1]], axis=-1)
+
+
+def matrix_from_rot6d(r6: np.ndarray) -> np.ndarray:
+    """(..., 6) -> (..., 3, 3) by Gram-Schmidt (same as the kernel)."""
+    r6 = np.asarray(r6, dtype=np.float64)
+    a1, a2 = r6[..., :3], r6[..., 3:6]
+    b1 = a1 / np.linalg.norm(a1, axis=-1, keepdims=True)
+    b2 = a2 - np.sum(b1 * a2, axis=-1, keepdims=True) * b1
+    b2 /= np.linalg.norm(b2, axis=-1, keepdims=True)
+    return np.stack([b1, b2, np.cross(b1, b2)], axis=-1)
+
+
+def random_rotations(n: int, rng: np.random.Generator) -> np.ndarray:
+    """Uniformly random rotation matrices (n, 3, 3)."""
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+    ], axis=1)
+
+
+# ----------------------------------------------------------------------------- models
+class HandModel:
+    """One articulated hand; ``mirror=True`` reflects it through its y-z plane (left hand)."""
+
+    def __init__(self, spec: HandSpec | None = None, mirror: bool = False):
+        base = spec or load_hand_spec()
+        self.spec = base.mirrored() if mirror else base
+        self.mirror = mirror
+
+    @property
+    def side(self) -> str:
+        return "left" if self.mirror else "right"
+
+
+@dataclass
+class HandState:
+    """Outputs of :meth:`HandPair.forward` for B grasps (Warp arrays on the pair's device)."""
+
+    body_tf: wp.array  # (B, 2, NB) transforms
+    contact_candidates: wp.array  # (B, 2, NC) vec3
+    keypoints: wp.array  # (B, 2, NK) vec3
+    surface_points: wp.array  # (B, 2, NS) vec3
+
+    @property
+    def batch(self) -> int:
+        return self.body_tf.shape[0]
+
+
+class HandPair:
+    """Two hands (right, left = mirrored right) evaluated for a batch of grasps on one device."""
+
+    POINT_SETS = ("contact_candidates", "keypoints", "surface_points")
+
+    def __init__(self, spec: HandSpec | None = None, device: str | None = None):
+        self.device = resolve_device(device)
+        self.hands = (HandModel(spec, mirror=False), HandModel(spec, mirror=True))
+        right, left = (h.spec for h in self.hands)
+        self.spec = right
+        self.n_joints = right.n_joints
+        self.hand_dim = right.pose_dim
+        self.pose_dim = 2 * self.hand_dim
+        self.n_bodies = right.n_bodies
+        d = self.device
+
+        def pair(a, b, dtype):
+            return wp.array(np.stack([a, b]).astype(np.float32), dtype=dtype, device=d)
+
+        self.body_parent = wp.array(right.body_parent, dtype=int, device=d)
+        self.body_joint = wp.array(right.body_joint, dtype=int, device=d)
+        self.body_pos = pair(right.body_pos, left.body_pos, wp.vec3)
+        # Warp quaternions are (x, y, z, w).
+        self.body_rot = pair(right.body_quat[:, [1, 2, 3, 0]], left.body_quat[:, [1, 2, 3, 0]], wp.quat)
+        self.joint_axis = pair(right.joint_axis, left.joint_axis, wp.vec3)
+        self.joint_pos = pair(right.joint_pos, left.joint_pos, wp.vec3)
+        self.point_body, self.point_local = {}, {}
+        for name in self.POINT_SETS:
+            r: PointSet = getattr(right, name)
+            lft: PointSet = getattr(left, name)
+            self.point_body[name] = wp.array(r.body, dtype=int, device=d)
+            self.point_local[name] = pair(r.pos, lft.pos, wp.vec3)
+        self.joint_lower = right.joint_lower.copy()
+        self.joint_upper = right.joint_upper.copy()
+
+    # -- sizes
+    def n_points(self, name: str) -> int:
+        return self.point_local[name].shape[1]
+
+    def allocate(self, batch: int, requires_grad: bool = False) -> HandState:
+        d, rg = self.device, requires_grad
+        return HandState(
+            body_tf=wp.zeros((batch, 2, self.n_bodies), dtype=wp.transform, device=d, requires_grad=rg),
+            **{n: wp.zeros((batch, 2, self.n_points(n)), dtype=wp.vec3, device=d, requires_grad=rg) for n in self.POINT_SETS},
+        )
+
+    # -- evaluation
+    def as_pose_array(self, pose, requires_grad: bool = False) -> wp.array:
+        """Validate and move a (B, pose_dim) pose batch onto the device."""
+        if isinstance(pose, wp.array):
+            if pose.ndim != 2 or pose.shape[1] != self.pose_dim or pose.dtype != wp.float32:
+                raise BimanwarpError(f"pose must be a (B, {self.pose_dim}) float32 array, got {pose.shape} {pose.dtype}")
+            return pose if str(pose.device) == self.device else wp.clone(pose, device=self.device)
+        arr = np.asarray(pose, dtype=np.float32)
+        if arr.ndim != 2 or arr.shape[1] != self.pose_dim:
+            raise BimanwarpError(f"pose must have shape (B, {self.pose_dim}), got {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise BimanwarpError("pose contains NaN or inf")
+        return wp.array(arr, dtype=wp.float32, device=self.device, requires_grad=requires_grad)
+
+    def forward(self, pose, state: HandState | None = None, points: tuple[str, ...] = POINT_SETS) -> HandState:
+        """Link transforms and world points for a batch of grasps (records on an active wp.Tape)."""
+        pose = self.as_pose_array(pose)
+        B = pose.shape[0]
+        if state is None:
+            state = self.allocate(B, requires_grad=pose.requires_grad)
+        wp.launch(
+            kfk.hand_fk,
+            dim=(B, 2),
+            inputs=[pose, self.hand_dim, self.body_parent, self.body_joint, self.body_pos, self.body_rot, self.joint_axis, self.joint_pos],
+            outputs=[state.body_tf],
+            device=self.device,
+        )
+        for name in points:
+            wp.launch(
+                kfk.link_points,
+                dim=(B, 2, self.n_points(name)),
+                inputs=[state.body_tf, self.point_body[name], self.point_local[name]],
+                outputs=[getattr(state, name)],
+                device=self.device,
+            )
+        return state
+
+    # -- pose helpers (numpy)
+    def make_pose(self, t: np.ndarray, R: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """Pack (B, 2, 3) translations, (B, 2, 3, 3) rotations, (B, 2, J) joints into (B, pose_dim)."""
+        t, R, q = np.asarray(t), np.asarray(R), np.asarray(q)
+        per_hand = np.concatenate([t, rot6d_from_matrix(R), q], axis=-1)
+        return per_hand.reshape(per_hand.shape[0], self.pose_dim).astype(np.float32)
+
+    def split_pose(self, pose: np.ndarray):
+        """Inverse of :meth:`make_pose`: (t (B,2,3), R (B,2,3,3), q (B,2,J))."""
+        p = np.asarray(pose, dtype=np.float64).reshape(-1, 2, self.hand_dim)
+        return p[..., :3], matrix_from_rot6d(p[..., 3:9]), p[..., 9:]
+
+    def random_pose(self, batch: int, seed: int = 0, spread: float = 0.3) -> np.ndarray:
+        """Random roots (within ``spread`` m) and joints uniform within their limits."""
+        rng = np.random.default_rng(seed)
+        t = rng.uniform(-spread, spread, size=(batch, 2, 3))
+        R = random_rotations(2 * batch, rng).reshape(batch, 2, 3, 3)
+        q = rng.uniform(self.joint_lower, self.joint_upper, size=(batch, 2, self.n_joints))
+        return self.make_pose(t, R, q)

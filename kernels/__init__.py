@@ -1,0 +1,1 @@
+"""Warp kernels of bimanwarp, grouped by concern (importable as ``bimanwarp.kernels``)."""
