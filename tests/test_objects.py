@@ -1,0 +1,183 @@
+"""Objects: repair, scaling, mass properties, SDF vs trimesh, and every bad-input error."""
+
+import numpy as np
+import pytest
+import trimesh
+
+from bimanwarp.errors import ObjectError
+from bimanwarp.objects import count_self_intersections, diameter_of, load_object, make_object
+
+
+def overlapping_boxes():
+    """A procedural 'convex decomposition' output: three overlapping boxes, one file."""
+    a = trimesh.creation.box((0.20, 0.10, 0.08))
+    b = trimesh.creation.box((0.08, 0.22, 0.08))
+    b.apply_translation((0.03, 0.02, 0.01))
+    c = trimesh.creation.box((0.05, 0.05, 0.16))
+    c.apply_translation((-0.06, -0.01, 0.03))
+    return trimesh.util.concatenate([a, b, c])
+
+
+def sdf_reference(mesh: trimesh.Trimesh, p):
+    closest, dist, tri = trimesh.proximity.closest_point(mesh, p)
+    inside = mesh.contains(p)
+    bary = trimesh.triangles.points_to_barycentric(mesh.triangles[tri], closest)
+    return np.where(inside, -dist, dist), bary, mesh.face_normals[tri]
+
+
+def test_overlapping_pieces_are_detected_and_repaired():
+    raw = overlapping_boxes()
+    assert raw.is_watertight  # trimesh is fooled ...
+    n, _ = count_self_intersections(raw.vertices, raw.faces)
+    assert n > 0  # ... our check is not
+    obj = make_object(raw.vertices, raw.faces, "boxes")
+    assert any("union of 3 pieces" in r for r in obj.repairs)
+    m = obj.trimesh
+    assert m.is_watertight and m.is_winding_consistent
+    assert count_self_intersections(m.vertices, m.faces)[0] == 0
+    # the union's volume is less than the sum of the pieces (they overlapped)
+    assert obj.volume < sum(p.volume for p in raw.split(only_watertight=False)) - 1e-5
+    # reference volume of the union by Monte Carlo on the pieces
+    rng = np.random.default_rng(0)
+    lo, hi = raw.bounds
+    pts = rng.uniform(lo, hi, size=(200_000, 3))
+    inside_any = np.zeros(len(pts), bool)
+    for p in raw.split(only_watertight=False):
+        inside_any |= p.contains(pts)
+    mc = inside_any.mean() * np.prod(hi - lo)
+    assert abs(obj.volume - mc) / mc < 0.02
+
+
+def test_clean_mesh_needs_no_repair_and_keeps_volume():
+    s = trimesh.creation.icosphere(subdivisions=3, radius=0.1)
+    obj = make_object(s.vertices, s.faces, "sphere")
+    assert obj.repairs == []
+    assert obj.diameter == pytest.approx(0.2, rel=1e-6)
+    np.testing.assert_allclose(obj.vertices.mean(0), 0, atol=1e-6)  # centred at the centre of mass
+    assert obj.volume == pytest.approx(s.volume, rel=1e-9)
+
+
+def test_scale_to_diameter_mass_and_inertia():
+    box = trimesh.creation.box((300.0, 200.0, 100.0))  # millimetres
+    with pytest.raises(ObjectError, match="wrong units"):
+        make_object(box.vertices, box.faces, "mm_box")
+    target = 0.25
+    obj = make_object(box.vertices, box.faces, "box", diameter=target, density=1000.0)
+    assert obj.diameter == pytest.approx(target, rel=1e-6)
+    s = target / np.sqrt(300**2 + 200**2 + 100**2)
+    a, b, c = 300 * s, 200 * s, 100 * s
+    m = a * b * c * 1000.0
+    assert obj.mass == pytest.approx(m, rel=1e-6)
+    np.testing.assert_allclose(np.diag(obj.inertia), m / 12 * np.array([b * b + c * c, a * a + c * c, a * a + b * b]), rtol=1e-6)
+
+
+def test_diameter_definition():
+    rng = np.random.default_rng(3)
+    pts = rng.normal(size=(500, 3))
+    brute = max(np.linalg.norm(p - q) for p in pts for q in pts)
+    assert diameter_of(pts) == pytest.approx(brute, rel=1e-12)
+
+
+@pytest.mark.parametrize("kind", ["sphere", "union"])
+def test_sdf_matches_trimesh(kind):
+    if kind == "sphere":
+        raw = trimesh.creation.icosphere(subdivisions=3, radius=0.12)
+    else:
+        raw = overlapping_boxes()
+    obj = make_object(raw.vertices, raw.faces, kind)
+    ref_mesh = obj.trimesh
+    rng = np.random.default_rng(1)
+    lo, hi = ref_mesh.bounds
+    pts = np.concatenate([
+        rng.uniform(lo - 0.05, hi + 0.05, size=(1500, 3)),
+        ref_mesh.sample(500, seed=2) + rng.normal(scale=0.003, size=(500, 3)),  # near the surface
+    ])
+    d, n, c = obj.signed_distance(pts, device="cpu")
+    d_ref, bary, fn_ref = sdf_reference(ref_mesh, pts)
+    np.testing.assert_allclose(d, d_ref, atol=1e-5)
+    bad = (np.sign(d) != np.sign(d_ref)) & (np.abs(d_ref) > 1e-6)  # float32 ties on the surface
+    assert not bad.any(), (d[bad], d_ref[bad], pts[bad])
+    # normals: away from edges (closest point well inside a face) they equal the face normal
+    interior = (bary.min(axis=1) > 0.02) & (np.abs(d_ref) > 1e-4)
+    assert interior.sum() > 300
+    np.testing.assert_allclose(n[interior], fn_ref[interior], atol=1e-4)
+    np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1, atol=1e-5)
+
+
+def test_surface_points_on_surface():
+    s = trimesh.creation.icosphere(subdivisions=3, radius=0.1)
+    obj = make_object(s.vertices, s.faces, "sphere")
+    p, nrm = obj.surface_points(256, seed=0)
+    d, _, _ = obj.signed_distance(p)
+    assert p.shape == (256, 3) and np.abs(d).max() < 1e-6
+    assert np.all(np.einsum("ij,ij->i", p, nrm) > 0)  # outward
+    np.testing.assert_array_equal(p, obj.surface_points(256, seed=0)[0])  # seeded
+
+
+# ----------------------------------------------------------------------------- bad input
+def test_empty_mesh():
+    with pytest.raises(ObjectError, match="empty"):
+        make_object(np.zeros((0, 3)), np.zeros((0, 3), int), "empty")
+
+
+def test_nan_vertices():
+    s = trimesh.creation.box((0.1, 0.1, 0.1))
+    v = s.vertices.copy()
+    v[2, 1] = np.nan
+    with pytest.raises(ObjectError, match="NaN"):
+        make_object(v, s.faces, "nan")
+
+
+def test_open_surface_cannot_be_repaired():
+    s = trimesh.creation.icosphere(subdivisions=2, radius=0.1)
+    keep = s.triangles_center[:, 2] < 0.05  # cut off a cap: a bowl-shaped open surface
+    with pytest.raises(ObjectError, match="not a closed surface"):
+        make_object(s.vertices, s.faces[keep], "open")
+
+
+def test_single_self_crossing_piece_cannot_be_repaired():
+    # a closed, connected cube with one corner pushed through the opposite faces
+    box = trimesh.creation.box((0.1, 0.1, 0.1))
+    v = box.vertices.copy()
+    v[np.argmax(v.sum(1))] = [-0.02, -0.02, -0.09]
+    assert trimesh.Trimesh(v, box.faces).is_watertight  # trimesh calls it watertight
+    with pytest.raises(ObjectError, match="intersects itself"):
+        make_object(v, box.faces, "crossing")
+
+
+def test_zero_volume():
+    sheet = trimesh.creation.box((0.1, 0.1, 1e-7))  # closed, but flat
+    with pytest.raises(ObjectError, match="zero volume"):
+        make_object(sheet.vertices, sheet.faces, "flat")
+    v = np.array([[0, 0, 0], [0.1, 0, 0], [0, 0.1, 0], [0.1, 0.1, 0]], float)
+    f = np.array([[0, 1, 2], [1, 3, 2], [0, 2, 1], [1, 2, 3]])  # a double-sided square
+    with pytest.raises(ObjectError, match="not a closed surface|volume"):
+        make_object(v, f, "square")
+
+
+def test_bad_indices():
+    with pytest.raises(ObjectError, match="out of range"):
+        make_object(np.zeros((3, 3)), np.array([[0, 1, 5]]), "idx")
+
+
+def test_not_a_mesh_file(tmp_path):
+    p = tmp_path / "notes.obj"
+    p.write_text("this is not a mesh\n")
+    with pytest.raises(ObjectError, match="no triangle mesh|cannot read"):
+        load_object(p)
+    q = tmp_path / "data.stl"
+    q.write_bytes(b"\x00\x01garbage" * 10)
+    with pytest.raises(ObjectError, match="no triangle mesh|cannot read"):
+        load_object(q)
+    with pytest.raises(ObjectError, match="no such file"):
+        load_object(tmp_path / "missing.ply")
+
+
+@pytest.mark.parametrize("suffix", [".obj", ".stl", ".ply", ".glb"])
+def test_mesh_formats(tmp_path, suffix):
+    s = trimesh.creation.icosphere(subdivisions=2, radius=0.1)
+    p = tmp_path / f"sphere{suffix}"
+    s.export(p)
+    obj = load_object(p, diameter=0.3)
+    assert obj.diameter == pytest.approx(0.3, rel=1e-5)
+    assert obj.name == "sphere"
