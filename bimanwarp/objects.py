@@ -38,14 +38,15 @@ def diameter_of(vertices: np.ndarray) -> float:
     return best
 
 
-def count_self_intersections(vertices: np.ndarray, faces: np.ndarray) -> tuple[int, tuple[int, int]]:
+def count_self_intersections(vertices: np.ndarray, faces: np.ndarray, device: str | None = None) -> tuple[int, tuple[int, int]]:
     """Number of crossing triangle pairs (sharing no vertex), and one example pair."""
-    pts = wp.array(np.asarray(vertices, dtype=np.float32), dtype=wp.vec3, device="cpu")
-    idx = wp.array(np.asarray(faces, dtype=np.int32), dtype=int, device="cpu")
+    device = resolve_device(device)
+    pts = wp.array(np.asarray(vertices, dtype=np.float32), dtype=wp.vec3, device=device)
+    idx = wp.array(np.asarray(faces, dtype=np.int32), dtype=int, device=device)
     mesh = wp.Mesh(points=pts, indices=idx.flatten())
-    count = wp.zeros(1, dtype=int, device="cpu")
-    example = wp.full(2, -1, dtype=int, device="cpu")
-    wp.launch(kcheck.count_self_intersections, dim=len(faces), inputs=[mesh.id, pts, idx, 1e-6], outputs=[count, example], device="cpu")
+    count = wp.zeros(1, dtype=int, device=device)
+    example = wp.full(2, -1, dtype=int, device=device)
+    wp.launch(kcheck.count_self_intersections, dim=len(faces), inputs=[mesh.id, pts, idx, 1e-6], outputs=[count, example], device=device)
     ex = example.numpy()
     return int(count.numpy()[0]), (int(ex[0]), int(ex[1]))
 
