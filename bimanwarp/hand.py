@@ -50,6 +50,104 @@ def random_rotations(n: int, rng: np.random.Generator) -> np.ndarray:
     ], axis=1)
 
 
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """(..., 4) w, x, y, z -> (..., 3, 3)."""
+    w, x, y, z = np.moveaxis(np.asarray(q, dtype=np.float64), -1, 0)
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+    ], axis=-2)
+
+
+def axis_angle_matrix(axis: np.ndarray, angle: float) -> np.ndarray:
+    a = np.asarray(axis, dtype=np.float64)
+    a = a / np.linalg.norm(a)
+    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+def fk_numpy(spec: HandSpec, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Link rotations (NB, 3, 3) and origins (NB, 3) in the hand root frame, float64."""
+    R = np.zeros((spec.n_bodies, 3, 3))
+    t = np.zeros((spec.n_bodies, 3))
+    for k in range(spec.n_bodies):
+        Rk, tk = quat_to_matrix(spec.body_quat[k]), spec.body_pos[k].copy()
+        j = spec.body_joint[k]
+        if j >= 0:
+            Rj = axis_angle_matrix(spec.joint_axis[k], q[j])
+            a = spec.joint_pos[k]
+            tk = tk + Rk @ (a - Rj @ a)
+            Rk = Rk @ Rj
+        p = spec.body_parent[k]
+        if p >= 0:
+            Rk, tk = R[p] @ Rk, R[p] @ tk + t[p]
+        R[k], t[k] = Rk, tk
+    return R, t
+
+
+def primitive_sdf_numpy(g: dict, p: np.ndarray) -> np.ndarray:
+    """Signed distance of points p (in the geom's link frame) to collision primitive g."""
+    x = (np.asarray(p) - np.asarray(g["pos"])) @ quat_to_matrix(g["quat"])
+    s = g["size"]
+    if g["type"] == "capsule":
+        z = np.clip(x[..., 2], -s[1], s[1])
+        return np.linalg.norm(x - np.stack([0 * z, 0 * z, z], -1), axis=-1) - s[0]
+    qd = np.abs(x) - np.asarray(s)
+    return np.linalg.norm(np.maximum(qd, 0), axis=-1) + np.minimum(qd.max(-1), 0)
+
+
+def tree_distance(parent: np.ndarray, a: int, b: int) -> int:
+    def chain(k):
+        out = []
+        while k >= 0:
+            out.append(k)
+            k = parent[k]
+        return out
+
+    ca, cb = chain(a), chain(b)
+    common = next(x for x in ca if x in cb)
+    return ca.index(common) + cb.index(common)
+
+
+def self_collision_mask(spec: HandSpec, min_tree_distance: int = 3) -> np.ndarray:
+    """(NK, NG) 1 where keypoint k and collision geom g may collide within one hand.
+
+    Pairs on links fewer than ``min_tree_distance`` joints apart are excluded, and so are
+    pairs that already overlap at the zero and the relaxed pose (built-in contact, e.g. the
+    thumb base against the palm).
+    """
+    kp = spec.keypoints
+    mask = np.ones((len(kp), len(spec.collision)), dtype=np.int32)
+    rest = [fk_numpy(spec, np.zeros(spec.n_joints)), fk_numpy(spec, spec.relaxed_pose)]
+    for k in range(len(kp)):
+        for g, geom in enumerate(spec.collision):
+            if tree_distance(spec.body_parent, int(kp.body[k]), int(geom["body"])) < min_tree_distance:
+                mask[k, g] = 0
+                continue
+            for R, t in rest:
+                # keypoint centre expressed in the geom's link frame
+                c = R[kp.body[k]] @ kp.pos[k] + t[kp.body[k]]
+                c_local = R[geom["body"]].T @ (c - t[geom["body"]])
+                if primitive_sdf_numpy(geom, c_local[None])[0] < kp.radius[k]:
+                    mask[k, g] = 0
+    return mask
+
+
+def reach_radius(spec: HandSpec) -> float:
+    """Radius of a ball about the root that contains the hand's collision geometry for any joints."""
+    chain = np.zeros(spec.n_bodies)
+    for k in range(spec.n_bodies):
+        p = spec.body_parent[k]
+        chain[k] = (chain[p] if p >= 0 else 0.0) + np.linalg.norm(spec.body_pos[k]) + 2 * np.linalg.norm(spec.joint_pos[k])
+    r = 0.0
+    for g in spec.collision:
+        s = np.asarray(g["size"])
+        ext = s[0] + s[1] if g["type"] == "capsule" else np.linalg.norm(s)
+        r = max(r, chain[g["body"]] + np.linalg.norm(g["pos"]) + ext)
+    return float(r)
+
+
 # ----------------------------------------------------------------------------- models
 class HandModel:
     """One articulated hand; ``mirror=True`` reflects it through its y-z plane (left hand)."""
@@ -72,6 +170,7 @@ class HandState:
     contact_candidates: wp.array  # (B, 2, NC) vec3
     keypoints: wp.array  # (B, 2, NK) vec3
     surface_points: wp.array  # (B, 2, NS) vec3
+    geom_inv: wp.array  # (B, 2, NG) world -> collision-primitive transforms
 
     @property
     def batch(self) -> int:
@@ -112,6 +211,23 @@ class HandPair:
             self.point_local[name] = pair(r.pos, lft.pos, wp.vec3)
         self.joint_lower = right.joint_lower.copy()
         self.joint_upper = right.joint_upper.copy()
+        self.joint_lower_wp = wp.array(self.joint_lower.astype(np.float32), dtype=float, device=d)
+        self.joint_upper_wp = wp.array(self.joint_upper.astype(np.float32), dtype=float, device=d)
+
+        # collision primitives (capsules along z: radius, half-length; boxes: half extents)
+        self.n_geoms = len(right.collision)
+        self.geom_body = wp.array([g["body"] for g in right.collision], dtype=int, device=d)
+        self.geom_type = wp.array([0 if g["type"] == "capsule" else 1 for g in right.collision], dtype=int, device=d)
+        self.geom_size = wp.array([(list(g["size"]) + [0.0])[:3] for g in right.collision], dtype=wp.vec3, device=d)
+
+        def tfs(spec):
+            return [list(g["pos"]) + [g["quat"][1], g["quat"][2], g["quat"][3], g["quat"][0]] for g in spec.collision]
+
+        self.geom_tf = wp.array(np.array([tfs(right), tfs(left)], dtype=np.float32), dtype=wp.transform, device=d)
+        self.keypoint_radius = wp.array(right.keypoints.radius.astype(np.float32), dtype=float, device=d)
+        self.self_mask_np = self_collision_mask(right)
+        self.self_mask = wp.array(self.self_mask_np, dtype=int, device=d)
+        self.reach = reach_radius(right)
 
     # -- sizes
     def n_points(self, name: str) -> int:
@@ -122,6 +238,7 @@ class HandPair:
         return HandState(
             body_tf=wp.zeros((batch, 2, self.n_bodies), dtype=wp.transform, device=d, requires_grad=rg),
             **{n: wp.zeros((batch, 2, self.n_points(n)), dtype=wp.vec3, device=d, requires_grad=rg) for n in self.POINT_SETS},
+            geom_inv=wp.zeros((batch, 2, self.n_geoms), dtype=wp.transform, device=d, requires_grad=rg),
         )
 
     # -- evaluation
@@ -151,6 +268,8 @@ class HandPair:
             outputs=[state.body_tf],
             device=self.device,
         )
+        wp.launch(kfk.geom_inverse_transforms, dim=(B, 2, self.n_geoms), inputs=[state.body_tf, self.geom_body, self.geom_tf],
+                  outputs=[state.geom_inv], device=self.device)
         for name in points:
             wp.launch(
                 kfk.link_points,

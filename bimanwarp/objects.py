@@ -175,13 +175,34 @@ class ObjectModel:
         """3x3 inertia tensor about the centre of mass (kg m^2)."""
         return np.asarray(self.trimesh.moment_inertia)
 
-    def wp_mesh(self, device: str | None = None) -> wp.Mesh:
+    def _device_sdf(self, device: str | None) -> tuple[wp.Mesh, ksdf.SdfGrid]:
         device = resolve_device(device)
         if device not in self._meshes:
             pts = wp.array(self.vertices.astype(np.float32), dtype=wp.vec3, device=device)
             idx = wp.array(self.faces.astype(np.int32).ravel(), dtype=int, device=device)
-            self._meshes[device] = wp.Mesh(points=pts, indices=idx, support_winding_number=True)
+            mesh = wp.Mesh(points=pts, indices=idx, support_winding_number=True)
+            # coarse grid of exact SDF values: bounds the SDF everywhere (see kernels/sdf.py)
+            lo, hi = self.vertices.min(0), self.vertices.max(0)
+            cell = float((hi - lo).max()) / DEFAULT.objects.sdf_grid_cells
+            origin = lo - 2 * cell
+            dims = tuple(int(x) for x in np.ceil((hi - lo) / cell).astype(int) + 5)
+            grid = ksdf.SdfGrid()
+            grid.values = wp.zeros(dims, dtype=float, device=device)
+            grid.origin = wp.vec3(*origin)
+            grid.cell = cell
+            grid.lo = wp.vec3(*(origin - 0.5 * cell))
+            grid.hi = wp.vec3(*(origin + cell * (np.asarray(dims) - 0.5)))
+            wp.launch(ksdf.grid_values, dim=dims, inputs=[mesh.id, grid.origin, cell, DEFAULT.objects.sdf_max_dist], outputs=[grid.values], device=device)
+            self._meshes[device] = (mesh, grid)
         return self._meshes[device]
+
+    def wp_mesh(self, device: str | None = None) -> wp.Mesh:
+        """The object's ``wp.Mesh`` on ``device`` (built once per device)."""
+        return self._device_sdf(device)[0]
+
+    def sdf_grid(self, device: str | None = None) -> ksdf.SdfGrid:
+        """The grid of exact SDF node values that bounds the SDF (see ``kernels/sdf.py``)."""
+        return self._device_sdf(device)[1]
 
     def signed_distance(self, points, device: str | None = None, max_dist: float = DEFAULT.objects.sdf_max_dist):
         """Signed distance (negative inside), outward normal and closest point for (N, 3) points."""
@@ -194,7 +215,8 @@ class ObjectModel:
         dist = wp.zeros(n, dtype=float, device=device)
         nrm = wp.zeros(n, dtype=wp.vec3, device=device)
         cls = wp.zeros(n, dtype=wp.vec3, device=device)
-        wp.launch(ksdf.query_sdf, dim=n, inputs=[self.wp_mesh(device).id, pts, max_dist], outputs=[dist, nrm, cls], device=device)
+        mesh, grid = self._device_sdf(device)
+        wp.launch(ksdf.query_sdf, dim=n, inputs=[mesh.id, grid, pts, max_dist], outputs=[dist, nrm, cls], device=device)
         return dist.numpy(), nrm.numpy(), cls.numpy()
 
     def surface_points(self, n: int = DEFAULT.objects.n_surface_points, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:

@@ -161,3 +161,331 @@ def write_object_stage(path: str | Path, objects: list[tuple[str, np.ndarray, np
         mesh.CreateExtentAttr([tuple(map(float, lo)), tuple(map(float, hi))])
     stage.GetRootLayer().Save()
     return path
+
+
+# ----------------------------------------------------------------------------- grasp stages
+from functools import lru_cache  # noqa: E402
+from typing import TYPE_CHECKING  # noqa: E402
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .grasps import GraspSet
+    from .hand import HandPair
+
+GRASP_FORMAT = "bimanwarp.grasps/1"
+GRASP_LAYOUTS = ("timeline", "grid")
+OBJECT_PATH, PROTOTYPES_PATH, GRASPS_PATH = "/World/object", "/World/Prototypes", "/World/grasps"
+
+
+@lru_cache(maxsize=64)
+def _stl(path: str) -> tuple[np.ndarray, np.ndarray]:
+    import trimesh
+
+    m = trimesh.load(path, force="mesh")
+    return np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int32)
+
+
+def _define_mesh(stage, path: str, v: np.ndarray, f: np.ndarray):
+    """A triangle mesh (right-handed winding, no subdivision, authored extent)."""
+    from pxr import UsdGeom, Vt
+
+    v = np.ascontiguousarray(v, dtype=np.float32)
+    mesh = UsdGeom.Mesh.Define(stage, path)
+    mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(v))
+    mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(f), 3, np.int32)))
+    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(np.ascontiguousarray(f, dtype=np.int32).ravel()))
+    mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    mesh.CreateOrientationAttr(UsdGeom.Tokens.rightHanded)
+    mesh.CreateExtentAttr(Vt.Vec3fArray.FromNumpy(np.stack([v.min(0), v.max(0)])))
+    return mesh
+
+
+def _hand_prototypes(stage, spec, side: str) -> list[tuple[int, str, str, dict]]:
+    """Define one prototype mesh per distinct visual mesh of a hand; (body, name, prototype path, entry) per visual."""
+    from pxr import Tf
+
+    protos: dict[tuple, str] = {}
+    out = []
+    for vis in spec.visual:
+        mirror = bool(vis.get("mirror", False))
+        key = (vis["file"], tuple(vis["scale"]), mirror)
+        if key not in protos:
+            name = Tf.MakeValidIdentifier(f"{side}_{vis.get('mesh', Path(vis['file']).stem)}")
+            while f"{PROTOTYPES_PATH}/{name}" in protos.values():
+                name += "_"
+            v, f = _stl(str(spec.folder / vis["file"]))
+            v = v * np.asarray(vis["scale"], dtype=np.float64)
+            if mirror:  # reflect in the mesh's own frame (x -> -x) and keep the winding outward
+                v, f = v * np.array([-1.0, 1.0, 1.0]), f[:, ::-1]
+            protos[key] = f"{PROTOTYPES_PATH}/{name}"
+            _define_mesh(stage, protos[key], v, f)
+        out.append((int(vis["body"]), Tf.MakeValidIdentifier(vis.get("name", f"visual{len(out)}")), protos[key], vis))
+    return out
+
+
+def _posed_hand(stage, root: str, spec, visuals) -> list:
+    """Link Xforms ``root/<body>`` (translate + orient ops, returned, values unset) holding references to the visual prototypes."""
+    from pxr import Gf, UsdGeom
+
+    ops = []
+    UsdGeom.Xform.Define(stage, root)
+    for k, body in enumerate(spec.body_names):
+        xf = UsdGeom.Xform.Define(stage, f"{root}/{body}")
+        ops.append((xf.AddTranslateOp(UsdGeom.XformOp.PrecisionDouble), xf.AddOrientOp(UsdGeom.XformOp.PrecisionDouble)))
+        for b, name, proto, vis in visuals:
+            if b != k:
+                continue
+            prim = stage.DefinePrim(f"{root}/{body}/{name}")  # typeless: the reference makes it a Mesh
+            prim.GetReferences().AddInternalReference(proto)
+            g = UsdGeom.Xformable(prim)
+            if np.any(np.asarray(vis["pos"], dtype=float) != 0):
+                g.AddTranslateOp(UsdGeom.XformOp.PrecisionDouble).Set(Gf.Vec3d(*map(float, vis["pos"])))
+            w, x, y, z = map(float, vis["quat"])
+            if (w, abs(x), abs(y), abs(z)) != (1.0, 0.0, 0.0, 0.0):
+                g.AddOrientOp(UsdGeom.XformOp.PrecisionDouble).Set(Gf.Quatd(w, x, y, z))
+    return ops
+
+
+def write_grasps(path: str | Path, grasps: "GraspSet", hands: "HandPair | None" = None, layout: str = "timeline", spacing: float | None = None) -> Path:
+    """Write a GraspSet as a browsable USD stage (z up, metres, defaultPrim ``/World``).
+
+    Prims (``<body>`` = ``HandSpec.body_names``, ``<visual>`` = the ``name`` of a ``HandSpec.visual`` entry):
+
+    * ``/World/object`` -- the object mesh in its frame, ``bimanwarp:object = true`` (so
+      :func:`read_scene` finds it) with ``bimanwarp:density`` / ``bimanwarp:friction``; invisible
+      in the grid layout, where each grasp shows its own reference to it.
+    * ``/World/Prototypes`` (an ``over``: never drawn) -- each visual mesh once, in its own frame
+      and metres: ``right_<mesh>`` and the reflected ``left_<mesh>`` (x -> -x, winding flipped).
+    * ``/World/grasps`` -- the data (custom attributes): ``bimanwarp:format``, ``bimanwarp:layout``,
+      ``bimanwarp:pose`` (float[B*62]) + ``bimanwarp:poseShape`` (int2), ``bimanwarp:contacts``
+      (int[B*8]) + ``bimanwarp:contactsShape``, ``bimanwarp:energy`` (float[B]),
+      ``bimanwarp:energy:<term>`` per term, ``bimanwarp:meta`` (JSON), ``bimanwarp:objectName``,
+      ``bimanwarp:objectDensity``, ``bimanwarp:objectFriction``, ``bimanwarp:objectScale``.
+    * ``layout="timeline"``: ``/World/grasps/timeline/{right,left}/<body>`` link Xforms whose
+      translate/orient ops are time-sampled, time code ``i`` = grasp ``i`` (start 0, end B-1,
+      4 time codes per second), plus time-sampled ``bimanwarp:graspIndex`` / ``bimanwarp:graspEnergy``
+      on ``/World/grasps/timeline``.
+    * ``layout="grid"``: ``/World/grasps/g0000 ...`` translated on a square grid in the x-y plane
+      (``spacing`` metres, default 2.5 object diameters), each with ``object`` (a reference to
+      ``/World/object``, ``bimanwarp:object = false``) and ``{right,left}/<body>``.
+
+    Each link Xform ``<body>`` holds the link's transform in the object frame from
+    ``HandPair.forward(pose).body_tf`` (translate + orient ops, double) and ``<visual>`` prims that
+    reference a prototype (so the meshes are stored once), placed by the visual's pos/quat.
+    ``.usda`` (text), ``.usdc`` or ``.usd`` (binary); nothing else is written.
+    """
+    from pxr import Sdf, Usd, UsdGeom, Gf, Vt
+
+    from .errors import BimanwarpError
+    from .grasps import GraspSet
+    from .hand import SIDES, HandPair
+    from .objects import diameter_of
+
+    if not isinstance(grasps, GraspSet):
+        raise BimanwarpError(f"write_grasps needs a GraspSet, got {type(grasps).__name__}")
+    if layout not in GRASP_LAYOUTS:
+        raise BimanwarpError(f"unknown grasp stage layout {layout!r} (choose from {', '.join(GRASP_LAYOUTS)})")
+    path = Path(path)
+    if path.suffix not in (".usda", ".usd", ".usdc"):
+        raise BimanwarpError(f"{path}: a grasp stage must end in .usda, .usd or .usdc")
+    B = len(grasps)
+    if B == 0:
+        raise BimanwarpError("write_grasps: the GraspSet is empty")
+    hands = hands or HandPair(device="cpu")
+    if hands.pose_dim != grasps.pose.shape[1]:
+        raise BimanwarpError(f"the hand pair has pose_dim {hands.pose_dim}, the grasps {grasps.pose.shape[1]}")
+    tf = hands.forward(grasps.pose, points=()).body_tf.numpy().astype(np.float64)  # (B, 2, NB, 7) p, q(xyzw)
+
+    layer = Sdf.Layer.CreateAnonymous("grasps.usda")
+    stage = Usd.Stage.Open(layer)
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    world = UsdGeom.Xform.Define(stage, "/World")
+    stage.SetDefaultPrim(world.GetPrim())
+    layer.documentation = f"bimanwarp grasp stage ({GRASP_FORMAT}, layout {layout}, {B} grasps of {grasps.object_name!r})"
+
+    obj = _define_mesh(stage, OBJECT_PATH, grasps.object_vertices, grasps.object_faces).GetPrim()
+    obj.CreateAttribute("bimanwarp:object", Sdf.ValueTypeNames.Bool).Set(True)
+    obj.CreateAttribute("bimanwarp:density", Sdf.ValueTypeNames.Double).Set(grasps.object_density)
+    obj.CreateAttribute("bimanwarp:friction", Sdf.ValueTypeNames.Double).Set(grasps.object_friction)
+
+    visuals = [_hand_prototypes(stage, h.spec, side) for h, side in zip(hands.hands, SIDES)]
+    stage.GetPrimAtPath(PROTOTYPES_PATH).SetSpecifier(Sdf.SpecifierOver)  # stored, referenced, never drawn
+
+    gp = UsdGeom.Xform.Define(stage, GRASPS_PATH).GetPrim()
+    T = Sdf.ValueTypeNames
+
+    def put(name: str, typ, value):
+        gp.CreateAttribute(f"bimanwarp:{name}", typ, custom=True).Set(value)
+
+    put("format", T.String, GRASP_FORMAT)
+    put("layout", T.String, layout)
+    put("pose", T.FloatArray, Vt.FloatArray.FromNumpy(np.ascontiguousarray(grasps.pose).ravel()))
+    put("poseShape", T.Int2, Gf.Vec2i(*grasps.pose.shape))
+    put("contacts", T.IntArray, Vt.IntArray.FromNumpy(np.ascontiguousarray(grasps.contacts).ravel()))
+    put("contactsShape", T.Int2, Gf.Vec2i(*grasps.contacts.shape))
+    put("energy", T.FloatArray, Vt.FloatArray.FromNumpy(grasps.energy))
+    for k, v in grasps.terms.items():
+        put(f"energy:{k}", T.FloatArray, Vt.FloatArray.FromNumpy(v))
+    put("meta", T.String, grasps.meta_json())
+    put("objectName", T.String, grasps.object_name)
+    for k in ("density", "friction", "scale"):
+        put(f"object{k.title()}", T.Double, float(getattr(grasps, f"object_{k}")))
+
+    def pq(b: int, h: int, k: int):
+        x = tf[b, h, k]
+        return Gf.Vec3d(*x[:3]), Gf.Quatd(x[6], x[3], x[4], x[5])
+
+    if layout == "timeline":
+        stage.SetStartTimeCode(0)
+        stage.SetEndTimeCode(B - 1)
+        stage.SetTimeCodesPerSecond(4)
+        stage.SetFramesPerSecond(4)
+        root = f"{GRASPS_PATH}/timeline"
+        tl = UsdGeom.Xform.Define(stage, root).GetPrim()
+        idx_attr = tl.CreateAttribute("bimanwarp:graspIndex", T.Int, custom=True)
+        e_attr = tl.CreateAttribute("bimanwarp:graspEnergy", T.Float, custom=True)
+        ops = [_posed_hand(stage, f"{root}/{side}", h.spec, vis) for h, side, vis in zip(hands.hands, SIDES, visuals)]
+        with Sdf.ChangeBlock():  # plain Sdf time samples: fast for large B
+            for b in range(B):
+                layer.SetTimeSample(idx_attr.GetPath(), b, b)
+                layer.SetTimeSample(e_attr.GetPath(), b, float(grasps.energy[b]))
+                for h, hops in enumerate(ops):
+                    for k, (t_op, r_op) in enumerate(hops):
+                        p, q = pq(b, h, k)
+                        layer.SetTimeSample(t_op.GetAttr().GetPath(), b, p)
+                        layer.SetTimeSample(r_op.GetAttr().GetPath(), b, q)
+    else:
+        s = 2.5 * diameter_of(grasps.object_vertices) if spacing is None else float(spacing)
+        if not np.isfinite(s) or s < 0:
+            raise BimanwarpError(f"grid spacing must be a non-negative number, got {spacing!r}")
+        put("spacing", T.Double, s)
+        UsdGeom.Imageable(obj).CreateVisibilityAttr(UsdGeom.Tokens.invisible)
+        n, width = int(np.ceil(np.sqrt(B))), max(4, len(str(B - 1)))
+        cells = [f"{GRASPS_PATH}/g{b:0{width}d}" for b in range(B)]
+        cell = UsdGeom.Xform.Define(stage, cells[0])  # cell 0 by the Usd API, the others are Sdf copies of it
+        cell.AddTranslateOp(UsdGeom.XformOp.PrecisionDouble)
+        cell.GetPrim().CreateAttribute("bimanwarp:graspIndex", T.Int, custom=True)
+        inst = stage.DefinePrim(f"{cells[0]}/object")
+        inst.GetReferences().AddInternalReference(OBJECT_PATH)
+        inst.CreateAttribute("bimanwarp:object", T.Bool).Set(False)
+        UsdGeom.Imageable(inst).CreateVisibilityAttr(UsdGeom.Tokens.inherited)
+        for h, side in enumerate(SIDES):
+            _posed_hand(stage, f"{cells[0]}/{side}", hands.hands[h].spec, visuals[h])
+        with Sdf.ChangeBlock():
+            for b, root in enumerate(cells):
+                if b and not Sdf.CopySpec(layer, cells[0], layer, root):
+                    raise BimanwarpError(f"cannot copy the grid cell prim to {root}")
+                layer.GetAttributeAtPath(f"{root}.xformOp:translate").default = Gf.Vec3d((b % n) * s, (b // n) * s, 0.0)
+                layer.GetAttributeAtPath(f"{root}.bimanwarp:graspIndex").default = b
+                for h, side in enumerate(SIDES):
+                    for k, body in enumerate(hands.hands[h].spec.body_names):
+                        p, q = pq(b, h, k)
+                        layer.GetAttributeAtPath(f"{root}/{side}/{body}.xformOp:translate").default = p
+                        layer.GetAttributeAtPath(f"{root}/{side}/{body}.xformOp:orient").default = q
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not layer.Export(str(path)):
+        raise BimanwarpError(f"{path}: cannot write the USD file")
+    old = Sdf.Layer.Find(str(path))
+    if old is not None:  # a stale copy of an earlier file at this path is still open: refresh it
+        old.Reload(force=True)
+    return path
+
+
+def read_grasps(path: str | Path) -> "GraspSet":
+    """Rebuild the GraspSet from a stage written by :func:`write_grasps` (SceneError otherwise)."""
+    import json
+
+    from pxr import Usd, UsdGeom
+
+    from .errors import BimanwarpError
+    from .grasps import ENERGY_TERMS, GraspSet
+
+    path = Path(path)
+    if not path.is_file():
+        raise SceneError(f"{path}: no such USD file")
+    try:
+        stage = Usd.Stage.Open(str(path))
+    except Exception as e:
+        raise SceneError(f"{path}: cannot open as a USD stage ({e})") from None
+    if stage is None:
+        raise SceneError(f"{path}: cannot open as a USD stage")
+    gp = stage.GetPrimAtPath(GRASPS_PATH)
+    if not gp or _attr(gp, "bimanwarp:format") != GRASP_FORMAT:
+        raise SceneError(f"{path}: not a bimanwarp grasp stage (no {GRASPS_PATH} prim with bimanwarp:format = {GRASP_FORMAT!r})")
+
+    def get(name: str):
+        v = _attr(gp, f"bimanwarp:{name}")
+        if v is None:
+            raise SceneError(f"{path}:{GRASPS_PATH}: missing attribute bimanwarp:{name}")
+        return v
+
+    def array(name: str, dtype, shape=None) -> np.ndarray:
+        a = np.asarray(get(name), dtype=dtype)
+        if shape is None:
+            return a
+        shape = tuple(int(s) for s in get(shape))
+        if int(np.prod(shape)) != a.size:
+            raise SceneError(f"{path}:{GRASPS_PATH}: bimanwarp:{name} has {a.size} values, not {shape}")
+        return a.reshape(shape)
+
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath(OBJECT_PATH))
+    if not mesh:
+        raise SceneError(f"{path}: grasp stage has no object mesh {OBJECT_PATH}")
+    pts, counts, idx = (a.Get() for a in (mesh.GetPointsAttr(), mesh.GetFaceVertexCountsAttr(), mesh.GetFaceVertexIndicesAttr()))
+    if pts is None or counts is None or idx is None or np.any(np.asarray(counts) != 3) or len(idx) != 3 * len(counts):
+        raise SceneError(f"{path}:{OBJECT_PATH}: the object mesh must be triangles with points")
+    try:
+        meta = json.loads(get("meta"))
+    except json.JSONDecodeError as e:
+        raise SceneError(f"{path}:{GRASPS_PATH}: bimanwarp:meta is not JSON ({e})") from None
+    try:
+        return GraspSet(
+            pose=array("pose", np.float32, "poseShape"),
+            contacts=array("contacts", np.int32, "contactsShape"),
+            energy=array("energy", np.float32),
+            terms={k: np.asarray(v, np.float32) for k in ENERGY_TERMS if (v := _attr(gp, f"bimanwarp:energy:{k}")) is not None},
+            object_name=get("objectName"),
+            object_vertices=np.asarray(pts, dtype=np.float64),
+            object_faces=np.asarray(idx, dtype=np.int32).reshape(-1, 3),
+            object_density=get("objectDensity"),
+            object_friction=get("objectFriction"),
+            object_scale=get("objectScale"),
+            meta=meta,
+        )
+    except BimanwarpError as e:
+        raise SceneError(f"{path}: inconsistent grasp stage: {e}") from None
+
+
+def check_usd(path: str | Path) -> list[str]:
+    """Problems found in a stage: every registered ``UsdValidation`` validator (errors and warnings;
+    the successor of ``UsdUtils.ComplianceChecker``), the ComplianceChecker itself where this
+    usd-core still ships it (errors and failed checks), and authored mesh extents that do not
+    match the points. Empty list = compliant."""
+    from pxr import Usd, UsdGeom
+
+    stage = Usd.Stage.Open(str(path))
+    out: list[str] = []
+    try:
+        from pxr import UsdValidation as V
+
+        ctx = V.ValidationContext(V.ValidationRegistry().GetOrLoadAllValidators())
+        bad = (V.ValidationErrorType.Error, V.ValidationErrorType.Warn)
+        out += [e.GetErrorAsString() for e in ctx.Validate(stage) if e.GetType() in bad]
+    except ImportError:  # pragma: no cover - older usd-core
+        pass
+    try:
+        from pxr.UsdUtils.complianceChecker import ComplianceChecker
+    except ImportError:
+        ComplianceChecker = None
+    if ComplianceChecker is not None:  # pragma: no cover - usd-core < 26 only
+        cc = ComplianceChecker(arkit=False, skipARKitRootLayerCheck=True, rootPackageOnly=False, skipVariants=False, verbose=False)
+        cc.CheckCompliance(str(path))
+        out += [f"ComplianceChecker: {m}" for m in (*cc.GetErrors(), *cc.GetFailedChecks())]
+    for prim in Usd.PrimRange.Stage(stage, Usd.PrimAllPrimsPredicate):
+        if prim.IsA(UsdGeom.Mesh):
+            ext = UsdGeom.Mesh(prim).GetExtentAttr().Get()
+            want = UsdGeom.Boundable.ComputeExtentFromPlugins(UsdGeom.Boundable(prim), Usd.TimeCode.Default())
+            if ext is None or want is None or not np.allclose(np.asarray(ext), np.asarray(want), atol=1e-6):
+                out.append(f"{prim.GetPath()}: authored extent {ext} != computed {want}")
+    return out

@@ -65,3 +65,15 @@ def link_points(
     """World position of points fixed to links: one thread per (grasp, hand, point)."""
     b, h, i = wp.tid()
     out[b, h, i] = wp.transform_point(body_tf[b, h, point_body[i]], point_local[h, i])
+
+
+@wp.kernel
+def geom_inverse_transforms(
+    body_tf: wp.array3d(dtype=wp.transform),
+    geom_body: wp.array(dtype=int),
+    geom_tf: wp.array2d(dtype=wp.transform),
+    out: wp.array3d(dtype=wp.transform),
+):
+    """World -> primitive-frame transform of every collision primitive (capsule/box)."""
+    b, h, g = wp.tid()
+    out[b, h, g] = wp.transform_inverse(body_tf[b, h, geom_body[g]] * geom_tf[h, g])

@@ -1,38 +1,98 @@
-"""Signed distance to a triangle mesh (``wp.Mesh``): negative inside, outward normals."""
+"""Signed distance to a triangle mesh (``wp.Mesh``): negative inside, outward normals.
+
+Exact, and cheap where it can be: a coarse grid of exact signed distances at its nodes
+(``SdfGrid``) bounds the SDF anywhere by the 1-Lipschitz property, |SDF(p) - SDF(node)| <=
+|p - node|. Where the bound decides the sign, one unsigned closest-point query gives the
+exact distance; only points in the thin shell around the surface where it does not, pay for
+the generalized winding number (~10x dearer). Outside the grid's box the point is outside.
+"""
 
 import warp as wp
 
 
+@wp.struct
+class SdfGrid:
+    values: wp.array3d(dtype=float)  # exact signed distance at the nodes
+    origin: wp.vec3  # node (0, 0, 0)
+    cell: float  # node spacing
+    lo: wp.vec3  # grid box (contains the object with a margin)
+    hi: wp.vec3
+
+
 @wp.func
-def mesh_signed_distance(mesh: wp.uint64, p: wp.vec3, max_dist: float):
+def sdf_bounds(grid: SdfGrid, p: wp.vec3) -> wp.vec2:
+    """(lower, upper) bound of the signed distance at p."""
+    if p[0] < grid.lo[0] or p[1] < grid.lo[1] or p[2] < grid.lo[2] or p[0] > grid.hi[0] or p[1] > grid.hi[1] or p[2] > grid.hi[2]:
+        q = wp.max(grid.lo - p, wp.max(p - grid.hi, wp.vec3(0.0)))
+        return wp.vec2(wp.length(q), 1.0e6)
+    x = (p - grid.origin) / grid.cell
+    i = wp.clamp(int(wp.round(x[0])), 0, grid.values.shape[0] - 1)
+    j = wp.clamp(int(wp.round(x[1])), 0, grid.values.shape[1] - 1)
+    k = wp.clamp(int(wp.round(x[2])), 0, grid.values.shape[2] - 1)
+    node = grid.origin + grid.cell * wp.vec3(float(i), float(j), float(k))
+    s = grid.values[i, j, k]
+    r = wp.length(p - node)
+    return wp.vec2(s - r, s + r)
+
+
+@wp.func
+def closest_normal(mesh: wp.uint64, face: int, u: float, v: float, delta: wp.vec3, dist: float, sign: float) -> wp.vec3:
+    """SDF gradient: the face normal where the closest point is inside a face (float32-safe),
+    else the sign-corrected direction from the closest edge/vertex point."""
+    w = 1.0 - u - v
+    if wp.min(wp.min(u, v), w) > 1.0e-4 or dist < 1.0e-9:
+        return wp.mesh_eval_face_normal(mesh, face)
+    return delta * (sign / dist)
+
+
+@wp.func
+def mesh_signed_distance(mesh: wp.uint64, grid: SdfGrid, p: wp.vec3, max_dist: float):
     """(signed distance, outward unit normal = SDF gradient, closest point) of p.
 
-    Inside/outside comes from the generalized winding number (robust on clean manifolds;
-    ``mesh_query_point_sign_normal`` misclassifies e.g. the centre of a sphere).
-
-    The normal is the SDF gradient: the face normal where the closest point lies inside a face,
-    else the (sign-corrected) direction from the closest edge/vertex point. Far points (beyond ``max_dist``) return +max_dist.
+    Far points (no face within ``max_dist``) return +max_dist.
     """
-    q = wp.mesh_query_point_sign_winding_number(mesh, p, max_dist, 2.0, 0.5)
+    b = sdf_bounds(grid, p)
     d = max_dist
     n = wp.vec3(0.0, 0.0, 1.0)
     c = p
-    if q.result:
-        c = wp.mesh_eval_position(mesh, q.face, q.u, q.v)
-        delta = p - c
-        dist = wp.length(delta)
-        d = q.sign * dist
-        w = 1.0 - q.u - q.v
-        if wp.min(wp.min(q.u, q.v), w) > 1.0e-4 or dist < 1.0e-9:
-            n = wp.mesh_eval_face_normal(mesh, q.face)  # exact inside a face (float32-safe)
-        else:
-            n = delta * (q.sign / dist)  # on an edge or vertex: direction to the closest point
+    if b[0] > 0.0 or b[1] < 0.0:
+        sign = 1.0
+        if b[1] < 0.0:
+            sign = -1.0
+        q = wp.mesh_query_point_no_sign(mesh, p, max_dist)
+        if q.result:
+            c = wp.mesh_eval_position(mesh, q.face, q.u, q.v)
+            delta = p - c
+            dist = wp.length(delta)
+            d = sign * dist
+            n = closest_normal(mesh, q.face, q.u, q.v, delta, dist, sign)
+    else:
+        q = wp.mesh_query_point_sign_winding_number(mesh, p, max_dist, 2.0, 0.5)
+        if q.result:
+            c = wp.mesh_eval_position(mesh, q.face, q.u, q.v)
+            delta = p - c
+            dist = wp.length(delta)
+            d = q.sign * dist
+            n = closest_normal(mesh, q.face, q.u, q.v, delta, dist, q.sign)
     return d, n, c
+
+
+@wp.kernel
+def grid_values(mesh: wp.uint64, origin: wp.vec3, cell: float, max_dist: float, values: wp.array3d(dtype=float)):
+    """Exact signed distance (winding-number sign) at every grid node."""
+    i, j, k = wp.tid()
+    p = origin + cell * wp.vec3(float(i), float(j), float(k))
+    q = wp.mesh_query_point_sign_winding_number(mesh, p, max_dist, 2.0, 0.5)
+    d = max_dist
+    if q.result:
+        d = q.sign * wp.length(p - wp.mesh_eval_position(mesh, q.face, q.u, q.v))
+    values[i, j, k] = d
 
 
 @wp.kernel
 def query_sdf(
     mesh: wp.uint64,
+    grid: SdfGrid,
     points: wp.array(dtype=wp.vec3),
     max_dist: float,
     dist: wp.array(dtype=float),
@@ -40,7 +100,7 @@ def query_sdf(
     closest: wp.array(dtype=wp.vec3),
 ):
     i = wp.tid()
-    d, n, c = mesh_signed_distance(mesh, points[i], max_dist)
+    d, n, c = mesh_signed_distance(mesh, grid, points[i], max_dist)
     dist[i] = d
     normal[i] = n
     closest[i] = c

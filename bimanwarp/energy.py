@@ -1,0 +1,142 @@
+"""The weighted bimanual grasp energy and its per-term breakdown, on Warp (differentiable).
+
+E = w_fc E_fc + w_dis E_dis + w_pen E_objpen + w_spen E_selfpen + w_bimpen E_bimpen
+    + w_joints E_joint + w_vew E_vew        (weights: :class:`bimanwarp.config.EnergyWeights`)
+
+* E_dis: sum over the 8 chosen contacts of |signed distance| to the object surface.
+* E_fc = ||G c||: G the 6 x 24 grasp matrix of the contacts, c the inward object normals.
+* E_vew = det(G G^T)^(-1/2) (paper eq. 3), floored at ``vew_det_floor`` for collinear contacts.
+* E_objpen: true depths both ways -- hand surface points inside the object's SDF, plus object
+  surface points inside the hands' capsules/boxes (thin object edges cannot slip through).
+* E_selfpen: keypoint spheres overlapping non-adjacent links of their own hand.
+* E_bimpen: each hand's surface points inside the other hand's capsules/boxes (both ways).
+* E_joint: distance of the 44 joint angles outside their limits.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from .config import DEFAULT, EnergyConfig
+from .errors import BimanwarpError
+from .grasps import ENERGY_TERMS
+from .hand import HandPair, HandState
+from .kernels import energy_terms as K
+from .objects import ObjectModel
+
+
+@dataclass
+class EnergyBuffers:
+    """Device arrays of one energy evaluation for B grasps."""
+
+    hand: HandState
+    terms: wp.array  # (B, 7) unweighted terms, columns as ENERGY_TERMS
+    total: wp.array  # (B,)
+    force: wp.array
+    torque: wp.array
+    first: wp.array
+    second: wp.array
+
+    def zero(self) -> None:
+        for a in (self.terms, self.force, self.torque, self.first, self.second):
+            a.zero_()
+
+
+class Energy:
+    """Evaluates the grasp energy of an object for batches of two-hand poses."""
+
+    def __init__(self, obj: ObjectModel, hands: HandPair, cfg: EnergyConfig = DEFAULT.energy, seed: int = 0, bimanual: bool = True):
+        self.obj, self.hands, self.cfg = obj, hands, cfg
+        self.device = hands.device
+        d = self.device
+        self.mesh = obj.wp_mesh(d)
+        self.grid = obj.sdf_grid(d)
+        pts, _ = obj.surface_points(cfg.n_object_points, seed=seed)
+        self.object_points = wp.array(pts.astype(np.float32), dtype=wp.vec3, device=d)
+        self.weights = wp.array(np.asarray(cfg.weights.as_tuple(), np.float32), dtype=float, device=d)
+        self.max_dist = float(DEFAULT.objects.sdf_max_dist)
+        self.bimanual = bimanual
+        assert len(ENERGY_TERMS) == K.N_TERMS
+
+    def allocate(self, batch: int, requires_grad: bool = True) -> EnergyBuffers:
+        d, rg = self.device, requires_grad
+        return EnergyBuffers(
+            hand=self.hands.allocate(batch, requires_grad=rg),
+            terms=wp.zeros((batch, K.N_TERMS), dtype=float, device=d, requires_grad=rg),
+            total=wp.zeros(batch, dtype=float, device=d, requires_grad=rg),
+            force=wp.zeros(batch, dtype=wp.vec3, device=d, requires_grad=rg),
+            torque=wp.zeros(batch, dtype=wp.vec3, device=d, requires_grad=rg),
+            first=wp.zeros(batch, dtype=wp.vec3, device=d, requires_grad=rg),
+            second=wp.zeros(batch, dtype=wp.mat33, device=d, requires_grad=rg),
+        )
+
+    def evaluate(self, pose: wp.array, contacts: wp.array, buf: EnergyBuffers) -> EnergyBuffers:
+        """Fill ``buf`` (records on an active wp.Tape). ``contacts``: (B, 2 * n) int32."""
+        hp, d = self.hands, self.device
+        B = pose.shape[0]
+        n_contacts = contacts.shape[1]
+        buf.zero()
+        st = hp.forward(pose, buf.hand)
+        wp.launch(K.contact_sums, dim=(B, n_contacts), inputs=[self.mesh.id, self.grid, st.contact_candidates, contacts, n_contacts // 2, self.max_dist],
+                  outputs=[buf.terms, buf.force, buf.torque, buf.first, buf.second], device=d)
+        wp.launch(K.grasp_matrix_terms, dim=B, inputs=[n_contacts, self.cfg.vew_det_floor, buf.force, buf.torque, buf.first, buf.second],
+                  outputs=[buf.terms], device=d)
+        wp.launch(K.hand_points_in_object, dim=(B, 2, hp.n_points("surface_points")),
+                  inputs=[self.mesh.id, self.grid, st.surface_points, self.max_dist], outputs=[buf.terms], device=d)
+        geoms = [st.geom_inv, hp.geom_type, hp.geom_size]
+        wp.launch(K.object_points_in_hand, dim=(B, 2, self.object_points.shape[0]),
+                  inputs=[self.object_points, st.body_tf, *geoms, hp.reach], outputs=[buf.terms], device=d)
+        wp.launch(K.keypoint_self_penetration, dim=(B, 2, hp.n_points("keypoints")),
+                  inputs=[st.keypoints, hp.keypoint_radius, *geoms, hp.self_mask], outputs=[buf.terms], device=d)
+        if self.bimanual:
+            wp.launch(K.hand_points_in_other_hand, dim=(B, 2, hp.n_points("surface_points")),
+                      inputs=[st.surface_points, st.body_tf, *geoms, hp.reach], outputs=[buf.terms], device=d)
+        wp.launch(K.joint_limits, dim=(B, 2, hp.n_joints), inputs=[pose, hp.hand_dim, hp.joint_lower_wp, hp.joint_upper_wp],
+                  outputs=[buf.terms], device=d)
+        wp.launch(K.weighted_total, dim=B, inputs=[buf.terms, self.weights], outputs=[buf.total], device=d)
+        return buf
+
+    # -- convenience (host arrays in and out; tests, summaries)
+    def _inputs(self, pose, contacts, requires_grad):
+        pose = np.asarray(pose, dtype=np.float32)
+        contacts = np.asarray(contacts, dtype=np.int32)
+        if contacts.ndim != 2 or contacts.shape[0] != pose.shape[0] or contacts.shape[1] % 2:
+            raise BimanwarpError(f"contacts must be (B, 2n) with B = {pose.shape[0]}, got {contacts.shape}")
+        n_cand = self.hands.n_points("contact_candidates")
+        if contacts.min() < 0 or contacts.max() >= n_cand:
+            raise BimanwarpError(f"contact indices must be in [0, {n_cand})")
+        p = self.hands.as_pose_array(pose, requires_grad=requires_grad)
+        return p, wp.array(contacts, dtype=int, device=self.device)
+
+    def terms(self, pose, contacts) -> dict[str, np.ndarray]:
+        """Per-term (unweighted) energies and the total, as numpy arrays (B,)."""
+        p, c = self._inputs(pose, contacts, False)
+        buf = self.evaluate(p, c, self.allocate(p.shape[0], requires_grad=False))
+        t = buf.terms.numpy()
+        out = {name: t[:, i] for i, name in enumerate(ENERGY_TERMS)}
+        out["total"] = buf.total.numpy()
+        return out
+
+    def value_and_grad(self, pose, contacts, term: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Total energy (or one unweighted term) per grasp and its gradient w.r.t. the pose."""
+        p, c = self._inputs(pose, contacts, True)
+        buf = self.allocate(p.shape[0], requires_grad=True)
+        tape = wp.Tape()
+        with tape:
+            self.evaluate(p, c, buf)
+        if term is None:
+            out = buf.total
+            tape.backward(grads={out: wp.ones(p.shape[0], dtype=float, device=self.device)})
+            value = out.numpy().copy()
+        else:
+            col = ENERGY_TERMS.index(term)
+            seed = np.zeros((p.shape[0], K.N_TERMS), np.float32)
+            seed[:, col] = 1
+            tape.backward(grads={buf.terms: wp.array(seed, dtype=float, device=self.device)})
+            value = buf.terms.numpy()[:, col].copy()
+        g = p.grad.numpy().copy()  # .numpy() of a CPU array is a view: copy before zeroing
+        tape.zero()
+        return value, g

@@ -1,0 +1,141 @@
+"""MALA over the grasp energy (paper Sec. III-B), with every step on the device.
+
+One step: RMSProp statistics of the batch-mean squared gradient -> Langevin proposal (and
+contact switching) -> energy and gradient of the proposal (wp.Tape) -> per-grasp Metropolis
+accept/reject -> step counter. Schedules read the step counter on the device, so on CUDA the
+whole step is captured once as a CUDA graph and replayed; the host syncs only when it asks
+for statistics. A proposal whose energy, pose or gradient is not finite is rejected (and
+counted), so a NaN never enters the batch; a grasp whose *initial* energy is not finite takes
+the first finite proposal.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from .config import DEFAULT, MalaConfig
+from .energy import Energy
+from .grasps import ENERGY_TERMS
+from .kernels import mala as K
+
+
+@dataclass
+class StepStats:
+    step: int
+    mean_energy: float
+    accept_rate: float  # since the previous stats
+    rejected_nonfinite: int  # in total
+    temperature: float
+    step_size: float
+
+
+class MalaOptimizer:
+    def __init__(self, energy: Energy, pose: np.ndarray, contacts: np.ndarray, cfg: MalaConfig = DEFAULT.mala, seed: int = 0, use_graph: bool | None = None):
+        self.energy, self.cfg, self.seed = energy, cfg, int(seed) % (2**30)
+        d = self.device = energy.device
+        hp = energy.hands
+        B, D = pose.shape
+        self.batch = B
+        self.n_candidates = hp.n_points("contact_candidates")
+        self.pose = wp.array(np.asarray(pose, np.float32), dtype=float, device=d)
+        self.grad = wp.zeros((B, D), dtype=float, device=d)
+        self.contacts = wp.array(np.asarray(contacts, np.int32), dtype=int, device=d)
+        self.energy_cur = wp.full(B, np.inf, dtype=float, device=d)
+        self.terms = wp.zeros((B, len(ENERGY_TERMS)), dtype=float, device=d)
+        self.new_pose = wp.array(np.asarray(pose, np.float32), dtype=float, device=d, requires_grad=True)
+        self.new_contacts = wp.array(np.asarray(contacts, np.int32), dtype=int, device=d)
+        self.buf = energy.allocate(B, requires_grad=True)
+        self.ones = wp.ones(B, dtype=float, device=d)
+        self.mean_sq = wp.zeros(D, dtype=float, device=d)
+        self.ema = wp.zeros(D, dtype=float, device=d)
+        self.ema_hat = wp.zeros(D, dtype=float, device=d)
+        self.step_counter = wp.zeros(1, dtype=int, device=d)
+        self.accepted = wp.zeros(1, dtype=int, device=d)
+        self.nonfinite = wp.zeros(1, dtype=int, device=d)
+        self.steps_done = 0
+        self._graph = None
+        self.use_graph = (wp.get_device(d).is_cuda if use_graph is None else use_graph)
+        self._evaluate_proposal()
+        self._accept(force=1)
+
+    # -- pieces of a step
+    def _evaluate_proposal(self) -> None:
+        tape = wp.Tape()
+        with tape:
+            self.energy.evaluate(self.new_pose, self.new_contacts, self.buf)
+        tape.backward(grads={self.buf.total: self.ones})
+        self._tape = tape
+
+    def _accept(self, force: int) -> None:
+        c = self.cfg
+        wp.launch(K.metropolis, dim=self.batch, inputs=[
+            self.energy_cur, self.buf.total, self.terms, self.buf.terms, self.pose, self.new_pose, self.grad, self.new_pose.grad,
+            self.contacts, self.new_contacts, self.step_counter, self.seed, c.temperature, c.temp_decay, c.temp_period, force,
+            self.accepted, self.nonfinite], device=self.device)
+        self._tape.zero()
+
+    def _step_body(self) -> None:
+        c, d, B = self.cfg, self.device, self.batch
+        D = self.pose.shape[1]
+        wp.launch(K.batch_mean_square, dim=(B, D), inputs=[self.grad, 1.0 / B], outputs=[self.mean_sq], device=d)
+        wp.launch(K.rmsprop_update, dim=D, inputs=[self.mean_sq, c.mu, self.step_counter], outputs=[self.ema, self.ema_hat], device=d)
+        wp.launch(K.langevin_proposal, dim=(B, D), inputs=[
+            self.pose, self.grad, self.ema_hat, self.step_counter, self.seed, c.step_size, c.step_decay, c.step_period,
+            c.temperature, c.temp_decay, c.temp_period, c.noise], outputs=[self.new_pose], device=d)
+        wp.launch(K.switch_contacts, dim=self.contacts.shape, inputs=[
+            self.contacts, self.step_counter, self.seed, c.temp_decay, c.temp_period, c.switch_prob, c.switch_max,
+            self.n_candidates], outputs=[self.new_contacts], device=d)
+        self._evaluate_proposal()
+        self._accept(force=0)
+        wp.launch(K.advance, dim=1, inputs=[self.step_counter], device=d)
+
+    def step(self, n: int = 1) -> None:
+        for _ in range(n):
+            if self._graph is not None:
+                wp.capture_launch(self._graph)
+            elif self.use_graph and self.steps_done > 0:
+                with wp.ScopedCapture(device=self.device) as cap:
+                    self._step_body()
+                self._graph = cap.graph
+                wp.capture_launch(self._graph)
+            else:
+                self._step_body()  # the first step loads every module before any capture
+            self.steps_done += 1
+
+    # -- host side
+    def stats(self) -> StepStats:
+        c, k = self.cfg, self.steps_done
+        e = self.energy_cur.numpy()
+        acc = int(self.accepted.numpy()[0])
+        self.accepted.zero_()
+        window = max(1, k - getattr(self, "_last_stats_step", 0))
+        self._last_stats_step = k
+        finite = np.isfinite(e)
+        return StepStats(
+            step=k,
+            mean_energy=float(e[finite].mean()) if finite.any() else float("nan"),
+            accept_rate=acc / (window * self.batch),
+            rejected_nonfinite=int(self.nonfinite.numpy()[0]),
+            temperature=c.temperature * c.temp_decay ** ((k - 1) // c.temp_period if k else 0),
+            step_size=c.step_size * c.step_decay ** ((k - 1) // c.step_period if k else 0),
+        )
+
+    def run(self, steps: int, callback=None, every: int = 50) -> None:
+        """Run ``steps`` steps; ``callback(StepStats)`` every ``every`` steps (the only host syncs)."""
+        self._last_stats_step = self.steps_done
+        done = 0
+        while done < steps:
+            n = min(every, steps - done)
+            self.step(n)
+            done += n
+            if callback is not None:
+                callback(self.stats())
+
+    def result(self) -> dict[str, np.ndarray]:
+        t = self.terms.numpy().copy()
+        out = {"pose": self.pose.numpy().copy(), "contacts": self.contacts.numpy().copy(), "energy": self.energy_cur.numpy().copy()}
+        out["terms"] = {name: t[:, i] for i, name in enumerate(ENERGY_TERMS)}
+        return out
