@@ -90,6 +90,117 @@ def cmd_inspect(args) -> int:
     return 0
 
 
+def _pick_object(args):
+    objs = _load_objects(args)
+    if args.object:
+        sel = [o for o in objs if o.name == args.object]
+        if not sel:
+            raise BimanwarpError(f"no object named {args.object!r} (have: {', '.join(o.name for o in objs)})")
+        return sel[0]
+    if len(objs) > 1:
+        _console().print(f"[yellow]{len(objs)} objects in the stage; using {objs[0].name!r} (choose with --object)[/]")
+    return objs[0]
+
+
+def _default_batch(device: str) -> int:
+    return 1024 if device.startswith("cuda") else 16
+
+
+def cmd_synth(args) -> int:
+    """Synthesize bimanual grasps of one object by MALA over the grasp energy."""
+    from pathlib import Path
+
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    from rich.table import Table
+
+    from .config import DEFAULT
+    from .device import resolve_device
+    from .grasps import ENERGY_TERMS
+    from .optimize import clean_mask, synthesize
+    from .usd import write_grasps
+
+    con = _console()
+    device = resolve_device(args.device)
+    batch = _default_batch(device) if args.batch is None else args.batch
+    steps = DEFAULT.mala.steps if args.steps is None else args.steps
+    if batch < 1:
+        raise BimanwarpError(f"--batch must be at least 1, got {batch}")
+    if steps < 0:
+        raise BimanwarpError(f"--steps must be >= 0, got {steps}")
+    out = Path(args.out)
+    if out.suffix not in (".usda", ".usdc", ".usd"):
+        raise BimanwarpError(f"--out must end in .usda, .usdc or .usd, got {out}")
+    obj = _pick_object(args)
+    con.print(f"[bold]{obj.name}[/]: diameter {obj.diameter:.3f} m, mass {obj.mass:.3f} kg; {batch} grasps x {steps} steps on {device}")
+    history: list = []
+    t0 = time.perf_counter()
+    with Progress(TextColumn("[bold]synth"), BarColumn(), TextColumn("{task.completed}/{task.total} steps"),
+                  TextColumn("E {task.fields[energy]:.3f}  accept {task.fields[accept]:.0%}  T {task.fields[temp]:.3g}"),
+                  TimeElapsedColumn(), TimeRemainingColumn(), console=con, transient=False) as bar:
+        task = bar.add_task("synth", total=steps, energy=float("nan"), accept=0.0, temp=DEFAULT.mala.temperature)
+
+        def cb(st):
+            bar.update(task, completed=st.step, energy=st.mean_energy, accept=st.accept_rate, temp=st.temperature)
+
+        grasps = synthesize(obj, batch, steps, seed=args.seed, device=device, callback=cb, every=args.report_every, history=history)
+    dt = time.perf_counter() - t0
+
+    t = Table(title=f"{len(grasps)} grasps of {obj.name} after {steps} steps ({dt:.1f} s, {len(grasps) / dt:.2f} grasps/s)")
+    t.add_column("term")
+    for col in ("mean", "median", "min", "max"):
+        t.add_column(col, justify="right")
+    for name in ENERGY_TERMS + ("total",):
+        v = grasps.energy if name == "total" else grasps.terms[name]
+        t.add_row(name, *(f"{f(v):.4g}" for f in (np.mean, np.median, np.min, np.max)))
+    con.print(t)
+    th = DEFAULT.thresholds
+    ok = clean_mask(grasps.terms, th)
+    con.print(
+        f"fc < {th.fc}: {np.mean(grasps.terms['fc'] < th.fc):.1%}   dis < {th.dis} m: {np.mean(grasps.terms['dis'] < th.dis):.1%}   "
+        f"pen < {th.pen} m: {np.mean(grasps.terms['objpen'] < th.pen):.1%}   [bold]all three: {ok.mean():.1%}[/]"
+    )
+    if grasps.meta.get("rejected_nonfinite"):
+        con.print(f"[yellow]{grasps.meta['rejected_nonfinite']} non-finite proposals were rejected; "
+                  f"{grasps.meta['dropped_nonfinite']} grasps never became finite and were dropped[/]")
+    if len(grasps) == 0:
+        raise BimanwarpError("every grasp was non-finite; nothing to write")
+    write_grasps(out, grasps, layout=args.layout)
+    npz = grasps.save_npz(out.with_suffix(".npz"))
+    con.print(f"wrote {out} ({args.layout} layout) and {npz}")
+    if args.plot is not None:
+        png = Path(args.plot) if args.plot else out.with_suffix(".png")
+        _plot_history(history, png, title=f"{obj.name}: {batch} grasps on {device}")
+        con.print(f"wrote {png}")
+    return 0
+
+
+def _plot_history(history, png, title=""):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .config import DEFAULT
+
+    steps = [h[0] for h in history]
+    w = dict(zip(("fc", "dis", "objpen", "selfpen", "bimpen", "joint", "vew"), DEFAULT.energy.weights.as_tuple()))
+    fig, ax = plt.subplots(figsize=(7, 4.2), dpi=120)
+    ax.plot(steps, [h[1] for h in history], "k-", lw=2, label="total")
+    for name in w:
+        vals = [w[name] * h[2][name] for h in history]
+        if max(vals) > 0:
+            ax.plot(steps, vals, lw=1, label=f"{w[name]:g} x {name}")
+    ax.set_yscale("symlog", linthresh=1e-2)
+    ax.set_xlabel("MALA step")
+    ax.set_ylabel("mean energy over the batch")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(png)
+    plt.close(fig)
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="bimanwarp", description="Bimanual Shadow Hand grasp synthesis on NVIDIA Warp.")
     sub = ap.add_subparsers(dest="command", required=True)
@@ -107,6 +218,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", help='"cpu", "cuda", "cuda:1" (default: CUDA if present)')
     p.set_defaults(func=cmd_inspect)
+
+    p = sub.add_parser("synth", help="synthesize bimanual grasps (MALA over the grasp energy)")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--usd", help="USD stage with object prims (default: the built-in demo scene)")
+    src.add_argument("--mesh", help="mesh file (OBJ/STL/PLY/GLB) in metres, or any units with --diameter")
+    p.add_argument("--object", help="name of the object prim to use when the stage has several")
+    p.add_argument("--diameter", type=float, help="rescale the object to this diameter (m)")
+    p.add_argument("--density", type=float, help="override density (kg/m^3)")
+    p.add_argument("--batch", type=int, help="grasps (default 1024 on CUDA, 16 on CPU)")
+    p.add_argument("--steps", type=int, help="MALA steps (default 10000, the paper's)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", help='"cpu", "cuda", "cuda:1" (default: CUDA if present)')
+    p.add_argument("--out", default="grasps.usda", help="output USD (an .npz with the same numbers is written beside it)")
+    p.add_argument("--layout", choices=("timeline", "grid"), default="timeline",
+                   help="timeline: one grasp per time code; grid: all grasps side by side")
+    p.add_argument("--plot", nargs="?", const="", default=None, help="write a PNG of energy vs step (default: next to --out)")
+    p.add_argument("--report-every", type=int, default=50, help=argparse.SUPPRESS)
+    p.set_defaults(func=cmd_synth)
     return ap
 
 

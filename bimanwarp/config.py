@@ -76,6 +76,9 @@ class MalaConfig:
     noise: float = 0.1  #: Langevin noise factor: noise * sqrt(2 s T / sqrt(v))
     switch_prob: float = 0.5  #: contact switch probability min(switch_prob sqrt(T/T0), switch_max)
     switch_max: float = 0.9
+    #: clamp proposed joint angles to their limits (the public code's joint_limit_clamp);
+    #: without it only E_joint keeps them in range
+    clamp_joints: bool = True
 
 
 @dataclass(frozen=True)

@@ -4,13 +4,21 @@ from __future__ import annotations
 
 import warp as wp
 
+from .errors import BimanwarpError
+
 
 def resolve_device(device: str | None = None) -> str:
     """Return ``device`` or, when None, "cuda" if a CUDA device is present, else "cpu"."""
     wp.init()
     if device is None:
         return "cuda" if wp.get_cuda_device_count() > 0 else "cpu"
-    return str(wp.get_device(device))
+    if str(device).startswith("cuda") and wp.get_cuda_device_count() == 0:
+        raise BimanwarpError(f"device {device!r} requested but no CUDA device is available (use --device cpu)")
+    try:
+        return str(wp.get_device(device))
+    except Exception:
+        have = ["cpu"] + [str(d) for d in wp.get_cuda_devices()]
+        raise BimanwarpError(f"unknown or unavailable device {device!r} (available: {', '.join(have)})") from None
 
 
 def quiet_warp() -> None:

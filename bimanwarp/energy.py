@@ -140,3 +140,26 @@ class Energy:
         g = p.grad.numpy().copy()  # .numpy() of a CPU array is a view: copy before zeroing
         tape.zero()
         return value, g
+
+
+def contact_terms_at(obj: ObjectModel, points: np.ndarray, device: str | None = None, cfg: EnergyConfig = DEFAULT.energy) -> dict[str, np.ndarray]:
+    """E_dis, E_fc and E_vew of given contact positions (B, n, 3), n even (half per hand).
+
+    The same kernels as the full energy, for contact sets that do not come from a hand pose.
+    """
+    from .device import resolve_device
+
+    d = resolve_device(device)
+    pts = np.asarray(points, dtype=np.float32)
+    B, n, _ = pts.shape
+    if n % 2:
+        raise BimanwarpError(f"need an even number of contacts, got {n}")
+    cand = wp.array(pts.reshape(B, 2, n // 2, 3), dtype=wp.vec3, device=d)
+    idx = wp.array(np.tile(np.r_[np.arange(n // 2), np.arange(n // 2)], (B, 1)).astype(np.int32), dtype=int, device=d)
+    terms = wp.zeros((B, K.N_TERMS), dtype=float, device=d)
+    sums = [wp.zeros(B, dtype=wp.vec3, device=d) for _ in range(3)] + [wp.zeros(B, dtype=wp.mat33, device=d)]
+    wp.launch(K.contact_sums, dim=(B, n), inputs=[obj.wp_mesh(d).id, obj.sdf_grid(d), cand, idx, n // 2, DEFAULT.objects.sdf_max_dist],
+              outputs=[terms, *sums], device=d)
+    wp.launch(K.grasp_matrix_terms, dim=B, inputs=[n, cfg.vew_det_floor, *sums], outputs=[terms], device=d)
+    t = terms.numpy()
+    return {name: t[:, ENERGY_TERMS.index(name)] for name in ("dis", "fc", "vew")}

@@ -78,13 +78,14 @@ class MalaOptimizer:
         self._tape.zero()
 
     def _step_body(self) -> None:
-        c, d, B = self.cfg, self.device, self.batch
+        c, d, B, hp = self.cfg, self.device, self.batch, self.energy.hands
         D = self.pose.shape[1]
         wp.launch(K.batch_mean_square, dim=(B, D), inputs=[self.grad, 1.0 / B], outputs=[self.mean_sq], device=d)
         wp.launch(K.rmsprop_update, dim=D, inputs=[self.mean_sq, c.mu, self.step_counter], outputs=[self.ema, self.ema_hat], device=d)
         wp.launch(K.langevin_proposal, dim=(B, D), inputs=[
             self.pose, self.grad, self.ema_hat, self.step_counter, self.seed, c.step_size, c.step_decay, c.step_period,
-            c.temperature, c.temp_decay, c.temp_period, c.noise], outputs=[self.new_pose], device=d)
+            c.temperature, c.temp_decay, c.temp_period, c.noise, hp.hand_dim, hp.joint_lower_wp, hp.joint_upper_wp,
+            int(c.clamp_joints)], outputs=[self.new_pose], device=d)
         wp.launch(K.switch_contacts, dim=self.contacts.shape, inputs=[
             self.contacts, self.step_counter, self.seed, c.temp_decay, c.temp_period, c.switch_prob, c.switch_max,
             self.n_candidates], outputs=[self.new_contacts], device=d)
@@ -139,3 +140,54 @@ class MalaOptimizer:
         out = {"pose": self.pose.numpy().copy(), "contacts": self.contacts.numpy().copy(), "energy": self.energy_cur.numpy().copy()}
         out["terms"] = {name: t[:, i] for i, name in enumerate(ENERGY_TERMS)}
         return out
+
+
+def clean_mask(terms: dict[str, np.ndarray], thresholds=DEFAULT.thresholds) -> np.ndarray:
+    """Grasps whose E_fc, E_dis and E_objpen are below the paper's thresholds."""
+    return (terms["fc"] < thresholds.fc) & (terms["dis"] < thresholds.dis) & (terms["objpen"] < thresholds.pen)
+
+
+def synthesize(obj, batch: int, steps: int | None = None, seed: int = 0, device: str | None = None, cfg=DEFAULT,
+               hands=None, callback=None, every: int = 50, history: list | None = None):
+    """Initialize and optimize ``batch`` bimanual grasps of ``obj``; returns a :class:`GraspSet`.
+
+    ``callback(StepStats)`` runs every ``every`` steps; ``history`` (a list) receives
+    ``(step, mean total, {term: mean})`` at the same moments.
+    """
+    from dataclasses import asdict
+
+    from . import __version__
+    from .errors import BimanwarpError
+    from .grasps import GraspSet
+    from . import init as init_mod
+    from .hand import HandPair
+
+    steps = cfg.mala.steps if steps is None else int(steps)
+    if batch < 1:
+        raise BimanwarpError(f"--batch must be at least 1, got {batch}")
+    if steps < 0:
+        raise BimanwarpError(f"--steps must be >= 0, got {steps}")
+    hands = hands or HandPair(device=device)
+    energy = Energy(obj, hands, cfg.energy, seed=seed)
+    pose, contacts = init_mod.initialize(obj, hands, batch, seed=seed, cfg=cfg.init)
+    opt = MalaOptimizer(energy, pose, contacts, cfg.mala, seed=seed)
+
+    def on_stats(st: StepStats):
+        if history is not None:
+            t = opt.terms.numpy()
+            history.append((st.step, st.mean_energy, {n: float(t[:, i].mean()) for i, n in enumerate(ENERGY_TERMS)}))
+        if callback is not None:
+            callback(st)
+
+    if history is not None:
+        on_stats(opt.stats())
+    opt.run(steps, on_stats, every=every)
+    r = opt.result()
+    st = opt.stats()
+    keep = np.isfinite(r["energy"]) & np.all(np.isfinite(r["pose"]), axis=1)
+    meta = {
+        "bimanwarp": __version__, "seed": seed, "steps": steps, "batch": batch, "device": hands.device,
+        "rejected_nonfinite": st.rejected_nonfinite, "dropped_nonfinite": int((~keep).sum()), "config": asdict(cfg),
+    }
+    g = GraspSet.from_object(obj, r["pose"][keep], r["contacts"][keep], r["energy"][keep], {k: v[keep] for k, v in r["terms"].items()}, meta)
+    return g

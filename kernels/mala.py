@@ -43,9 +43,13 @@ def langevin_proposal(
     temp_decay: float,
     temp_period: int,
     noise: float,
+    hand_dim: int,
+    lower: wp.array(dtype=float),
+    upper: wp.array(dtype=float),
+    clamp: int,
     new_pose: wp.array2d(dtype=float),
 ):
-    """x' = x - s g / (sqrt(v) + eps) + noise sqrt(2 s T / (sqrt(v) + eps)) xi."""
+    """x' = x - s g / (sqrt(v) + eps) + noise sqrt(2 s T / (sqrt(v) + eps)) xi, joints clamped."""
     b, k = wp.tid()
     n = step[0]
     s = schedule(step_size, step_decay, step_period, n)
@@ -53,7 +57,11 @@ def langevin_proposal(
     pre = wp.sqrt(ema_hat[k]) + 1.0e-6
     state = wp.rand_init(seed + n * 7919, b * pose.shape[1] + k)
     xi = wp.randn(state)
-    new_pose[b, k] = pose[b, k] - s * grad[b, k] / pre + noise * wp.sqrt(2.0 * s * T / pre) * xi
+    x = pose[b, k] - s * grad[b, k] / pre + noise * wp.sqrt(2.0 * s * T / pre) * xi
+    j = k % hand_dim - 9
+    if clamp != 0 and j >= 0:
+        x = wp.clamp(x, lower[j], upper[j])
+    new_pose[b, k] = x
 
 
 @wp.kernel

@@ -36,6 +36,33 @@ def sdf_bounds(grid: SdfGrid, p: wp.vec3) -> wp.vec2:
 
 
 @wp.func
+def closest_feature_point(mesh: wp.uint64, face: int, u: float, v: float, p: wp.vec3) -> wp.vec3:
+    """The closest point of ``face`` to p, recomputed as a differentiable function of p.
+
+    The BVH query is not differentiable; the closest point moves with p along an edge
+    (and not at all inside a face, for the normal, or at a vertex), so we rebuild it here:
+    Warp's barycentrics give position = u p0 + v p1 + (1 - u - v) p2.
+    """
+    p0 = wp.mesh_get_point(mesh, face * 3 + 0)
+    p1 = wp.mesh_get_point(mesh, face * 3 + 1)
+    p2 = wp.mesh_get_point(mesh, face * 3 + 2)
+    w = 1.0 - u - v
+    eps = 1.0e-4
+    a = p0
+    e = p1 - p0
+    if u <= eps and v > eps and w > eps:
+        a = p1
+        e = p2 - p1
+    elif v <= eps and u > eps and w > eps:
+        a = p2
+        e = p0 - p2
+    elif not (w <= eps and u > eps and v > eps):
+        return u * p0 + v * p1 + w * p2  # inside the face or at a vertex
+    t = wp.clamp(wp.dot(p - a, e) / wp.dot(e, e), 0.0, 1.0)
+    return a + t * e
+
+
+@wp.func
 def closest_normal(mesh: wp.uint64, face: int, u: float, v: float, delta: wp.vec3, dist: float, sign: float) -> wp.vec3:
     """SDF gradient: the face normal where the closest point is inside a face (float32-safe),
     else the sign-corrected direction from the closest edge/vertex point."""
@@ -61,7 +88,7 @@ def mesh_signed_distance(mesh: wp.uint64, grid: SdfGrid, p: wp.vec3, max_dist: f
             sign = -1.0
         q = wp.mesh_query_point_no_sign(mesh, p, max_dist)
         if q.result:
-            c = wp.mesh_eval_position(mesh, q.face, q.u, q.v)
+            c = closest_feature_point(mesh, q.face, q.u, q.v, p)
             delta = p - c
             dist = wp.length(delta)
             d = sign * dist
@@ -69,7 +96,7 @@ def mesh_signed_distance(mesh: wp.uint64, grid: SdfGrid, p: wp.vec3, max_dist: f
     else:
         q = wp.mesh_query_point_sign_winding_number(mesh, p, max_dist, 2.0, 0.5)
         if q.result:
-            c = wp.mesh_eval_position(mesh, q.face, q.u, q.v)
+            c = closest_feature_point(mesh, q.face, q.u, q.v, p)
             delta = p - c
             dist = wp.length(delta)
             d = q.sign * dist

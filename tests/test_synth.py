@@ -1,0 +1,125 @@
+"""Initialization, MALA and the `bimanwarp synth` command on Warp CPU."""
+
+import numpy as np
+import pytest
+
+from bimanwarp.assets import demo_scene_path
+from bimanwarp.cli import main
+from bimanwarp.energy import Energy
+from bimanwarp.errors import BimanwarpError
+from bimanwarp.grasps import GraspSet
+from bimanwarp.init import initialize
+from bimanwarp.optimize import MalaOptimizer, synthesize
+from bimanwarp.usd import check_usd, load_scene_objects, read_grasps
+
+
+@pytest.fixture(scope="module")
+def demo_object():
+    return load_scene_objects(demo_scene_path())[0]
+
+
+def test_initialization(hand_pair, demo_object):
+    pose, contacts = initialize(demo_object, hand_pair, 64, seed=5)
+    again, contacts2 = initialize(demo_object, hand_pair, 64, seed=5)
+    np.testing.assert_array_equal(pose, again)
+    np.testing.assert_array_equal(contacts, contacts2)
+    assert not np.array_equal(pose, initialize(demo_object, hand_pair, 64, seed=6)[0])
+    t, R, q = hand_pair.split_pose(pose)
+    assert np.all((q >= hand_pair.joint_lower - 1e-6) & (q <= hand_pair.joint_upper + 1e-6))
+    assert contacts.shape == (64, 8) and contacts.min() >= 0 and contacts.max() < hand_pair.n_points("contact_candidates")
+    # opposite sides: the two palms are on either side of the object's vertical axis
+    assert np.all(np.einsum("bi,bi->b", t[:, 0, :2], t[:, 1, :2]) < 0)
+    # palms face the object: the palm normal points towards the object's centre (within the cone + tilt)
+    palm_normal = np.einsum("bhij,j->bhi", R, hand_pair.spec.palm_normal)
+    to_centre = -t / np.linalg.norm(t, axis=-1, keepdims=True)
+    assert np.mean(np.einsum("bhi,bhi->bh", palm_normal, to_centre) > 0.2) > 0.9
+    # no initial penetration of the object, hands within reach distance of it
+    st = hand_pair.forward(pose)
+    d, _, _ = demo_object.signed_distance(st.surface_points.numpy().reshape(-1, 3))
+    d = d.reshape(64, -1)
+    assert np.mean(d.min(1) > 0) > 0.95
+    assert np.all(d.min(1) < 0.3)
+
+
+def test_mala_lowers_energy_and_stays_finite(hand_pair, demo_object):
+    history = []
+    g = synthesize(demo_object, 8, steps=300, seed=0, device="cpu", hands=hand_pair, history=history)
+    first, last = history[0][1], history[-1][1]
+    assert last < 0.5 * first, (first, last)
+    assert np.all(np.isfinite(g.pose)) and np.all(np.isfinite(g.energy))
+    for v in g.terms.values():
+        assert np.all(np.isfinite(v))
+    # the stored energies are those of the returned poses
+    E = Energy(demo_object, hand_pair)
+    np.testing.assert_allclose(E.terms(g.pose, g.contacts)["total"], g.energy, rtol=1e-4, atol=1e-4)
+    # the joint clamp keeps every joint in range
+    _, _, q = hand_pair.split_pose(g.pose)
+    assert np.all((q >= hand_pair.joint_lower - 1e-6) & (q <= hand_pair.joint_upper + 1e-6))
+
+
+def test_same_seed_same_result(hand_pair, demo_object):
+    a = synthesize(demo_object, 4, steps=40, seed=3, device="cpu", hands=hand_pair)
+    b = synthesize(demo_object, 4, steps=40, seed=3, device="cpu", hands=hand_pair)
+    c = synthesize(demo_object, 4, steps=40, seed=4, device="cpu", hands=hand_pair)
+    np.testing.assert_array_equal(a.pose, b.pose)
+    np.testing.assert_array_equal(a.contacts, b.contacts)
+    np.testing.assert_array_equal(a.energy, b.energy)
+    assert not np.array_equal(a.pose, c.pose)
+
+
+def test_nan_grasp_does_not_poison_the_batch(hand_pair, demo_object):
+    pose, contacts = initialize(demo_object, hand_pair, 4, seed=0)
+    pose[0, 0] = np.nan  # a corrupt grasp: NaN everywhere downstream
+    E = Energy(demo_object, hand_pair)
+    opt = MalaOptimizer(E, pose, contacts, seed=0)
+    opt.run(20)
+    r = opt.result()
+    st = opt.stats()
+    assert st.rejected_nonfinite > 0
+    assert not np.isfinite(r["energy"][0])  # dropped: marked with an infinite energy
+    assert np.all(np.isfinite(r["energy"][1:])) and np.all(np.isfinite(r["pose"][1:]))
+    assert np.all(np.isfinite(opt.ema.numpy()))
+
+
+def test_synthesize_drops_and_counts_nonfinite(hand_pair, demo_object, monkeypatch):
+    import bimanwarp.init as init_mod
+
+    real = init_mod.initialize
+
+    def corrupt(*a, **k):
+        pose, contacts = real(*a, **k)
+        pose[1, 32] = np.inf  # a left-hand translation (joints would be clamped back)
+        return pose, contacts
+
+    monkeypatch.setattr(init_mod, "initialize", corrupt)
+    g = synthesize(demo_object, 4, steps=5, seed=0, device="cpu", hands=hand_pair)
+    assert len(g) == 3 and g.meta["dropped_nonfinite"] == 1
+    assert np.all(np.isfinite(g.pose)) and np.all(np.isfinite(g.energy))
+
+
+def test_synth_cli_writes_usd_and_npz(tmp_path, capsys):
+    out = tmp_path / "grasps.usda"
+    rc = main(["synth", "--batch", "3", "--steps", "30", "--device", "cpu", "--out", str(out), "--plot"])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "all three" in text and "fc" in text
+    assert out.exists() and out.with_suffix(".npz").exists() and out.with_suffix(".png").exists()
+    g_usd, g_npz = read_grasps(out), GraspSet.load_npz(out.with_suffix(".npz"))
+    np.testing.assert_array_equal(g_usd.pose, g_npz.pose)
+    np.testing.assert_array_equal(g_usd.energy, g_npz.energy)
+    assert len(g_usd) == 3 and g_usd.meta["steps"] == 30
+    assert check_usd(out) == []
+
+
+def test_synth_cli_bad_input(tmp_path, capsys):
+    assert main(["synth", "--batch", "0", "--device", "cpu"]) == 2
+    assert "--batch" in capsys.readouterr().err
+    assert main(["synth", "--mesh", str(tmp_path / "missing.obj"), "--device", "cpu"]) == 2
+    assert "no such file" in capsys.readouterr().err
+    assert main(["synth", "--device", "tpu:7"]) == 2
+    assert "device" in capsys.readouterr().err
+    assert main(["synth", "--out", str(tmp_path / "x.txt"), "--device", "cpu"]) == 2
+    assert main(["synth", "--object", "nope", "--device", "cpu"]) == 2
+    assert "no object named" in capsys.readouterr().err
+    with pytest.raises(BimanwarpError):
+        synthesize(load_scene_objects(demo_scene_path())[0], 0, steps=1, device="cpu")
