@@ -103,7 +103,7 @@ def _pick_object(args):
 
 
 def _default_batch(device: str) -> int:
-    return 1024 if device.startswith("cuda") else 16
+    return 1024 if device.startswith("cuda") else 8
 
 
 def cmd_synth(args) -> int:
@@ -226,7 +226,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--object", help="name of the object prim to use when the stage has several")
     p.add_argument("--diameter", type=float, help="rescale the object to this diameter (m)")
     p.add_argument("--density", type=float, help="override density (kg/m^3)")
-    p.add_argument("--batch", type=int, help="grasps (default 1024 on CUDA, 16 on CPU)")
+    p.add_argument("--batch", type=int, help="grasps (default 1024 on CUDA, 8 on CPU: 10,000 steps in about 3 minutes on 2 cores)")
     p.add_argument("--steps", type=int, help="MALA steps (default 10000, the paper's)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", help='"cpu", "cuda", "cuda:1" (default: CUDA if present)')
