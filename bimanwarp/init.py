@@ -55,14 +55,16 @@ def _truncated_normal(rng, mean, sigma, lo, hi, size):
     return out
 
 
-def _farthest_points(p: np.ndarray, k: int, rng) -> np.ndarray:
+def farthest_point_indices(p: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
+    """Indices of k points of p spread by farthest-point sampling from a random start."""
+    k = min(k, len(p))
     idx = [int(rng.integers(len(p)))]
     d = np.linalg.norm(p - p[idx[0]], axis=1)
     for _ in range(k - 1):
         i = int(np.argmax(d))
         idx.append(i)
         d = np.minimum(d, np.linalg.norm(p - p[i], axis=1))
-    return p[idx]
+    return np.array(idx)
 
 
 def initialize(obj: ObjectModel, hands: HandPair, batch: int, seed: int = 0, cfg: InitConfig = DEFAULT.init) -> tuple[np.ndarray, np.ndarray]:
@@ -75,7 +77,7 @@ def initialize(obj: ObjectModel, hands: HandPair, batch: int, seed: int = 0, cfg
     centre = v.mean(0)
     inflated = trimesh.Trimesh(v + cfg.inflate * (v - centre) / np.linalg.norm(v - centre, axis=1, keepdims=True), hull.faces).convex_hull
     dense, _ = trimesh.sample.sample_surface(inflated, max(100 * batch, 2000) if batch <= 2000 else 20 * batch, seed=int(rng.integers(2**31)))
-    p_right = _farthest_points(np.asarray(dense), batch, rng) if batch <= 4096 else np.asarray(dense)[rng.choice(len(dense), batch, replace=False)]
+    p_right = np.asarray(dense)[farthest_point_indices(np.asarray(dense), batch, rng)] if batch <= 4096 else np.asarray(dense)[rng.choice(len(dense), batch, replace=False)]
     p_left = p_right * np.array([-1.0, -1.0, 1.0]) + centre * np.array([2.0, 2.0, 0.0])
 
     # closest points on the hull through the same Warp mesh query as the energy

@@ -62,10 +62,9 @@ def _triangulate(counts: np.ndarray, indices: np.ndarray, path: str) -> np.ndarr
     return np.concatenate(tris).astype(np.int64)
 
 
-def read_scene(path: str | Path) -> list[SceneObject]:
-    """All object prims of a stage, in traversal order (see the module doc for the convention)."""
-    Usd, UsdGeom, UsdPhysics, _, _ = _pxr()
-    path = Path(path)
+def _open_stage(path: Path):
+    """Open a USD stage or raise one clear SceneError."""
+    Usd = _pxr()[0]
     if not path.is_file():
         raise SceneError(f"{path}: no such USD file")
     try:
@@ -74,6 +73,14 @@ def read_scene(path: str | Path) -> list[SceneObject]:
         raise SceneError(f"{path}: cannot open as a USD stage ({e})") from None
     if stage is None:
         raise SceneError(f"{path}: cannot open as a USD stage")
+    return stage
+
+
+def read_scene(path: str | Path) -> list[SceneObject]:
+    """All object prims of a stage, in traversal order (see the module doc for the convention)."""
+    Usd, UsdGeom, UsdPhysics, _, _ = _pxr()
+    path = Path(path)
+    stage = _open_stage(path)
     mpu = float(UsdGeom.GetStageMetersPerUnit(stage))
     cache = UsdGeom.XformCache()
     objects: list[SceneObject] = []
@@ -402,14 +409,7 @@ def read_grasps(path: str | Path) -> "GraspSet":
     from .grasps import ENERGY_TERMS, GraspSet
 
     path = Path(path)
-    if not path.is_file():
-        raise SceneError(f"{path}: no such USD file")
-    try:
-        stage = Usd.Stage.Open(str(path))
-    except Exception as e:
-        raise SceneError(f"{path}: cannot open as a USD stage ({e})") from None
-    if stage is None:
-        raise SceneError(f"{path}: cannot open as a USD stage")
+    stage = _open_stage(path)
     gp = stage.GetPrimAtPath(GRASPS_PATH)
     if not gp or _attr(gp, "bimanwarp:format") != GRASP_FORMAT:
         raise SceneError(f"{path}: not a bimanwarp grasp stage (no {GRASPS_PATH} prim with bimanwarp:format = {GRASP_FORMAT!r})")

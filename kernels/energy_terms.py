@@ -93,6 +93,17 @@ def hand_points_in_object(
             wp.atomic_add(terms, b, OBJPEN, -d)
 
 
+@wp.func
+def depth_in_hand(
+    p: wp.vec3, b: int, h: int, geom_inv: wp.array3d(dtype=wp.transform), geom_type: wp.array(dtype=int), geom_size: wp.array(dtype=wp.vec3)
+) -> float:
+    """Sum over hand h's capsules/boxes of how deep p lies inside each."""
+    depth = float(0.0)
+    for g in range(geom_type.shape[0]):
+        depth += wp.max(-geom_sdf_world(geom_inv[b, h, g], geom_type[g], geom_size[g], p), 0.0)
+    return depth
+
+
 @wp.kernel
 def object_points_in_hand(
     points: wp.array(dtype=wp.vec3),
@@ -107,10 +118,7 @@ def object_points_in_hand(
     b, h, o = wp.tid()
     p = points[o]
     if wp.length(p - wp.transform_get_translation(body_tf[b, h, 0])) < reach:
-        for g in range(geom_type.shape[0]):
-            sd = geom_sdf_world(geom_inv[b, h, g], geom_type[g], geom_size[g], p)
-            if sd < 0.0:
-                wp.atomic_add(terms, b, OBJPEN, -sd)
+        wp.atomic_add(terms, b, OBJPEN, depth_in_hand(p, b, h, geom_inv, geom_type, geom_size))
 
 
 @wp.kernel
@@ -149,10 +157,7 @@ def hand_points_in_other_hand(
     o = 1 - h
     p = points[b, h, i]
     if wp.length(p - wp.transform_get_translation(body_tf[b, o, 0])) < reach:
-        for g in range(geom_type.shape[0]):
-            sd = geom_sdf_world(geom_inv[b, o, g], geom_type[g], geom_size[g], p)
-            if sd < 0.0:
-                wp.atomic_add(terms, b, BIMPEN, -sd)
+        wp.atomic_add(terms, b, BIMPEN, depth_in_hand(p, b, o, geom_inv, geom_type, geom_size))
 
 
 @wp.kernel

@@ -41,6 +41,10 @@ from pathlib import Path
 
 import numpy as np
 
+from bimanwarp.hand import primitive_sdf_numpy as geom_sdf  # noqa: E402
+from bimanwarp.hand import quat_to_matrix as quat_to_mat  # noqa: E402
+from bimanwarp.init import farthest_point_indices as farthest_point_sampling  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 HAND_DIR = ROOT / "usd_assets" / "shadow_hand"
 UPSTREAM = HAND_DIR / "upstream"
@@ -123,15 +127,6 @@ def strip_mjcf(out: Path) -> None:
 
 
 # ----------------------------------------------------------------------------- geometry
-def quat_to_mat(q):
-    w, x, y, z = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
-
-
 def sample_capsule(r, hl, n, rng):
     a_cyl, a_cap = 2 * np.pi * r * 2 * hl, 4 * np.pi * r * r
     n_cyl = int(round(n * a_cyl / (a_cyl + a_cap)))
@@ -154,29 +149,6 @@ def sample_box(h, n, rng):
     nrm = np.zeros((n, 3))
     nrm[np.arange(n), axis] = sign
     return u, nrm
-
-
-def geom_sdf(g, p):
-    """Signed distance of body-frame points p to collision geom g (negative inside)."""
-    R = quat_to_mat(g["quat"])
-    x = (p - np.asarray(g["pos"])) @ R  # into the geom frame
-    s = g["size"]
-    if g["type"] == "capsule":
-        z = np.clip(x[:, 2], -s[1], s[1])
-        return np.linalg.norm(x - np.stack([0 * z, 0 * z, z], 1), axis=1) - s[0]
-    q = np.abs(x) - np.asarray(s)
-    return np.linalg.norm(np.maximum(q, 0), axis=1) + np.minimum(q.max(1), 0)
-
-
-def farthest_point_sampling(p, k, rng):
-    k = min(k, len(p))
-    idx = [int(rng.integers(len(p)))]
-    d = np.linalg.norm(p - p[idx[0]], axis=1)
-    for _ in range(k - 1):
-        i = int(np.argmax(d))
-        idx.append(i)
-        d = np.minimum(d, np.linalg.norm(p - p[i], axis=1))
-    return np.array(idx)
 
 
 def sample_link_surface(geoms, n, rng):
