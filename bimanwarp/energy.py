@@ -39,6 +39,8 @@ class EnergyBuffers:
     torque: wp.array
     first: wp.array
     second: wp.array
+    body_tf_ng: wp.array  # gradient-free copies, for culling tests only
+    geom_inv_ng: wp.array
 
     def zero(self) -> None:
         for a in (self.terms, self.force, self.torque, self.first, self.second):
@@ -71,6 +73,8 @@ class Energy:
             torque=wp.zeros(batch, dtype=wp.vec3, device=d, requires_grad=rg),
             first=wp.zeros(batch, dtype=wp.vec3, device=d, requires_grad=rg),
             second=wp.zeros(batch, dtype=wp.mat33, device=d, requires_grad=rg),
+            body_tf_ng=wp.zeros((batch, 2, self.hands.n_bodies), dtype=wp.transform, device=d),
+            geom_inv_ng=wp.zeros((batch, 2, self.hands.n_geoms), dtype=wp.transform, device=d),
         )
 
     def evaluate(self, pose: wp.array, contacts: wp.array, buf: EnergyBuffers) -> EnergyBuffers:
@@ -87,13 +91,16 @@ class Energy:
         wp.launch(K.hand_points_in_object, dim=(B, 2, hp.n_points("surface_points")),
                   inputs=[self.mesh.id, self.grid, st.surface_points, self.max_dist], outputs=[buf.terms], device=d)
         geoms = [st.geom_inv, hp.geom_type, hp.geom_size]
+        wp.copy(buf.body_tf_ng, st.body_tf)
+        wp.copy(buf.geom_inv_ng, st.geom_inv)
+        cull = [buf.body_tf_ng, buf.geom_inv_ng]
         wp.launch(K.object_points_in_hand, dim=(B, 2, self.object_points.shape[0]),
-                  inputs=[self.object_points, st.body_tf, *geoms, hp.reach], outputs=[buf.terms], device=d)
+                  inputs=[self.object_points, *cull, *geoms, hp.reach], outputs=[buf.terms], device=d)
         wp.launch(K.keypoint_self_penetration, dim=(B, 2, hp.n_points("keypoints")),
                   inputs=[st.keypoints, hp.keypoint_radius, *geoms, hp.self_mask], outputs=[buf.terms], device=d)
         if self.bimanual:
             wp.launch(K.hand_points_in_other_hand, dim=(B, 2, hp.n_points("surface_points")),
-                      inputs=[st.surface_points, st.body_tf, *geoms, hp.reach], outputs=[buf.terms], device=d)
+                      inputs=[st.surface_points, *cull, *geoms, hp.reach], outputs=[buf.terms], device=d)
         wp.launch(K.joint_limits, dim=(B, 2, hp.n_joints), inputs=[pose, hp.hand_dim, hp.joint_lower_wp, hp.joint_upper_wp],
                   outputs=[buf.terms], device=d)
         wp.launch(K.weighted_total, dim=B, inputs=[buf.terms, self.weights], outputs=[buf.total], device=d)

@@ -95,30 +95,48 @@ def hand_points_in_object(
 
 @wp.func
 def depth_in_hand(
-    p: wp.vec3, b: int, h: int, geom_inv: wp.array3d(dtype=wp.transform), geom_type: wp.array(dtype=int), geom_size: wp.array(dtype=wp.vec3)
+    p: wp.vec3,
+    b: int,
+    h: int,
+    cull_inv: wp.array3d(dtype=wp.transform),
+    geom_inv: wp.array3d(dtype=wp.transform),
+    geom_type: wp.array(dtype=int),
+    geom_size: wp.array(dtype=wp.vec3),
 ) -> float:
-    """Sum over hand h's capsules/boxes of how deep p lies inside each."""
+    """Sum over hand h's capsules/boxes of how deep p lies inside each.
+
+    ``cull_inv`` is a copy of ``geom_inv`` without gradient: testing on it first means the
+    differentiable read -- and its adjoint atomic, contended by every point of the grasp on
+    the GPU -- only happens for primitives that p actually penetrates.
+    """
     depth = float(0.0)
     for g in range(geom_type.shape[0]):
-        depth += wp.max(-geom_sdf_world(geom_inv[b, h, g], geom_type[g], geom_size[g], p), 0.0)
+        if geom_sdf_world(cull_inv[b, h, g], geom_type[g], geom_size[g], p) < 0.0:
+            depth += wp.max(-geom_sdf_world(geom_inv[b, h, g], geom_type[g], geom_size[g], p), 0.0)
     return depth
 
 
 @wp.kernel
 def object_points_in_hand(
     points: wp.array(dtype=wp.vec3),
-    body_tf: wp.array3d(dtype=wp.transform),
+    root_ng: wp.array3d(dtype=wp.transform),
+    cull_inv: wp.array3d(dtype=wp.transform),
     geom_inv: wp.array3d(dtype=wp.transform),
     geom_type: wp.array(dtype=int),
     geom_size: wp.array(dtype=wp.vec3),
     reach: float,
     terms: wp.array2d(dtype=float),
 ):
-    """E_objpen (object -> hand): depth of object surface points inside the hands' capsules/boxes."""
+    """E_objpen (object -> hand): depth of object surface points inside the hands' capsules/boxes.
+
+    ``root_ng``: link transforms without gradient (for the reach test only).
+    """
     b, h, o = wp.tid()
     p = points[o]
-    if wp.length(p - wp.transform_get_translation(body_tf[b, h, 0])) < reach:
-        wp.atomic_add(terms, b, OBJPEN, depth_in_hand(p, b, h, geom_inv, geom_type, geom_size))
+    if wp.length(p - wp.transform_get_translation(root_ng[b, h, 0])) < reach:
+        depth = depth_in_hand(p, b, h, cull_inv, geom_inv, geom_type, geom_size)
+        if depth > 0.0:
+            wp.atomic_add(terms, b, OBJPEN, depth)
 
 
 @wp.kernel
@@ -145,7 +163,8 @@ def keypoint_self_penetration(
 @wp.kernel
 def hand_points_in_other_hand(
     points: wp.array3d(dtype=wp.vec3),
-    body_tf: wp.array3d(dtype=wp.transform),
+    root_ng: wp.array3d(dtype=wp.transform),
+    cull_inv: wp.array3d(dtype=wp.transform),
     geom_inv: wp.array3d(dtype=wp.transform),
     geom_type: wp.array(dtype=int),
     geom_size: wp.array(dtype=wp.vec3),
@@ -156,8 +175,10 @@ def hand_points_in_other_hand(
     b, h, i = wp.tid()
     o = 1 - h
     p = points[b, h, i]
-    if wp.length(p - wp.transform_get_translation(body_tf[b, o, 0])) < reach:
-        wp.atomic_add(terms, b, BIMPEN, depth_in_hand(p, b, o, geom_inv, geom_type, geom_size))
+    if wp.length(p - wp.transform_get_translation(root_ng[b, o, 0])) < reach:
+        depth = depth_in_hand(p, b, o, cull_inv, geom_inv, geom_type, geom_size)
+        if depth > 0.0:
+            wp.atomic_add(terms, b, BIMPEN, depth)
 
 
 @wp.kernel
