@@ -219,6 +219,15 @@ class ObjectModel:
         wp.launch(ksdf.query_sdf, dim=n, inputs=[mesh.id, grid, pts, max_dist], outputs=[dist, nrm, cls], device=device)
         return dist.numpy(), nrm.numpy(), cls.numpy()
 
+    def signed_distance_wp(self, points: wp.array, max_dist: float = DEFAULT.objects.sdf_max_dist) -> tuple[wp.array, wp.array, wp.array]:
+        """Same as :meth:`signed_distance` for a ``wp.array`` of vec3 on its device (no host copy)."""
+        device = str(points.device)
+        mesh, grid = self._device_sdf(device)
+        n = points.shape[0]
+        out = (wp.zeros(n, dtype=float, device=device), wp.zeros(n, dtype=wp.vec3, device=device), wp.zeros(n, dtype=wp.vec3, device=device))
+        wp.launch(ksdf.query_sdf, dim=n, inputs=[mesh.id, grid, points, max_dist], outputs=list(out), device=device)
+        return out
+
     def surface_points(self, n: int = DEFAULT.objects.n_surface_points, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """n points sampled uniformly (by area) on the surface, with outward face normals."""
         m = self.trimesh

@@ -40,13 +40,21 @@ class MalaOptimizer:
         B, D = pose.shape
         self.batch = B
         self.n_candidates = hp.n_points("contact_candidates")
-        self.pose = wp.array(np.asarray(pose, np.float32), dtype=float, device=d)
+
+        def dev_array(x, dtype, np_dtype, requires_grad=False):  # numpy, or a Warp array (e.g. from wp.from_torch)
+            if isinstance(x, wp.array):
+                a = wp.empty(x.shape, dtype=dtype, device=d, requires_grad=requires_grad)
+                wp.copy(a, x)
+                return a
+            return wp.array(np.asarray(x, np_dtype), dtype=dtype, device=d, requires_grad=requires_grad)
+
+        self.pose = dev_array(pose, float, np.float32)
         self.grad = wp.zeros((B, D), dtype=float, device=d)
-        self.contacts = wp.array(np.asarray(contacts, np.int32), dtype=int, device=d)
+        self.contacts = dev_array(contacts, int, np.int32)
         self.energy_cur = wp.full(B, np.inf, dtype=float, device=d)
         self.terms = wp.zeros((B, len(ENERGY_TERMS)), dtype=float, device=d)
-        self.new_pose = wp.array(np.asarray(pose, np.float32), dtype=float, device=d, requires_grad=True)
-        self.new_contacts = wp.array(np.asarray(contacts, np.int32), dtype=int, device=d)
+        self.new_pose = dev_array(pose, float, np.float32, requires_grad=True)
+        self.new_contacts = dev_array(contacts, int, np.int32)
         self.buf = energy.allocate(B, requires_grad=True)
         self.ones = wp.ones(B, dtype=float, device=d)
         self.mean_sq = wp.zeros(D, dtype=float, device=d)

@@ -1,0 +1,102 @@
+"""DDPM (Ho et al. 2020): linear beta schedule, the eps-loss (paper eq. 6), DDPM and DDIM samplers."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from .denoiser import Denoiser
+from .pointnet import PointNet
+
+
+@dataclass(frozen=True)
+class Schedule:
+    """beta_t linear from beta_start to beta_end over T steps; alpha_bar_t = prod_{s<=t} (1 - beta_s)."""
+
+    T: int = 1000
+    beta_start: float = 1e-4
+    beta_end: float = 0.02
+
+    def betas(self) -> np.ndarray:
+        return np.linspace(self.beta_start, self.beta_end, self.T, dtype=np.float64)
+
+    def alpha_bar(self) -> np.ndarray:
+        return np.cumprod(1.0 - self.betas())
+
+
+class GraspDiffusion(nn.Module):
+    """PointNet feature of the object + a denoiser over normalized grasp vectors."""
+
+    def __init__(self, x_dim: int = 62, schedule: Schedule = Schedule(), feature_dim: int = 1024,
+                 widths: tuple[int, ...] = (512, 256, 128), point_widths: tuple[int, ...] = (64, 128)):
+        super().__init__()
+        self.schedule = schedule
+        self.x_dim = x_dim
+        self.encoder = PointNet(feature_dim, point_widths)
+        self.denoiser = Denoiser(x_dim, feature_dim, widths)
+        betas = torch.tensor(schedule.betas(), dtype=torch.float32)
+        ab = torch.tensor(schedule.alpha_bar(), dtype=torch.float32)
+        self.register_buffer("betas", betas)
+        self.register_buffer("alpha_bar", ab)
+        self.register_buffer("mean", torch.zeros(x_dim))
+        self.register_buffer("std", torch.ones(x_dim))
+
+    # -- normalization from dataset statistics
+    def set_normalization(self, mean: np.ndarray, std: np.ndarray) -> None:
+        self.mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
+        self.std.copy_(torch.as_tensor(np.maximum(std, 1e-4), dtype=torch.float32))
+
+    def normalize(self, x: torch.Tensor) -> torch.Tensor:
+        return (x - self.mean) / self.std
+
+    def denormalize(self, z: torch.Tensor) -> torch.Tensor:
+        return z * self.std + self.mean
+
+    # -- training
+    def loss(self, x0: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+        """E_{t, eps} || eps - eps_theta(sqrt(ab_t) x0 + sqrt(1 - ab_t) eps, t, f(O)) ||^2 (eq. 6)."""
+        z0 = self.normalize(x0)
+        B = z0.shape[0]
+        t = torch.randint(0, self.schedule.T, (B,), device=z0.device)
+        eps = torch.randn_like(z0)
+        ab = self.alpha_bar[t][:, None]
+        zt = ab.sqrt() * z0 + (1 - ab).sqrt() * eps
+        return ((eps - self.denoiser(zt, t, self.encoder(points))) ** 2).mean()
+
+    # -- sampling
+    @torch.no_grad()
+    def sample(self, points: torch.Tensor, n: int, sampler: str = "ddpm", steps: int | None = None, generator: torch.Generator | None = None) -> torch.Tensor:
+        """n grasp vectors for one object (points (1, N, 3) or (N, 3)). ``sampler``: "ddpm" runs the
+        full T-step ancestral chain; "ddim" the deterministic DDIM (eta = 0) on ``steps`` timesteps."""
+        if points.dim() == 2:
+            points = points[None]
+        dev = points.device
+        feat = self.encoder(points).expand(n, -1)
+        z = torch.randn(n, self.x_dim, device=dev, generator=generator)
+        T = self.schedule.T
+        if sampler == "ddpm":
+            for t in range(T - 1, -1, -1):
+                tt = torch.full((n,), t, device=dev, dtype=torch.long)
+                eps = self.denoiser(z, tt, feat)
+                beta, ab = self.betas[t], self.alpha_bar[t]
+                mean = (z - beta / (1 - ab).sqrt() * eps) / (1 - beta).sqrt()
+                if t > 0:
+                    var = beta * (1 - self.alpha_bar[t - 1]) / (1 - ab)  # posterior variance
+                    z = mean + var.sqrt() * torch.randn(z.shape, device=dev, generator=generator)
+                else:
+                    z = mean
+        elif sampler == "ddim":
+            ts = np.linspace(T - 1, 0, steps or 50).round().astype(int)
+            for i, t in enumerate(ts):
+                tt = torch.full((n,), int(t), device=dev, dtype=torch.long)
+                eps = self.denoiser(z, tt, feat)
+                ab = self.alpha_bar[t]
+                z0 = (z - (1 - ab).sqrt() * eps) / ab.sqrt()
+                ab_prev = self.alpha_bar[ts[i + 1]] if i + 1 < len(ts) else torch.tensor(1.0, device=dev)
+                z = ab_prev.sqrt() * z0 + (1 - ab_prev).sqrt() * eps
+        else:
+            raise ValueError(f"unknown sampler {sampler!r} (ddpm or ddim)")
+        return self.denormalize(z)

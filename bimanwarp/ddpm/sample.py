@@ -1,0 +1,95 @@
+"""Sampling grasps for a new object, then the energy post-process (reusing the Warp energy + MALA).
+
+Post-process (paper Sec. III-D): each hand's 4 contacts are the candidates nearest the object
+surface for the sampled pose; then ``POSTPROCESS.steps`` (100) MALA steps of the synthesis energy
+at temperature 1e-3 and step size 5e-4 (decaying as in synthesis), contacts fixed, joints clamped:
+low enough that it repairs penetration and contact without walking away from the sample.
+Torch and Warp exchange the poses on the device through ``wp.from_torch`` / ``wp.to_torch``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+import torch
+import warp as wp
+
+from ..config import DEFAULT, MalaConfig
+from ..errors import BimanwarpError
+from .train import load_checkpoint
+
+POSTPROCESS = replace(DEFAULT.mala, steps=100, step_size=5e-4, temperature=1e-3, switch_prob=0.0)
+
+
+def nearest_contacts(obj, hands, pose: wp.array, n_per_hand: int = 4) -> wp.array:
+    """(B, 2n) int32: per hand the n contact candidates closest to the object surface."""
+    st = hands.forward(pose)
+    cand = st.contact_candidates
+    B, _, C = cand.shape
+    d, _, _ = obj.signed_distance_wp(cand.flatten())
+    dist = wp.to_torch(d).abs().reshape(B, 2, C)
+    idx = dist.topk(n_per_hand, dim=2, largest=False).indices.reshape(B, 2 * n_per_hand).to(torch.int32)
+    return wp.from_torch(idx.contiguous())
+
+
+def postprocess(obj, hands, pose: wp.array, cfg: MalaConfig = POSTPROCESS, seed: int = 0, energy_cfg=DEFAULT.energy):
+    """Contacts from the nearest candidates, then ``cfg.steps`` low-temperature MALA steps."""
+    from ..energy import Energy
+    from ..optimize import MalaOptimizer
+
+    contacts = nearest_contacts(obj, hands, pose)
+    opt = MalaOptimizer(Energy(obj, hands, energy_cfg, seed=seed), pose, contacts, cfg, seed=seed)
+    opt.run(cfg.steps)
+    return opt.result()
+
+
+def sample_grasps(obj, n: int, ckpt, device: str | None = None, sampler: str = "ddpm", ddim_steps: int = 50, seed: int = 0,
+                  post: MalaConfig | None = POSTPROCESS, hands=None):
+    """``n`` grasps of ``obj`` from a trained checkpoint (+ post-process unless ``post`` is None).
+
+    Returns (GraspSet, timings dict). ``sampler``: "ddpm" = the full T-step ancestral chain,
+    "ddim" = deterministic DDIM on ``ddim_steps`` timesteps.
+    """
+    from ..device import resolve_device
+    from ..energy import Energy
+    from ..grasps import ENERGY_TERMS, GraspSet
+    from ..hand import HandPair
+
+    if n < 1:
+        raise BimanwarpError(f"--n must be at least 1, got {n}")
+    wdev = resolve_device(device)
+    tdev = "cuda" if wdev.startswith("cuda") else "cpu"
+    model, ck = load_checkpoint(ckpt, tdev)
+    hands = hands or HandPair(device=wdev)
+    if model.x_dim != hands.pose_dim:
+        raise BimanwarpError(f"checkpoint predicts {model.x_dim}-D grasps, this hand pair needs {hands.pose_dim}")
+    pts, _ = obj.surface_points(ck["train_config"]["n_points"], seed=seed)
+    g = torch.Generator(device=tdev).manual_seed(seed)
+    t0 = time.perf_counter()
+    x = model.sample(torch.tensor(pts, dtype=torch.float32, device=tdev), n, sampler=sampler, steps=ddim_steps, generator=g)
+    if tdev == "cuda":
+        torch.cuda.synchronize()
+    t_sample = time.perf_counter() - t0
+    pose = wp.from_torch(x.contiguous(), dtype=wp.float32)
+    if str(pose.device) != wdev:
+        pose = wp.clone(pose, device=wdev)
+    t1 = time.perf_counter()
+    if post is not None:
+        r = postprocess(obj, hands, pose, post, seed=seed)
+        pose_np, contacts, energy, terms = r["pose"], r["contacts"], r["energy"], r["terms"]
+    else:
+        contacts = nearest_contacts(obj, hands, pose).numpy()
+        pose_np = pose.numpy()
+        t = Energy(obj, hands).terms(pose_np, contacts)
+        energy, terms = t["total"], {k: t[k] for k in ENERGY_TERMS}
+    wp.synchronize_device(wdev)
+    t_post = time.perf_counter() - t1
+    keep = np.isfinite(energy) & np.all(np.isfinite(pose_np), axis=1)
+    meta = {"sampler": sampler, "ddim_steps": ddim_steps if sampler == "ddim" else None, "seed": seed, "device": wdev,
+            "post_steps": post.steps if post is not None else 0, "post_temperature": post.temperature if post is not None else None,
+            "post_step_size": post.step_size if post is not None else None, "checkpoint_step": ck["step"],
+            "dropped_nonfinite": int((~keep).sum())}
+    gs = GraspSet.from_object(obj, pose_np[keep], np.asarray(contacts)[keep], np.asarray(energy)[keep], {k: np.asarray(v)[keep] for k, v in terms.items()}, meta)
+    return gs, {"sample_s": t_sample, "postprocess_s": t_post, "grasps_per_s": n / (t_sample + t_post)}

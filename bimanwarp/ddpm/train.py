@@ -1,0 +1,209 @@
+"""Training BimanGrasp-DDPM on dataset shards, with an object-level split and resumable checkpoints."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..errors import BimanwarpError
+from .diffusion import GraspDiffusion, Schedule
+
+CKPT_FORMAT = "bimanwarp.ddpm/1"
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    feature_dim: int = 1024
+    widths: tuple[int, ...] = (512, 256, 128)
+    point_widths: tuple[int, ...] = (64, 128)
+    T: int = 1000  #: diffusion steps; beta linear in [beta_start, beta_end]
+    beta_start: float = 1e-4
+    beta_end: float = 0.02
+
+    def build(self, x_dim: int = 62) -> GraspDiffusion:
+        return GraspDiffusion(x_dim, Schedule(self.T, self.beta_start, self.beta_end), self.feature_dim, tuple(self.widths), tuple(self.point_widths))
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    steps: int = 20000
+    batch: int = 256
+    lr: float = 2e-4
+    n_points: int = 2048  #: object surface points per cloud
+    test_fraction: float = 0.25  #: objects held out (paper: 75 % / 25 %)
+    ckpt_every: int = 1000
+    seed: int = 0
+    amp: bool = False  #: bfloat16 autocast on CUDA
+    model: ModelConfig = field(default_factory=ModelConfig)
+
+
+@dataclass
+class ObjectGrasps:
+    name: str
+    points: np.ndarray  # (N, 3) surface points, object frame, metres
+    poses: np.ndarray  # (G, 62) grasps used for training (successful ones)
+    source: str
+
+
+def _successful(path: Path) -> tuple[object, np.ndarray, str]:
+    from ..grasps import GraspSet
+    from ..optimize import clean_mask
+
+    g = GraspSet.load_npz(path)
+    with np.load(path, allow_pickle=False) as z:
+        keys = set(z.files)
+        for k in ("success", "valid_success", "validation_success"):
+            if k in keys:
+                return g, np.asarray(z[k], dtype=bool), f"validation ({k})"
+    return g, clean_mask(g.terms), "energy thresholds (no validation in the shard)"
+
+
+def load_training_data(data_dir: str | Path, n_points: int = 2048, seed: int = 0) -> list[ObjectGrasps]:
+    """Successful grasps of every shard under ``data_dir`` (``shards/*.npz`` or ``*.npz``)."""
+    import trimesh
+
+    data_dir = Path(data_dir)
+    files = sorted(data_dir.glob("shards/*.npz")) or sorted(data_dir.glob("*.npz"))
+    if not files:
+        raise BimanwarpError(f"{data_dir}: no dataset shards (*.npz) found")
+    out = []
+    for f in files:
+        g, ok, source = _successful(f)
+        if ok.sum() == 0:
+            continue
+        m = trimesh.Trimesh(g.object_vertices, g.object_faces, process=False)
+        pts, _ = trimesh.sample.sample_surface(m, n_points, seed=seed)
+        out.append(ObjectGrasps(g.object_name, np.asarray(pts, np.float32), g.pose[ok], source))
+    if not out:
+        raise BimanwarpError(f"{data_dir}: the shards hold no successful grasps to train on")
+    return out
+
+
+def split_objects(names: list[str], test_fraction: float, seed: int) -> tuple[list[str], list[str]]:
+    """Deterministic object-level split (hash of name and seed): (train, test)."""
+    key = lambda n: hashlib.sha256(f"{seed}:{n}".encode()).hexdigest()  # noqa: E731
+    order = sorted(names, key=key)
+    n_test = int(round(test_fraction * len(order))) if len(order) > 1 else 0
+    return sorted(order[n_test:]), sorted(order[:n_test])
+
+
+def _atomic_save(obj, path: Path) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(ckpt: str | Path, device: str = "cpu") -> tuple[GraspDiffusion, dict]:
+    """(model, checkpoint dict) from a checkpoint file or folder (its ``last.pt``)."""
+    p = Path(ckpt)
+    if p.is_dir():
+        p = p / "last.pt"
+    if not p.is_file():
+        raise BimanwarpError(f"no checkpoint at {ckpt} (expected a .pt file or a folder with last.pt)")
+    try:
+        ck = torch.load(p, map_location=device, weights_only=False)
+    except Exception as e:
+        raise BimanwarpError(f"{p}: not a readable checkpoint ({type(e).__name__}: {e})") from None
+    if not isinstance(ck, dict) or ck.get("format") != CKPT_FORMAT:
+        raise BimanwarpError(f"{p}: not a bimanwarp DDPM checkpoint (format {ck.get('format') if isinstance(ck, dict) else type(ck).__name__!r}, expected {CKPT_FORMAT!r})")
+    mc = ModelConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in ck["model_config"].items()})
+    model = mc.build(ck["x_dim"]).to(device)
+    try:
+        model.load_state_dict(ck["model"])
+    except RuntimeError as e:
+        raise BimanwarpError(f"{p}: checkpoint does not match its model configuration ({str(e).splitlines()[0]})") from None
+    model.eval()
+    return model, ck
+
+
+def train(data_dir: str | Path, out_dir: str | Path, cfg: TrainConfig = TrainConfig(), device: str | None = None,
+          resume: bool = True, progress=None, data: list[ObjectGrasps] | None = None) -> dict:
+    """Train (or resume) and return the final checkpoint dict. ``progress(step, loss)`` per step."""
+    device = device or ("cuda" if torch.cuda.is_available() else "cpu")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    data = data if data is not None else load_training_data(data_dir, cfg.n_points, cfg.seed)
+    names = [d.name for d in data]
+    train_names, test_names = split_objects(names, cfg.test_fraction, cfg.seed)
+    train_set = [d for d in data if d.name in train_names]
+    if not train_set:
+        raise BimanwarpError("no training objects left after the split")
+    poses = np.concatenate([d.poses for d in train_set]).astype(np.float32)
+    obj_of = np.concatenate([np.full(len(d.poses), i) for i, d in enumerate(train_set)])
+    x_dim = poses.shape[1]
+
+    torch.manual_seed(cfg.seed)
+    model = cfg.model.build(x_dim).to(device)
+    model.set_normalization(poses.mean(0), poses.std(0))
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr)
+    rng = np.random.default_rng(cfg.seed)
+    step, losses = 0, []
+    last = out / "last.pt"
+    if resume and last.exists():
+        _, ck = load_checkpoint(last, device)
+        if ck["train_objects"] != train_names or ck["x_dim"] != x_dim:
+            raise BimanwarpError(f"{last}: checkpoint was trained on other data; use another --out or --no-resume")
+        model.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optim"])
+        step, losses = ck["step"], list(ck["losses"])
+        torch.set_rng_state(ck["torch_rng"])
+        rng.bit_generator.state = ck["numpy_rng"]
+    model.train()
+    pts_t = torch.tensor(np.stack([d.points for d in train_set]), device=device)
+    poses_t = torch.tensor(poses, device=device)
+    obj_t = torch.tensor(obj_of, device=device)
+
+    def checkpoint() -> dict:
+        ck = {
+            "format": CKPT_FORMAT, "model": model.state_dict(), "optim": opt.state_dict(), "step": step, "losses": losses,
+            "x_dim": x_dim, "model_config": asdict(cfg.model), "train_config": asdict(cfg),
+            "train_objects": train_names, "test_objects": test_names, "n_train_grasps": int(len(poses)),
+            "torch_rng": torch.get_rng_state(), "numpy_rng": rng.bit_generator.state,
+        }
+        _atomic_save(ck, last)
+        return ck
+
+    use_amp = cfg.amp and device.startswith("cuda")
+    ck = None
+    while step < cfg.steps:
+        idx = torch.as_tensor(rng.integers(0, len(poses), cfg.batch), device=device)
+        with torch.autocast("cuda", dtype=torch.bfloat16, enabled=use_amp):
+            loss = model.loss(poses_t[idx], pts_t[obj_t[idx]])
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        step += 1
+        losses.append(float(loss.detach()))
+        if progress is not None:
+            progress(step, losses[-1])
+        if step % cfg.ckpt_every == 0 or step == cfg.steps:
+            ck = checkpoint()
+            plot_losses(losses, out / "loss.png")
+    return ck if ck is not None else checkpoint()
+
+
+def plot_losses(losses: list[float], png: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=110)
+    x = np.arange(1, len(losses) + 1)
+    ax.plot(x, losses, lw=0.5, alpha=0.4, label="per step")
+    w = max(1, len(losses) // 50)
+    if len(losses) >= w:
+        ax.plot(x[w - 1 :], np.convolve(losses, np.ones(w) / w, mode="valid"), lw=1.5, label=f"mean of {w}")
+    ax.set_yscale("log")
+    ax.set_xlabel("training step")
+    ax.set_ylabel("eps-loss")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(png)
+    plt.close(fig)

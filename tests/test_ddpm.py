@@ -1,0 +1,137 @@
+"""BimanGrasp-DDPM: shapes, schedule, overfitting a toy set, checkpoints, post-process, errors."""
+
+import numpy as np
+import pytest
+import torch
+
+from bimanwarp.ddpm.denoiser import Denoiser
+from bimanwarp.ddpm.diffusion import Schedule
+from bimanwarp.ddpm.pointnet import PointNet
+from bimanwarp.ddpm.train import ModelConfig, ObjectGrasps, TrainConfig, load_checkpoint, split_objects, train
+from bimanwarp.errors import BimanwarpError
+
+TINY = ModelConfig(feature_dim=64, widths=(128, 64), point_widths=(32, 64), T=100, beta_start=1e-3, beta_end=0.2)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _threads():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def toy_data(n_obj=3, n_grasps=4, seed=0):
+    rng = np.random.default_rng(seed)
+    return [ObjectGrasps(f"obj{i}", (rng.normal(size=(64, 3)) * (0.05 + 0.05 * i)).astype(np.float32),
+                         rng.normal(size=(n_grasps, 62)).astype(np.float32), "toy") for i in range(n_obj)]
+
+
+def test_shapes():
+    pts = torch.randn(2, 500, 3) * 0.1
+    f = PointNet()(pts)
+    assert f.shape == (2, 1024)
+    d = Denoiser()
+    assert d(torch.randn(5, 62), torch.tensor([0, 1, 500, 998, 999]), torch.randn(5, 1024)).shape == (5, 62)
+    m = ModelConfig().build()
+    x = m.sample(pts[0], 3, sampler="ddim", steps=5)
+    assert x.shape == (3, 62) and torch.isfinite(x).all()
+    assert m.loss(torch.randn(4, 62), pts[:1].expand(4, -1, -1)).ndim == 0
+
+
+def test_alpha_bar_matches_float64():
+    s = Schedule()
+    beta = np.linspace(1e-4, 0.02, 1000)
+    ref = np.exp(np.cumsum(np.log1p(-beta)))  # independent: sum of logs in float64
+    m = ModelConfig().build()
+    np.testing.assert_allclose(m.alpha_bar.numpy(), ref, rtol=2e-6)
+    np.testing.assert_allclose(s.alpha_bar(), ref, rtol=1e-12)
+    assert s.alpha_bar()[-1] < 1e-4  # the chain ends in (almost) pure noise
+
+
+def test_object_split_is_deterministic():
+    names = [f"o{i}" for i in range(20)]
+    tr, te = split_objects(names, 0.25, seed=0)
+    assert len(te) == 5 and not set(tr) & set(te) and sorted(tr + te) == sorted(names)
+    assert split_objects(list(reversed(names)), 0.25, seed=0) == (tr, te)
+
+
+def test_tiny_model_overfits_and_samples_near_training_grasps(tmp_path):
+    data = toy_data()
+    cfg = TrainConfig(steps=1000, batch=64, lr=2e-3, n_points=64, test_fraction=0.0, ckpt_every=1000, model=TINY)
+    ck = train(None, tmp_path / "ck", cfg, device="cpu", resume=False, data=data)
+    L = ck["losses"]
+    assert np.mean(L[:20]) > 10 * np.mean(L[-50:]), (np.mean(L[:20]), np.mean(L[-50:]))
+    assert (tmp_path / "ck" / "loss.png").exists()
+    model, _ = load_checkpoint(tmp_path / "ck")
+    torch.manual_seed(0)
+    x = model.sample(torch.tensor(data[0].points), 16, sampler="ddpm").numpy()
+    train_x = data[0].poses
+    others = np.concatenate([d.poses for d in data[1:]])
+    d_own = np.linalg.norm(x[:, None] - train_x[None], axis=2).min(1)
+    d_other = np.linalg.norm(x[:, None] - others[None], axis=2).min(1)
+    spread = np.linalg.norm(train_x[:, None] - train_x[None], axis=2)[np.triu_indices(4, 1)].min()
+    assert np.median(d_own) < 0.25 * spread  # samples land on this object's grasps ...
+    assert np.median(d_own) < 0.5 * np.median(d_other)  # ... not on the other objects'
+
+
+def test_checkpoint_resume_is_exact(tmp_path):
+    data = toy_data()
+    cfg = TrainConfig(steps=30, batch=16, lr=1e-3, n_points=64, test_fraction=0.0, ckpt_every=10, model=TINY)
+    full = train(None, tmp_path / "a", cfg, device="cpu", resume=False, data=data)
+    part = train(None, tmp_path / "b", TrainConfig(**{**cfg.__dict__, "steps": 20}), device="cpu", resume=False, data=data)
+    assert part["step"] == 20
+    resumed = train(None, tmp_path / "b", cfg, device="cpu", resume=True, data=data)
+    assert resumed["step"] == 30 and len(resumed["losses"]) == 30
+    for k, v in full["model"].items():
+        torch.testing.assert_close(resumed["model"][k], v, rtol=0, atol=0)
+    # save -> load gives identical weights
+    model, ck = load_checkpoint(tmp_path / "b" / "last.pt")
+    for k, v in model.state_dict().items():
+        torch.testing.assert_close(v, resumed["model"][k], rtol=0, atol=0)
+
+
+def test_bad_checkpoints(tmp_path):
+    with pytest.raises(BimanwarpError, match="no checkpoint"):
+        load_checkpoint(tmp_path / "missing")
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(BimanwarpError, match="not a readable checkpoint"):
+        load_checkpoint(tmp_path / "junk.pt")
+    torch.save({"format": "something-else"}, tmp_path / "other.pt")
+    with pytest.raises(BimanwarpError, match="not a bimanwarp DDPM checkpoint"):
+        load_checkpoint(tmp_path / "other.pt")
+    data = toy_data()
+    ck = train(None, tmp_path / "c", TrainConfig(steps=2, batch=4, n_points=64, test_fraction=0.0, ckpt_every=2, model=TINY), device="cpu", resume=False, data=data)
+    ck["model_config"]["widths"] = [256, 64]  # incompatible with the stored weights
+    torch.save(ck, tmp_path / "bad.pt")
+    with pytest.raises(BimanwarpError, match="does not match"):
+        load_checkpoint(tmp_path / "bad.pt")
+    with pytest.raises(BimanwarpError, match="no dataset shards"):
+        train(tmp_path / "empty", tmp_path / "d", TrainConfig(steps=1), device="cpu")
+
+
+def test_postprocess_lowers_penetration(hand_pair):
+    import warp as wp
+
+    from bimanwarp.assets import demo_scene_path
+    from bimanwarp.ddpm.sample import POSTPROCESS, postprocess
+    from bimanwarp.energy import Energy
+    from bimanwarp.optimize import synthesize
+    from bimanwarp.usd import load_scene_objects
+
+    obj = load_scene_objects(demo_scene_path())[0]
+    g = synthesize(obj, 6, steps=400, seed=0, device="cpu", hands=hand_pair)
+    # perturb: push both hands 8 mm towards the object's centre, the "sample" now penetrates
+    pose = g.pose.copy()
+    for h in range(2):
+        t = pose[:, 31 * h : 31 * h + 3]
+        pose[:, 31 * h : 31 * h + 3] = t - 0.008 * t / np.linalg.norm(t, axis=1, keepdims=True)
+    E = Energy(obj, hand_pair)
+    before = E.terms(pose, g.contacts)["objpen"]
+    assert before.mean() > 1e-3
+    r = postprocess(obj, hand_pair, wp.array(pose, dtype=float, device="cpu"), POSTPROCESS)
+    after = E.terms(r["pose"], r["contacts"])["objpen"]
+    assert after.mean() < 0.5 * before.mean()
+    # it repairs without walking away: hands move by millimetres, not centimetres
+    moved = np.linalg.norm(r["pose"][:, [0, 1, 2, 31, 32, 33]].reshape(-1, 2, 3) - pose[:, [0, 1, 2, 31, 32, 33]].reshape(-1, 2, 3), axis=2)
+    assert np.median(moved) < 0.02
