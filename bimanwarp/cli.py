@@ -174,6 +174,62 @@ def cmd_synth(args) -> int:
     return 0
 
 
+def cmd_train_ddpm(args) -> int:
+    """Train BimanGrasp-DDPM on the successful grasps of dataset shards."""
+    from dataclasses import replace
+
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    from .ddpm.train import TrainConfig, load_training_data, split_objects, train
+
+    con = _console()
+    cfg = TrainConfig()
+    cfg = replace(cfg, **{k: v for k, v in (("steps", args.steps), ("batch", args.batch), ("lr", args.lr), ("n_points", args.points),
+                                          ("ckpt_every", args.ckpt_every), ("seed", args.seed)) if v is not None}, amp=args.amp)
+    if cfg.steps < 1 or cfg.batch < 1:
+        raise BimanwarpError("--steps and --batch must be at least 1")
+    device = args.device or ("cuda" if __import__("torch").cuda.is_available() else "cpu")
+    data = load_training_data(args.data, cfg.n_points, cfg.seed)
+    tr, te = split_objects([d.name for d in data], cfg.test_fraction, cfg.seed)
+    n_grasps = sum(len(d.poses) for d in data if d.name in tr)
+    con.print(f"{len(data)} objects with successful grasps ({data[0].source}): {len(tr)} train ({n_grasps} grasps), {len(te)} held out; device {device}")
+    with Progress(TextColumn("[bold]train"), BarColumn(), TextColumn("{task.completed}/{task.total}  loss {task.fields[loss]:.4f}"),
+                  TimeElapsedColumn(), TimeRemainingColumn(), console=con) as bar:
+        task = bar.add_task("train", total=cfg.steps, loss=float("nan"))
+        ck = train(args.data, args.out, cfg, device=device, resume=not args.no_resume,
+                   progress=lambda step, loss: bar.update(task, completed=step, loss=loss) if step % 10 == 0 or step == cfg.steps else None, data=data)
+    con.print(f"step {ck['step']}: loss (mean of last 100) {np.mean(ck['losses'][-100:]):.4f}; wrote {args.out}/last.pt and loss.png")
+    return 0
+
+
+def cmd_sample(args) -> int:
+    """Sample grasps for an object from a trained DDPM, then the 100-step energy post-process."""
+    from pathlib import Path
+
+    from .ddpm.sample import POSTPROCESS, sample_grasps
+    from .device import resolve_device
+    from .optimize import clean_mask
+    from .usd import write_grasps
+
+    con = _console()
+    out = Path(args.out)
+    if out.suffix not in (".usda", ".usdc", ".usd"):
+        raise BimanwarpError(f"--out must end in .usda, .usdc or .usd, got {out}")
+    device = resolve_device(args.device)
+    obj = _pick_object(args)
+    from dataclasses import replace
+
+    post = None if args.post_steps == 0 else replace(POSTPROCESS, steps=args.post_steps)
+    grasps, t = sample_grasps(obj, args.n, args.ckpt, device=device, sampler=args.sampler, ddim_steps=args.ddim_steps, seed=args.seed, post=post)
+    ok = clean_mask(grasps.terms)
+    con.print(f"{len(grasps)} grasps of {obj.name}: sampling ({args.sampler}) {t['sample_s']:.2f} s, post-process "
+              f"({args.post_steps} steps) {t['postprocess_s']:.2f} s -> {t['grasps_per_s']:.1f} grasps/s; "
+              f"{ok.mean():.1%} meet fc/dis/pen thresholds")
+    write_grasps(out, grasps, layout=args.layout)
+    con.print(f"wrote {out} and {grasps.save_npz(out.with_suffix('.npz'))}")
+    return 0
+
+
 def _plot_history(history, png, title=""):
     import matplotlib
 
@@ -236,6 +292,38 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", nargs="?", const="", default=None, help="write a PNG of energy vs step (default: next to --out)")
     p.add_argument("--report-every", type=int, default=50, help=argparse.SUPPRESS)
     p.set_defaults(func=cmd_synth)
+
+    p = sub.add_parser("train-ddpm", help="train BimanGrasp-DDPM on dataset shards (resumes from OUT/last.pt)")
+    p.add_argument("--data", required=True, help="dataset folder (shards/*.npz)")
+    p.add_argument("--out", required=True, help="checkpoint folder")
+    p.add_argument("--steps", type=int)
+    p.add_argument("--batch", type=int)
+    p.add_argument("--lr", type=float)
+    p.add_argument("--points", type=int, help="object surface points per cloud (default 2048)")
+    p.add_argument("--ckpt-every", type=int)
+    p.add_argument("--seed", type=int)
+    p.add_argument("--amp", action="store_true", help="bfloat16 autocast on CUDA")
+    p.add_argument("--no-resume", action="store_true")
+    p.add_argument("--device", help="torch device (default: cuda if available)")
+    p.set_defaults(func=cmd_train_ddpm)
+
+    p = sub.add_parser("sample", help="sample grasps for an object from a trained DDPM (+ energy post-process)")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--usd", help="USD stage with object prims (default: the demo scene)")
+    src.add_argument("--mesh", help="mesh file")
+    p.add_argument("--object")
+    p.add_argument("--diameter", type=float)
+    p.add_argument("--density", type=float)
+    p.add_argument("--n", type=int, default=64)
+    p.add_argument("--ckpt", required=True, help="checkpoint file or folder")
+    p.add_argument("--sampler", choices=("ddpm", "ddim"), default="ddpm", help="ddpm: full chain; ddim: --ddim-steps deterministic steps")
+    p.add_argument("--ddim-steps", type=int, default=50)
+    p.add_argument("--post-steps", type=int, default=100, help="energy post-process steps (0: none)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device")
+    p.add_argument("--out", default="sampled.usda")
+    p.add_argument("--layout", choices=("timeline", "grid"), default="timeline")
+    p.set_defaults(func=cmd_sample)
     return ap
 
 

@@ -135,3 +135,27 @@ def test_postprocess_lowers_penetration(hand_pair):
     # it repairs without walking away: hands move by millimetres, not centimetres
     moved = np.linalg.norm(r["pose"][:, [0, 1, 2, 31, 32, 33]].reshape(-1, 2, 3) - pose[:, [0, 1, 2, 31, 32, 33]].reshape(-1, 2, 3), axis=2)
     assert np.median(moved) < 0.02
+
+
+def test_cli_train_and_sample(tmp_path, hand_pair):
+    from bimanwarp.assets import demo_scene_path
+    from bimanwarp.cli import main
+    from bimanwarp.grasps import GraspSet
+    from bimanwarp.optimize import synthesize
+    from bimanwarp.usd import load_scene_objects
+
+    obj = load_scene_objects(demo_scene_path())[0]
+    g = synthesize(obj, 3, steps=5, seed=0, device="cpu", hands=hand_pair)
+    (tmp_path / "ds" / "shards").mkdir(parents=True)
+    # mark every grasp successful for this plumbing test (no validation in the shard otherwise)
+    g.save_npz(tmp_path / "ds" / "shards" / "basin.npz")
+    with np.load(tmp_path / "ds" / "shards" / "basin.npz") as z:
+        np.savez(tmp_path / "ds" / "shards" / "basin.npz", **{k: z[k] for k in z.files}, success=np.ones(len(g), bool))
+    assert main(["train-ddpm", "--data", str(tmp_path / "ds"), "--out", str(tmp_path / "ck"), "--steps", "4", "--batch", "4",
+                 "--points", "128", "--ckpt-every", "2", "--device", "cpu"]) == 0
+    out = tmp_path / "s.usda"
+    assert main(["sample", "--ckpt", str(tmp_path / "ck"), "--n", "3", "--sampler", "ddim", "--ddim-steps", "5",
+                 "--post-steps", "3", "--device", "cpu", "--out", str(out)]) == 0
+    s = GraspSet.load_npz(out.with_suffix(".npz"))
+    assert len(s) == 3 and s.meta["sampler"] == "ddim" and s.meta["post_steps"] == 3
+    assert main(["sample", "--ckpt", str(tmp_path / "nope"), "--device", "cpu", "--out", str(out)]) == 2
