@@ -106,10 +106,18 @@ class MalaOptimizer:
             if self._graph is not None:
                 wp.capture_launch(self._graph)
             elif self.use_graph and self.steps_done > 0:
-                with wp.ScopedCapture(device=self.device) as cap:
+                try:
+                    with wp.ScopedCapture(device=self.device) as cap:
+                        self._step_body()
+                except Exception as e:  # keep going without a graph rather than fail the run
+                    import warnings
+
+                    warnings.warn(f"CUDA graph capture failed ({e}); running the MALA steps without a graph", stacklevel=2)
+                    self.use_graph = False
                     self._step_body()
-                self._graph = cap.graph
-                wp.capture_launch(self._graph)
+                else:
+                    self._graph = cap.graph
+                    wp.capture_launch(self._graph)
             else:
                 self._step_body()  # the first step loads every module before any capture
             self.steps_done += 1
