@@ -113,3 +113,152 @@ class Config:
 
 
 DEFAULT = Config()
+
+
+# ----------------------------------------------------------------------------- validation
+#: Gravity directions of the six lift trials, in the object frame (DexGraspNet's convention
+#: for the paper's "random rotations"): -x, +x, -y, +y, -z, +z.
+TRIAL_DIRECTIONS = ((-1.0, 0.0, 0.0), (1.0, 0.0, 0.0), (0.0, -1.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, -1.0), (0.0, 0.0, 1.0))
+
+
+@dataclass(frozen=True)
+class LiftProtocol:
+    """The paper's lift test (../shared/REFERENCE.md, "Validation protocol"), on Newton + MuJoCo-Warp.
+
+    Both hands are fixed in space at the grasp pose; each of the 44 joints is a PD drive toward
+    its grasp value (the asset's tendons and actuators are not used); the object is free.
+    """
+
+    kp: float = 1000.0  #: PD stiffness, N m / rad
+    kd: float = 10.0  #: PD damping, N m s / rad
+    #: Torque limit of every PD drive (N m), clamping P + D together. Chosen as about twice
+    #: the strongest Shadow Hand actuator of the asset (THJ4, 2.37 N m; the fingers' are
+    #: 0.72-0.9 N m): strong enough that the drive, not the limit, holds a grasp that is
+    #: geometrically sound, weak enough that a finger cannot hold kilograms by itself.
+    torque_limit: float = 5.0
+    #: Joint armature (kg m^2): the asset's own value for every hinge (robot0:asset_class).
+    armature: float = 0.001
+    gravity: float = 9.8  #: m/s^2
+    duration: float = 2.0  #: s (120 control steps at 60 Hz)
+    control_hz: float = 60.0
+    #: Physics substeps per control step: dt = 1 / (60 * 8) = 2.08 ms, about MuJoCo's default
+    #: 2 ms; PD with Kp 1000 on the 0.001 kg m^2 armature is stable well beyond this
+    #: (implicitfast integrates the Kd term implicitly).
+    substeps: int = 8
+    #: Success: object displacement relative to the hands (object frame) below this in every trial (m).
+    threshold: float = 0.02
+    friction: float = 3.0  #: hands and object (the object's own value is ignored by the protocol)
+    density: float = 2500.0  #: kg/m^3; mass = density x mesh volume
+    directions: tuple = TRIAL_DIRECTIONS
+    #: Optional finger closing before gravity starts (DexGraspNet-style validators do it):
+    #: every joint whose link chain is within ``close_distance`` of the object has its PD
+    #: target moved by this many radians in the direction that pushes that chain into the
+    #: object (sign of d(clearance)/dq by finite differences), clipped to the joint limits.
+    #: 0 = off (default): targets are the grasp's joint values.
+    close_fingers: float = 0.0
+    close_distance: float = 0.005  #: m
+    #: MuJoCo-Warp solver settings.
+    cone: str = "elliptic"  #: friction cone; elliptic is the faithful one for mu = 3
+    impratio: float = 10.0  #: friction-to-normal impedance ratio: hard friction, no creep slip
+    iterations: int = 50
+    ls_iterations: int = 25
+    integrator: str = "implicitfast"
+    #: Contact and constraint capacities **per world** (Newton 1.8 semantics). Measured on the
+    #: demo basin (17 convex pieces) with synthesized grasps: <= 42 constraint rows per world;
+    #: MuJoCo-Warp raises nconmax to its own minimum (74-90 here) on its own. njmax costs CPU
+    #: time (1024 ran 2x slower than 256), so it is not oversized.
+    nconmax: int = 128
+    njmax: int = 320
+    #: Worlds per Newton model (= 6 x grasps per chunk); bigger batches run in chunks.
+    max_worlds: int = 49152
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.duration * self.control_hz))
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / (self.control_hz * self.substeps)
+
+
+@dataclass(frozen=True)
+class PenetrationCheck:
+    """Penetration check on the collision geometry (true depths in metres, no simulation).
+
+    total = max(hand-in-object, object-in-hand) + inter-hand + self; fail above ``max_total``.
+    """
+
+    max_total: float = 0.0015  #: m
+    #: Points along each capsule axis (depth = radius - SDF(axis point): exact up to the spacing).
+    capsule_axis_points: int = 17
+    #: Points along each edge of a box's surface grid (corners, edges and faces included).
+    box_grid: int = 9
+    #: Object surface points tested inside the hands' capsules/boxes (plus every mesh vertex).
+    n_object_points: int = 8192
+    #: A grasp whose hands keep more than this from the object "has no contact" (m).
+    contact_distance: float = 0.005
+
+
+@dataclass(frozen=True)
+class DecompositionConfig:
+    """CoACD convex decomposition of non-convex objects (the paper's choice for simulation)."""
+
+    threshold: float = 0.05  #: CoACD concavity threshold
+    max_convex_hull: int = -1  #: -1 = no limit
+    preprocess_resolution: int = 50
+    seed: int = 0
+    #: An object whose volume is at least this fraction of its convex hull's is used as its hull.
+    convex_ratio: float = 0.999
+
+
+@dataclass(frozen=True)
+class ValidationConfig:
+    lift: LiftProtocol = field(default_factory=LiftProtocol)
+    penetration: PenetrationCheck = field(default_factory=PenetrationCheck)
+    decomposition: DecompositionConfig = field(default_factory=DecompositionConfig)
+
+
+DEFAULT_VALIDATION = ValidationConfig()
+
+
+# ----------------------------------------------------------------------------- object library, dataset, experiments
+@dataclass(frozen=True)
+class LibraryConfig:
+    """The built-in object library (:mod:`bimanwarp.library`)."""
+
+    n_objects: int = 100  #: objects of "library" without a count
+    diameter: float = 0.3  #: metres, the diameter every library object is scaled to by default
+    segments: int = 48  #: circular segments of bodies (basins, bottles, cylinders, ...)
+    detail_segments: int = 16  #: circular segments of handles, knobs, rims (around their tube)
+    #: edges shorter than this (metres, generator's natural size ~0.2-0.6 m) are collapsed after
+    #: the booleans (manifold3d simplify), so no sliver triangle reaches make_object's repair
+    simplify_tolerance: float = 1e-6
+    #: draws of shape parameters tried per name until one gives a clean mesh (library_mesh)
+    max_draws: int = 8
+    #: names of seed s use indices s * index_block + i, so different seeds never share a name
+    index_block: int = 1000
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    """The dataset pipeline (:mod:`bimanwarp.dataset`)."""
+
+    grasps_per_object: int = 1024
+    #: grasps optimized together (one MALA batch); None: all grasps of an object in one batch.
+    #: Part of the config hash (RMSProp couples the grasps of a batch).
+    batch_size: int | None = None
+    #: key of a validator's per-grasp output that counts as "lifted" for the success rate
+    success_key: str = "success"
+
+
+@dataclass(frozen=True)
+class DiversityConfig:
+    """Diversity metric of :func:`bimanwarp.experiments.joint_entropy` (kept fixed)."""
+
+    bins: int = 100  #: equal-width bins over each joint's [lower, upper] range
+    paper: tuple[float, float] = (4.39, 0.47)  #: BimanGrasp's H_mean, H_std (nats)
+
+
+LIBRARY = LibraryConfig()
+DATASET = DatasetConfig()
+DIVERSITY = DiversityConfig()

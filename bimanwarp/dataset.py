@@ -1,0 +1,659 @@
+"""The dataset pipeline: synthesize (and validate) grasps object by object into resumable shards.
+
+Layout of a dataset folder ``OUT``::
+
+    OUT/manifest.json          what is finished (written atomically after every object)
+    OUT/shards/<name>.npz      one shard per object (written atomically)
+
+**Shard** (``bimanwarp.shard/1``): a :class:`~bimanwarp.grasps.GraspSet` ``.npz`` (so
+``GraspSet.load_npz`` reads it; keys in :mod:`bimanwarp.grasps`) plus
+
+* ``shard_format`` -- ``"bimanwarp.shard/1"``; ``config_hash``, ``object_content_hash`` (hex strings);
+* ``object_diameter`` (float64, m), ``object_source`` (string);
+* ``clean`` -- (B,) bool, the energy thresholds of :func:`bimanwarp.optimize.clean_mask`;
+* ``valid_<key>`` -- each per-grasp array the validator returned (``valid_success`` etc.);
+  ``validation_keys`` -- a JSON list of those keys (empty without a validator).
+
+Shards are written with fixed zip timestamps, so the same grasps give byte-identical shards.
+
+**Manifest** (``bimanwarp.dataset/1``, JSON)::
+
+    {"format": "bimanwarp.dataset/1", "bimanwarp": version, "updated": ISO time,
+     "configs": {config_hash: run config},            # every config a shard was made with
+     "objects": {name: {"name", "source", "content_hash", "config_hash", "shard": "shards/<name>.npz",
+                        "shard_sha256", "requested", "grasps", "dropped_nonfinite", "clean",
+                        "validated", "success", "seed", "seconds", "device",
+                        "diameter", "scale", "density", "friction"}},
+     "failed": {name: {"name", "source", "error", "config_hash"}}}   # objects that raised, retried next run
+
+**Resume.** A run skips an object when its manifest entry exists, its config hash and the
+object's content hash (:func:`bimanwarp.library.object_hash`) are unchanged, and the shard's
+SHA-256 matches the entry; anything else (no entry, a truncated or overwritten shard, a changed
+object or config) is redone, replacing the shard. Temp files of interrupted writes are never
+read. Each object's seed is derived from ``(seed, name)`` (:func:`object_seed`), so the grasps
+of an object do not depend on which other objects are in the run, or their order.
+
+**Config hash**: SHA-256 of the canonical JSON of the run config (:func:`run_config`):
+grasps per object, batch size, MALA steps, seed, the full :class:`~bimanwarp.config.Config`
+and the validator's identity (its ``protocol`` attribute if it has one, else its qualified
+name). The device is not part of it (it is recorded per object).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import socket
+import tarfile
+import time
+import zipfile
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable
+
+import numpy as np
+
+from .config import DATASET, DEFAULT, Config, DatasetConfig
+from .errors import BimanwarpError, ObjectError, SceneError
+from .library import ObjectEntry, atomic_write_bytes, list_objects, npz_bytes, object_hash, sha256_file
+
+MANIFEST = "manifest.json"
+SHARDS = "shards"
+MANIFEST_FORMAT = "bimanwarp.dataset/1"
+SHARD_FORMAT = "bimanwarp.shard/1"
+
+ValidateFn = Callable[[Any, Any], dict]  # (ObjectModel, GraspSet) -> {key: (B, ...) array}
+
+
+# ----------------------------------------------------------------------------- seeds, config
+def _derive(*parts) -> int:
+    return int.from_bytes(hashlib.sha256(":".join(map(str, ("bimanwarp.dataset", *parts))).encode()).digest()[:8], "little") % (2**30)
+
+
+def object_seed(seed: int, name: str) -> int:
+    """The seed of object ``name`` in a run seeded ``seed`` (independent of order and of the other objects)."""
+    return _derive(int(seed), name)
+
+
+def batch_seeds(seed: int, name: str, grasps: int, batch_size: int | None) -> list[tuple[int, int]]:
+    """(batch, seed) per MALA batch of an object: batches of ``batch_size`` (the last one smaller)."""
+    bs = grasps if not batch_size else min(int(batch_size), grasps)
+    sizes = [bs] * (grasps // bs) + ([grasps % bs] if grasps % bs else [])
+    base = object_seed(seed, name)
+    return [(b, base if i == 0 else _derive(int(seed), name, i)) for i, b in enumerate(sizes)]
+
+
+def _validator_id(validate_fn) -> Any:
+    if validate_fn is None:
+        return None
+    proto = getattr(validate_fn, "protocol", None)
+    if proto is not None:
+        return json.loads(json.dumps(proto, sort_keys=True, default=str))
+    return f"{getattr(validate_fn, '__module__', '?')}.{getattr(validate_fn, '__qualname__', type(validate_fn).__name__)}"
+
+
+def run_config(grasps_per_object: int, steps: int | None, seed: int, batch_size: int | None = None, cfg: Config = DEFAULT,
+               validate_fn: ValidateFn | None = None) -> dict:
+    """The JSON-able description of a run whose hash decides whether a shard can be reused."""
+    steps = cfg.mala.steps if steps is None else int(steps)
+    bs = None if not batch_size or int(batch_size) >= grasps_per_object else int(batch_size)
+    return {"format": SHARD_FORMAT, "grasps_per_object": int(grasps_per_object), "batch_size": bs, "steps": steps,
+            "seed": int(seed), "config": json.loads(json.dumps(asdict(cfg))), "validation": _validator_id(validate_fn)}
+
+
+def config_hash(run_cfg: dict) -> str:
+    return hashlib.sha256(json.dumps(run_cfg, sort_keys=True).encode()).hexdigest()
+
+
+# ----------------------------------------------------------------------------- shards
+@dataclass
+class Shard:
+    """A shard as read back: the grasps, the validator's arrays and the bookkeeping fields."""
+
+    grasps: Any  # GraspSet
+    clean: np.ndarray
+    validation: dict[str, np.ndarray]
+    diameter: float
+    content_hash: str
+    config_hash: str
+    source: str
+
+    @property
+    def name(self) -> str:
+        return self.grasps.object_name
+
+
+def shard_arrays(grasps, clean: np.ndarray, validation: dict[str, np.ndarray], diameter: float, content_hash: str,
+                 cfg_hash: str, source: str) -> dict[str, np.ndarray]:
+    """The arrays of a shard file (see the module doc)."""
+    from .grasps import _ARRAY_FIELDS, _SCALAR_FIELDS, NPZ_FORMAT
+
+    data: dict[str, np.ndarray] = {k: getattr(grasps, k) for k in _ARRAY_FIELDS}
+    data.update({f"term_{k}": v for k, v in grasps.terms.items()})
+    data.update({k: np.float64(getattr(grasps, k)) for k in _SCALAR_FIELDS})
+    data.update(object_name=np.str_(grasps.object_name), meta=np.str_(grasps.meta_json()), format=np.str_(NPZ_FORMAT))
+    data.update(shard_format=np.str_(SHARD_FORMAT), config_hash=np.str_(cfg_hash), object_content_hash=np.str_(content_hash),
+                object_diameter=np.float64(diameter), object_source=np.str_(source), clean=np.asarray(clean, dtype=bool),
+                validation_keys=np.str_(json.dumps(list(validation))))
+    data.update({f"valid_{k}": np.asarray(v) for k, v in validation.items()})
+    return data
+
+
+def load_shard(path: str | Path) -> Shard:
+    """Read a shard (BimanwarpError if it is missing, unreadable or not a shard)."""
+    from .grasps import GraspSet
+
+    path = Path(path)
+    g = GraspSet.load_npz(path)  # checks the GraspSet part
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if str(z["shard_format"]) != SHARD_FORMAT:
+                raise BimanwarpError(f"{path}: not a {SHARD_FORMAT} shard")
+            keys = json.loads(str(z["validation_keys"]))
+            validation = {k: z[f"valid_{k}"] for k in keys}
+            return Shard(grasps=g, clean=z["clean"].astype(bool), validation=validation, diameter=float(z["object_diameter"]),
+                         content_hash=str(z["object_content_hash"]), config_hash=str(z["config_hash"]), source=str(z["object_source"]))
+    except (KeyError, ValueError, OSError, EOFError, zipfile.BadZipFile, json.JSONDecodeError) as e:
+        raise BimanwarpError(f"{path}: not a readable shard ({type(e).__name__}: {e})") from None
+
+
+def _check_validation(out: Any, n: int, name: str) -> dict[str, np.ndarray]:
+    """A validator's output as ``{key: (n, ...) array}``: a dict, or an object with ``as_arrays()``
+    (:class:`bimanwarp.validate.ValidationResult`); a ``valid_`` prefix of a key is dropped."""
+    if hasattr(out, "as_arrays"):
+        out = out.as_arrays()
+    if not isinstance(out, dict):
+        raise BimanwarpError(f"{name}: the validator must return a dict of per-grasp arrays, got {type(out).__name__}")
+    res = {}
+    for k, v in out.items():
+        if not isinstance(k, str) or not k or not all(c.isalnum() or c == "_" for c in k):
+            raise BimanwarpError(f"{name}: validator key {k!r} must be a non-empty identifier")
+        key = k[len("valid_"):] if k.startswith("valid_") and len(k) > len("valid_") else k
+        a = np.asarray(v)
+        if a.ndim == 0 or len(a) != n or a.dtype.kind not in "biufU":
+            raise BimanwarpError(f"{name}: validator output {k!r} must be a (B={n}, ...) array of bool, numbers or strings, got {a.dtype} {a.shape}")
+        if key in res:
+            raise BimanwarpError(f"{name}: validator output has {key!r} twice")
+        res[key] = a
+    return res
+
+
+def lift_validator(cfg=None, device: str | None = None) -> ValidateFn:
+    """The Newton lift test + penetration check (:func:`bimanwarp.validate.validate`) as a
+    ``validate_fn``; its ``protocol`` (the :class:`~bimanwarp.config.ValidationConfig`) enters the
+    config hash. The validator module is imported on the first call only."""
+    from .config import DEFAULT_VALIDATION
+
+    cfg = DEFAULT_VALIDATION if cfg is None else cfg
+
+    def validate_fn(obj, grasps):
+        from .validate import validate
+
+        return validate(obj, grasps, cfg=cfg, device=device)
+
+    validate_fn.protocol = {"validator": "bimanwarp.validate.validate", "config": json.loads(json.dumps(asdict(cfg), default=str))}
+    return validate_fn
+
+
+def _concat(parts: list, meta: dict):
+    from .grasps import GraspSet
+
+    g0 = parts[0]
+    return GraspSet(
+        pose=np.concatenate([g.pose for g in parts]), contacts=np.concatenate([g.contacts for g in parts]),
+        energy=np.concatenate([g.energy for g in parts]), terms={k: np.concatenate([g.terms[k] for g in parts]) for k in g0.terms},
+        object_name=g0.object_name, object_vertices=g0.object_vertices, object_faces=g0.object_faces,
+        object_density=g0.object_density, object_friction=g0.object_friction, object_scale=g0.object_scale, meta=meta)
+
+
+def process_object(entry: ObjectEntry, out_dir: str | Path, run_cfg: dict, device: str | None = None,
+                   validate_fn: ValidateFn | None = None, hands=None, cfg: Config = DEFAULT, obj=None,
+                   success_key: str = DATASET.success_key) -> dict:
+    """Synthesize (and validate) one object, write its shard atomically, return its manifest entry.
+
+    The worker of :func:`run_dataset` (a distributed runner calls it once per object; only the
+    caller writes the manifest). ``obj`` is the loaded object if the caller has it already.
+    """
+    from .optimize import clean_mask, synthesize
+
+    t0 = time.perf_counter()
+    obj = obj if obj is not None else entry.load()
+    if hands is None:
+        from .hand import HandPair
+
+        hands = HandPair(device=device)
+    N, steps, seed = run_cfg["grasps_per_object"], run_cfg["steps"], run_cfg["seed"]
+    parts, chunks = [], []
+    for b, s in batch_seeds(seed, entry.name, N, run_cfg["batch_size"]):
+        g = synthesize(obj, b, steps, seed=s, device=hands.device, cfg=cfg, hands=hands)
+        parts.append(g)
+        chunks.append({"batch": b, "seed": s, "dropped_nonfinite": g.meta.get("dropped_nonfinite", 0),
+                       "rejected_nonfinite": g.meta.get("rejected_nonfinite", 0)})
+    cfg_hash = config_hash(run_cfg)
+    meta = dict(parts[0].meta)
+    meta.update(seed=chunks[0]["seed"], batch=N, dropped_nonfinite=sum(c["dropped_nonfinite"] for c in chunks),
+                rejected_nonfinite=sum(c["rejected_nonfinite"] for c in chunks),
+                dataset={"seed": seed, "object_seed": object_seed(seed, entry.name), "batches": chunks, "config_hash": cfg_hash})
+    grasps = _concat(parts, meta)
+    validation = {}
+    if validate_fn is not None and len(grasps):
+        validation = _check_validation(validate_fn(obj, grasps), len(grasps), entry.name)
+    clean = clean_mask(grasps.terms, cfg.thresholds) if len(grasps) else np.zeros(0, bool)
+    content = object_hash(obj)
+    diameter = float(obj.diameter)
+    data = npz_bytes(shard_arrays(grasps, clean, validation, diameter, content, cfg_hash, entry.source))
+    rel = f"{SHARDS}/{entry.name}.npz"
+    atomic_write_bytes(Path(out_dir) / rel, data)
+    succ = validation.get(success_key)
+    return {
+        "name": entry.name, "source": entry.source, "content_hash": content, "config_hash": cfg_hash, "shard": rel,
+        "shard_sha256": hashlib.sha256(data).hexdigest(), "requested": int(N), "grasps": len(grasps),
+        "dropped_nonfinite": int(meta["dropped_nonfinite"]), "clean": int(clean.sum()),
+        "validated": int(len(grasps)) if validate_fn is not None else 0,
+        "success": int(np.asarray(succ, bool).sum()) if succ is not None else None,
+        "seed": object_seed(seed, entry.name), "seconds": round(time.perf_counter() - t0, 3), "device": str(hands.device),
+        "diameter": diameter, "scale": float(obj.scale), "density": float(obj.density), "friction": float(obj.friction),
+    }
+
+
+# ----------------------------------------------------------------------------- manifest
+def _empty_manifest() -> dict:
+    from . import __version__
+
+    return {"format": MANIFEST_FORMAT, "bimanwarp": __version__, "configs": {}, "objects": {}, "failed": {}}
+
+
+def read_manifest(out_dir: str | Path, repair: bool = False) -> dict:
+    """The manifest of a dataset folder (an empty one if there is none).
+
+    A ``manifest.json`` that is not JSON (a damaged disk: it is only ever replaced atomically)
+    raises BimanwarpError, or with ``repair`` (what :func:`run_dataset` does) is moved aside to
+    ``manifest.json.corrupt-<time>`` with a warning, so that every shard is redone. JSON that is
+    not a bimanwarp manifest always raises (the folder holds something else)."""
+    path = Path(out_dir) / MANIFEST
+    if not path.is_file():
+        return _empty_manifest()
+    try:
+        m = json.loads(path.read_text())
+    except (ValueError, UnicodeDecodeError) as e:
+        if not repair:
+            raise BimanwarpError(f"{path}: unreadable manifest ({e}); rerun the dataset command to rebuild it") from None
+        aside = path.with_name(f"{MANIFEST}.corrupt-{time.strftime('%Y%m%dT%H%M%S')}")
+        os.replace(path, aside)
+        import warnings
+
+        warnings.warn(f"{path}: unreadable manifest ({e}); moved to {aside.name}, every shard will be redone", stacklevel=2)
+        return _empty_manifest()
+    if not isinstance(m, dict) or m.get("format") != MANIFEST_FORMAT or not isinstance(m.get("objects"), dict):
+        raise BimanwarpError(f"{path}: not a bimanwarp dataset manifest ({MANIFEST_FORMAT}); choose another output folder")
+    m.setdefault("configs", {})
+    m.setdefault("failed", {})
+    return m
+
+
+def write_manifest(out_dir: str | Path, manifest: dict) -> Path:
+    from . import __version__
+
+    manifest["bimanwarp"] = __version__
+    manifest["updated"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+    return atomic_write_bytes(Path(out_dir) / MANIFEST, (json.dumps(manifest, indent=1, sort_keys=True) + "\n").encode())
+
+
+def shard_problem(out_dir: str | Path, entry: dict | None, cfg_hash: str | None = None, content_hash: str | None = None) -> str | None:
+    """Why the shard of a manifest entry cannot be reused (None: it can)."""
+    if entry is None:
+        return "no manifest entry"
+    if cfg_hash is not None and entry.get("config_hash") != cfg_hash:
+        return "config changed"
+    if content_hash is not None and entry.get("content_hash") != content_hash:
+        return "object changed"
+    path = Path(out_dir) / entry.get("shard", f"{SHARDS}/{entry.get('name')}.npz")
+    if not path.is_file():
+        return "shard missing"
+    if sha256_file(path) != entry.get("shard_sha256"):
+        return "shard corrupt (sha256 mismatch)"
+    return None
+
+
+def _remove_stale_temps(shard_dir: Path) -> None:
+    """Delete temp files of writers on this host that are no longer running."""
+    if not shard_dir.is_dir():
+        return
+    host = socket.gethostname()
+    for p in shard_dir.glob(".*.tmp-*"):
+        try:  # .<file>.tmp-<host>-<pid>-<random> (atomic_write_bytes)
+            h, pid_s, _ = p.name.split(".tmp-", 1)[1].rsplit("-", 2)
+            pid = int(pid_s)
+        except ValueError:
+            continue
+        if h != host:
+            continue  # another machine's writer (shared file system): leave it alone
+        try:
+            os.kill(pid, 0)
+            alive = pid != os.getpid()  # our own leftovers are stale: this process writes nothing now
+        except ProcessLookupError:
+            alive = False
+        except PermissionError:
+            alive = True
+        if not alive:
+            try:
+                p.unlink()
+            except OSError:
+                pass
+
+
+# ----------------------------------------------------------------------------- progress
+@dataclass
+class DatasetProgress:
+    """What a ``progress`` callback of :func:`run_dataset` receives (after each object, and once at the start)."""
+
+    event: str  #: "start", "skipped", "done" or "failed"
+    name: str | None  #: the object of this event
+    objects_done: int  #: finished objects of this run's list (skipped included)
+    objects_total: int
+    objects_skipped: int
+    objects_failed: int
+    grasps_done: int  #: grasps in the finished shards (skipped included)
+    grasps_new: int  #: grasps synthesized by this run
+    grasps_per_s: float  #: grasps_new / seconds this run spent synthesizing
+    clean_rate: float | None  #: fraction of finished grasps below the energy thresholds
+    success_rate: float | None  #: fraction of validated grasps that succeeded (None without validation)
+    elapsed: float  #: seconds since the run started
+    reason: str | None = None  #: why an object was redone (or the error of a failed one)
+
+
+def format_progress(p: DatasetProgress) -> str:
+    """One line: ``12/100 objects (3 skipped) | 6144 grasps | 512.0 grasps/s | clean 41.2% | success 38.0%``."""
+    s = f"{p.objects_done}/{p.objects_total} objects"
+    if p.objects_skipped or p.objects_failed:
+        s += f" ({p.objects_skipped} skipped" + (f", {p.objects_failed} failed" if p.objects_failed else "") + ")"
+    s += f" | {p.grasps_done} grasps | {p.grasps_per_s:.1f} grasps/s"
+    if p.clean_rate is not None:
+        s += f" | clean {100 * p.clean_rate:.1f}%"
+    if p.success_rate is not None:
+        s += f" | success {100 * p.success_rate:.1f}%"
+    return s
+
+
+class RichProgress:
+    """A rich progress bar as a ``progress`` callback: ``with RichProgress() as cb: run_dataset(..., progress=cb)``."""
+
+    def __init__(self, console=None):
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+        self._p = Progress(TextColumn("[bold]dataset"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                           TextColumn("{task.fields[info]}"), console=console)
+        self._task = None
+
+    def __enter__(self):
+        self._p.__enter__()
+        return self
+
+    def __exit__(self, *exc):
+        return self._p.__exit__(*exc)
+
+    def __call__(self, p: DatasetProgress) -> None:
+        if self._task is None:
+            self._task = self._p.add_task("dataset", total=p.objects_total, info="")
+        info = format_progress(p).split(" | ", 1)[-1] + (f" | {p.name}" if p.name else "")
+        self._p.update(self._task, completed=p.objects_done, info=info)
+
+
+# ----------------------------------------------------------------------------- the run
+@dataclass
+class DatasetSummary:
+    out_dir: Path
+    names: list[str]
+    done: list[str] = field(default_factory=list)  #: synthesized by this run
+    skipped: list[str] = field(default_factory=list)  #: finished before, reused
+    redone: dict[str, str] = field(default_factory=dict)  #: name -> why an existing entry or shard was not reused
+    failed: dict[str, str] = field(default_factory=dict)  #: name -> error
+    grasps: int = 0  #: grasps in the shards of ``names``
+    seconds: float = 0.0
+    success_rate: float | None = None
+    clean_rate: float | None = None
+
+
+def _entries(objects_source, diameter, density, friction) -> list[ObjectEntry]:
+    from .objects import ObjectModel
+
+    if isinstance(objects_source, (list, tuple)) and objects_source and all(isinstance(o, (ObjectModel, ObjectEntry)) for o in objects_source):
+        out = []
+        for o in objects_source:
+            out.append(o if isinstance(o, ObjectEntry) else _ModelEntry(o.name, "model", o.source or o.name, model=o))
+        names = [e.name for e in out]
+        if len(set(names)) != len(names):
+            raise BimanwarpError("run_dataset: object names must be unique")
+        return out
+    return list_objects(objects_source, diameter=diameter, density=density, friction=friction)
+
+
+@dataclass(frozen=True)
+class _ModelEntry(ObjectEntry):
+    model: Any = None
+
+    def load(self, cache: bool = True, cfg=None):
+        return self.model
+
+
+def run_dataset(objects_source, grasps_per_object: int = DATASET.grasps_per_object, out_dir: str | Path = "dataset",
+                steps: int | None = None, seed: int = 0, device: str | None = None, validate_fn: ValidateFn | None = None,
+                batch_size: int | None = DATASET.batch_size, progress: Callable[[DatasetProgress], None] | None = None,
+                cfg: Config = DEFAULT, diameter: float | None = None, density: float | None = None, friction: float | None = None,
+                dcfg: DatasetConfig = DATASET, hands=None) -> DatasetSummary:
+    """Synthesize ``grasps_per_object`` grasps per object of ``objects_source`` into ``out_dir``, resuming.
+
+    ``objects_source``: anything :func:`bimanwarp.library.list_objects` takes (``"library[:N[:SEED]]"``,
+    a folder of meshes, a mesh, a USD stage) or a list of ObjectModels. ``validate_fn(obj, grasps)``
+    returns per-grasp arrays stored in the shard as ``valid_<key>``; its ``dcfg.success_key``
+    (``"success"``) entry drives the success rate. ``progress(DatasetProgress)`` runs at the start
+    and after every object. An object that raises :class:`~bimanwarp.errors.ObjectError` or
+    :class:`~bimanwarp.errors.SceneError` (a bad mesh or prim) is recorded under ``"failed"`` and
+    retried next run; other exceptions (a validator returning wrong shapes, an interrupt) propagate,
+    and the manifest stays valid.
+    See the module doc for the folder layout and the resume rules.
+    """
+    from .device import resolve_device
+    from .hand import HandPair
+
+    if int(grasps_per_object) < 1:
+        raise BimanwarpError(f"grasps per object must be at least 1, got {grasps_per_object}")
+    if batch_size is not None and int(batch_size) < 1:
+        raise BimanwarpError(f"batch size must be at least 1, got {batch_size}")
+    t_start = time.perf_counter()
+    out = Path(out_dir)
+    entries = _entries(objects_source, diameter, density, friction)
+    rcfg = run_config(int(grasps_per_object), steps, seed, batch_size, cfg, validate_fn)
+    chash = config_hash(rcfg)
+    manifest = read_manifest(out, repair=True)
+    (out / SHARDS).mkdir(parents=True, exist_ok=True)
+    manifest["configs"][chash] = rcfg
+    _remove_stale_temps(out / SHARDS)
+    summary = DatasetSummary(out_dir=out, names=[e.name for e in entries])
+    device = resolve_device(device)
+    stats = {"grasps": 0, "new": 0, "clean": 0, "validated": 0, "success": 0, "work": 0.0}
+
+    def tally(rec: dict) -> None:
+        stats["grasps"] += rec["grasps"]
+        stats["clean"] += rec["clean"]
+        if rec.get("success") is not None:
+            stats["validated"] += rec["validated"]
+            stats["success"] += rec["success"]
+
+    def report(event: str, name: str | None, reason: str | None = None) -> None:
+        if progress is None:
+            return
+        progress(DatasetProgress(
+            event=event, name=name, objects_done=len(summary.done) + len(summary.skipped) + len(summary.failed),
+            objects_total=len(entries), objects_skipped=len(summary.skipped), objects_failed=len(summary.failed),
+            grasps_done=stats["grasps"], grasps_new=stats["new"], grasps_per_s=stats["new"] / stats["work"] if stats["work"] > 0 else 0.0,
+            clean_rate=stats["clean"] / stats["grasps"] if stats["grasps"] else None,
+            success_rate=stats["success"] / stats["validated"] if stats["validated"] else None,
+            elapsed=time.perf_counter() - t_start, reason=reason))
+
+    report("start", None)
+    for entry in entries:
+        try:
+            obj = entry.load()
+        except (ObjectError, SceneError) as e:
+            manifest["objects"].pop(entry.name, None)
+            manifest["failed"][entry.name] = {"name": entry.name, "source": entry.source, "error": str(e), "config_hash": chash}
+            write_manifest(out, manifest)
+            summary.failed[entry.name] = str(e)
+            report("failed", entry.name, str(e))
+            continue
+        rec = manifest["objects"].get(entry.name)
+        problem = shard_problem(out, rec, chash, object_hash(obj))
+        if problem is None:
+            summary.skipped.append(entry.name)
+            manifest["failed"].pop(entry.name, None)
+            tally(rec)
+            report("skipped", entry.name)
+            continue
+        if rec is not None or (out / SHARDS / f"{entry.name}.npz").exists():
+            summary.redone[entry.name] = problem
+        if hands is None:
+            hands = HandPair(device=device)
+        try:
+            rec = process_object(entry, out, rcfg, device, validate_fn, hands, cfg, obj=obj, success_key=dcfg.success_key)
+        except (ObjectError, SceneError) as e:
+            manifest["objects"].pop(entry.name, None)
+            manifest["failed"][entry.name] = {"name": entry.name, "source": entry.source, "error": str(e), "config_hash": chash}
+            write_manifest(out, manifest)
+            summary.failed[entry.name] = str(e)
+            report("failed", entry.name, str(e))
+            continue
+        manifest["objects"][entry.name] = rec
+        manifest["failed"].pop(entry.name, None)
+        write_manifest(out, manifest)
+        summary.done.append(entry.name)
+        stats["new"] += rec["grasps"]
+        stats["work"] += rec["seconds"]
+        tally(rec)
+        report("done", entry.name, summary.redone.get(entry.name))
+    write_manifest(out, manifest)
+    summary.grasps = stats["grasps"]
+    summary.seconds = time.perf_counter() - t_start
+    summary.clean_rate = stats["clean"] / stats["grasps"] if stats["grasps"] else None
+    summary.success_rate = stats["success"] / stats["validated"] if stats["validated"] else None
+    return summary
+
+
+# ----------------------------------------------------------------------------- reading, checking, moving
+def verify_dataset(out_dir: str | Path, full: bool = True) -> dict[str, str | None]:
+    """name -> problem (None when fine) for every manifest entry; ``full`` also reads each shard
+    and checks its grasp count and hashes against the entry. Shards without an entry are
+    reported as ``"no manifest entry"``."""
+    out = Path(out_dir)
+    m = read_manifest(out)
+    res: dict[str, str | None] = {}
+    for name, rec in m["objects"].items():
+        prob = shard_problem(out, rec)
+        if prob is None and full:
+            try:
+                sh = load_shard(out / rec["shard"])
+                if len(sh.grasps) != rec["grasps"] or sh.config_hash != rec["config_hash"] or sh.content_hash != rec["content_hash"]:
+                    prob = "shard does not match its manifest entry"
+            except BimanwarpError as e:
+                prob = str(e)
+        res[name] = prob
+    for p in sorted((out / SHARDS).glob("*.npz")):
+        if p.stem not in m["objects"]:
+            res[p.stem] = "no manifest entry"
+    return res
+
+
+def iter_shards(out_dir: str | Path, names: Iterable[str] | None = None):
+    """Yield the :class:`Shard` of each finished object (manifest order, or ``names``)."""
+    out = Path(out_dir)
+    m = read_manifest(out)
+    for name in (names if names is not None else sorted(m["objects"])):
+        rec = m["objects"].get(name)
+        if rec is None:
+            raise BimanwarpError(f"{out}: no finished object {name!r} in the manifest")
+        yield load_shard(out / rec["shard"])
+
+
+def pack(out_dir: str | Path, tar_path: str | Path) -> Path:
+    """One archive of a dataset: ``<folder name>/manifest.json`` and every shard of the manifest,
+    checked against its SHA-256 first (BimanwarpError naming the bad ones). ``.tar`` plain
+    (shards are compressed already), ``.tar.gz``/``.tgz`` gzip; written atomically."""
+    out = Path(out_dir)
+    if not (out / MANIFEST).is_file():
+        raise BimanwarpError(f"{out}: not a dataset folder (no {MANIFEST})")
+    m = read_manifest(out)
+    bad = {n: p for n, p in ((n, shard_problem(out, r)) for n, r in m["objects"].items()) if p}
+    if bad:
+        raise BimanwarpError(f"{out}: cannot pack, bad shards: " + ", ".join(f"{n} ({p})" for n, p in sorted(bad.items())) + " -- rerun the dataset command to redo them")
+    tar_path = Path(tar_path)
+    mode = "w:gz" if tar_path.name.endswith((".tar.gz", ".tgz")) else "w"
+    top = out.resolve().name
+    tar_path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = tar_path.with_name(f".{tar_path.name}.tmp-{socket.gethostname()}-{os.getpid()}")
+
+    def clean(ti: tarfile.TarInfo) -> tarfile.TarInfo:
+        ti.uid = ti.gid = 0
+        ti.uname = ti.gname = ""
+        return ti
+
+    try:
+        with tarfile.open(tmp, mode) as tf:
+            tf.add(out / MANIFEST, arcname=f"{top}/{MANIFEST}", filter=clean)
+            for name in sorted(m["objects"]):
+                rel = m["objects"][name]["shard"]
+                tf.add(out / rel, arcname=f"{top}/{rel}", filter=clean)
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, tar_path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return tar_path
+
+
+def export_usd(out_dir: str | Path, names: Iterable[str] | None = None, dest: str | Path | None = None, layout: str = "timeline",
+               max_grasps: int | None = None, hands=None, suffix: str = ".usda") -> list[Path]:
+    """Write ``<dest>/<name>.usda`` (default ``dest``: ``<out_dir>/usd``) per selected object with
+    :func:`bimanwarp.usd.write_grasps` (at most ``max_grasps`` grasps each); the validator's arrays
+    and ``clean`` are added to ``/World/grasps`` as ``bimanwarp:valid:<key>`` / ``bimanwarp:clean``."""
+    from pxr import Gf, Sdf, Usd
+
+    from .hand import HandPair
+    from .usd import GRASPS_PATH, write_grasps
+
+    out = Path(out_dir)
+    dest = Path(dest) if dest is not None else out / "usd"
+    m = read_manifest(out)
+    names = sorted(m["objects"]) if names is None else list(names)
+    hands = hands or HandPair(device="cpu")
+    T = Sdf.ValueTypeNames
+    written = []
+    for sh in iter_shards(out, names):
+        idx = slice(None) if max_grasps is None else slice(0, int(max_grasps))
+        g = sh.grasps.select(idx)
+        if len(g) == 0:
+            continue
+        path = write_grasps(dest / f"{sh.name}{suffix}", g, hands=hands, layout=layout)
+        stage = Usd.Stage.Open(str(path))
+        prim = stage.GetPrimAtPath(GRASPS_PATH)
+        prim.CreateAttribute("bimanwarp:clean", T.BoolArray, custom=True).Set(sh.clean[idx].tolist())
+        for k, v in sh.validation.items():
+            v = np.asarray(v)[idx]
+            if v.ndim != 1:
+                v = v.reshape(len(v), -1)
+                prim.CreateAttribute(f"bimanwarp:valid:{k}Shape", T.Int2, custom=True).Set(Gf.Vec2i(*(int(x) for x in v.shape)))
+                v = v.ravel()
+            typ = (T.BoolArray if v.dtype == bool else T.IntArray if np.issubdtype(v.dtype, np.integer)
+                   else T.StringArray if v.dtype.kind == "U" else T.DoubleArray)
+            prim.CreateAttribute(f"bimanwarp:valid:{k}", typ, custom=True).Set(v.tolist())
+        stage.GetRootLayer().Save()
+        written.append(path)
+    return written
+
+
+__all__ = [
+    "DatasetProgress", "DatasetSummary", "MANIFEST", "RichProgress", "SHARDS", "Shard", "batch_seeds", "config_hash",
+    "export_usd", "format_progress", "iter_shards", "lift_validator", "load_shard", "object_seed", "pack", "process_object", "read_manifest",
+    "run_config", "run_dataset", "shard_problem", "verify_dataset", "write_manifest",
+]

@@ -1,0 +1,288 @@
+"""The dataset pipeline: shards, manifest, resume after a kill, corruption, pack/export; the entropy metric (Warp CPU)."""
+
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tarfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bimanwarp import dataset as D
+from bimanwarp.errors import BimanwarpError
+from bimanwarp.library import CACHE_ENV
+
+SOURCE, N, STEPS, SEED = "library:3", 2, 5, 0
+NAMES = ["basin_000", "tub_000", "crate_000"]
+REPO = Path(__file__).resolve().parents[1]
+
+
+def toy_validate(obj, grasps):
+    """A stand-in for the lift test: per-grasp arrays of the right length."""
+    n = len(grasps)
+    return {"success": grasps.energy < np.median(grasps.energy) + 1e-6, "lift_height": np.linspace(0, 1, n),
+            "valid_reason": np.array(["ok", "slipped"] * n)[:n], "displacement": np.zeros((n, 6), np.float32)}
+
+
+toy_validate.protocol = {"name": "toy"}
+
+
+@pytest.fixture(autouse=True)
+def _cache(tmp_path_factory, monkeypatch):
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path_factory.getbasetemp() / "objcache"))
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """An uninterrupted run: the grasps every resumed run must end with."""
+    out = tmp_path_factory.mktemp("reference")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv(CACHE_ENV, str(tmp_path_factory.getbasetemp() / "objcache"))
+        events = []
+        s = D.run_dataset(SOURCE, N, out, steps=STEPS, seed=SEED, device="cpu", progress=events.append)
+    assert s.done == NAMES and not s.skipped and s.grasps == len(NAMES) * N
+    assert [e.event for e in events] == ["start", "done", "done", "done"]
+    assert events[-1].objects_done == 3 and events[-1].grasps_done == 6 and events[-1].grasps_per_s > 0
+    assert events[-1].success_rate is None and events[-1].clean_rate is not None
+    return out
+
+
+def _shard_bytes(out):
+    return {p.stem: p.read_bytes() for p in sorted((Path(out) / "shards").glob("*.npz"))}
+
+
+def _same_as_reference(out, reference):
+    ref = D.read_manifest(reference)["objects"]
+    got = D.read_manifest(out)["objects"]
+    assert sorted(got) == sorted(ref) == sorted(NAMES)
+    for n in NAMES:
+        for k in ("shard_sha256", "grasps", "content_hash", "config_hash", "seed"):
+            assert got[n][k] == ref[n][k], (n, k)
+    assert _shard_bytes(out) == _shard_bytes(reference)  # byte-identical shards, nothing else in shards/
+    assert all(p is None for p in D.verify_dataset(out).values())
+    poses = np.concatenate([s.grasps.pose for s in D.iter_shards(out)])
+    assert len(poses) == len(NAMES) * N and len(np.unique(poses, axis=0)) == len(poses)  # none lost, none twice
+
+
+def test_shards_and_manifest(reference):
+    m = json.loads((reference / "manifest.json").read_text())
+    assert m["format"] == "bimanwarp.dataset/1" and list(m["configs"]) == [m["objects"]["basin_000"]["config_hash"]]
+    rec = m["objects"]["tub_000"]
+    assert rec["shard"] == "shards/tub_000.npz" and rec["grasps"] == rec["requested"] == N and rec["device"] == "cpu"
+    assert rec["diameter"] == pytest.approx(0.3, rel=1e-6) and rec["validated"] == 0 and rec["success"] is None
+    sh = D.load_shard(reference / rec["shard"])
+    assert sh.name == "tub_000" and len(sh.grasps) == N and sh.config_hash == rec["config_hash"]
+    assert sh.diameter == pytest.approx(0.3, rel=1e-6) and sh.clean.shape == (N,) and sh.validation == {}
+    assert sh.grasps.meta["dataset"]["object_seed"] == D.object_seed(SEED, "tub_000") == rec["seed"]
+    from bimanwarp.grasps import GraspSet
+
+    assert GraspSet.load_npz(reference / rec["shard"]).equals(sh.grasps)  # a shard is a GraspSet file
+    # a second run has nothing to do
+    s = D.run_dataset(SOURCE, N, reference, steps=STEPS, seed=SEED, device="cpu")
+    assert s.skipped == NAMES and not s.done and s.grasps == 6
+
+
+def test_seeds_do_not_depend_on_order_or_company(tmp_path, reference):
+    s = D.run_dataset("library:crate_000,basin_000", N, tmp_path, steps=STEPS, seed=SEED, device="cpu")
+    assert s.done == ["crate_000", "basin_000"]
+    got, ref = _shard_bytes(tmp_path), _shard_bytes(reference)
+    assert got == {k: ref[k] for k in got}
+    from bimanwarp.library import make_library_object
+
+    s = D.run_dataset([make_library_object("tub_000")], N, tmp_path / "models", steps=STEPS, seed=SEED, device="cpu")
+    assert s.done == ["tub_000"] and _shard_bytes(tmp_path / "models") == {"tub_000": ref["tub_000"]}  # ObjectModels work too
+    assert D.object_seed(0, "a") != D.object_seed(1, "a") != D.object_seed(0, "b")
+    assert [b for b, _ in D.batch_seeds(0, "a", 10, 4)] == [4, 4, 2]
+    assert len({s for _, s in D.batch_seeds(0, "a", 10, 4)}) == 3
+
+
+def test_killed_run_resumes_with_exactly_the_expected_grasps(tmp_path, reference):
+    out = tmp_path / "ds"
+    flag = tmp_path / "first_done"
+    code = f"""
+import time, pathlib
+from bimanwarp.dataset import run_dataset
+def progress(p):
+    if p.event == "done":
+        pathlib.Path({str(flag)!r}).write_text(p.name)
+        time.sleep(300)  # killed here, after the first shard and its manifest entry
+run_dataset({SOURCE!r}, {N}, {str(out)!r}, steps={STEPS}, seed={SEED}, device="cpu", progress=progress)
+"""
+    env = dict(os.environ)
+    proc = subprocess.Popen([sys.executable, "-c", code], cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        t0 = time.time()
+        while not flag.exists():
+            assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
+            assert time.time() - t0 < 150, "the dataset subprocess did not finish its first object"
+            time.sleep(0.1)
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+    assert D.read_manifest(out)["objects"].keys() == {"basin_000"}
+    # what a writer killed mid-shard leaves: a temp file, never read, removed on resume
+    stale = out / "shards" / f".tub_000.npz.tmp-{socket.gethostname()}-{proc.pid}-abcd1234"
+    stale.write_bytes(b"PK\x03\x04 half a zip")
+    s = D.run_dataset(SOURCE, N, out, steps=STEPS, seed=SEED, device="cpu")
+    assert s.skipped == ["basin_000"] and s.done == ["tub_000", "crate_000"] and not s.redone
+    assert not stale.exists()
+    _same_as_reference(out, reference)
+
+
+def test_corrupted_and_partial_shards_are_redone(tmp_path, reference):
+    out = tmp_path / "ds"
+    shutil.copytree(reference, out)
+    shards = out / "shards"
+    data = (shards / "basin_000.npz").read_bytes()
+    (shards / "basin_000.npz").write_bytes(data[: len(data) // 2])  # truncated
+    (shards / "tub_000.npz").write_bytes(os.urandom(2000))  # garbage
+    m = D.read_manifest(out)
+    del m["objects"]["crate_000"]  # written, but the run died before its manifest entry
+    D.write_manifest(out, m)
+    for n in ("basin_000", "tub_000"):
+        with pytest.raises(BimanwarpError):
+            D.load_shard(shards / f"{n}.npz")
+    problems = D.verify_dataset(out)
+    assert problems["basin_000"].startswith("shard corrupt") and problems["tub_000"].startswith("shard corrupt")
+    assert problems["crate_000"] == "no manifest entry"
+    with pytest.raises(BimanwarpError, match="cannot pack"):
+        D.pack(out, tmp_path / "bad.tar")
+    s = D.run_dataset(SOURCE, N, out, steps=STEPS, seed=SEED, device="cpu")
+    assert s.redone == {"basin_000": "shard corrupt (sha256 mismatch)", "tub_000": "shard corrupt (sha256 mismatch)",
+                        "crate_000": "no manifest entry"}
+    assert s.done == NAMES
+    _same_as_reference(out, reference)
+    # a missing shard and a damaged manifest
+    (shards / "tub_000.npz").unlink()
+    s = D.run_dataset(SOURCE, N, out, steps=STEPS, seed=SEED, device="cpu")
+    assert s.redone == {"tub_000": "shard missing"} and s.skipped == ["basin_000", "crate_000"]
+    (out / "manifest.json").write_text('{"format": "bimanwarp.dataset/1", "objects": {"basin_0')
+    with pytest.raises(BimanwarpError, match="unreadable manifest"):
+        D.verify_dataset(out)  # readers never move it
+    with pytest.warns(UserWarning, match="unreadable manifest"):
+        s = D.run_dataset(SOURCE, N, out, steps=STEPS, seed=SEED, device="cpu")
+    assert s.done == NAMES and list(out.glob("manifest.json.corrupt-*"))
+    _same_as_reference(out, reference)
+
+
+def test_exception_mid_run_then_config_change(tmp_path, reference):
+    out = tmp_path / "ds"
+
+    def stop_after_two(p):
+        if p.event == "done" and p.objects_done == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        D.run_dataset(SOURCE, N, out, steps=STEPS, seed=SEED, device="cpu", progress=stop_after_two)
+    assert sorted(D.read_manifest(out)["objects"]) == ["basin_000", "tub_000"]
+    s = D.run_dataset(SOURCE, N, out, steps=STEPS, seed=SEED, device="cpu")
+    assert s.skipped == ["basin_000", "tub_000"] and s.done == ["crate_000"]
+    _same_as_reference(out, reference)
+    # another protocol (here: a validator) redoes everything, and records both configs
+    events = []
+    s = D.run_dataset("library:basin_000", N, out, steps=STEPS, seed=SEED, device="cpu", validate_fn=toy_validate, progress=events.append)
+    assert s.redone == {"basin_000": "config changed"} and s.success_rate == 0.5
+    assert events[-1].success_rate == 0.5
+    m = D.read_manifest(out)
+    assert len(m["configs"]) == 2 and m["objects"]["basin_000"]["success"] == 1 and m["objects"]["basin_000"]["validated"] == N
+    sh = D.load_shard(out / "shards" / "basin_000.npz")
+    assert set(sh.validation) == {"success", "lift_height", "reason", "displacement"} and sh.validation["success"].dtype == bool
+    assert sh.validation["reason"].tolist() == ["ok", "slipped"] and sh.validation["displacement"].shape == (N, 6)
+    from pxr import Usd
+
+    path, = D.export_usd(out, ["basin_000"])
+    stage = Usd.Stage.Open(str(path))
+    prim = stage.GetPrimAtPath("/World/grasps")
+    assert list(prim.GetAttribute("bimanwarp:valid:reason").Get()) == ["ok", "slipped"]
+    assert tuple(prim.GetAttribute("bimanwarp:valid:displacementShape").Get()) == (N, 6)
+    assert list(prim.GetAttribute("bimanwarp:valid:success").Get()) == sh.validation["success"].tolist()
+    assert np.array_equal(sh.grasps.pose, D.load_shard(reference / "shards" / "basin_000.npz").grasps.pose)
+
+
+def test_batches_validation_errors_and_failures(tmp_path):
+    from bimanwarp.library import library_mesh
+    import trimesh
+
+    folder = tmp_path / "meshes"
+    folder.mkdir()
+    trimesh.Trimesh(*library_mesh("ring_000")).export(folder / "ring.stl")
+    (folder / "broken.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")  # an open surface
+    s = D.run_dataset(folder, 3, tmp_path / "ds", steps=2, seed=1, device="cpu", batch_size=2, diameter=0.3)
+    assert s.done == ["ring"] and list(s.failed) == ["broken"] and "broken" in s.failed["broken"]
+    m = D.read_manifest(tmp_path / "ds")
+    assert m["objects"]["ring"]["grasps"] == 3 and "broken" in m["failed"]
+    sh = D.load_shard(tmp_path / "ds" / "shards" / "ring.npz")
+    assert [b["batch"] for b in sh.grasps.meta["dataset"]["batches"]] == [2, 1] and len(sh.grasps) == 3
+
+    def bad_validate(obj, grasps):
+        return {"success": np.ones(len(grasps) + 1, bool)}
+
+    with pytest.raises(BimanwarpError, match="per-grasp|B="):
+        D.run_dataset(folder / "ring.stl", 2, tmp_path / "ds2", steps=1, device="cpu", validate_fn=bad_validate, diameter=0.3)
+    with pytest.raises(BimanwarpError):
+        D.run_dataset(SOURCE, 0, tmp_path / "ds3", steps=1, device="cpu")
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "manifest.json").write_text('{"something": "else"}')
+    with pytest.raises(BimanwarpError, match="not a bimanwarp dataset manifest"):
+        D.run_dataset(SOURCE, 1, other, steps=1, device="cpu")
+    assert (other / "manifest.json").read_text() == '{"something": "else"}'
+
+
+
+def test_pack_and_export(tmp_path, reference):
+    tar = D.pack(reference, tmp_path / "ds.tar")
+    with tarfile.open(tar) as tf:
+        names = sorted(tf.getnames())
+        top = reference.resolve().name
+        assert names == sorted([f"{top}/manifest.json"] + [f"{top}/shards/{n}.npz" for n in NAMES])
+        tf.extractall(tmp_path / "x", **({"filter": "data"} if hasattr(tarfile, "data_filter") else {}))
+    assert all(p is None for p in D.verify_dataset(tmp_path / "x" / top).values())
+    assert not list(tmp_path.glob(".*tmp*"))
+    from bimanwarp.usd import check_usd, read_grasps
+
+    paths = D.export_usd(reference, ["tub_000"], tmp_path / "usd", max_grasps=1)
+    assert [p.name for p in paths] == ["tub_000.usda"]
+    g = read_grasps(paths[0])
+    sh = D.load_shard(reference / "shards" / "tub_000.npz")
+    assert g.equals(sh.grasps.select([0]), mesh_atol=1e-6)
+    assert check_usd(paths[0]) == []
+    with pytest.raises(BimanwarpError, match="no finished object"):
+        D.export_usd(reference, ["nope"], tmp_path / "usd")
+    line = D.format_progress(D.DatasetProgress("done", "a", 2, 3, 1, 0, 4, 2, 1.5, 0.25, 0.5, 1.0))
+    assert line == "2/3 objects (1 skipped) | 4 grasps | 1.5 grasps/s | clean 25.0% | success 50.0%"
+
+
+# ----------------------------------------------------------------------------- entropy
+def test_joint_entropy_known_distributions():
+    from bimanwarp.experiments import diversity, grasp_joints, joint_entropy
+
+    lo, hi = np.array([-1.0, 0.0, 2.0]), np.array([1.0, 1.5, 3.0])
+    centres = lo + (np.arange(100)[:, None] + 0.5) / 100 * (hi - lo)  # (100, 3): one sample per bin
+    h, s = joint_entropy(np.repeat(centres, 7, axis=0), lo, hi)
+    assert h == pytest.approx(np.log(100), abs=1e-12) and s == pytest.approx(0, abs=1e-12)
+    h, s = joint_entropy(np.full((50, 3), 0.5), lo, hi)  # constant
+    assert h == 0 and s == 0
+    q = np.c_[np.repeat(centres[:, 0], 3), np.full(300, 0.3), np.repeat(centres[:50, 2], 6)]  # 100, 1 and 50 bins
+    h, s = joint_entropy(q, lo, hi)
+    ent = np.array([np.log(100), 0.0, np.log(50)])
+    assert h == pytest.approx(ent.mean()) and s == pytest.approx(ent.std())
+    assert joint_entropy(np.array([[5.0], [-5.0], [1.0]]), [-1.0], [1.0], bins=2) == pytest.approx((-(2 / 3) * np.log(2 / 3) - (1 / 3) * np.log(1 / 3), 0))
+    rng = np.random.default_rng(0)
+    from bimanwarp.assets import load_hand_spec
+
+    spec = load_hand_spec()
+    pose = np.zeros((20000, 62), np.float32)
+    pose[:, 9:31] = rng.uniform(spec.joint_lower, spec.joint_upper, (20000, 22))
+    pose[:, 40:62] = rng.uniform(spec.joint_lower, spec.joint_upper, (20000, 22))
+    assert grasp_joints(pose).shape == (20000, 44)
+    h, s = diversity(pose)
+    assert np.log(100) - 0.01 < h < np.log(100) and s < 0.005
+    with pytest.raises(BimanwarpError):
+        joint_entropy(np.zeros((0, 3)), lo, hi)
