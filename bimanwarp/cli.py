@@ -230,6 +230,74 @@ def cmd_sample(args) -> int:
     return 0
 
 
+def cmd_dataset(args) -> int:
+    """Synthesize (+ validate) grasps for many objects into resumable shards; export; pack."""
+    from .dataset import RichProgress, export_usd, lift_validator, pack, run_dataset
+
+    con = _console()
+    if args.action == "pack":
+        if len(args.paths) != 2:
+            raise BimanwarpError("usage: bimanwarp dataset pack DIR OUT.tar")
+        con.print(f"wrote {pack(args.paths[0], args.paths[1])}")
+        return 0
+    if args.action == "export":
+        if len(args.paths) != 1:
+            raise BimanwarpError("usage: bimanwarp dataset export DIR --usd [--names a,b] [--max-grasps N]")
+        names = args.names.split(",") if args.names else None
+        for p in export_usd(args.paths[0], names, layout=args.layout, max_grasps=args.max_grasps):
+            con.print(f"wrote {p}")
+        return 0
+    if args.paths:
+        raise BimanwarpError(f"unexpected arguments {args.paths}; did you mean `dataset export` or `dataset pack`?")
+    if not args.out:
+        raise BimanwarpError("--out DIR is required")
+    if args.grasps_per_object < 1:
+        raise BimanwarpError(f"--grasps-per-object must be at least 1, got {args.grasps_per_object}")
+    validate_fn = lift_validator(device=args.device) if args.validate else None
+    with RichProgress(con) as cb:
+        summary = run_dataset(args.objects, args.grasps_per_object, args.out, steps=args.steps, seed=args.seed, device=args.device,
+                              validate_fn=validate_fn, batch_size=args.batch, progress=cb, diameter=args.diameter, density=args.density)
+    con.print(f"{len(summary.names)} objects: {len(summary.done)} synthesized, {len(summary.skipped)} reused, "
+              f"{len(summary.redone)} redone, {len(summary.failed)} failed; {summary.grasps} grasps in {summary.seconds:.1f} s")
+    if summary.clean_rate is not None:
+        con.print(f"meeting the energy thresholds: {summary.clean_rate:.1%}")
+    if summary.success_rate is not None:
+        con.print(f"validation success rate: {summary.success_rate:.1%}")
+    for name, err in summary.failed.items():
+        con.print(f"[yellow]failed {name}: {err}[/]")
+    return 1 if summary.failed else 0
+
+
+def cmd_experiment(args) -> int:
+    from rich.table import Table
+
+    from .config import DIVERSITY
+    from .dataset import iter_shards
+    from .experiments import diversity
+
+    con = _console()
+    if args.name != "diversity":
+        raise BimanwarpError(f"experiment {args.name!r} is not implemented yet (available: diversity)")
+    if not args.data:
+        raise BimanwarpError("--data DIR (a dataset) is required")
+    poses = []
+    for sh in iter_shards(args.data):
+        ok = sh.validation.get("success")
+        if args.successful and ok is None:
+            raise BimanwarpError(f"{sh.name}: --successful needs validated shards (dataset --validate)")
+        poses.append(sh.grasps.pose[ok.astype(bool)] if args.successful else sh.grasps.pose)
+    if not poses or sum(len(p) for p in poses) == 0:
+        raise BimanwarpError(f"{args.data}: no grasps")
+    h_mean, h_std = diversity(np.concatenate(poses))
+    t = Table(title="diversity: per-joint entropy (100 bins over each joint's range, natural log, 44 joints)")
+    for c in ("set", "grasps", "H_mean", "H_std"):
+        t.add_column(c)
+    t.add_row(str(args.data), str(sum(len(p) for p in poses)), f"{h_mean:.2f}", f"{h_std:.2f}")
+    t.add_row("paper (BimanGrasp)", "-", f"{DIVERSITY.paper[0]:.2f}", f"{DIVERSITY.paper[1]:.2f}")
+    con.print(t)
+    return 0
+
+
 def _plot_history(history, png, title=""):
     import matplotlib
 
@@ -292,6 +360,31 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", nargs="?", const="", default=None, help="write a PNG of energy vs step (default: next to --out)")
     p.add_argument("--report-every", type=int, default=50, help=argparse.SUPPRESS)
     p.set_defaults(func=cmd_synth)
+
+    p = sub.add_parser("dataset", help="many objects x many grasps into resumable shards; `dataset export DIR`, `dataset pack DIR OUT.tar`")
+    p.add_argument("action", nargs="?", choices=("export", "pack"), help="omit to build or resume a dataset")
+    p.add_argument("paths", nargs="*")
+    p.add_argument("--objects", default="library", help="library[:N], a folder of meshes, a mesh file or a USD stage")
+    p.add_argument("--grasps-per-object", type=int, default=1024)
+    p.add_argument("--out", help="dataset folder (rerun the same command to resume)")
+    p.add_argument("--steps", type=int, help="MALA steps (default 10000)")
+    p.add_argument("--batch", type=int, help="grasps per synthesis batch (default: all of an object at once)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--diameter", type=float, help="rescale every object to this diameter (m)")
+    p.add_argument("--density", type=float)
+    p.add_argument("--validate", action="store_true", help="run the Newton lift test + penetration check on every grasp")
+    p.add_argument("--device")
+    p.add_argument("--usd", action="store_true", help="export: write USD (the only export format)")
+    p.add_argument("--names", help="export: comma-separated object names (default: all)")
+    p.add_argument("--max-grasps", type=int, help="export: at most this many grasps per object")
+    p.add_argument("--layout", choices=("timeline", "grid"), default="timeline")
+    p.set_defaults(func=cmd_dataset)
+
+    p = sub.add_parser("experiment", help="paper experiments on a dataset (diversity so far)")
+    p.add_argument("name", choices=("diversity", "density", "friction", "baselines", "diameter", "ddpm"))
+    p.add_argument("--data", help="dataset folder")
+    p.add_argument("--successful", action="store_true", help="only validated successful grasps")
+    p.set_defaults(func=cmd_experiment)
 
     p = sub.add_parser("train-ddpm", help="train BimanGrasp-DDPM on dataset shards (resumes from OUT/last.pt)")
     p.add_argument("--data", required=True, help="dataset folder (shards/*.npz)")
