@@ -325,6 +325,17 @@ def _plot_history(history, png, title=""):
     plt.close(fig)
 
 
+def _add_object_args(p, pick: bool = True) -> None:
+    """--usd | --mesh, --diameter, --density (and --object to pick one prim of a stage)."""
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--usd", help="USD stage with object prims (default: the built-in demo scene)")
+    src.add_argument("--mesh", help="mesh file (OBJ/STL/PLY/GLB) in metres, or any units with --diameter")
+    if pick:
+        p.add_argument("--object", help="name of the object prim to use when the stage has several")
+    p.add_argument("--diameter", type=float, help="rescale objects to this diameter (m)")
+    p.add_argument("--density", type=float, help="override density (kg/m^3)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="bimanwarp", description="Bimanual Shadow Hand grasp synthesis on NVIDIA Warp.")
     sub = ap.add_subparsers(dest="command", required=True)
@@ -333,23 +344,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_info)
 
     p = sub.add_parser("inspect", help="load objects (USD scene or mesh) and run the batched two-hand model on them")
-    src = p.add_mutually_exclusive_group()
-    src.add_argument("--usd", help="USD stage with object prims (default: the built-in demo scene)")
-    src.add_argument("--mesh", help="mesh file (OBJ/STL/PLY/GLB) in metres, or any units with --diameter")
-    p.add_argument("--diameter", type=float, help="rescale objects to this diameter (m)")
-    p.add_argument("--density", type=float, help="override density (kg/m^3)")
+    _add_object_args(p, pick=False)
     p.add_argument("--batch", type=int, default=1024)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", help='"cpu", "cuda", "cuda:1" (default: CUDA if present)')
     p.set_defaults(func=cmd_inspect)
 
     p = sub.add_parser("synth", help="synthesize bimanual grasps (MALA over the grasp energy)")
-    src = p.add_mutually_exclusive_group()
-    src.add_argument("--usd", help="USD stage with object prims (default: the built-in demo scene)")
-    src.add_argument("--mesh", help="mesh file (OBJ/STL/PLY/GLB) in metres, or any units with --diameter")
-    p.add_argument("--object", help="name of the object prim to use when the stage has several")
-    p.add_argument("--diameter", type=float, help="rescale the object to this diameter (m)")
-    p.add_argument("--density", type=float, help="override density (kg/m^3)")
+    _add_object_args(p)
     p.add_argument("--batch", type=int, help="grasps (default 1024 on CUDA, 8 on CPU: 10,000 steps in about 3 minutes on 2 cores)")
     p.add_argument("--steps", type=int, help="MALA steps (default 10000, the paper's)")
     p.add_argument("--seed", type=int, default=0)
@@ -401,12 +403,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_train_ddpm)
 
     p = sub.add_parser("sample", help="sample grasps for an object from a trained DDPM (+ energy post-process)")
-    src = p.add_mutually_exclusive_group()
-    src.add_argument("--usd", help="USD stage with object prims (default: the demo scene)")
-    src.add_argument("--mesh", help="mesh file")
-    p.add_argument("--object")
-    p.add_argument("--diameter", type=float)
-    p.add_argument("--density", type=float)
+    _add_object_args(p)
     p.add_argument("--n", type=int, default=64)
     p.add_argument("--ckpt", required=True, help="checkpoint file or folder")
     p.add_argument("--sampler", choices=("ddpm", "ddim"), default="ddpm", help="ddpm: full chain; ddim: --ddim-steps deterministic steps")
