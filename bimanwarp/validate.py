@@ -1,0 +1,692 @@
+"""Physics validation of bimanual grasps: the paper's lift test on Newton + MuJoCo-Warp, and
+the penetration check (../shared/REFERENCE.md, "Validation protocol").
+
+**Lift test** (:class:`LiftTest`). One Newton model holds ``6 x B`` worlds: grasp ``b``, trial
+``k`` is world ``6 b + k``. Every world holds
+
+* both hands, built here from :class:`~bimanwarp.assets.HandSpec` data (the left hand is the
+  mirrored right hand, exactly as :class:`~bimanwarp.hand.HandPair` evaluates it): 23 links
+  each, the palm welded to the world at the grasp's root pose (a MuJoCo mocap body, posed per
+  world), 22 hinges each with their limits, link masses/inertias and joint armature from the
+  asset's MJCF (mirrored for the left hand), no tendons, no actuators of the asset, no passive
+  damping; every hinge is a PD drive (MuJoCo position actuator: Kp, Kd, torque limit of
+  :class:`~bimanwarp.config.LiftProtocol`) toward its grasp value. Collision shapes are exactly
+  the spec's capsules and boxes; shapes of one hand do not collide with each other, the two
+  hands collide with each other and with the object;
+* the object: a free body, mass = density x mesh volume and the mesh's inertia tensor (not
+  the decomposition's), its centre of mass at the world origin; its collision shape is a
+  **CoACD convex decomposition** of the mesh (the paper's own choice for simulation; MuJoCo
+  treats every mesh geom as its convex hull, so a concave object must be decomposed to keep
+  its cavities). A convex object is used as its own hull. Decompositions are cached on disk
+  (``$BIMANWARP_CACHE`` or ``~/.cache/bimanwarp``/coacd) keyed by the mesh's content hash and
+  the CoACD parameters. Newton's mesh/SDF pipeline was not used: its SDF collision needs CUDA
+  textures, so it would not run on CPU, and the decomposition is what the paper simulated.
+
+The scene stays in the object frame in every world; the six trials differ only in their
+**per-world gravity** (``Model.gravity`` is per world in Newton 1.8 and MuJoCo-Warp's
+``opt.gravity`` is batched): -x, +x, -y, +y, -z, +z of the object frame. This is the same
+physics as rotating the whole scene so that world gravity points along that axis, and the
+displacement is read directly in the object frame (the hands do not move). Success of a trial:
+the object's centre of mass moved less than ``threshold`` (2 cm) after 2 s = 120 control steps
+at 60 Hz, each of ``substeps`` physics steps. The solver is ``SolverMuJoCo(separate_worlds=True)``
+on MuJoCo-Warp on the model's Warp device, CPU included (``use_mujoco_cpu=True`` would simulate
+world 0 only); ``nconmax``/``njmax`` are per world.
+
+Solver choices (numbers in :class:`~bimanwarp.config.LiftProtocol`): 8 substeps per control
+step (dt = 2.08 ms, about MuJoCo's default; on marginal grasps 4 substeps changed the outcome of
+single trials), implicitfast integration, **elliptic** friction cones with ``impratio`` 10 and
+MuJoCo's default contact softness (solref 0.02 s, damping ratio 1). With pyramidal cones and
+impratio 1, MuJoCo's soft friction lets a box squeezed 1 mm between two fixed palms (mu = 3)
+creep 9 cm and turn 60 deg in 2 s, which rigid Coulomb friction (and PhysX, the paper's
+simulator) does not do. The hand links feel gravity too (their weight deflects a PD-held
+finger by ~2e-5 rad). Worlds with fewer grasps than the model holds replay the last grasp.
+
+**Penetration check** (:func:`penetration_depths`): true depths (m) on the collision geometry,
+from the points of :func:`collision_points` (capsule axes with their radius, box surface grids)
+against the object's exact SDF (:meth:`~bimanwarp.objects.ObjectModel.signed_distance`'s mesh
+query), the mesh vertices plus ``n_object_points`` surface samples against the hands'
+capsules/boxes, each hand's points against the other hand's primitives, and the keypoint
+spheres against the non-adjacent links of their own hand (``HandPair.self_mask``).
+
+**Result** (:class:`ValidationResult`): per grasp success, displacement per trial, penetration
+depths and a failure reason (``penetration`` / ``no contact`` / ``slipped``), with ``summary()``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import time
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+
+from .assets import MIRROR, HandSpec
+from .config import DEFAULT_VALIDATION, DecompositionConfig, LiftProtocol, PenetrationCheck, ValidationConfig
+from .device import resolve_device
+from .errors import BimanwarpError
+from .hand import HandPair, fk_numpy, matrix_from_rot6d, quat_to_matrix
+from .kernels import penetration_check as kpen
+
+REASONS = ("ok", "penetration", "no contact", "slipped")
+
+
+# ----------------------------------------------------------------------------- small helpers
+def quat_xyzw_from_matrix(R: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) rotation matrices -> (..., 4) unit quaternions (x, y, z, w), w >= 0."""
+    R = np.asarray(R, dtype=np.float64)
+    flat = R.reshape(-1, 3, 3)
+    out = np.empty((len(flat), 4))
+    for i, m in enumerate(flat):
+        tr = np.trace(m)
+        if tr > 0:
+            s = 2.0 * np.sqrt(tr + 1.0)
+            q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
+        elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+            s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+            q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
+        elif m[1, 1] > m[2, 2]:
+            s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+            q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
+        else:
+            s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+            q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
+        q = np.asarray(q)
+        q /= np.linalg.norm(q)
+        out[i] = -q if q[3] < 0 else q
+    return out.reshape(R.shape[:-2] + (4,))
+
+
+def _pose_array(grasps, hands: HandPair) -> np.ndarray:
+    pose = getattr(grasps, "pose", grasps)
+    pose = np.asarray(pose, dtype=np.float32)
+    if pose.ndim != 2 or pose.shape[1] != hands.pose_dim:
+        raise BimanwarpError(f"grasps must be a GraspSet or a (B, {hands.pose_dim}) pose array, got shape {pose.shape}")
+    if not np.all(np.isfinite(pose)):
+        raise BimanwarpError("grasp poses contain NaN or inf")
+    return pose
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("BIMANWARP_CACHE", Path.home() / ".cache" / "bimanwarp"))
+
+
+def trial_directions(random_rotations: int = 0, seed: int = 0) -> tuple:
+    """The six axis directions of the protocol plus ``random_rotations`` uniformly random unit
+    vectors (the gravity direction of a uniformly random rotation of the scene), for
+    ``LiftProtocol.directions`` (``--random-rotations K``)."""
+    from .config import TRIAL_DIRECTIONS
+
+    v = np.random.default_rng(seed).normal(size=(int(random_rotations), 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    return tuple(TRIAL_DIRECTIONS) + tuple(tuple(float(x) for x in d) for d in v)
+
+
+# ----------------------------------------------------------------------------- hand physics data
+@dataclass(frozen=True)
+class HandInertials:
+    """Per link (spec order): mass (kg), centre of mass and 3x3 inertia about it, in the link frame."""
+
+    mass: np.ndarray  # (NB,)
+    com: np.ndarray  # (NB, 3)
+    inertia: np.ndarray  # (NB, 3, 3)
+
+    def mirrored(self) -> "HandInertials":
+        return HandInertials(self.mass, self.com @ MIRROR, MIRROR @ self.inertia @ MIRROR)
+
+
+def hand_inertials(spec: HandSpec) -> HandInertials:
+    """Link inertials of the (right) hand, compiled by MuJoCo from the asset's MJCF."""
+    return _hand_inertials(spec.folder / f"{spec.name}_right.xml", spec.name, tuple(spec.body_names))
+
+
+@lru_cache(maxsize=4)
+def _hand_inertials(xml: Path, name: str, body_names: tuple) -> HandInertials:
+    import mujoco
+
+    if not xml.is_file():
+        raise BimanwarpError(f"hand asset {name}: {xml} is missing (link masses for the lift test)")
+    m = mujoco.MjModel.from_xml_path(str(xml))
+    names = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, i).split(":")[-1]: i for i in range(1, m.nbody)}
+    mass, com, inertia = [], [], []
+    for link in body_names:
+        if link not in names:
+            raise BimanwarpError(f"hand asset {name}: link {link!r} is not in {xml.name}")
+        i = names[link]
+        Ri = quat_to_matrix(m.body_iquat[i])
+        mass.append(float(m.body_mass[i]))
+        com.append(np.array(m.body_ipos[i]))
+        inertia.append(Ri @ np.diag(m.body_inertia[i]) @ Ri.T)
+    return HandInertials(np.array(mass), np.array(com), np.array(inertia))
+
+
+def collision_points(spec: HandSpec, cfg: PenetrationCheck = DEFAULT_VALIDATION.penetration):
+    """Points that stand for a hand's collision geometry: (body (N,), local pos (N, 3), radius (N,)).
+
+    Capsules: ``capsule_axis_points`` points along the axis with the capsule radius. Boxes: a
+    ``box_grid`` x ``box_grid`` grid on each face (corners and edges included), radius 0.
+    """
+    body, pos, rad = [], [], []
+    n = cfg.capsule_axis_points
+    u = np.linspace(-1.0, 1.0, cfg.box_grid)
+    face = np.stack(np.meshgrid(u, u, indexing="ij"), -1).reshape(-1, 2)
+    for g in spec.collision:
+        R, c, s = quat_to_matrix(g["quat"]), np.asarray(g["pos"], dtype=np.float64), np.asarray(g["size"], dtype=np.float64)
+        if g["type"] == "capsule":
+            local = np.zeros((n, 3))
+            local[:, 2] = np.linspace(-s[1], s[1], n)
+            r = np.full(n, s[0])
+        else:
+            pts = []
+            for ax in range(3):
+                others = [a for a in range(3) if a != ax]
+                for sign in (-1.0, 1.0):
+                    p = np.zeros((len(face), 3))
+                    p[:, ax] = sign
+                    p[:, others] = face
+                    pts.append(p)
+            local = np.unique(np.round(np.concatenate(pts), 9), axis=0) * s
+            r = np.zeros(len(local))
+        body.append(np.full(len(local), g["body"]))
+        pos.append(local @ R.T + c)
+        rad.append(r)
+    return np.concatenate(body).astype(np.int32), np.concatenate(pos), np.concatenate(rad)
+
+
+# ----------------------------------------------------------------------------- object collision
+def convex_decomposition(obj, cfg: DecompositionConfig = DEFAULT_VALIDATION.decomposition, use_cache: bool = True):
+    """Convex pieces [(vertices (n, 3), faces (m, 3)), ...] of the object (object frame, metres).
+
+    A (nearly) convex object is its own hull; otherwise CoACD, cached on disk by content hash.
+    """
+    import trimesh
+
+    mesh = trimesh.Trimesh(obj.vertices, obj.faces, process=False)
+    hull = mesh.convex_hull
+    if mesh.volume >= cfg.convex_ratio * hull.volume:
+        return [(np.asarray(hull.vertices), np.asarray(hull.faces))]
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(obj.vertices, dtype=np.float64).tobytes())
+    h.update(np.ascontiguousarray(obj.faces, dtype=np.int64).tobytes())
+    h.update(repr((cfg.threshold, cfg.max_convex_hull, cfg.preprocess_resolution, cfg.seed)).encode())
+    path = cache_dir() / "coacd" / f"{h.hexdigest()}.npz"
+    if use_cache and path.is_file():
+        with np.load(path) as z:
+            n = int(z["n"])
+            return [(z[f"v{i}"], z[f"f{i}"]) for i in range(n)]
+    try:
+        import coacd
+    except ImportError:
+        raise BimanwarpError(f"{obj.name}: the object is not convex and coacd is not installed (pip install coacd)") from None
+    coacd.set_log_level("error")
+    parts = coacd.run_coacd(
+        coacd.Mesh(np.asarray(obj.vertices, np.float64), np.asarray(obj.faces, np.int32)),
+        threshold=cfg.threshold, max_convex_hull=cfg.max_convex_hull,
+        preprocess_resolution=cfg.preprocess_resolution, seed=cfg.seed,
+    )
+    parts = [(np.asarray(v, np.float64), np.asarray(f, np.int32)) for v, f in parts]
+    if not parts:
+        raise BimanwarpError(f"{obj.name}: CoACD returned no convex pieces")
+    if use_cache:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        with open(tmp, "wb") as f:
+            np.savez(f, n=len(parts), **{f"v{i}": v for i, (v, _) in enumerate(parts)}, **{f"f{i}": fc for i, (_, fc) in enumerate(parts)})
+        os.replace(tmp, path)
+    return parts
+
+
+# ----------------------------------------------------------------------------- penetration check
+@dataclass
+class PenetrationDepths:
+    """Per grasp (B,), metres; 0 = not penetrating."""
+
+    hand_in_object: np.ndarray  # deepest hand collision point inside the object
+    object_in_hand: np.ndarray  # deepest object surface point inside a hand capsule/box
+    inter_hand: np.ndarray  # deepest point of one hand inside the other (both directions)
+    self: np.ndarray  # deepest keypoint sphere inside a non-adjacent link of its own hand
+    #: smallest gap between the hands' collision geometry and the object (< 0: penetrating);
+    #: exact up to ``PenetrationCheck.contact_distance``, a lower bound beyond it
+    clearance: np.ndarray
+
+    @property
+    def hand_object(self) -> np.ndarray:
+        return np.maximum(self.hand_in_object, self.object_in_hand)
+
+    @property
+    def total(self) -> np.ndarray:
+        """The checked quantity: hand-object + inter-hand + self."""
+        return self.hand_object + self.inter_hand + self.self
+
+
+class PenetrationChecker:
+    """Penetration depths for batches of grasps of one object (device arrays built once)."""
+
+    def __init__(self, obj, hands: HandPair, cfg: PenetrationCheck = DEFAULT_VALIDATION.penetration):
+        self.obj, self.hands, self.cfg = obj, hands, cfg
+        d = self.device = hands.device
+        body, local, rad = collision_points(hands.hands[0].spec, cfg)
+        body_l, local_l, rad_l = collision_points(hands.hands[1].spec, cfg)
+        assert np.array_equal(body, body_l) and np.allclose(rad, rad_l)
+        self.point_body = wp.array(body, dtype=int, device=d)
+        self.point_local = wp.array(np.stack([local, local_l]).astype(np.float32), dtype=wp.vec3, device=d)
+        self.point_radius = wp.array(rad.astype(np.float32), dtype=float, device=d)
+        pts, _ = obj.surface_points(cfg.n_object_points, seed=0)
+        self.object_points = wp.array(np.concatenate([obj.vertices, pts]).astype(np.float32), dtype=wp.vec3, device=d)
+        self.mesh, self.grid = obj.wp_mesh(d), obj.sdf_grid(d)
+        self.max_dist = 10.0
+        self.n_points = len(body)
+
+    def __call__(self, grasps) -> PenetrationDepths:
+        hp, d = self.hands, self.device
+        pose = _pose_array(grasps, hp)
+        B = len(pose)
+        st = hp.forward(pose)
+        z = lambda: wp.zeros(B, dtype=float, device=d)  # noqa: E731
+        hio, oih, inter, selfp = z(), z(), z(), z()
+        clear = wp.full(B, 1.0e6, dtype=float, device=d)
+        cutoff = self.cfg.contact_distance  # clearance is exact up to here, a lower bound beyond
+        wp.launch(kpen.hand_in_object, dim=(B, 2, self.n_points), inputs=[
+            st.body_tf, self.point_body, self.point_local, self.point_radius, self.mesh.id, self.grid, self.max_dist, cutoff],
+            outputs=[hio, clear], device=d)
+        wp.launch(kpen.object_in_hand, dim=(B, 2, self.object_points.shape[0]), inputs=[
+            self.object_points, st.geom_inv, hp.geom_type, hp.geom_size], outputs=[oih], device=d)
+        wp.launch(kpen.inter_hand, dim=(B, 2, self.n_points), inputs=[
+            st.body_tf, self.point_body, self.point_local, self.point_radius, st.geom_inv, hp.geom_type, hp.geom_size],
+            outputs=[inter], device=d)
+        wp.launch(kpen.self_penetration, dim=(B, 2, hp.n_points("keypoints")), inputs=[
+            st.keypoints, hp.keypoint_radius, hp.self_mask, st.geom_inv, hp.geom_type, hp.geom_size], outputs=[selfp], device=d)
+        return PenetrationDepths(hio.numpy(), oih.numpy(), inter.numpy(), selfp.numpy(), clear.numpy())
+
+    def chain_clearance(self, pose: np.ndarray, cutoff: float) -> np.ndarray:
+        """(B, 2, J): smallest object gap of the links moved by each joint (see ``close_fingers``)."""
+        hp, d = self.hands, self.device
+        spec = hp.spec
+        if not hasattr(self, "_chain"):
+            chain = np.zeros((spec.n_bodies, spec.n_joints), dtype=np.int32)
+            for k in range(spec.n_bodies):
+                a = k
+                while a >= 0:
+                    if spec.body_joint[a] >= 0:
+                        chain[k, spec.body_joint[a]] = 1
+                    a = spec.body_parent[a]
+            self._chain = wp.array(chain, dtype=int, device=d)
+        B = len(pose)
+        st = hp.forward(pose, points=())
+        out = wp.full((B, 2, spec.n_joints), 1.0e6, dtype=float, device=d)
+        wp.launch(kpen.chain_clearance, dim=(B, 2, self.n_points), inputs=[
+            st.body_tf, self.point_body, self.point_local, self.point_radius, self._chain, self.mesh.id, self.grid,
+            self.max_dist, cutoff], outputs=[out], device=d)
+        return out.numpy()
+
+
+def penetration_depths(obj, hands: HandPair, grasps, cfg: PenetrationCheck = DEFAULT_VALIDATION.penetration) -> PenetrationDepths:
+    """Penetration depths (m) of a batch of grasps; see :class:`PenetrationChecker`."""
+    return PenetrationChecker(obj, hands, cfg)(grasps)
+
+
+def closed_targets(checker: PenetrationChecker, pose: np.ndarray, lift: LiftProtocol) -> np.ndarray:
+    """PD targets (B, 2, J) with the fingers closed toward their contacts (``LiftProtocol.close_fingers``).
+
+    Joint j of a hand whose moved links come within ``close_distance`` of the object gets its
+    target moved by ``close_fingers`` rad in the direction that decreases that clearance
+    (central finite difference of the clearance, step 1e-3 rad), clipped to the joint limits.
+    """
+    hp = checker.hands
+    J, D = hp.n_joints, hp.hand_dim
+    q = pose.reshape(-1, 2, D)[:, :, 9:].astype(np.float64)
+    target = q.copy()
+    if lift.close_fingers <= 0:
+        return target
+    cut = lift.close_distance + 0.01
+    base = checker.chain_clearance(pose, cut)
+    eps = 1e-3
+    for j in range(J):
+        plus, minus = pose.copy().reshape(-1, 2, D), pose.copy().reshape(-1, 2, D)
+        plus[:, :, 9 + j] += eps
+        minus[:, :, 9 + j] -= eps
+        g = (checker.chain_clearance(plus.reshape(pose.shape), cut)[:, :, j] - checker.chain_clearance(minus.reshape(pose.shape), cut)[:, :, j]) / (2 * eps)
+        near = base[:, :, j] < lift.close_distance
+        step = np.where(near & (np.abs(g) > 1e-6), -np.sign(g) * lift.close_fingers, 0.0)
+        target[:, :, j] = np.clip(q[:, :, j] + step, hp.joint_lower[j], hp.joint_upper[j])
+    return target
+
+
+# ----------------------------------------------------------------------------- lift test
+def _tf(p, R) -> wp.transform:
+    return wp.transform(wp.vec3(*np.asarray(p, dtype=np.float64)), wp.quat(*quat_xyzw_from_matrix(np.asarray(R))))
+
+
+class LiftTest:
+    """The paper's lift test for up to ``n_grasps`` grasps of one object: one Newton model of
+    ``6 n_grasps`` worlds and its MuJoCo-Warp solver, built once and reused by :meth:`run`.
+
+    ``hands=None`` builds worlds with the object alone (a free-fall check of the per-world gravity).
+    """
+
+    def __init__(self, obj, hands: HandPair | None, n_grasps: int, cfg: ValidationConfig = DEFAULT_VALIDATION,
+                 device: str | None = None, parts=None):
+        import newton
+
+        self.newton = newton
+        self.obj, self.hands, self.cfg = obj, hands, cfg
+        lift = self.lift = cfg.lift
+        self.device = resolve_device(device if device is not None else (hands.device if hands is not None else None))
+        self.n_trials = len(lift.directions)
+        if n_grasps < 1:
+            raise BimanwarpError(f"n_grasps must be >= 1, got {n_grasps}")
+        self.n_grasps = int(n_grasps)
+        self.n_worlds = self.n_grasps * self.n_trials
+        self.parts = parts if parts is not None else convex_decomposition(obj, cfg.decomposition)
+        t0 = time.perf_counter()
+        tb = newton.ModelBuilder()
+        self.hand_joint_coords: list[np.ndarray] = []  # per hand: coordinate index of spec joint j (template)
+        self.root_joints: list[int] = []
+        if hands is not None:
+            inert = hand_inertials(hands.spec)
+            for h, (model, group) in enumerate(zip(hands.hands, (-2, -3))):
+                self._add_hand(tb, model.spec, inert if h == 0 else inert.mirrored(), group, model.side)
+        self._add_object(tb)
+        self.template_joints = tb.joint_count
+        self.template_coords = tb.joint_coord_count
+        self.template_bodies = tb.body_count
+        builder = newton.ModelBuilder()
+        builder.replicate(tb, self.n_worlds)
+        self.model = builder.finalize(device=self.device)
+        m = self.model
+        g = np.asarray(lift.directions, dtype=np.float32) * lift.gravity
+        m.set_gravity(np.tile(g, (self.n_grasps, 1)))
+        if not np.array_equal(m.joint_world.numpy(), np.repeat(np.arange(self.n_worlds), self.template_joints)):
+            raise BimanwarpError("internal: replicated joints are not laid out world by world")
+        self.solver = newton.solvers.SolverMuJoCo(
+            m, separate_worlds=True, use_mujoco_cpu=False, nconmax=lift.nconmax, njmax=lift.njmax, cone=lift.cone,
+            impratio=lift.impratio, iterations=lift.iterations, ls_iterations=lift.ls_iterations, integrator=lift.integrator,
+        )
+        self.state_0, self.state_1 = m.state(), m.state()
+        self.control = m.control()
+        self.build_seconds = time.perf_counter() - t0
+        self._graph = None
+        self._use_graph = True
+
+    # -- model construction
+    def _shape_cfg(self, group: int):
+        return self.newton.ModelBuilder.ShapeConfig(mu=self.lift.friction, density=0.0, collision_group=group, margin=0.0, gap=0.0)
+
+    def _add_hand(self, tb, spec: HandSpec, inert: HandInertials, group: int, label: str) -> None:
+        newton, lift = self.newton, self.lift
+        R, t = fk_numpy(spec, np.zeros(spec.n_joints))
+        links = [
+            tb.add_link(xform=_tf(t[k], R[k]), mass=float(inert.mass[k]), com=wp.vec3(*inert.com[k]),
+                        inertia=wp.mat33(*inert.inertia[k].ravel()), lock_inertia=True, label=f"{label}/{spec.body_names[k]}")
+            for k in range(spec.n_bodies)
+        ]
+        joints = []
+        coords = np.zeros(spec.n_joints, dtype=np.int64)
+        for k in range(spec.n_bodies):
+            p = int(spec.body_parent[k])
+            if p < 0:
+                self.root_joints.append(tb.joint_count)
+                joints.append(tb.add_joint_fixed(-1, links[k], label=f"{label}/root"))
+                continue
+            j = int(spec.body_joint[k])
+            a = spec.joint_pos[k]
+            X_p = _tf(spec.body_pos[k], quat_to_matrix(spec.body_quat[k])) * wp.transform(wp.vec3(*a), wp.quat_identity())
+            if j < 0:
+                joints.append(tb.add_joint_fixed(links[p], links[k], parent_xform=X_p, child_xform=wp.transform(wp.vec3(*a), wp.quat_identity())))
+                continue
+            coords[j] = tb.joint_coord_count
+            joints.append(tb.add_joint_revolute(
+                links[p], links[k], parent_xform=X_p, child_xform=wp.transform(wp.vec3(*a), wp.quat_identity()),
+                axis=wp.vec3(*spec.joint_axis[k]), limit_lower=float(spec.joint_lower[j]), limit_upper=float(spec.joint_upper[j]),
+                target_ke=lift.kp, target_kd=lift.kd, effort_limit=lift.torque_limit, armature=lift.armature,
+                damping=0.0, friction=0.0, actuator_mode=newton.JointTargetMode.POSITION, label=f"{label}/{spec.joint_names[j]}",
+            ))
+        scfg = self._shape_cfg(group)
+        for g in spec.collision:
+            xf = wp.transform(wp.vec3(*g["pos"]), wp.quat(*quat_xyzw_from_matrix(quat_to_matrix(g["quat"]))))
+            s = g["size"]
+            if g["type"] == "capsule":
+                tb.add_shape_capsule(links[g["body"]], xform=xf, radius=float(s[0]), half_height=float(s[1]), cfg=scfg, label=f"{label}/{g['name']}")
+            else:
+                tb.add_shape_box(links[g["body"]], xform=xf, hx=float(s[0]), hy=float(s[1]), hz=float(s[2]), cfg=scfg, label=f"{label}/{g['name']}")
+        tb.add_articulation(joints, label=label)
+        self.hand_joint_coords.append(coords)
+
+    def _add_object(self, tb) -> None:
+        newton, obj = self.newton, self.obj
+        self.object_mass = float(self.lift.density * obj.volume)
+        inertia = obj.inertia / obj.density * self.lift.density  # trimesh's tensor scales with density
+        self.object_joint = tb.joint_count
+        self.object_body = tb.add_body(mass=self.object_mass, com=wp.vec3(0.0, 0.0, 0.0), inertia=wp.mat33(*inertia.ravel()),
+                                       lock_inertia=True, label="object")
+        scfg = self._shape_cfg(-1)
+        for i, (v, f) in enumerate(self.parts):
+            mesh = newton.Mesh(np.asarray(v, np.float32), np.asarray(f, np.int32).ravel(), compute_inertia=False)
+            tb.add_shape_convex_hull(self.object_body, mesh=mesh, cfg=scfg, label=f"object/part{i}")
+
+    # -- running
+    def _world_setup(self, pose: np.ndarray, targets: np.ndarray | None):
+        """Per-world joint frames, initial joint coordinates and PD targets (numpy -> device)."""
+        m, B, T = self.model, len(pose), self.n_trials
+        Jt, Ct = self.template_joints, self.template_coords
+        Xp = m.joint_X_p.numpy().reshape(self.n_worlds, Jt, 7)
+        q0 = m.joint_q.numpy().reshape(self.n_worlds, Ct)
+        q0[:] = 0.0
+        oc = m.joint_q_start.numpy()[self.object_joint]
+        q0[:, oc + 6] = 1.0  # object at the origin of the object frame, identity rotation (x, y, z, w)
+        if self.hands is not None:
+            hp = self.hands
+            p = pose.reshape(B, 2, hp.hand_dim).astype(np.float64)
+            tgt = p[:, :, 9:] if targets is None else targets
+            worlds_b = np.repeat(np.arange(B), T)
+            for h in range(2):
+                R = matrix_from_rot6d(p[:, h, 3:9])
+                tf = np.concatenate([p[:, h, :3], quat_xyzw_from_matrix(R)], axis=1)
+                Xp[: B * T, self.root_joints[h]] = tf[worlds_b]
+                cols = self.hand_joint_coords[h]
+                q0[: B * T, cols] = p[worlds_b, h, 9:]
+                self._targets[: B * T, cols] = tgt[worlds_b, h]
+            if B * T < self.n_worlds:  # unused worlds: copies of the last grasp (results ignored)
+                Xp[B * T:], q0[B * T:], self._targets[B * T:] = Xp[B * T - 1], q0[B * T - 1], self._targets[B * T - 1]
+        m.joint_X_p.assign(Xp.reshape(-1, 7))
+        m.joint_q.assign(q0.ravel())
+        m.joint_qd.zero_()
+        self.control.joint_target_q.assign(self._targets.ravel())
+        self.solver.notify_model_changed(self.newton.ModelFlags.JOINT_PROPERTIES)
+
+    def _simulate_control_step(self) -> None:
+        dt = self.lift.dt
+        for _ in range(self.lift.substeps):
+            self.solver.step(self.state_0, self.state_1, self.control, None, dt)
+            self.state_0, self.state_1 = self.state_1, self.state_0
+
+    def run(self, grasps=None, targets: np.ndarray | None = None, steps: int | None = None, record=None) -> dict:
+        """Simulate ``steps`` control steps (default: the protocol's 120) for up to ``n_grasps`` grasps.
+
+        ``targets`` (B, 2, J): PD targets instead of the grasp's joint values (finger closing).
+        Returns ``displacement`` (B, 6) m, ``rotation`` (B, 6) rad, ``final_q`` (B, 6, 7) object
+        poses, ``seconds`` (wall time of the simulation) and, with ``record`` (a sequence of grasp
+        indices), ``trajectory`` (steps + 1, len(record), 6, bodies per world, 7): every body's
+        pose (p, quat x y z w) at the start and after every control step in those grasps' six
+        worlds, bodies in the order of ``body_labels`` (right hand, left hand, object); recording
+        syncs with the host once per control step.
+        """
+        m, T = self.model, self.n_trials
+        if self.hands is not None:
+            pose = _pose_array(grasps, self.hands)
+        else:
+            pose = np.zeros((self.n_grasps if grasps is None else len(np.atleast_2d(grasps)), 0), np.float32)
+        B = len(pose)
+        if not 1 <= B <= self.n_grasps:
+            raise BimanwarpError(f"this LiftTest holds 1..{self.n_grasps} grasps, got {B}")
+        if not hasattr(self, "_targets"):
+            self._targets = m.joint_target_q.numpy().reshape(self.n_worlds, -1).copy()
+        self._world_setup(pose, targets)
+        steps = self.lift.steps if steps is None else int(steps)
+        self.solver.reset(self.state_0)
+        self.newton.eval_fk(m, m.joint_q, m.joint_qd, self.state_0)
+        obj_idx = np.arange(self.n_worlds) * self.template_bodies + self.object_body
+        if record is not None:
+            rec = np.asarray(record, dtype=np.int64).reshape(-1)
+            if rec.size and (rec.min() < 0 or rec.max() >= B):
+                raise BimanwarpError(f"record: grasp indices must be in [0, {B}), got {rec.tolist()}")
+            nbw = self.template_bodies
+            rec_worlds = (rec[:, None] * T + np.arange(T)[None]).ravel()
+
+            def snapshot():
+                return self.state_0.body_q.numpy().reshape(self.n_worlds, nbw, 7)[rec_worlds].reshape(len(rec), T, nbw, 7)
+
+            traj = [snapshot()]
+        start = self.state_0.body_q.numpy()[obj_idx]
+        t0 = time.perf_counter()
+        # CUDA: one control step (an even number of substeps, so the state buffers are back in
+        # place after it) is captured once as a graph and replayed; no host sync in the loop.
+        use_graph = wp.get_device(self.device).is_cuda and self.lift.substeps % 2 == 0 and self._use_graph
+        for i in range(steps):
+            if use_graph and self._graph is not None:
+                wp.capture_launch(self._graph)
+            elif use_graph and i > 0:  # step 0 ran eagerly and loaded every module
+                s0, s1 = self.state_0, self.state_1
+                try:
+                    with wp.ScopedCapture(device=self.device) as cap:
+                        self._simulate_control_step()
+                except Exception as e:  # run without a graph rather than fail
+                    import warnings
+
+                    warnings.warn(f"CUDA graph capture failed ({e}); stepping the lift test without a graph", stacklevel=2)
+                    self.state_0, self.state_1 = s0, s1
+                    use_graph = self._use_graph = False
+                    self._simulate_control_step()
+                else:
+                    self._graph = cap.graph
+                    wp.capture_launch(self._graph)
+            else:
+                self._simulate_control_step()
+            if record is not None:
+                traj.append(snapshot())
+        final = self.state_0.body_q.numpy()[obj_idx]
+        wp.synchronize_device(self.device)
+        seconds = time.perf_counter() - t0
+        disp = np.linalg.norm(final[:, :3] - start[:, :3], axis=1)
+        dq = np.abs(np.sum(final[:, 3:] * start[:, 3:], axis=1)).clip(0, 1)
+        rot = 2 * np.arccos(dq)
+        out = {
+            "displacement": disp[: B * T].reshape(B, T), "rotation": rot[: B * T].reshape(B, T),
+            "final_q": final[: B * T].reshape(B, T, 7), "seconds": seconds, "steps": steps,
+        }
+        if record is not None:
+            out["trajectory"] = np.stack(traj)
+            out["body_labels"] = list(self.model.body_label[: self.template_bodies])
+        return out
+
+
+# ----------------------------------------------------------------------------- results
+@dataclass
+class ValidationResult:
+    """Per-grasp outcome of :func:`validate` (arrays over the B grasps)."""
+
+    success: np.ndarray  # (B,) bool: held in every trial and penetration within the limit
+    held: np.ndarray  # (B,) bool: displacement < threshold in every trial
+    displacement: np.ndarray  # (B, T) m, object frame, relative to the hands; T = len(directions), 6 by default
+    rotation: np.ndarray  # (B, T) rad, turn of the object (not part of the paper protocol)
+    penetration: PenetrationDepths
+    reason: np.ndarray  # (B,) str, one of REASONS
+    threshold: float
+    max_penetration: float
+    close_fingers: float
+    meta: dict = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.success)
+
+    @property
+    def success_rate(self) -> float:
+        return float(np.mean(self.success)) if len(self) else float("nan")
+
+    def summary(self) -> dict:
+        n = len(self)
+        counts = {r: int(np.sum(self.reason == r)) for r in REASONS}
+        return {
+            "grasps": n, "success": int(self.success.sum()), "success_rate": self.success_rate,
+            "held_rate": float(np.mean(self.held)) if n else float("nan"),
+            "penetration_ok_rate": float(np.mean(self.penetration.total <= self.max_penetration)) if n else float("nan"),
+            "failures": {r: counts[r] for r in REASONS[1:]},
+            "trial_success_rate": [float(x) for x in np.mean(self.displacement < self.threshold, axis=0)] if n else [],
+            "median_displacement_m": float(np.median(self.displacement)) if n else float("nan"),
+            "median_penetration_m": float(np.median(self.penetration.total)) if n else float("nan"),
+            "close_fingers": self.close_fingers, **self.meta,
+        }
+
+    def __str__(self) -> str:
+        s = self.summary()
+        f = s["failures"]
+        return (f"{s['success']}/{s['grasps']} grasps valid ({100 * s['success_rate']:.2f} %); failures: "
+                f"penetration {f['penetration']}, no contact {f['no contact']}, slipped {f['slipped']}")
+
+    def as_arrays(self) -> dict[str, np.ndarray]:
+        """Flat arrays for ``.npz`` / USD attributes (keys ``valid_*``)."""
+        p = self.penetration
+        return {
+            "valid_success": self.success, "valid_held": self.held, "valid_displacement": self.displacement.astype(np.float32),
+            "valid_rotation": self.rotation.astype(np.float32), "valid_reason": self.reason.astype(str),
+            "valid_pen_hand_object": p.hand_object.astype(np.float32), "valid_pen_inter_hand": p.inter_hand.astype(np.float32),
+            "valid_pen_self": p.self.astype(np.float32), "valid_pen_total": p.total.astype(np.float32),
+        }
+
+
+def classify(held: np.ndarray, pen: PenetrationDepths, cfg: ValidationConfig) -> np.ndarray:
+    """Failure reason per grasp: penetration first, then no contact, then slipped."""
+    reason = np.full(len(held), "ok", dtype=object)
+    bad_pen = pen.total > cfg.penetration.max_total
+    no_contact = pen.clearance > cfg.penetration.contact_distance
+    reason[~held] = "slipped"
+    reason[~held & no_contact] = "no contact"
+    reason[bad_pen] = "penetration"
+    return reason.astype(str)
+
+
+def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig = DEFAULT_VALIDATION, device: str | None = None,
+             lift_test: LiftTest | None = None, callback=None) -> ValidationResult:
+    """Penetration check and lift test of every grasp (chunks of ``max_worlds / 6`` grasps).
+
+    ``lift_test``: a prebuilt :class:`LiftTest` of this object to reuse (its size is the chunk).
+    ``callback(done, total)`` after each chunk.
+    """
+    if lift_test is not None and lift_test.cfg != cfg:
+        raise BimanwarpError("validate: lift_test was built with another ValidationConfig than cfg")
+    hands = hands or (lift_test.hands if lift_test is not None else HandPair(device=device))
+    pose = _pose_array(grasps, hands)
+    B = len(pose)
+    checker = PenetrationChecker(obj, hands, cfg.penetration)
+    pen = checker(pose) if B else PenetrationDepths(*(np.zeros(0, np.float32) for _ in range(5)))
+    T = len(cfg.lift.directions)
+    disp, rot = np.zeros((B, T)), np.zeros((B, T))
+    chunk = lift_test.n_grasps if lift_test is not None else max(1, min(B, cfg.lift.max_worlds // T))
+    t_sim = 0.0
+    t0 = time.perf_counter()
+    for s in range(0, B, chunk):
+        part = pose[s : s + chunk]
+        if lift_test is None or lift_test.n_grasps < len(part):
+            lift_test = LiftTest(obj, hands, len(part), cfg, device=hands.device)
+        targets = closed_targets(checker, part, cfg.lift) if cfg.lift.close_fingers > 0 else None
+        r = lift_test.run(part, targets=targets)
+        disp[s : s + len(part)], rot[s : s + len(part)] = r["displacement"], r["rotation"]
+        t_sim += r["seconds"]
+        if callback is not None:
+            callback(min(B, s + chunk), B)
+    held = np.all(disp < cfg.lift.threshold, axis=1)
+    ok_pen = pen.total <= cfg.penetration.max_total
+    meta = {"device": hands.device, "seconds": time.perf_counter() - t0, "sim_seconds": t_sim,
+            "object_mass_kg": float(cfg.lift.density * obj.volume), "density": cfg.lift.density, "friction": cfg.lift.friction}
+    return ValidationResult(held & ok_pen, held, disp, rot, pen, classify(held, pen, cfg), cfg.lift.threshold,
+                            cfg.penetration.max_total, cfg.lift.close_fingers, meta)
+
+
+__all__ = [
+    "REASONS", "HandInertials", "LiftTest", "PenetrationChecker", "PenetrationDepths", "ValidationResult", "classify",
+    "closed_targets", "collision_points", "convex_decomposition", "hand_inertials", "penetration_depths", "trial_directions",
+    "validate",
+]

@@ -1,0 +1,209 @@
+"""Physics validation (Warp CPU, MuJoCo-Warp): lift test, penetration check, result classes.
+
+One Newton model per object is built once per module (``lift_box``); the expensive full-protocol
+runs (2 s = 120 control steps, 6 trials) are shared by the tests through module fixtures.
+"""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import trimesh
+
+from bimanwarp.config import DEFAULT_VALIDATION, TRIAL_DIRECTIONS
+from bimanwarp.objects import make_object
+from bimanwarp.validate import (
+    LiftTest, classify, closed_targets, collision_points, convex_decomposition, penetration_depths,
+    PenetrationChecker, validate,
+)
+
+PALM_HALF_THICKNESS = 0.0111  # C_palm0 / C_palm1 half extent along the palm normal (hand y)
+BOX = (0.078, 0.06, 0.22)  # x (across the fingers), y (between the palms), z (along the fingers)
+CFG = DEFAULT_VALIDATION
+
+
+@pytest.fixture(scope="module")
+def box():
+    m = trimesh.creation.box(BOX)
+    return make_object(m.vertices, m.faces, name="box")
+
+
+def palms_on_box(hands, gap: float) -> np.ndarray:
+    """Both palms facing each other on the box's +-y faces, flat hands with the fingers closed
+    (together, straight along +z), thumbs beside the box. ``gap`` < 0 presses the palms
+    |gap| into the faces (a squeeze), ``gap`` > 0 leaves them that far away."""
+    y = BOX[1] / 2 + PALM_HALF_THICKNESS + gap
+    # the box covers the palm from the little finger side up to x = 0.018 of the hand frame (the
+    # thumb base, at x >= 0.021, stays clear) and the fingers up to the fingertips
+    t = np.array([[[0.021, y, -0.09], [0.021, -y, -0.09]]])
+    R = np.array([[np.eye(3), np.diag([-1.0, -1.0, 1.0])]])  # left hand turned about z: its palm normal -y -> +y
+    return hands.make_pose(t, R, np.zeros((1, 2, hands.n_joints)))
+
+
+@pytest.fixture(scope="module")
+def box_grasps(hand_pair):
+    return np.concatenate([palms_on_box(hand_pair, -0.001), palms_on_box(hand_pair, 0.05)])
+
+
+@pytest.fixture(scope="module")
+def lift_box(box, hand_pair):
+    return LiftTest(box, hand_pair, 2, CFG, device="cpu")
+
+
+@pytest.fixture(scope="module")
+def box_result(box, hand_pair, box_grasps, lift_box):
+    return validate(box, box_grasps, hand_pair, CFG, lift_test=lift_box)
+
+
+# ----------------------------------------------------------------------------- lift test
+def test_no_hands_every_world_falls_along_its_own_gravity(box):
+    lift = LiftTest(box, None, 1, CFG, device="cpu")
+    r = lift.run()
+    t = CFG.lift.duration
+    expected = 0.5 * CFG.lift.gravity * t * t
+    disp = r["final_q"][0, :, :3]  # (6, 3): object frame = world frame, start at the origin
+    for k, direction in enumerate(TRIAL_DIRECTIONS):
+        along = disp[k] @ np.asarray(direction)
+        assert abs(along - expected) < 0.05 * expected, (k, disp[k])
+        assert np.linalg.norm(disp[k] - along * np.asarray(direction)) < 1e-3 * expected, (k, disp[k])
+    assert np.all(r["displacement"] > 0.95 * expected)  # no world frozen (use_mujoco_cpu pitfall)
+
+
+def test_palm_squeeze_holds_in_all_six_trials(box_result):
+    assert box_result.held[0], box_result.displacement[0]
+    assert np.all(box_result.displacement[0] < CFG.lift.threshold)
+    assert box_result.success[0] and box_result.reason[0] == "ok"
+    assert box_result.penetration.total[0] == pytest.approx(0.001, abs=2e-5)  # the 1 mm squeeze, within 1.5 mm
+
+
+def test_same_hands_5cm_away_fail(box_result):
+    assert not box_result.held[1] and not box_result.success[1]
+    assert box_result.reason[1] == "no contact"
+    # gravity along the palm normals drops the box 5 cm onto the other hand; the others let it fall freely
+    assert np.all(box_result.displacement[1] > 0.04)
+    assert np.all(box_result.displacement[1, [0, 1, 4, 5]] > 10.0)
+
+
+def test_deterministic(lift_box, box_grasps):
+    a = lift_box.run(box_grasps, steps=15)
+    b = lift_box.run(box_grasps, steps=15)
+    np.testing.assert_array_equal(a["final_q"], b["final_q"])
+    assert np.all(a["displacement"][1, [0, 1, 4, 5]] > 0)  # it did move
+
+
+def test_object_mass_is_density_times_volume(box, lift_box):
+    m = lift_box.model
+    mass = m.body_mass.numpy().reshape(lift_box.n_worlds, -1)[:, lift_box.object_body]
+    np.testing.assert_allclose(mass, CFG.lift.density * np.prod(BOX), rtol=1e-6)
+    np.testing.assert_allclose(mass, CFG.lift.density * box.volume, rtol=1e-6)
+    other = LiftTest.__new__(LiftTest)  # the density override reaches the mass
+    other.obj, other.lift = box, replace(CFG.lift, density=500.0)
+    assert float(other.lift.density * box.volume) == pytest.approx(500.0 * np.prod(BOX))
+
+
+def test_model_layout(lift_box, hand_pair):
+    m = lift_box.model
+    assert m.world_count == 2 * len(TRIAL_DIRECTIONS)
+    g = m.gravity.numpy()[: m.world_count].reshape(2, 6, 3)
+    np.testing.assert_allclose(g[1], np.asarray(TRIAL_DIRECTIONS) * CFG.lift.gravity)
+    per_world = m.shape_count // m.world_count
+    assert per_world == 2 * hand_pair.n_geoms + len(lift_box.parts)  # the spec's capsules and boxes only
+    ke = m.joint_target_ke.numpy().reshape(m.world_count, -1)[0]
+    assert np.count_nonzero(ke == CFG.lift.kp) == 2 * hand_pair.n_joints
+
+
+# ----------------------------------------------------------------------------- penetration check
+def test_penetration_5mm_fails_and_half_mm_clear_passes(box, hand_pair):
+    pose = np.concatenate([palms_on_box(hand_pair, -0.005), palms_on_box(hand_pair, 0.0005)])
+    pen = penetration_depths(box, hand_pair, pose)
+    assert pen.hand_in_object[0] == pytest.approx(0.005, abs=2e-5)
+    assert pen.object_in_hand[0] == pytest.approx(0.005, abs=2e-5)
+    assert pen.total[0] > CFG.penetration.max_total
+    assert pen.total[1] == 0.0 and pen.total[1] <= CFG.penetration.max_total
+    assert pen.clearance[1] == pytest.approx(0.0005, abs=2e-5)
+    reason = classify(np.array([True, True]), pen, CFG)
+    assert list(reason) == ["penetration", "ok"]
+
+
+def test_inter_hand_and_self_penetration(box, hand_pair):
+    # the two palms 5 mm into each other, far from the box (left hand turned about x: palm
+    # normal +y, fingers along -z, so that only the palms overlap)
+    t = np.array([[[0.3, 0.0, 0.0], [0.3, -2 * PALM_HALF_THICKNESS + 0.005, 0.0]]])
+    R = np.array([[np.eye(3), np.diag([1.0, -1.0, -1.0])]])
+    q = np.zeros((1, 2, hand_pair.n_joints))
+    pose = hand_pair.make_pose(t, R, q)
+    pen = penetration_depths(box, hand_pair, pose)
+    assert pen.inter_hand[0] == pytest.approx(0.005, abs=1e-4)
+    assert pen.hand_object[0] == 0.0 and pen.self[0] == 0.0
+    # first and middle finger abducted into each other: self-penetration, nothing else
+    q2 = q.copy()
+    q2[0, :, hand_pair.spec.joint_index("FFJ3")] = hand_pair.joint_lower[hand_pair.spec.joint_index("FFJ3")]
+    q2[0, :, hand_pair.spec.joint_index("MFJ3")] = hand_pair.joint_upper[hand_pair.spec.joint_index("MFJ3")]
+    pose2 = hand_pair.make_pose(np.array([[[0.3, 0.3, 0.0], [-0.3, -0.3, 0.0]]]), R, q2)
+    pen2 = penetration_depths(box, hand_pair, pose2)
+    assert pen2.self[0] > 0.005 and pen2.inter_hand[0] == 0.0 and pen2.hand_object[0] == 0.0
+
+
+def test_collision_points_cover_the_primitives(hand_pair):
+    spec = hand_pair.spec
+    body, pos, rad = collision_points(spec)
+    from bimanwarp.hand import primitive_sdf_numpy
+
+    assert len(body) == len(rad) == len(pos)
+    # every point-with-radius touches the surface of a primitive of its link from inside
+    for i in range(len(body)):
+        d = [primitive_sdf_numpy(g, pos[i][None])[0] + rad[i] for g in spec.collision if g["body"] == body[i]]
+        assert min(abs(x) for x in d) < 1e-9
+    assert set(body) == {g["body"] for g in spec.collision}
+
+
+def test_close_fingers_moves_contact_joints_toward_the_object(box, hand_pair, box_grasps):
+    checker = PenetrationChecker(box, hand_pair)
+    lift = replace(CFG.lift, close_fingers=0.05)
+    tgt = closed_targets(checker, box_grasps[:1].copy(), lift)
+    q = box_grasps[0].reshape(2, -1)[:, 9:]
+    ffj2 = hand_pair.spec.joint_index("FFJ2")
+    mfj2 = hand_pair.spec.joint_index("MFJ2")
+    # middle finger lies on the box face: flexing pushes it into the box; the off-box first finger stays
+    np.testing.assert_allclose(tgt[0, :, mfj2], q[:, mfj2] + 0.05, atol=1e-6)
+    np.testing.assert_allclose(tgt[0, :, ffj2], q[:, ffj2])
+    assert np.all(tgt >= hand_pair.joint_lower - 1e-9) and np.all(tgt <= hand_pair.joint_upper + 1e-9)
+    off = closed_targets(checker, box_grasps[:1].copy(), CFG.lift)
+    np.testing.assert_array_equal(off[0], q)
+
+
+# ----------------------------------------------------------------------------- objects, results
+def test_convex_object_is_its_own_hull_and_concave_one_is_decomposed(box, tmp_path, monkeypatch):
+    monkeypatch.setenv("BIMANWARP_CACHE", str(tmp_path))
+    parts = convex_decomposition(box)
+    assert len(parts) == 1 and len(parts[0][0]) == 8
+    a = trimesh.creation.box((0.1, 0.02, 0.02))
+    b = trimesh.creation.box((0.02, 0.1, 0.02))
+    b.apply_translation((0.04, 0.04, 0.0))
+    u = trimesh.boolean.union([a, b], engine="manifold")
+    ell = make_object(u.vertices, u.faces, name="ell")
+    p1 = convex_decomposition(ell)
+    assert len(p1) >= 2
+    assert len(list((tmp_path / "coacd").glob("*.npz"))) == 1
+    p2 = convex_decomposition(ell)  # from the cache
+    assert len(p2) == len(p1) and all(np.array_equal(x[0], y[0]) for x, y in zip(p1, p2))
+
+
+def test_result_summary(box_result):
+    s = box_result.summary()
+    assert s["grasps"] == 2 and s["success"] == 1 and s["success_rate"] == 0.5
+    assert s["failures"] == {"penetration": 0, "no contact": 1, "slipped": 0}
+    assert len(s["trial_success_rate"]) == 6
+    assert "1/2 grasps valid" in str(box_result)
+    arrays = box_result.as_arrays()
+    assert arrays["valid_displacement"].shape == (2, 6) and arrays["valid_reason"].tolist() == ["ok", "no contact"]
+
+
+def test_record_gives_every_body_of_the_recorded_grasp(lift_box, box_grasps, hand_pair):
+    r = lift_box.run(box_grasps, steps=2, record=[1])
+    tr = r["trajectory"]
+    assert tr.shape == (3, 1, 6, 2 * hand_pair.n_bodies + 1, 7)
+    assert len(r["body_labels"]) == tr.shape[3] and r["body_labels"][-1] == "object"
+    t, _, _ = hand_pair.split_pose(box_grasps[1:2])
+    np.testing.assert_allclose(tr[:, 0, :, 0, :3], np.broadcast_to(t[0, 0], (3, 6, 3)), atol=1e-6)  # right palm fixed
+    np.testing.assert_allclose(tr[-1, 0, :, -1], r["final_q"][1], atol=0)

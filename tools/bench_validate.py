@@ -1,0 +1,120 @@
+"""Throughput of the lift test (full 6-trial paper protocol) + penetration check.
+
+Prints one JSON line: per batch size, validated grasps/s and world-steps/s (worlds x physics
+steps per second of simulation), with the model build time apart (it is paid once per object
+and chunk size). Grasps: ``--grasps file.npz`` (a GraspSet of the object) tiled to the batch
+size, else a small set synthesized here on the device (``--synth-batch``, ``--synth-steps``) and
+tiled, so that the contact load is that of real grasps.
+
+    python tools/bench_validate.py                       # CUDA: 1k and 8k grasps; CPU: 2 grasps
+    python tools/bench_validate.py --device cpu --batch 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from dataclasses import asdict, replace
+
+import numpy as np
+import warp as wp
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--device", default=None, help="cpu, cuda, cuda:1 (default: cuda if present)")
+    ap.add_argument("--batch", default=None, help="comma-separated grasp counts (default: 1000,8000 on CUDA, 2 on CPU)")
+    ap.add_argument("--grasps", default=None, help="GraspSet .npz to tile (its own object is validated; no USD needed)")
+    ap.add_argument("--synth-batch", type=int, default=None, help="grasps synthesized when --grasps is absent (default 64 CUDA, 2 CPU)")
+    ap.add_argument("--synth-steps", type=int, default=None, help="MALA steps for them (default 2000 CUDA, 300 CPU)")
+    ap.add_argument("--substeps", type=int, default=None, help="override LiftProtocol.substeps")
+    ap.add_argument("--steps", type=int, default=None, help="control steps (default: the protocol's 120)")
+    ap.add_argument("--close-fingers", type=float, default=None, help="override LiftProtocol.close_fingers (rad)")
+    args = ap.parse_args(argv)
+
+    from bimanwarp.device import quiet_warp, resolve_device
+
+    quiet_warp()
+    wp.init()
+    device = resolve_device(args.device)
+    cuda = wp.get_device(device).is_cuda
+    batches = [int(b) for b in (args.batch or ("1000,8000" if cuda else "2")).split(",")]
+
+    from bimanwarp.config import DEFAULT_VALIDATION
+    from bimanwarp.grasps import GraspSet
+    from bimanwarp.hand import HandPair
+    from bimanwarp.objects import ObjectModel
+    from bimanwarp.validate import LiftTest, PenetrationChecker, convex_decomposition, validate
+
+    hands = HandPair(device=device)
+    gs = GraspSet.load_npz(args.grasps) if args.grasps else None
+    if gs is not None:  # the grasp file's own object (already repaired and centred)
+        obj = ObjectModel(gs.object_name, gs.object_vertices, gs.object_faces, gs.object_density, gs.object_friction,
+                          gs.object_scale, np.zeros(3), [], source=args.grasps)
+    else:
+        from bimanwarp.assets import demo_scene_path
+        from bimanwarp.usd import load_scene_objects
+
+        obj = load_scene_objects(demo_scene_path())[0]
+    cfg = DEFAULT_VALIDATION
+    lift_kw = {k: v for k, v in (("substeps", args.substeps), ("close_fingers", args.close_fingers)) if v is not None}
+    if lift_kw:
+        cfg = replace(cfg, lift=replace(cfg.lift, **lift_kw))
+    if args.steps is not None:
+        cfg = replace(cfg, lift=replace(cfg.lift, duration=args.steps / cfg.lift.control_hz))
+
+    t0 = time.perf_counter()
+    if gs is not None:
+        base = gs.pose
+    else:
+        from bimanwarp.optimize import synthesize
+
+        sb = args.synth_batch or (64 if cuda else 2)
+        ss = args.synth_steps if args.synth_steps is not None else (2000 if cuda else 300)
+        base = synthesize(obj, sb, steps=ss, seed=0, device=device, hands=hands).pose
+    synth_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    parts = convex_decomposition(obj, cfg.decomposition)
+    decomp_s = time.perf_counter() - t0
+
+    results = []
+    for B in batches:
+        pose = np.resize(base, (B, base.shape[1])).astype(np.float32)
+        t0 = time.perf_counter()
+        lift = LiftTest(obj, hands, B, cfg, device=device, parts=parts)
+        build_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        lift.run(pose, steps=2)  # loads/compiles every kernel and captures the CUDA graph
+        warm_s = time.perf_counter() - t0
+        checker = PenetrationChecker(obj, hands, cfg.penetration)
+        checker(pose[: min(B, 8)])
+        t0 = time.perf_counter()
+        res = validate(obj, pose, hands, cfg, lift_test=lift)
+        wp.synchronize_device(device)
+        total_s = time.perf_counter() - t0
+        sim_s = res.meta["sim_seconds"]
+        world_steps = lift.n_worlds * cfg.lift.steps * cfg.lift.substeps
+        results.append({
+            "batch": B, "worlds": lift.n_worlds, "grasps_per_s": B / total_s, "grasps_per_s_sim_only": B / sim_s,
+            "grasps_per_s_incl_build": B / (total_s + build_s),
+            "world_steps_per_s": world_steps / sim_s, "validate_s": total_s, "sim_s": sim_s, "build_s": build_s,
+            "warmup_s": warm_s, "success_rate": res.success_rate, "held_rate": float(np.mean(res.held)),
+            "failures": res.summary()["failures"],
+        })
+        del lift
+
+    dev = wp.get_device(device)
+    print(json.dumps({
+        "benchmark": "bench_validate", "device": device, "device_name": dev.name if cuda else platform.processor() or platform.machine(),
+        "warp": wp.config.version, "object": obj.name, "object_mass_kg": cfg.lift.density * obj.volume, "convex_parts": len(parts),
+        "grasps_source": args.grasps or f"synthesized {len(base)} x {args.synth_steps if args.synth_steps is not None else (2000 if cuda else 300)} steps, tiled",
+        "synth_s": synth_s, "decomposition_s": decomp_s, "protocol": asdict(cfg.lift), "results": results,
+    }, default=str))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
