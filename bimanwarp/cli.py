@@ -167,6 +167,8 @@ def cmd_synth(args) -> int:
     write_grasps(out, grasps, layout=args.layout)
     npz = grasps.save_npz(out.with_suffix(".npz"))
     con.print(f"wrote {out} ({args.layout} layout) and {npz}")
+    if args.validate:
+        _run_validation(con, obj, grasps, args, out, npz)
     if args.plot is not None:
         png = Path(args.plot) if args.plot else out.with_suffix(".png")
         _plot_history(history, png, title=f"{obj.name}: {batch} grasps on {device}")
@@ -227,6 +229,77 @@ def cmd_sample(args) -> int:
               f"{ok.mean():.1%} meet fc/dis/pen thresholds")
     write_grasps(out, grasps, layout=args.layout)
     con.print(f"wrote {out} and {grasps.save_npz(out.with_suffix('.npz'))}")
+    return 0
+
+
+def _validation_config(args):
+    from dataclasses import replace
+
+    from .config import DEFAULT_VALIDATION
+
+    if getattr(args, "protocol", "paper") != "paper":
+        raise BimanwarpError(f"--protocol {args.protocol}: only the paper protocol is implemented so far")
+    lift = DEFAULT_VALIDATION.lift
+    over = {k: v for k, v in (("density", args.density), ("friction", args.friction), ("close_fingers", args.close_fingers)) if v is not None}
+    for k, v in over.items():
+        if not np.isfinite(v) or v < 0 or (k == "density" and v == 0):
+            raise BimanwarpError(f"--{k.replace('_', '-')} must be positive, got {v}")
+    return replace(DEFAULT_VALIDATION, lift=replace(lift, **over))
+
+
+def _run_validation(con, obj, grasps, args, usd_path, npz_path):
+    """Validate, print the summary, write the results into the USD stage and the .npz."""
+    import os
+
+    from rich.table import Table
+
+    from .usd import write_grasp_arrays
+    from .validate import validate
+
+    cfg = _validation_config(args)
+    con.print(f"validating {len(grasps)} grasps: {len(cfg.lift.directions)} trials each, density {cfg.lift.density:g} kg/m^3 "
+              f"({cfg.lift.density * obj.volume:.3f} kg), friction {cfg.lift.friction:g}, {cfg.lift.steps} steps x {cfg.lift.substeps} substeps")
+    res = validate(obj, grasps, cfg=cfg, device=args.device)
+    s = res.summary()
+    t = Table(title=f"lift test + penetration check ({s['seconds']:.1f} s on {s['device']})")
+    t.add_column("result")
+    t.add_column("grasps", justify="right")
+    t.add_row("[bold]success[/]", f"{s['success']} ({s['success_rate']:.1%})")
+    for reason, n in s["failures"].items():
+        t.add_row(f"failed: {reason}", str(n))
+    t.add_row("held in all trials (any penetration)", f"{s['held_rate']:.1%}")
+    con.print(t)
+    con.print("per-trial hold rate (-x, +x, -y, +y, -z, +z): " + ", ".join(f"{x:.0%}" for x in s["trial_success_rate"]))
+    arrays = res.as_arrays()
+    if usd_path is not None:
+        write_grasp_arrays(usd_path, {k.replace("valid_", "valid:", 1): v for k, v in arrays.items()})
+    if npz_path is not None and npz_path.exists():
+        with np.load(npz_path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+        tmp = npz_path.with_name(npz_path.name + ".tmp.npz")
+        np.savez(tmp, **{**data, **arrays})
+        os.replace(tmp, npz_path)
+    con.print(f"results written to {', '.join(str(p) for p in (usd_path, npz_path) if p is not None)}")
+    return res
+
+
+def cmd_validate(args) -> int:
+    """Validate the grasps of a grasp stage (.usda/.usdc) or .npz in Newton."""
+    from pathlib import Path
+
+    from .grasps import GraspSet
+    from .objects import make_object
+    from .usd import read_grasps
+
+    con = _console()
+    path = Path(args.grasps)
+    if path.suffix == ".npz":
+        grasps, usd_path, npz_path = GraspSet.load_npz(path), None, path
+    else:
+        grasps, usd_path = read_grasps(path), path
+        npz_path = path.with_suffix(".npz") if path.with_suffix(".npz").exists() else None
+    obj = make_object(grasps.object_vertices, grasps.object_faces, grasps.object_name, density=grasps.object_density, friction=grasps.object_friction)
+    _run_validation(con, obj, grasps, args, usd_path, npz_path)
     return 0
 
 
@@ -336,6 +409,12 @@ def _add_object_args(p, pick: bool = True) -> None:
     p.add_argument("--density", type=float, help="override density (kg/m^3)")
 
 
+def _add_validation_args(p) -> None:
+    p.add_argument("--protocol", choices=("paper", "strict"), default="paper", help="validation protocol (strict: not yet)")
+    p.add_argument("--friction", type=float, help="override the protocol's friction (default 3.0)")
+    p.add_argument("--close-fingers", type=float, help="close the fingers by this many radians towards their contacts first (default 0: off)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="bimanwarp", description="Bimanual Shadow Hand grasp synthesis on NVIDIA Warp.")
     sub = ap.add_subparsers(dest="command", required=True)
@@ -361,7 +440,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="timeline: one grasp per time code; grid: all grasps side by side")
     p.add_argument("--plot", nargs="?", const="", default=None, help="write a PNG of energy vs step (default: next to --out)")
     p.add_argument("--report-every", type=int, default=50, help=argparse.SUPPRESS)
+    p.add_argument("--validate", action="store_true", help="then run the Newton lift test + penetration check")
+    _add_validation_args(p)
     p.set_defaults(func=cmd_synth)
+
+    p = sub.add_parser("validate", help="validate grasps (grasps.usda or .npz) in Newton: lift test + penetration check")
+    p.add_argument("grasps", help="a grasp stage written by synth/sample, or its .npz")
+    p.add_argument("--device", help='"cpu", "cuda", ... (default: CUDA if present)')
+    p.add_argument("--density", type=float, help="override the protocol's density (kg/m^3, default 2500)")
+    _add_validation_args(p)
+    p.set_defaults(func=cmd_validate)
 
     p = sub.add_parser("dataset", help="many objects x many grasps into resumable shards; `dataset export DIR`, `dataset pack DIR OUT.tar`")
     p.add_argument("action", nargs="?", choices=("export", "pack"), help="omit to build or resume a dataset")

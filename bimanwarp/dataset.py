@@ -617,17 +617,14 @@ def export_usd(out_dir: str | Path, names: Iterable[str] | None = None, dest: st
     """Write ``<dest>/<name>.usda`` (default ``dest``: ``<out_dir>/usd``) per selected object with
     :func:`bimanwarp.usd.write_grasps` (at most ``max_grasps`` grasps each); the validator's arrays
     and ``clean`` are added to ``/World/grasps`` as ``bimanwarp:valid:<key>`` / ``bimanwarp:clean``."""
-    from pxr import Gf, Sdf, Usd
-
     from .hand import HandPair
-    from .usd import GRASPS_PATH, write_grasps
+    from .usd import write_grasp_arrays, write_grasps
 
     out = Path(out_dir)
     dest = Path(dest) if dest is not None else out / "usd"
     m = read_manifest(out)
     names = sorted(m["objects"]) if names is None else list(names)
     hands = hands or HandPair(device="cpu")
-    T = Sdf.ValueTypeNames
     written = []
     for sh in iter_shards(out, names):
         idx = slice(None) if max_grasps is None else slice(0, int(max_grasps))
@@ -635,19 +632,7 @@ def export_usd(out_dir: str | Path, names: Iterable[str] | None = None, dest: st
         if len(g) == 0:
             continue
         path = write_grasps(dest / f"{sh.name}{suffix}", g, hands=hands, layout=layout)
-        stage = Usd.Stage.Open(str(path))
-        prim = stage.GetPrimAtPath(GRASPS_PATH)
-        prim.CreateAttribute("bimanwarp:clean", T.BoolArray, custom=True).Set(sh.clean[idx].tolist())
-        for k, v in sh.validation.items():
-            v = np.asarray(v)[idx]
-            if v.ndim != 1:
-                v = v.reshape(len(v), -1)
-                prim.CreateAttribute(f"bimanwarp:valid:{k}Shape", T.Int2, custom=True).Set(Gf.Vec2i(*(int(x) for x in v.shape)))
-                v = v.ravel()
-            typ = (T.BoolArray if v.dtype == bool else T.IntArray if np.issubdtype(v.dtype, np.integer)
-                   else T.StringArray if v.dtype.kind == "U" else T.DoubleArray)
-            prim.CreateAttribute(f"bimanwarp:valid:{k}", typ, custom=True).Set(v.tolist())
-        stage.GetRootLayer().Save()
+        write_grasp_arrays(path, {"clean": sh.clean[idx], **{f"valid:{k}": np.asarray(v)[idx] for k, v in sh.validation.items()}})
         written.append(path)
     return written
 

@@ -489,3 +489,28 @@ def check_usd(path: str | Path) -> list[str]:
             if ext is None or want is None or not np.allclose(np.asarray(ext), np.asarray(want), atol=1e-6):
                 out.append(f"{prim.GetPath()}: authored extent {ext} != computed {want}")
     return out
+
+
+def write_grasp_arrays(path: str | Path, arrays: dict[str, np.ndarray]) -> Path:
+    """Add per-grasp arrays to a grasp stage as ``bimanwarp:<key>`` attributes of ``/World/grasps``
+    (e.g. validation results: ``valid:success``); arrays of more than one dimension are stored
+    flat with a ``<key>Shape`` int2 attribute beside them."""
+    from pxr import Gf, Sdf
+
+    path = Path(path)
+    stage = _open_stage(path)
+    prim = stage.GetPrimAtPath(GRASPS_PATH)
+    if not prim:
+        raise SceneError(f"{path}: not a bimanwarp grasp stage (no {GRASPS_PATH})")
+    T = Sdf.ValueTypeNames
+    for k, v in arrays.items():
+        v = np.asarray(v)
+        if v.ndim != 1:
+            v = v.reshape(len(v), -1)
+            prim.CreateAttribute(f"bimanwarp:{k}Shape", T.Int2, custom=True).Set(Gf.Vec2i(*(int(x) for x in v.shape)))
+            v = v.ravel()
+        typ = (T.BoolArray if v.dtype == bool else T.IntArray if np.issubdtype(v.dtype, np.integer)
+               else T.StringArray if v.dtype.kind == "U" else T.DoubleArray)
+        prim.CreateAttribute(f"bimanwarp:{k}", typ, custom=True).Set(v.tolist())
+    stage.GetRootLayer().Save()
+    return path

@@ -42,3 +42,26 @@ def test_dataset_cli_resume_export_pack_and_diversity(tmp_path, capsys):
     assert "H_mean" in capsys.readouterr().out
     assert main(["dataset", "pack", str(out)]) == 2
     assert main(["experiment", "diversity", "--data", str(out), "--successful"]) == 2  # not validated
+
+
+def test_synth_validate_and_validate_cli(tmp_path, capsys):
+    import numpy as np
+    from pxr import Usd
+
+    from bimanwarp.usd import GRASPS_PATH, read_grasps
+
+    out = tmp_path / "g.usda"
+    assert main(["synth", "--batch", "2", "--steps", "5", "--device", "cpu", "--out", str(out), "--validate"]) == 0
+    text = capsys.readouterr().out
+    assert "success" in text and "per-trial hold rate" in text
+    with np.load(out.with_suffix(".npz")) as z:
+        assert z["valid_success"].shape == (2,) and z["valid_displacement"].shape == (2, 6)
+    stage = Usd.Stage.Open(str(out))
+    prim = stage.GetPrimAtPath(GRASPS_PATH)
+    assert len(prim.GetAttribute("bimanwarp:valid:success").Get()) == 2
+    assert len(read_grasps(out)) == 2  # still a readable grasp stage
+    # validate again from the npz with another friction; the strict protocol is refused clearly
+    assert main(["validate", str(out.with_suffix(".npz")), "--device", "cpu", "--friction", "0.6"]) == 0
+    assert "friction 0.6" in " ".join(capsys.readouterr().out.split())  # rich wraps lines
+    assert main(["validate", str(out), "--protocol", "strict", "--device", "cpu"]) == 2
+    assert main(["validate", str(tmp_path / "missing.usda"), "--device", "cpu"]) == 2
