@@ -57,6 +57,8 @@ class EnergyConfig:
     weights: EnergyWeights = field(default_factory=EnergyWeights)
     #: object surface points tested against the hands' capsules/boxes (E_objpen, object -> hand)
     n_object_points: int = 1024
+    #: object mesh vertices added to those points (farthest-point subset beyond this many)
+    max_object_vertices: int = 2048
     #: floor of det(G G^T) in E_vew = det(G G^T)^(-1/2) (contacts on one line make it 0)
     vew_det_floor: float = 1e-12
 

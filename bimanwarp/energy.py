@@ -6,10 +6,12 @@ E = w_fc E_fc + w_dis E_dis + w_pen E_objpen + w_spen E_selfpen + w_bimpen E_bim
 * E_dis: sum over the 8 chosen contacts of |signed distance| to the object surface.
 * E_fc = ||G c||: G the 6 x 24 grasp matrix of the contacts, c the inward object normals.
 * E_vew = det(G G^T)^(-1/2) (paper eq. 3), floored at ``vew_det_floor`` for collinear contacts.
-* E_objpen: true depths both ways -- hand surface points inside the object's SDF, plus object
-  surface points inside the hands' capsules/boxes (thin object edges cannot slip through).
+* E_objpen: true depths both ways -- the hands' collision spheres (capsule axis points with
+  the capsule radius, box surface grids) inside the object's SDF, plus object surface points
+  and mesh vertices inside the hands' capsules/boxes (thin object edges cannot slip through);
+  the same measure as the validator's penetration check.
 * E_selfpen: keypoint spheres overlapping non-adjacent links of their own hand.
-* E_bimpen: each hand's surface points inside the other hand's capsules/boxes (both ways).
+* E_bimpen: each hand's collision spheres inside the other hand's capsules/boxes (both ways).
 * E_joint: distance of the 44 joint angles outside their limits.
 """
 
@@ -56,8 +58,15 @@ class Energy:
         d = self.device
         self.mesh = obj.wp_mesh(d)
         self.grid = obj.sdf_grid(d)
+        # object points tested inside the hands: surface samples plus the mesh vertices, which
+        # sit on rims, edges and corners where a thin feature would slip between samples
         pts, _ = obj.surface_points(cfg.n_object_points, seed=seed)
-        self.object_points = wp.array(pts.astype(np.float32), dtype=wp.vec3, device=d)
+        verts = obj.vertices
+        if len(verts) > cfg.max_object_vertices:
+            from .init import farthest_point_indices
+
+            verts = verts[farthest_point_indices(verts, cfg.max_object_vertices, np.random.default_rng(seed))]
+        self.object_points = wp.array(np.concatenate([pts, verts]).astype(np.float32), dtype=wp.vec3, device=d)
         self.weights = wp.array(np.asarray(cfg.weights.as_tuple(), np.float32), dtype=float, device=d)
         self.max_dist = float(DEFAULT.objects.sdf_max_dist)
         self.bimanual = bimanual
@@ -88,8 +97,8 @@ class Energy:
                   outputs=[buf.terms, buf.force, buf.torque, buf.first, buf.second], device=d)
         wp.launch(K.grasp_matrix_terms, dim=B, inputs=[n_contacts, self.cfg.vew_det_floor, buf.force, buf.torque, buf.first, buf.second],
                   outputs=[buf.terms], device=d)
-        wp.launch(K.hand_points_in_object, dim=(B, 2, hp.n_points("surface_points")),
-                  inputs=[self.mesh.id, self.grid, st.surface_points, self.max_dist], outputs=[buf.terms], device=d)
+        wp.launch(K.hand_points_in_object, dim=(B, 2, hp.n_points("collision_points")),
+                  inputs=[self.mesh.id, self.grid, st.collision_points, hp.collision_radius, self.max_dist], outputs=[buf.terms], device=d)
         geoms = [st.geom_inv, hp.geom_type, hp.geom_size]
         wp.copy(buf.body_tf_ng, st.body_tf)
         wp.copy(buf.geom_inv_ng, st.geom_inv)
@@ -99,8 +108,8 @@ class Energy:
         wp.launch(K.keypoint_self_penetration, dim=(B, 2, hp.n_points("keypoints")),
                   inputs=[st.keypoints, hp.keypoint_radius, *geoms, hp.self_mask], outputs=[buf.terms], device=d)
         if self.bimanual:
-            wp.launch(K.hand_points_in_other_hand, dim=(B, 2, hp.n_points("surface_points")),
-                      inputs=[st.surface_points, *cull, *geoms, hp.reach], outputs=[buf.terms], device=d)
+            wp.launch(K.hand_points_in_other_hand, dim=(B, 2, hp.n_points("collision_points")),
+                      inputs=[st.collision_points, hp.collision_radius, *cull, *geoms, hp.reach], outputs=[buf.terms], device=d)
         wp.launch(K.joint_limits, dim=(B, 2, hp.n_joints), inputs=[pose, hp.hand_dim, hp.joint_lower_wp, hp.joint_upper_wp],
                   outputs=[buf.terms], device=d)
         wp.launch(K.weighted_total, dim=B, inputs=[buf.terms, self.weights], outputs=[buf.total], device=d)

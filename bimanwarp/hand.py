@@ -134,6 +134,40 @@ def self_collision_mask(spec: HandSpec, min_tree_distance: int = 3) -> np.ndarra
     return mask
 
 
+def collision_points(spec: HandSpec, capsule_axis_points: int = 17, box_grid: int = 5) -> PointSet:
+    """Points that stand for a hand's collision geometry, with radii: a sphere of radius r at p lies
+    inside the link's primitive and touches its surface, so depth = r - SDF_object(p) is the
+    primitive's penetration (exact up to the spacing).
+
+    Capsules: ``capsule_axis_points`` points along the axis with the capsule radius. Boxes: a
+    ``box_grid`` x ``box_grid`` grid on each face (corners and edges included), radius 0.
+    """
+    body, pos, rad = [], [], []
+    u = np.linspace(-1.0, 1.0, box_grid)
+    face = np.stack(np.meshgrid(u, u, indexing="ij"), -1).reshape(-1, 2)
+    for g in spec.collision:
+        R, c, s = quat_to_matrix(g["quat"]), np.asarray(g["pos"], dtype=np.float64), np.asarray(g["size"], dtype=np.float64)
+        if g["type"] == "capsule":
+            local = np.zeros((capsule_axis_points, 3))
+            local[:, 2] = np.linspace(-s[1], s[1], capsule_axis_points)
+            r = np.full(capsule_axis_points, s[0])
+        else:
+            pts = []
+            for ax in range(3):
+                others = [a for a in range(3) if a != ax]
+                for sign in (-1.0, 1.0):
+                    p = np.zeros((len(face), 3))
+                    p[:, ax] = sign
+                    p[:, others] = face
+                    pts.append(p)
+            local = np.unique(np.round(np.concatenate(pts), 9), axis=0) * s
+            r = np.zeros(len(local))
+        body.append(np.full(len(local), g["body"]))
+        pos.append(local @ R.T + c)
+        rad.append(r)
+    return PointSet(body=np.concatenate(body).astype(np.int32), pos=np.concatenate(pos), radius=np.concatenate(rad))
+
+
 def reach_radius(spec: HandSpec) -> float:
     """Radius of a ball about the root that contains the hand's collision geometry for any joints."""
     chain = np.zeros(spec.n_bodies)
@@ -170,6 +204,7 @@ class HandState:
     contact_candidates: wp.array  # (B, 2, NC) vec3
     keypoints: wp.array  # (B, 2, NK) vec3
     surface_points: wp.array  # (B, 2, NS) vec3
+    collision_points: wp.array  # (B, 2, NP) vec3, radii in HandPair.collision_radius
     geom_inv: wp.array  # (B, 2, NG) world -> collision-primitive transforms
 
     @property
@@ -180,7 +215,9 @@ class HandState:
 class HandPair:
     """Two hands (right, left = mirrored right) evaluated for a batch of grasps on one device."""
 
-    POINT_SETS = ("contact_candidates", "keypoints", "surface_points")
+    #: point sets evaluated by :meth:`forward`; ``collision_points`` (with radii) stand for the
+    #: capsules/boxes in the penetration energy, as in the validator's penetration check
+    POINT_SETS = ("contact_candidates", "keypoints", "surface_points", "collision_points")
 
     def __init__(self, spec: HandSpec | None = None, device: str | None = None):
         self.device = resolve_device(device)
@@ -204,11 +241,13 @@ class HandPair:
         self.joint_axis = pair(right.joint_axis, left.joint_axis, wp.vec3)
         self.joint_pos = pair(right.joint_pos, left.joint_pos, wp.vec3)
         self.point_body, self.point_local = {}, {}
-        for name in self.POINT_SETS:
-            r: PointSet = getattr(right, name)
-            lft: PointSet = getattr(left, name)
+        sets = {n: (getattr(right, n), getattr(left, n)) for n in self.POINT_SETS if n != "collision_points"}
+        cp = collision_points(base := self.hands[0].spec)
+        sets["collision_points"] = (cp, cp.mirrored() if self.hands[1].spec.mirrored_flag != base.mirrored_flag else cp)
+        for name, (r, lft) in sets.items():
             self.point_body[name] = wp.array(r.body, dtype=int, device=d)
             self.point_local[name] = pair(r.pos, lft.pos, wp.vec3)
+        self.collision_radius = wp.array(sets["collision_points"][0].radius.astype(np.float32), dtype=float, device=d)
         self.joint_lower = right.joint_lower.copy()
         self.joint_upper = right.joint_upper.copy()
         self.joint_lower_wp = wp.array(self.joint_lower.astype(np.float32), dtype=float, device=d)

@@ -69,6 +69,7 @@ from .config import DEFAULT_VALIDATION, DecompositionConfig, LiftProtocol, Penet
 from .device import resolve_device
 from .errors import BimanwarpError
 from .hand import HandPair, fk_numpy, matrix_from_rot6d, quat_to_matrix
+from .hand import collision_points as hand_collision_points
 from .kernels import penetration_check as kpen
 
 REASONS = ("ok", "penetration", "no contact", "slipped")
@@ -164,36 +165,9 @@ def _hand_inertials(xml: Path, name: str, body_names: tuple) -> HandInertials:
 
 
 def collision_points(spec: HandSpec, cfg: PenetrationCheck = DEFAULT_VALIDATION.penetration):
-    """Points that stand for a hand's collision geometry: (body (N,), local pos (N, 3), radius (N,)).
-
-    Capsules: ``capsule_axis_points`` points along the axis with the capsule radius. Boxes: a
-    ``box_grid`` x ``box_grid`` grid on each face (corners and edges included), radius 0.
-    """
-    body, pos, rad = [], [], []
-    n = cfg.capsule_axis_points
-    u = np.linspace(-1.0, 1.0, cfg.box_grid)
-    face = np.stack(np.meshgrid(u, u, indexing="ij"), -1).reshape(-1, 2)
-    for g in spec.collision:
-        R, c, s = quat_to_matrix(g["quat"]), np.asarray(g["pos"], dtype=np.float64), np.asarray(g["size"], dtype=np.float64)
-        if g["type"] == "capsule":
-            local = np.zeros((n, 3))
-            local[:, 2] = np.linspace(-s[1], s[1], n)
-            r = np.full(n, s[0])
-        else:
-            pts = []
-            for ax in range(3):
-                others = [a for a in range(3) if a != ax]
-                for sign in (-1.0, 1.0):
-                    p = np.zeros((len(face), 3))
-                    p[:, ax] = sign
-                    p[:, others] = face
-                    pts.append(p)
-            local = np.unique(np.round(np.concatenate(pts), 9), axis=0) * s
-            r = np.zeros(len(local))
-        body.append(np.full(len(local), g["body"]))
-        pos.append(local @ R.T + c)
-        rad.append(r)
-    return np.concatenate(body).astype(np.int32), np.concatenate(pos), np.concatenate(rad)
+    """(body (N,), local pos (N, 3), radius (N,)) of :func:`bimanwarp.hand.collision_points` at the check's density."""
+    ps = hand_collision_points(spec, cfg.capsule_axis_points, cfg.box_grid)
+    return ps.body, ps.pos, ps.radius
 
 
 # ----------------------------------------------------------------------------- object collision

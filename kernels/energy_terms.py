@@ -81,21 +81,25 @@ def hand_points_in_object(
     mesh: wp.uint64,
     grid: SdfGrid,
     points: wp.array3d(dtype=wp.vec3),
+    radius: wp.array(dtype=float),
     max_dist: float,
     terms: wp.array2d(dtype=float),
 ):
-    """E_objpen (hand -> object): depth of hand surface points inside the object's SDF."""
+    """E_objpen (hand -> object): depth r - SDF(p) of the hands' collision spheres (capsule axis
+    points with the capsule radius, box surface points with radius 0) inside the object."""
     b, h, i = wp.tid()
     p = points[b, h, i]
-    if sdf_bounds(grid, p)[0] < 0.0:  # else certainly outside: no query at all
+    r = radius[i]
+    if sdf_bounds(grid, p)[0] < r:  # else certainly clear: no query at all
         d, n, c = mesh_signed_distance(mesh, grid, p, max_dist)
-        if d < 0.0:
-            wp.atomic_add(terms, b, OBJPEN, -d)
+        if d < r:
+            wp.atomic_add(terms, b, OBJPEN, r - d)
 
 
 @wp.func
 def depth_in_hand(
     p: wp.vec3,
+    r: float,
     b: int,
     h: int,
     cull_inv: wp.array3d(dtype=wp.transform),
@@ -103,7 +107,7 @@ def depth_in_hand(
     geom_type: wp.array(dtype=int),
     geom_size: wp.array(dtype=wp.vec3),
 ) -> float:
-    """Sum over hand h's capsules/boxes of how deep p lies inside each.
+    """Sum over hand h's capsules/boxes of how deep the sphere (p, r) lies inside each.
 
     ``cull_inv`` is a copy of ``geom_inv`` without gradient: testing on it first means the
     differentiable read -- and its adjoint atomic, contended by every point of the grasp on
@@ -111,8 +115,8 @@ def depth_in_hand(
     """
     depth = float(0.0)
     for g in range(geom_type.shape[0]):
-        if geom_sdf_world(cull_inv[b, h, g], geom_type[g], geom_size[g], p) < 0.0:
-            depth += wp.max(-geom_sdf_world(geom_inv[b, h, g], geom_type[g], geom_size[g], p), 0.0)
+        if geom_sdf_world(cull_inv[b, h, g], geom_type[g], geom_size[g], p) < r:
+            depth += wp.max(r - geom_sdf_world(geom_inv[b, h, g], geom_type[g], geom_size[g], p), 0.0)
     return depth
 
 
@@ -134,7 +138,7 @@ def object_points_in_hand(
     b, h, o = wp.tid()
     p = points[o]
     if wp.length(p - wp.transform_get_translation(root_ng[b, h, 0])) < reach:
-        depth = depth_in_hand(p, b, h, cull_inv, geom_inv, geom_type, geom_size)
+        depth = depth_in_hand(p, 0.0, b, h, cull_inv, geom_inv, geom_type, geom_size)
         if depth > 0.0:
             wp.atomic_add(terms, b, OBJPEN, depth)
 
@@ -163,6 +167,7 @@ def keypoint_self_penetration(
 @wp.kernel
 def hand_points_in_other_hand(
     points: wp.array3d(dtype=wp.vec3),
+    radius: wp.array(dtype=float),
     root_ng: wp.array3d(dtype=wp.transform),
     cull_inv: wp.array3d(dtype=wp.transform),
     geom_inv: wp.array3d(dtype=wp.transform),
@@ -171,12 +176,12 @@ def hand_points_in_other_hand(
     reach: float,
     terms: wp.array2d(dtype=float),
 ):
-    """E_bimpen, both directions: depth of hand h's surface points inside the other hand's primitives."""
+    """E_bimpen, both directions: depth of hand h's collision spheres inside the other hand's primitives."""
     b, h, i = wp.tid()
     o = 1 - h
     p = points[b, h, i]
-    if wp.length(p - wp.transform_get_translation(root_ng[b, o, 0])) < reach:
-        depth = depth_in_hand(p, b, o, cull_inv, geom_inv, geom_type, geom_size)
+    if wp.length(p - wp.transform_get_translation(root_ng[b, o, 0])) < reach + radius[i]:
+        depth = depth_in_hand(p, radius[i], b, o, cull_inv, geom_inv, geom_type, geom_size)
         if depth > 0.0:
             wp.atomic_add(terms, b, BIMPEN, depth)
 

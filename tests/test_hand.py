@@ -104,16 +104,19 @@ def test_points_lie_on_collision_geometry(hand_pair, name):
     st = hand_pair.forward(pose)
     Rw, tw = tf_to_Rt(st.body_tf.numpy())
     pts = getattr(st, name).numpy()
+    body = hand_pair.point_body[name].numpy()
     for h, hand in enumerate(hand_pair.hands):
-        ps = getattr(hand.spec, name)
         for b in range(B):
-            d = np.full(len(ps), np.inf)
+            d = np.full(len(body), np.inf)
             for g in hand.spec.collision:
-                on = ps.body == g["body"]
+                on = body == g["body"]
                 if on.any():
                     d[on] = np.minimum(d[on], geom_world_sdf(g, Rw[b, h, g["body"]], tw[b, h, g["body"]], pts[b, h, on]))
             if name == "keypoints":
                 assert np.all(d < 0), "keypoint centres must be inside their link's geometry"
+            elif name == "collision_points":  # spheres inside the primitive, touching its surface
+                r = hand_pair.collision_radius.numpy()
+                assert np.all(np.abs(d + r) < 1e-6), np.abs(d + r).max()
             else:
                 assert np.all(np.abs(d) < 5e-4), np.abs(d).max()
 
