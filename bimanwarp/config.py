@@ -264,3 +264,46 @@ class DiversityConfig:
 LIBRARY = LibraryConfig()
 DATASET = DatasetConfig()
 DIVERSITY = DiversityConfig()
+
+
+# ----------------------------------------------------------------------------- strict validation protocol
+@dataclass(frozen=True)
+class StrictProtocol(LiftProtocol):
+    """The strict protocol (after BODex's MuJoCo benchmark / DexGraspBench ``fc_mocap``;
+    ../shared/REFERENCE.md, "Validation protocol"), on the same Newton + MuJoCo-Warp scene as
+    :class:`LiftProtocol` (hands fixed at the grasp pose, the same PD drives, torque limit,
+    solver settings and substeps); every inherited field not overridden here keeps its value.
+
+    Per world (grasp x trial; every trial starts from the grasp pose, its own fresh world):
+
+    1. **Squeeze** (t = 0): the PD targets jump from the grasp's joint values to the squeeze
+       pose: every joint whose moved links come within ``close_distance`` (5 mm) of the
+       object has its target moved ``close_fingers`` (0.1 rad) in the direction that pushes
+       those links into the object (sign of d(clearance)/dq, central finite difference),
+       clipped to the joint limits (:func:`bimanwarp.validate.closed_targets`); other joints
+       keep their grasp value.
+    2. **Settle**: ``settle`` s (0.25 s = 15 control steps) with no external force and no gravity.
+    3. **Force**: a constant external force of ``force_per_kg`` N per kg of object mass (10 N/kg,
+       about its weight) on the object's centre of mass, world (= initial object) frame, along
+       the trial's direction (-x, +x, -y, +y, -z, +z), for ``duration`` s (2 s = 120 steps).
+
+    Success of a trial: at the end, the object's centre of mass moved less than ``threshold``
+    (5 cm) and the object turned less than ``rotation_threshold`` (15 deg), both measured from
+    its pose at t = 0 (so motion caused by the squeeze counts too), relative to the fixed hands.
+    """
+
+    friction: float = 0.6  #: hands and object
+    gravity: float = 0.0  #: no gravity: the external force replaces it
+    threshold: float = 0.05  #: m, translation limit
+    rotation_threshold: float = 0.2617993877991494  #: rad (15 deg)
+    close_fingers: float = 0.1  #: rad: the squeeze (always on in this protocol)
+    close_distance: float = 0.005  #: m: joints whose links are this close to the object squeeze
+    settle: float = 0.25  #: s of squeeze without external force before the force starts
+    force_per_kg: float = 10.0  #: N per kg of object mass
+
+    @property
+    def settle_steps(self) -> int:
+        return int(round(self.settle * self.control_hz))
+
+
+STRICT_VALIDATION = ValidationConfig(lift=StrictProtocol())

@@ -48,6 +48,20 @@ query), the mesh vertices plus ``n_object_points`` surface samples against the h
 capsules/boxes, each hand's points against the other hand's primitives, and the keypoint
 spheres against the non-adjacent links of their own hand (``HandPair.self_mask``).
 
+**Strict protocol** (:data:`~bimanwarp.config.STRICT_VALIDATION`, :class:`~bimanwarp.config.StrictProtocol`;
+after BODex / DexGraspBench): the same scene and drives, friction 0.6 and no gravity. At t = 0
+the PD targets jump to the squeeze pose (:func:`closed_targets` with 0.1 rad: every joint whose
+links are within 5 mm of the object turns its target 0.1 rad towards the object, clipped to its
+limits), 0.25 s (15 control steps) settle without external force, then a constant force of
+10 N per kg of object mass acts on the object's centre of mass along the trial's direction
+(-x, +x, -y, +y, -z, +z) for 2 s (120 steps). The force is Newton's per-body external wrench
+``State.body_f`` (world frame, linear part first, about the centre of mass), which
+``SolverMuJoCo`` copies into MuJoCo-Warp's batched ``xfrc_applied[world, body]`` at every
+substep (``apply_mjc_body_f_kernel``); a device array of all worlds' wrenches is built once and
+copied into both state buffers at the start of the force phase (no host sync in the loop; the
+captured CUDA graph reads the same buffers). Success of a trial: displacement < 5 cm and turn
+< 15 deg from the pose at t = 0, relative to the fixed hands.
+
 **Result** (:class:`ValidationResult`): per grasp success, displacement per trial, penetration
 depths and a failure reason (``penetration`` / ``no contact`` / ``slipped``), with ``summary()``.
 """
@@ -381,6 +395,15 @@ class LiftTest:
         )
         self.state_0, self.state_1 = m.state(), m.state()
         self.control = m.control()
+        # strict protocol: per-world external force on the object (State.body_f -> xfrc_applied)
+        self.force_per_kg = float(getattr(lift, "force_per_kg", 0.0))
+        self.settle_steps = int(getattr(lift, "settle_steps", 0))
+        self._force = None
+        if self.force_per_kg > 0:
+            f = np.zeros((self.n_worlds, self.template_bodies, 6), dtype=np.float32)
+            dirs = np.tile(np.asarray(lift.directions, dtype=np.float64), (self.n_grasps, 1))
+            f[:, self.object_body, :3] = dirs * (self.force_per_kg * self.object_mass)
+            self._force = wp.array(f.reshape(-1, 6), dtype=wp.spatial_vector, device=self.device)
         self.build_seconds = time.perf_counter() - t0
         self._graph = None
         self._use_graph = True
@@ -477,8 +500,14 @@ class LiftTest:
             self.solver.step(self.state_0, self.state_1, self.control, None, dt)
             self.state_0, self.state_1 = self.state_1, self.state_0
 
-    def run(self, grasps=None, targets: np.ndarray | None = None, steps: int | None = None, record=None) -> dict:
+    def run(self, grasps=None, targets: np.ndarray | None = None, steps: int | None = None, record=None,
+            settle_steps: int | None = None) -> dict:
         """Simulate ``steps`` control steps (default: the protocol's 120) for up to ``n_grasps`` grasps.
+
+        Strict protocol (``force_per_kg`` > 0): ``settle_steps`` control steps (default: the
+        protocol's 15) without external force come first, then ``steps`` with the force; the
+        output adds ``settle_displacement`` / ``settle_rotation`` (B, 6) at the end of the settle
+        phase (one host sync at the phase switch) and the totals count from t = 0.
 
         ``targets`` (B, 2, J): PD targets instead of the grasp's joint values (finger closing).
         Returns ``displacement`` (B, 6) m, ``rotation`` (B, 6) rad, ``final_q`` (B, 6, 7) object
@@ -486,7 +515,7 @@ class LiftTest:
         indices), ``trajectory`` (steps + 1, len(record), 6, bodies per world, 7): every body's
         pose (p, quat x y z w) at the start and after every control step in those grasps' six
         worlds, bodies in the order of ``body_labels`` (right hand, left hand, object); recording
-        syncs with the host once per control step.
+        syncs with the host once per control step (settle steps included).
         """
         m, T = self.model, self.n_trials
         if self.hands is not None:
@@ -500,6 +529,9 @@ class LiftTest:
             self._targets = m.joint_target_q.numpy().reshape(self.n_worlds, -1).copy()
         self._world_setup(pose, targets)
         steps = self.lift.steps if steps is None else int(steps)
+        settle = 0 if self._force is None else (self.settle_steps if settle_steps is None else int(settle_steps))
+        for st in (self.state_0, self.state_1):  # no external force before the force phase
+            st.body_f.zero_()
         self.solver.reset(self.state_0)
         self.newton.eval_fk(m, m.joint_q, m.joint_qd, self.state_0)
         obj_idx = np.arange(self.n_worlds) * self.template_bodies + self.object_body
@@ -519,7 +551,13 @@ class LiftTest:
         # CUDA: one control step (an even number of substeps, so the state buffers are back in
         # place after it) is captured once as a graph and replayed; no host sync in the loop.
         use_graph = wp.get_device(self.device).is_cuda and self.lift.substeps % 2 == 0 and self._use_graph
-        for i in range(steps):
+        mid = None
+        for i in range(settle + steps):
+            if self._force is not None and i == settle:  # force phase: same buffers, graph unaffected
+                if settle > 0:
+                    mid = self.state_0.body_q.numpy()[obj_idx]
+                wp.copy(self.state_0.body_f, self._force)
+                wp.copy(self.state_1.body_f, self._force)
             if use_graph and self._graph is not None:
                 wp.capture_launch(self._graph)
             elif use_graph and i > 0:  # step 0 ran eagerly and loaded every module
@@ -544,13 +582,19 @@ class LiftTest:
         final = self.state_0.body_q.numpy()[obj_idx]
         wp.synchronize_device(self.device)
         seconds = time.perf_counter() - t0
-        disp = np.linalg.norm(final[:, :3] - start[:, :3], axis=1)
-        dq = np.abs(np.sum(final[:, 3:] * start[:, 3:], axis=1)).clip(0, 1)
-        rot = 2 * np.arccos(dq)
+        def moved(q):
+            disp = np.linalg.norm(q[:, :3] - start[:, :3], axis=1)
+            rot = 2 * np.arccos(np.abs(np.sum(q[:, 3:] * start[:, 3:], axis=1)).clip(0, 1))
+            return disp[: B * T].reshape(B, T), rot[: B * T].reshape(B, T)
+
+        disp, rot = moved(final)
         out = {
-            "displacement": disp[: B * T].reshape(B, T), "rotation": rot[: B * T].reshape(B, T),
+            "displacement": disp, "rotation": rot,
             "final_q": final[: B * T].reshape(B, T, 7), "seconds": seconds, "steps": steps,
         }
+        if self._force is not None:
+            out["settle_steps"] = settle
+            out["settle_displacement"], out["settle_rotation"] = moved(mid if mid is not None else start)
         if record is not None:
             out["trajectory"] = np.stack(traj)
             out["body_labels"] = list(self.model.body_label[: self.template_bodies])
@@ -572,9 +616,19 @@ class ValidationResult:
     max_penetration: float
     close_fingers: float
     meta: dict = field(default_factory=dict)
+    #: rad: the strict protocol's turn limit (also required in every trial); None: not checked
+    rotation_threshold: float | None = None
 
     def __len__(self) -> int:
         return len(self.success)
+
+    @property
+    def trial_held(self) -> np.ndarray:
+        """(B, T) bool: the object stayed within the limits in that trial."""
+        ok = self.displacement < self.threshold
+        if self.rotation_threshold is not None:
+            ok &= self.rotation < self.rotation_threshold
+        return ok
 
     @property
     def success_rate(self) -> float:
@@ -588,7 +642,7 @@ class ValidationResult:
             "held_rate": float(np.mean(self.held)) if n else float("nan"),
             "penetration_ok_rate": float(np.mean(self.penetration.total <= self.max_penetration)) if n else float("nan"),
             "failures": {r: counts[r] for r in REASONS[1:]},
-            "trial_success_rate": [float(x) for x in np.mean(self.displacement < self.threshold, axis=0)] if n else [],
+            "trial_success_rate": [float(x) for x in np.mean(self.trial_held, axis=0)] if n else [],
             "median_displacement_m": float(np.median(self.displacement)) if n else float("nan"),
             "median_penetration_m": float(np.median(self.penetration.total)) if n else float("nan"),
             "close_fingers": self.close_fingers, **self.meta,
@@ -626,6 +680,10 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
              lift_test: LiftTest | None = None, callback=None) -> ValidationResult:
     """Penetration check and lift test of every grasp (chunks of ``max_worlds / 6`` grasps).
 
+    ``cfg``: :data:`~bimanwarp.config.DEFAULT_VALIDATION` (the paper protocol) or
+    :data:`~bimanwarp.config.STRICT_VALIDATION` (squeeze, settle, external force; success also
+    needs the turn < ``rotation_threshold`` in every trial).
+
     ``lift_test``: a prebuilt :class:`LiftTest` of this object to reuse (its size is the chunk).
     ``callback(done, total)`` after each chunk.
     """
@@ -651,12 +709,18 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
         t_sim += r["seconds"]
         if callback is not None:
             callback(min(B, s + chunk), B)
+    rot_limit = getattr(cfg.lift, "rotation_threshold", None)
     held = np.all(disp < cfg.lift.threshold, axis=1)
+    if rot_limit is not None:
+        held &= np.all(rot < rot_limit, axis=1)
     ok_pen = pen.total <= cfg.penetration.max_total
     meta = {"device": hands.device, "seconds": time.perf_counter() - t0, "sim_seconds": t_sim,
             "object_mass_kg": float(cfg.lift.density * obj.volume), "density": cfg.lift.density, "friction": cfg.lift.friction}
+    if getattr(cfg.lift, "force_per_kg", 0.0) > 0:
+        meta.update(protocol="strict", force_n=float(cfg.lift.force_per_kg * meta["object_mass_kg"]),
+                    settle_s=float(cfg.lift.settle), rotation_threshold_rad=float(rot_limit))
     return ValidationResult(held & ok_pen, held, disp, rot, pen, classify(held, pen, cfg), cfg.lift.threshold,
-                            cfg.penetration.max_total, cfg.lift.close_fingers, meta)
+                            cfg.penetration.max_total, cfg.lift.close_fingers, meta, rot_limit)
 
 
 __all__ = [
