@@ -23,7 +23,7 @@ Shards are written with fixed zip timestamps, so the same grasps give byte-ident
      "objects": {name: {"name", "source", "content_hash", "config_hash", "shard": "shards/<name>.npz",
                         "shard_sha256", "requested", "grasps", "dropped_nonfinite", "clean",
                         "validated", "success", "seed", "seconds", "device",
-                        "diameter", "scale", "density", "friction"}},
+                        "diameter", "scale", "density", "friction"[, "worker" (Ray runs: host and GPU)]}},
      "failed": {name: {"name", "source", "error", "config_hash"}}}   # objects that raised, retried next run
 
 **Resume.** A run skips an object when its manifest entry exists, its config hash and the
@@ -32,6 +32,12 @@ SHA-256 matches the entry; anything else (no entry, a truncated or overwritten s
 object or config) is redone, replacing the shard. Temp files of interrupted writes are never
 read. Each object's seed is derived from ``(seed, name)`` (:func:`object_seed`), so the grasps
 of an object do not depend on which other objects are in the run, or their order.
+
+**Ray** (``run_dataset(..., ray_address=...)``): the driver does the resume check, hands each
+pending object to an idle Ray actor (one per GPU, or ``ray_workers`` CPU workers), and as each
+result arrives (``ray.wait``) writes the shard and then the manifest itself, exactly as a serial
+run does; workers only compute, so they need no shared file system, and an interrupted Ray run
+resumes like a serial one (a shard whose result never arrived has no entry and is redone).
 
 **Config hash**: SHA-256 of the canonical JSON of the run config (:func:`run_config`):
 grasps per object, batch size, MALA steps, seed, the full :class:`~bimanwarp.config.Config`
@@ -212,9 +218,18 @@ def process_object(entry: ObjectEntry, out_dir: str | Path, run_cfg: dict, devic
                    success_key: str = DATASET.success_key) -> dict:
     """Synthesize (and validate) one object, write its shard atomically, return its manifest entry.
 
-    The worker of :func:`run_dataset` (a distributed runner calls it once per object; only the
-    caller writes the manifest). ``obj`` is the loaded object if the caller has it already.
+    The worker of the serial :func:`run_dataset` (only the caller writes the manifest). ``obj`` is
+    the loaded object if the caller has it already. The Ray workers call :func:`make_shard`
+    instead and leave the write to the driver.
     """
+    data, rec = make_shard(entry, run_cfg, device, validate_fn, hands, cfg, obj, success_key)
+    atomic_write_bytes(Path(out_dir) / rec["shard"], data)
+    return rec
+
+
+def make_shard(entry: ObjectEntry, run_cfg: dict, device: str | None = None, validate_fn: ValidateFn | None = None,
+               hands=None, cfg: Config = DEFAULT, obj=None, success_key: str = DATASET.success_key) -> tuple[bytes, dict]:
+    """Synthesize (and validate) one object: ``(shard file bytes, manifest entry)``, nothing written."""
     from .optimize import clean_mask, synthesize
 
     t0 = time.perf_counter()
@@ -244,9 +259,8 @@ def process_object(entry: ObjectEntry, out_dir: str | Path, run_cfg: dict, devic
     diameter = float(obj.diameter)
     data = npz_bytes(shard_arrays(grasps, clean, validation, diameter, content, cfg_hash, entry.source))
     rel = f"{SHARDS}/{entry.name}.npz"
-    atomic_write_bytes(Path(out_dir) / rel, data)
     succ = validation.get(success_key)
-    return {
+    return data, {
         "name": entry.name, "source": entry.source, "content_hash": content, "config_hash": cfg_hash, "shard": rel,
         "shard_sha256": hashlib.sha256(data).hexdigest(), "requested": int(N), "grasps": len(grasps),
         "dropped_nonfinite": int(meta["dropped_nonfinite"]), "clean": int(clean.sum()),
@@ -441,7 +455,8 @@ def run_dataset(objects_source, grasps_per_object: int = DATASET.grasps_per_obje
                 steps: int | None = None, seed: int = 0, device: str | None = None, validate_fn: ValidateFn | None = None,
                 batch_size: int | None = DATASET.batch_size, progress: Callable[[DatasetProgress], None] | None = None,
                 cfg: Config = DEFAULT, diameter: float | None = None, density: float | None = None, friction: float | None = None,
-                dcfg: DatasetConfig = DATASET, hands=None) -> DatasetSummary:
+                dcfg: DatasetConfig = DATASET, hands=None, ray_address: str | None = None,
+                ray_workers: int | None = None) -> DatasetSummary:
     """Synthesize ``grasps_per_object`` grasps per object of ``objects_source`` into ``out_dir``, resuming.
 
     ``objects_source``: anything :func:`bimanwarp.library.list_objects` takes (``"library[:N[:SEED]]"``,
@@ -452,15 +467,21 @@ def run_dataset(objects_source, grasps_per_object: int = DATASET.grasps_per_obje
     :class:`~bimanwarp.errors.SceneError` (a bad mesh or prim) is recorded under ``"failed"`` and
     retried next run; other exceptions (a validator returning wrong shapes, an interrupt) propagate,
     and the manifest stays valid.
+
+    ``ray_address`` (None: serial, in this process) distributes the objects over a Ray cluster
+    (:func:`_run_ray`): ``"local"`` starts one on this machine, ``"auto"``, ``"HOST:PORT"`` or
+    ``"ray://HOST:PORT"`` connect to a running one (an already initialized Ray is used as it is).
+    One worker per GPU (``num_gpus=1``) when ``device`` is None and the cluster has GPUs or
+    ``device`` is a CUDA device; else ``ray_workers`` (default: the cluster's CPUs) workers run
+    Warp on ``"cpu"``. Shards are byte-identical to a serial run's and resume the same way.
     See the module doc for the folder layout and the resume rules.
     """
-    from .device import resolve_device
-    from .hand import HandPair
-
     if int(grasps_per_object) < 1:
         raise BimanwarpError(f"grasps per object must be at least 1, got {grasps_per_object}")
     if batch_size is not None and int(batch_size) < 1:
         raise BimanwarpError(f"batch size must be at least 1, got {batch_size}")
+    if ray_workers is not None and int(ray_workers) < 1:
+        raise BimanwarpError(f"ray workers must be at least 1, got {ray_workers}")
     t_start = time.perf_counter()
     out = Path(out_dir)
     entries = _entries(objects_source, diameter, density, friction)
@@ -471,7 +492,6 @@ def run_dataset(objects_source, grasps_per_object: int = DATASET.grasps_per_obje
     manifest["configs"][chash] = rcfg
     _remove_stale_temps(out / SHARDS)
     summary = DatasetSummary(out_dir=out, names=[e.name for e in entries])
-    device = resolve_device(device)
     stats = {"grasps": 0, "new": 0, "clean": 0, "validated": 0, "success": 0, "work": 0.0}
 
     def tally(rec: dict) -> None:
@@ -492,52 +512,172 @@ def run_dataset(objects_source, grasps_per_object: int = DATASET.grasps_per_obje
             success_rate=stats["success"] / stats["validated"] if stats["validated"] else None,
             elapsed=time.perf_counter() - t_start, reason=reason))
 
-    report("start", None)
-    for entry in entries:
-        try:
-            obj = entry.load()
-        except (ObjectError, SceneError) as e:
-            manifest["objects"].pop(entry.name, None)
-            manifest["failed"][entry.name] = {"name": entry.name, "source": entry.source, "error": str(e), "config_hash": chash}
-            write_manifest(out, manifest)
-            summary.failed[entry.name] = str(e)
-            report("failed", entry.name, str(e))
-            continue
-        rec = manifest["objects"].get(entry.name)
-        problem = shard_problem(out, rec, chash, object_hash(obj))
-        if problem is None:
-            summary.skipped.append(entry.name)
-            manifest["failed"].pop(entry.name, None)
-            tally(rec)
-            report("skipped", entry.name)
-            continue
-        if rec is not None or (out / SHARDS / f"{entry.name}.npz").exists():
-            summary.redone[entry.name] = problem
-        if hands is None:
-            hands = HandPair(device=device)
-        try:
-            rec = process_object(entry, out, rcfg, device, validate_fn, hands, cfg, obj=obj, success_key=dcfg.success_key)
-        except (ObjectError, SceneError) as e:
-            manifest["objects"].pop(entry.name, None)
-            manifest["failed"][entry.name] = {"name": entry.name, "source": entry.source, "error": str(e), "config_hash": chash}
-            write_manifest(out, manifest)
-            summary.failed[entry.name] = str(e)
-            report("failed", entry.name, str(e))
-            continue
+    def failed(entry: ObjectEntry, err: str) -> None:
+        manifest["objects"].pop(entry.name, None)
+        manifest["failed"][entry.name] = {"name": entry.name, "source": entry.source, "error": err, "config_hash": chash}
+        write_manifest(out, manifest)
+        summary.failed[entry.name] = err
+        report("failed", entry.name, err)
+
+    def finished(entry: ObjectEntry, rec: dict, work: float | None = None) -> None:
+        """Record a shard that is on disk (the manifest is written after the shard, never before)."""
         manifest["objects"][entry.name] = rec
         manifest["failed"].pop(entry.name, None)
         write_manifest(out, manifest)
         summary.done.append(entry.name)
         stats["new"] += rec["grasps"]
-        stats["work"] += rec["seconds"]
+        stats["work"] = stats["work"] + rec["seconds"] if work is None else work
         tally(rec)
         report("done", entry.name, summary.redone.get(entry.name))
+
+    def pending():
+        """The objects to (re)do, in order, after recording the skipped and unloadable ones."""
+        for entry in entries:
+            try:
+                obj = entry.load()
+            except (ObjectError, SceneError) as e:
+                failed(entry, str(e))
+                continue
+            rec = manifest["objects"].get(entry.name)
+            problem = shard_problem(out, rec, chash, object_hash(obj))
+            if problem is None:
+                summary.skipped.append(entry.name)
+                manifest["failed"].pop(entry.name, None)
+                tally(rec)
+                report("skipped", entry.name)
+                continue
+            if rec is not None or (out / SHARDS / f"{entry.name}.npz").exists():
+                summary.redone[entry.name] = problem
+            yield entry, obj
+
+    report("start", None)
+    if ray_address is None:
+        from .device import resolve_device
+        from .hand import HandPair
+
+        device = resolve_device(device)
+        for entry, obj in pending():
+            if hands is None:
+                hands = HandPair(device=device)
+            try:
+                rec = process_object(entry, out, rcfg, device, validate_fn, hands, cfg, obj=obj, success_key=dcfg.success_key)
+            except (ObjectError, SceneError) as e:
+                failed(entry, str(e))
+                continue
+            finished(entry, rec)
+    else:
+        def write_and_record(entry: ObjectEntry, data: bytes, rec: dict, work: float) -> None:
+            atomic_write_bytes(out / rec["shard"], data)
+            finished(entry, rec, work)
+
+        _run_ray(pending(), ray_address, ray_workers, device, rcfg, validate_fn, cfg, dcfg.success_key,
+                 on_done=write_and_record, on_failed=failed)
+        order = {n: i for i, n in enumerate(summary.names)}
+        summary.done.sort(key=order.__getitem__)  # completion order -> the run's order
     write_manifest(out, manifest)
     summary.grasps = stats["grasps"]
     summary.seconds = time.perf_counter() - t_start
     summary.clean_rate = stats["clean"] / stats["grasps"] if stats["grasps"] else None
     summary.success_rate = stats["success"] / stats["validated"] if stats["validated"] else None
     return summary
+
+
+# ----------------------------------------------------------------------------- Ray
+class _ShardWorker:
+    """A Ray actor (``ray.remote(_ShardWorker)``): one per GPU or CPU slot, with its own HandPair.
+
+    It only computes (:func:`make_shard`) and returns the shard bytes and manifest entry; the
+    driver writes both, so workers need no shared file system and never touch the manifest."""
+
+    def __init__(self, device: str, validate_fn, cfg: Config, success_key: str):
+        self.device, self.validate_fn, self.cfg, self.success_key = device, validate_fn, cfg, success_key
+        self.hands = None
+
+    def make(self, entry: ObjectEntry, obj, run_cfg: dict):
+        if self.hands is None:
+            from .device import quiet_warp, resolve_device
+            from .hand import HandPair
+
+            quiet_warp()  # as the CLI does for a serial run: no per-module load lines from every worker
+            self.hands = HandPair(device=resolve_device(self.device))  # "cuda": the GPU Ray gave this worker
+        try:
+            data, rec = make_shard(entry, run_cfg, self.hands.device, self.validate_fn, self.hands, self.cfg, obj, self.success_key)
+        except (ObjectError, SceneError) as e:
+            return "failed", str(e)
+        import ray
+
+        gpus = ray.get_gpu_ids()
+        rec["worker"] = socket.gethostname() + (f" gpu {','.join(map(str, gpus))}" if gpus else "")
+        return "done", (data, rec)
+
+
+def _run_ray(jobs: Iterable, address: str, workers: int | None, device: str | None, run_cfg: dict, validate_fn,
+             cfg: Config, success_key: str, on_done: Callable, on_failed: Callable) -> None:
+    """Run :func:`make_shard` for each ``(entry, obj)`` of ``jobs`` on Ray actors.
+
+    Objects are handed to idle actors one at a time (so a slow object does not hold up a queue),
+    results are taken as they arrive (``ray.wait``) and passed to ``on_done(entry, data, rec,
+    seconds since the first dispatch)`` / ``on_failed(entry, error)`` in this process, which alone
+    writes shards and manifest. On any exception (an interrupt, a worker error, a lost node) the
+    actors are killed, so an interrupted run leaves what a serial one leaves."""
+    try:
+        import ray
+    except ImportError:  # pragma: no cover - ray is a dependency
+        raise BimanwarpError("--ray needs the ray package (pip install 'ray>=2.9')") from None
+    import dataclasses
+    import logging
+
+    started = False
+    if not ray.is_initialized():
+        kw = {"include_dashboard": False} if address == "local" else {}
+        ray.init(address=address, logging_level=logging.WARNING, **kw)
+        started = True
+    try:
+        res = ray.cluster_resources()
+        gpus = int(res.get("GPU", 0))
+        use_gpu = gpus > 0 if device is None else str(device).startswith("cuda")
+        if use_gpu and gpus == 0:
+            raise BimanwarpError(f"device {device!r} requested but the Ray cluster has no GPUs")
+        if not use_gpu and device not in (None, "cpu"):
+            raise BimanwarpError(f"device {device!r}: a Ray run uses 'cuda' (one worker per GPU) or 'cpu'")
+        n = int(workers) if workers else max(1, gpus if use_gpu else int(res.get("CPU", 1)))
+        Worker = ray.remote(num_cpus=1, num_gpus=1 if use_gpu else 0, max_restarts=1, max_task_retries=1)(_ShardWorker)
+        wdev = "cuda" if use_gpu else "cpu"
+        actors, idle, inflight = [], [], {}
+        jobs, exhausted, t0 = iter(jobs), False, None
+        try:
+            while True:
+                while not exhausted and (idle or len(actors) < n):
+                    job = next(jobs, None)  # loads the object and checks its shard (skips happen here)
+                    if job is None:
+                        exhausted = True
+                        break
+                    entry, obj = job
+                    if not idle:
+                        actors.append(Worker.remote(wdev, validate_fn, cfg, success_key))
+                        idle.append(actors[-1])
+                    actor = idle.pop()
+                    obj = dataclasses.replace(obj, _meshes={})  # no device meshes over the wire
+                    if isinstance(entry, _ModelEntry):
+                        entry = dataclasses.replace(entry, model=None)  # the model travels once, as obj
+                    inflight[actor.make.remote(entry, obj, run_cfg)] = (entry, actor)
+                    t0 = time.perf_counter() if t0 is None else t0
+                if not inflight:
+                    break
+                (ref,), _ = ray.wait(list(inflight), num_returns=1)
+                entry, actor = inflight.pop(ref)
+                status, payload = ray.get(ref)
+                idle.append(actor)
+                if status == "failed":
+                    on_failed(entry, payload)
+                else:
+                    on_done(entry, *payload, time.perf_counter() - t0)
+        finally:
+            for a in actors:
+                ray.kill(a)
+    finally:
+        if started:
+            ray.shutdown()
 
 
 # ----------------------------------------------------------------------------- reading, checking, moving
