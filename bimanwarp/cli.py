@@ -235,16 +235,15 @@ def cmd_sample(args) -> int:
 def _validation_config(args):
     from dataclasses import replace
 
-    from .config import DEFAULT_VALIDATION
+    from .config import DEFAULT_VALIDATION, STRICT_VALIDATION
 
-    if getattr(args, "protocol", "paper") != "paper":
-        raise BimanwarpError(f"--protocol {args.protocol}: only the paper protocol is implemented so far")
-    lift = DEFAULT_VALIDATION.lift
+    base = STRICT_VALIDATION if getattr(args, "protocol", "paper") == "strict" else DEFAULT_VALIDATION
+    lift = base.lift
     over = {k: v for k, v in (("density", args.density), ("friction", args.friction), ("close_fingers", args.close_fingers)) if v is not None}
     for k, v in over.items():
         if not np.isfinite(v) or v < 0 or (k == "density" and v == 0):
             raise BimanwarpError(f"--{k.replace('_', '-')} must be positive, got {v}")
-    return replace(DEFAULT_VALIDATION, lift=replace(lift, **over))
+    return replace(base, lift=replace(lift, **over))
 
 
 def _run_validation(con, obj, grasps, args, usd_path, npz_path):
@@ -257,7 +256,10 @@ def _run_validation(con, obj, grasps, args, usd_path, npz_path):
     from .validate import validate
 
     cfg = _validation_config(args)
-    con.print(f"validating {len(grasps)} grasps: {len(cfg.lift.directions)} trials each, density {cfg.lift.density:g} kg/m^3 "
+    strict = hasattr(cfg.lift, "force_per_kg")
+    what = (f"strict protocol: squeeze, then {cfg.lift.force_per_kg:g} N/kg external force" if strict
+            else f"paper protocol: gravity {cfg.lift.gravity:g} m/s^2")
+    con.print(f"validating {len(grasps)} grasps ({what}): {len(cfg.lift.directions)} trials each, density {cfg.lift.density:g} kg/m^3 "
               f"({cfg.lift.density * obj.volume:.3f} kg), friction {cfg.lift.friction:g}, {cfg.lift.steps} steps x {cfg.lift.substeps} substeps")
     res = validate(obj, grasps, cfg=cfg, device=args.device)
     s = res.summary()
@@ -326,10 +328,11 @@ def cmd_dataset(args) -> int:
         raise BimanwarpError("--out DIR is required")
     if args.grasps_per_object < 1:
         raise BimanwarpError(f"--grasps-per-object must be at least 1, got {args.grasps_per_object}")
-    validate_fn = lift_validator(device=args.device) if args.validate else None
+    validate_fn = lift_validator(_validation_config(args), device=args.device) if args.validate else None
     with RichProgress(con) as cb:
         summary = run_dataset(args.objects, args.grasps_per_object, args.out, steps=args.steps, seed=args.seed, device=args.device,
-                              validate_fn=validate_fn, batch_size=args.batch, progress=cb, diameter=args.diameter, density=args.density)
+                              validate_fn=validate_fn, batch_size=args.batch, progress=cb, diameter=args.diameter, density=args.density,
+                              ray_address=args.ray, ray_workers=args.ray_workers)
     con.print(f"{len(summary.names)} objects: {len(summary.done)} synthesized, {len(summary.skipped)} reused, "
               f"{len(summary.redone)} redone, {len(summary.failed)} failed; {summary.grasps} grasps in {summary.seconds:.1f} s")
     if summary.clean_rate is not None:
@@ -410,7 +413,8 @@ def _add_object_args(p, pick: bool = True) -> None:
 
 
 def _add_validation_args(p) -> None:
-    p.add_argument("--protocol", choices=("paper", "strict"), default="paper", help="validation protocol (strict: not yet)")
+    p.add_argument("--protocol", choices=("paper", "strict"), default="paper",
+                   help="paper: lift test mu 3, gravity along 6 axes; strict: mu 0.6, squeeze + 10 N/kg external force, < 5 cm and < 15 deg")
     p.add_argument("--friction", type=float, help="override the protocol's friction (default 3.0)")
     p.add_argument("--close-fingers", type=float, help="close the fingers by this many radians towards their contacts first (default 0: off)")
 
@@ -463,6 +467,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--diameter", type=float, help="rescale every object to this diameter (m)")
     p.add_argument("--density", type=float)
     p.add_argument("--validate", action="store_true", help="run the Newton lift test + penetration check on every grasp")
+    p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
+                   help="distribute objects over a Ray cluster (one worker per GPU); no ADDRESS: a local cluster")
+    p.add_argument("--ray-workers", type=int, help="Ray workers (default: one per GPU, else per CPU)")
+    _add_validation_args(p)
     p.add_argument("--device")
     p.add_argument("--usd", action="store_true", help="export: write USD (the only export format)")
     p.add_argument("--names", help="export: comma-separated object names (default: all)")

@@ -60,8 +60,9 @@ def test_synth_validate_and_validate_cli(tmp_path, capsys):
     prim = stage.GetPrimAtPath(GRASPS_PATH)
     assert len(prim.GetAttribute("bimanwarp:valid:success").Get()) == 2
     assert len(read_grasps(out)) == 2  # still a readable grasp stage
-    # validate again from the npz with another friction; the strict protocol is refused clearly
+    # validate again from the npz with another friction, and under the strict protocol
     assert main(["validate", str(out.with_suffix(".npz")), "--device", "cpu", "--friction", "0.6"]) == 0
     assert "friction 0.6" in " ".join(capsys.readouterr().out.split())  # rich wraps lines
-    assert main(["validate", str(out), "--protocol", "strict", "--device", "cpu"]) == 2
+    assert main(["validate", str(out), "--protocol", "strict", "--device", "cpu"]) == 0
+    assert "strict protocol" in " ".join(capsys.readouterr().out.split())
     assert main(["validate", str(tmp_path / "missing.usda"), "--device", "cpu"]) == 2
