@@ -514,3 +514,214 @@ def write_grasp_arrays(path: str | Path, arrays: dict[str, np.ndarray]) -> Path:
         prim.CreateAttribute(f"bimanwarp:{k}", typ, custom=True).Set(v.tolist())
     stage.GetRootLayer().Save()
     return path
+
+
+# ----------------------------------------------------------------------------- lift-test recordings
+RECORDING_FORMAT = "bimanwarp.recording/1"
+RECORDING_PATH = "/World/recording"
+_AXIS_NAMES = {(-1, 0, 0): "-x", (1, 0, 0): "+x", (0, -1, 0): "-y", (0, 1, 0): "+y", (0, 0, -1): "-z", (0, 0, 1): "+z"}
+
+
+def trial_name(direction) -> str:
+    """``"-x"`` ... ``"+z"`` for the six axis directions, ``"(dx, dy, dz)"`` (3 decimals) otherwise."""
+    d = np.asarray(direction, dtype=np.float64)
+    key = tuple(int(round(x)) for x in d)
+    if key in _AXIS_NAMES and np.allclose(d, key, atol=1e-9):
+        return _AXIS_NAMES[key]
+    return "(" + ", ".join(f"{x:.3f}" for x in d) + ")"
+
+
+def _quat_z_to(d: np.ndarray):
+    """Gf.Quatd turning +z onto the unit vector d."""
+    from pxr import Gf
+
+    z = np.array([0.0, 0.0, 1.0])
+    c = float(z @ d)
+    if c < -1 + 1e-9:
+        return Gf.Quatd(0.0, 1.0, 0.0, 0.0)
+    q = np.r_[1.0 + c, np.cross(z, d)]
+    q /= np.linalg.norm(q)
+    return Gf.Quatd(*map(float, q))
+
+
+def _load_arrow(stage, root: str, direction: np.ndarray, base, length: float) -> None:
+    """An arrow (cylinder shaft + cone head along the Xform's +z, turned onto ``direction``) at ``base``."""
+    from pxr import Gf, Usd, UsdGeom
+
+    xf = UsdGeom.Xform.Define(stage, root)
+    xf.AddTranslateOp(UsdGeom.XformOp.PrecisionDouble).Set(Gf.Vec3d(*map(float, base)))
+    xf.AddOrientOp(UsdGeom.XformOp.PrecisionDouble).Set(_quat_z_to(direction))
+    r, head = 0.04 * length, 0.3 * length
+    shaft = UsdGeom.Cylinder.Define(stage, f"{root}/shaft")
+    shaft.CreateRadiusAttr(r)
+    shaft.CreateHeightAttr(length - head)
+    shaft.AddTranslateOp(UsdGeom.XformOp.PrecisionDouble).Set(Gf.Vec3d(0.0, 0.0, (length - head) / 2 - length / 2))
+    cone = UsdGeom.Cone.Define(stage, f"{root}/head")
+    cone.CreateRadiusAttr(2.5 * r)
+    cone.CreateHeightAttr(head)
+    cone.AddTranslateOp(UsdGeom.XformOp.PrecisionDouble).Set(Gf.Vec3d(0.0, 0.0, length / 2 - head / 2))
+    for g in (shaft, cone):
+        g.CreateDisplayColorAttr([Gf.Vec3f(0.9, 0.1, 0.1)])
+        g.CreateExtentAttr(UsdGeom.Boundable.ComputeExtentFromPlugins(g, Usd.TimeCode.Default()))
+
+
+def write_recording(path: str | Path, grasps: "GraspSet", index: int, trajectory: np.ndarray, body_labels, trial_names=None,
+                    fps: float = 60.0, hands: "HandPair | None" = None, directions=None, spacing: float | None = None) -> Path:
+    """Write the lift-test motion of grasp ``index`` (from :func:`bimanwarp.validate.record_grasp` or
+    ``LiftTest.run(..., record=[i])``) as a time-sampled USD stage to watch why it slipped.
+
+    ``trajectory``: (steps + 1, T, bodies, 7) or (steps + 1, 1, T, bodies, 7), poses (p, quat x y z
+    w) in the object frame per control step and trial; ``body_labels``: the LiftTest body labels
+    (``right/<link>``, ``left/<link>``, ``object``); ``directions`` (T, 3): the trials' gravity /
+    force directions (default: the protocol's -x, +x, -y, +y, -z, +z); ``trial_names`` default
+    :func:`trial_name` of them.
+
+    Stage: z up, metres, defaultPrim ``/World``; time code = control step (start 0, end steps,
+    ``fps`` time codes and frames per second: 60 = real time at the protocol's control rate).
+
+    * ``/World/Prototypes`` (an ``over``) -- the object mesh (``object``) and each hand visual
+      mesh once, as in :func:`write_grasps`.
+    * ``/World/recording`` -- ``bimanwarp:format`` (``bimanwarp.recording/1``), ``:graspIndex``,
+      ``:objectName``, ``:pose`` (float[62]), ``:trialNames``, ``:directions`` (float3[T]),
+      ``:displacement`` / ``:rotation`` (double[T], at the last step, m / rad), ``:steps``,
+      ``:spacing``.
+    * ``/World/recording/trial<k>`` -- one Xform per trial, translated ``k * spacing`` along x
+      (default 2.5 object diameters), with ``bimanwarp:trial`` (the name), ``bimanwarp:loadDirection``
+      (float3, object frame), time-sampled ``bimanwarp:displacement`` (m from t = 0), and
+      children ``object`` (time-sampled translate + orient; ``mesh`` references the prototype),
+      ``right/<body>`` and ``left/<body>`` (time-sampled translate + orient, visuals referencing
+      the prototypes) and ``load`` (a red arrow along the direction, above the object).
+    """
+    from pxr import Gf, Sdf, Usd, UsdGeom, Vt
+
+    from .config import TRIAL_DIRECTIONS
+    from .errors import BimanwarpError
+    from .grasps import GraspSet
+    from .hand import SIDES, HandPair
+    from .objects import diameter_of
+
+    if not isinstance(grasps, GraspSet):
+        raise BimanwarpError(f"write_recording needs a GraspSet, got {type(grasps).__name__}")
+    path = Path(path)
+    if path.suffix not in (".usda", ".usd", ".usdc"):
+        raise BimanwarpError(f"{path}: a recording stage must end in .usda, .usd or .usdc")
+    if not 0 <= int(index) < len(grasps):
+        raise BimanwarpError(f"write_recording: grasp index must be in [0, {len(grasps)}), got {index}")
+    index = int(index)
+    tr = np.asarray(trajectory, dtype=np.float64)
+    if tr.ndim == 5:
+        if tr.shape[1] != 1:
+            raise BimanwarpError(f"write_recording: the trajectory holds {tr.shape[1]} grasps, pass one (trajectory[:, i])")
+        tr = tr[:, 0]
+    if tr.ndim != 4 or tr.shape[-1] != 7 or len(tr) < 1:
+        raise BimanwarpError(f"write_recording: trajectory must be (steps + 1, T, bodies, 7), got {np.shape(trajectory)}")
+    if not np.all(np.isfinite(tr)):
+        raise BimanwarpError("write_recording: the trajectory contains NaN or inf")
+    n_frames, T, nb, _ = tr.shape
+    labels = [str(x) for x in body_labels]
+    if len(labels) != nb:
+        raise BimanwarpError(f"write_recording: {len(labels)} body labels for {nb} bodies")
+    if directions is None:
+        if T > len(TRIAL_DIRECTIONS):
+            raise BimanwarpError(f"write_recording: {T} trials, pass their directions")
+        directions = TRIAL_DIRECTIONS[:T]
+    dirs = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+    if len(dirs) != T:
+        raise BimanwarpError(f"write_recording: {len(dirs)} directions for {T} trials")
+    dirs = dirs / np.maximum(np.linalg.norm(dirs, axis=1, keepdims=True), 1e-12)
+    names = [trial_name(d) for d in dirs] if trial_names is None else [str(x) for x in trial_names]
+    if len(names) != T:
+        raise BimanwarpError(f"write_recording: {len(names)} trial names for {T} trials")
+    if not (np.isfinite(fps) and fps > 0):
+        raise BimanwarpError(f"write_recording: fps must be positive, got {fps!r}")
+    hands = hands or HandPair(device="cpu")
+    if hands.pose_dim != grasps.pose.shape[1]:
+        raise BimanwarpError(f"the hand pair has pose_dim {hands.pose_dim}, the grasps {grasps.pose.shape[1]}")
+
+    def find(label: str) -> int:  # match by the last one or two label components (world prefixes, if any, ignored)
+        want = label.split("/")
+        hits = [i for i, x in enumerate(labels) if x.split("/")[-len(want):] == want]
+        if len(hits) != 1:
+            raise BimanwarpError(f"write_recording: body {label!r} is {'missing from' if not hits else 'ambiguous in'} body_labels")
+        return hits[0]
+
+    obj_i = find("object")
+    link_i = [[find(f"{side}/{body}") for body in h.spec.body_names] for h, side in zip(hands.hands, SIDES)]
+
+    D = diameter_of(grasps.object_vertices)
+    s = 2.5 * D if spacing is None else float(spacing)
+    if not np.isfinite(s) or s < 0:
+        raise BimanwarpError(f"write_recording: spacing must be a non-negative number, got {spacing!r}")
+
+    layer = Sdf.Layer.CreateAnonymous("recording.usda")
+    stage = Usd.Stage.Open(layer)
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    world = UsdGeom.Xform.Define(stage, "/World")
+    stage.SetDefaultPrim(world.GetPrim())
+    steps = n_frames - 1
+    stage.SetStartTimeCode(0)
+    stage.SetEndTimeCode(steps)
+    stage.SetTimeCodesPerSecond(float(fps))
+    stage.SetFramesPerSecond(float(fps))
+    layer.documentation = f"bimanwarp lift-test recording ({RECORDING_FORMAT}): grasp {index} of {grasps.object_name!r}, {T} trials, {steps} control steps"
+
+    proto_obj = f"{PROTOTYPES_PATH}/object"
+    _define_mesh(stage, proto_obj, grasps.object_vertices, grasps.object_faces)
+    visuals = [_hand_prototypes(stage, h.spec, side) for h, side in zip(hands.hands, SIDES)]
+    stage.GetPrimAtPath(PROTOTYPES_PATH).SetSpecifier(Sdf.SpecifierOver)
+
+    Tn = Sdf.ValueTypeNames
+    rec = UsdGeom.Xform.Define(stage, RECORDING_PATH).GetPrim()
+    start, final = tr[0, :, obj_i], tr[-1, :, obj_i]
+    disp_t = np.linalg.norm(tr[:, :, obj_i, :3] - start[None, :, :3], axis=-1)  # (frames, T)
+    rot = 2 * np.arccos(np.abs(np.sum(final[:, 3:] * start[:, 3:], axis=1)).clip(0, 1))
+
+    def put(prim, name, typ, value):
+        prim.CreateAttribute(f"bimanwarp:{name}", typ, custom=True).Set(value)
+
+    put(rec, "format", Tn.String, RECORDING_FORMAT)
+    put(rec, "graspIndex", Tn.Int, index)
+    put(rec, "objectName", Tn.String, grasps.object_name)
+    put(rec, "pose", Tn.FloatArray, Vt.FloatArray.FromNumpy(np.ascontiguousarray(grasps.pose[index])))
+    put(rec, "trialNames", Tn.StringArray, names)
+    put(rec, "directions", Tn.Float3Array, Vt.Vec3fArray.FromNumpy(dirs.astype(np.float32)))
+    put(rec, "displacement", Tn.DoubleArray, Vt.DoubleArray.FromNumpy(disp_t[-1]))
+    put(rec, "rotation", Tn.DoubleArray, Vt.DoubleArray.FromNumpy(rot))
+    put(rec, "steps", Tn.Int, steps)
+    put(rec, "spacing", Tn.Double, s)
+
+    samples = []  # (attribute path, body index, kind) per trial
+    for k in range(T):
+        root = f"{RECORDING_PATH}/trial{k}"
+        cell = UsdGeom.Xform.Define(stage, root)
+        cell.AddTranslateOp(UsdGeom.XformOp.PrecisionDouble).Set(Gf.Vec3d(k * s, 0.0, 0.0))
+        cp = cell.GetPrim()
+        put(cp, "trial", Tn.String, names[k])
+        put(cp, "loadDirection", Tn.Float3, Gf.Vec3f(*map(float, dirs[k])))
+        d_attr = cp.CreateAttribute("bimanwarp:displacement", Tn.Double, custom=True)
+        ox = UsdGeom.Xform.Define(stage, f"{root}/object")
+        ops = [(ox.AddTranslateOp(UsdGeom.XformOp.PrecisionDouble), ox.AddOrientOp(UsdGeom.XformOp.PrecisionDouble), obj_i)]
+        stage.DefinePrim(f"{root}/object/mesh").GetReferences().AddInternalReference(proto_obj)
+        for h, side in enumerate(SIDES):
+            hops = _posed_hand(stage, f"{root}/{side}", hands.hands[h].spec, visuals[h])
+            ops += [(t_op, r_op, link_i[h][j]) for j, (t_op, r_op) in enumerate(hops)]
+        _load_arrow(stage, f"{root}/load", dirs[k], (0.0, 0.0, 0.9 * D), 0.5 * D)
+        samples.append((d_attr.GetPath(), [(t.GetAttr().GetPath(), r.GetAttr().GetPath(), i) for t, r, i in ops]))
+
+    with Sdf.ChangeBlock():
+        for k, (d_path, ops) in enumerate(samples):
+            for f in range(n_frames):
+                layer.SetTimeSample(d_path, f, float(disp_t[f, k]))
+                for t_path, r_path, i in ops:
+                    x = tr[f, k, i]
+                    layer.SetTimeSample(t_path, f, Gf.Vec3d(*x[:3]))
+                    layer.SetTimeSample(r_path, f, Gf.Quatd(x[6], x[3], x[4], x[5]))
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not layer.Export(str(path)):
+        raise BimanwarpError(f"{path}: cannot write the USD file")
+    old = Sdf.Layer.Find(str(path))
+    if old is not None:
+        old.Reload(force=True)
+    return path
