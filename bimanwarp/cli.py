@@ -301,6 +301,19 @@ def cmd_validate(args) -> int:
         grasps, usd_path = read_grasps(path), path
         npz_path = path.with_suffix(".npz") if path.with_suffix(".npz").exists() else None
     obj = make_object(grasps.object_vertices, grasps.object_faces, grasps.object_name, density=grasps.object_density, friction=grasps.object_friction)
+    if args.record:
+        from .usd import write_recording
+        from .validate import record_grasp
+
+        try:
+            index = int(args.record[0])
+        except ValueError:
+            raise BimanwarpError(f"--record N OUT.usda: N must be a grasp index, got {args.record[0]!r}") from None
+        cfg = _validation_config(args)
+        traj, labels = record_grasp(obj, grasps, index, cfg, device=args.device)
+        out = write_recording(args.record[1], grasps, index, traj, labels, directions=cfg.lift.directions)
+        con.print(f"wrote {out}: grasp {index}, {len(cfg.lift.directions)} trials side by side, {traj.shape[0] - 1} time codes at 60 per second")
+        return 0
     _run_validation(con, obj, grasps, args, usd_path, npz_path)
     return 0
 
@@ -452,6 +465,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("grasps", help="a grasp stage written by synth/sample, or its .npz")
     p.add_argument("--device", help='"cpu", "cuda", ... (default: CUDA if present)')
     p.add_argument("--density", type=float, help="override the protocol's density (kg/m^3, default 2500)")
+    p.add_argument("--record", nargs=2, metavar=("N", "OUT"), help="instead: simulate grasp N and write its motion in every trial as time samples to OUT (.usda/.usdc)")
     _add_validation_args(p)
     p.set_defaults(func=cmd_validate)
 

@@ -728,3 +728,27 @@ __all__ = [
     "closed_targets", "collision_points", "convex_decomposition", "hand_inertials", "penetration_depths", "trial_directions",
     "validate",
 ]
+
+
+# ----------------------------------------------------------------------------- recording one grasp
+def record_grasp(obj, grasps, index: int, cfg: ValidationConfig = DEFAULT_VALIDATION, device: str | None = None,
+                 hands: HandPair | None = None, steps: int | None = None) -> tuple[np.ndarray, list[str]]:
+    """Simulate grasp ``index`` of ``grasps`` (a GraspSet or a (B, 62) pose array) in its own
+    :class:`LiftTest` (one grasp, all trials of ``cfg``) and return ``(trajectory, body_labels)``:
+    ``trajectory`` (steps + 1, T, bodies per world, 7) is every body's pose (p, quat x y z w, object
+    frame) at t = 0 and after every control step (the strict protocol's settle steps included),
+    bodies in the order of ``body_labels`` (``right/<link>``, ``left/<link>``, ``object``).
+    ``cfg.lift.close_fingers`` > 0 closes the PD targets as :func:`validate` does.
+    For :func:`bimanwarp.usd.write_recording`."""
+    hands = hands or HandPair(device=device)
+    pose = _pose_array(grasps, hands)
+    if not 0 <= int(index) < len(pose):
+        raise BimanwarpError(f"record: grasp index must be in [0, {len(pose)}), got {index}")
+    part = pose[int(index) : int(index) + 1]
+    lift = LiftTest(obj, hands, 1, cfg, device=device if device is not None else hands.device)
+    targets = closed_targets(PenetrationChecker(obj, hands, cfg.penetration), part, cfg.lift) if cfg.lift.close_fingers > 0 else None
+    r = lift.run(part, targets=targets, steps=steps, record=[0])
+    return r["trajectory"][:, 0], r["body_labels"]
+
+
+__all__ += ["record_grasp"]

@@ -66,3 +66,5 @@ def test_synth_validate_and_validate_cli(tmp_path, capsys):
     assert main(["validate", str(out), "--protocol", "strict", "--device", "cpu"]) == 0
     assert "strict protocol" in " ".join(capsys.readouterr().out.split())
     assert main(["validate", str(tmp_path / "missing.usda"), "--device", "cpu"]) == 2
+    assert main(["validate", str(out), "--record", "7", str(tmp_path / "r.usda"), "--device", "cpu"]) == 2  # no grasp 7
+    assert main(["validate", str(out), "--record", "x", str(tmp_path / "r.usda"), "--device", "cpu"]) == 2
