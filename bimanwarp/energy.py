@@ -13,6 +13,12 @@ E = w_fc E_fc + w_dis E_dis + w_pen E_objpen + w_spen E_selfpen + w_bimpen E_bim
 * E_selfpen: keypoint spheres overlapping non-adjacent links of their own hand.
 * E_bimpen: each hand's collision spheres inside the other hand's capsules/boxes (both ways).
 * E_joint: distance of the 44 joint angles outside their limits.
+
+Single-hand mode (``hand_mode="right"`` or ``"left"``, the DexGraspNet-style baselines): every
+term is taken over that hand alone -- E_dis / E_fc / E_vew over its 4 contacts, E_objpen,
+E_selfpen, E_joint over its points and joints -- and E_bimpen is 0; the other hand's pose and
+contacts do not enter the energy at all (its gradient is exactly 0). ``"both"`` (default) is the
+bimanual energy, unchanged.
 """
 
 from __future__ import annotations
@@ -28,6 +34,9 @@ from .grasps import ENERGY_TERMS
 from .hand import HandPair, HandState
 from .kernels import energy_terms as K
 from .objects import ObjectModel
+
+#: Which hands a grasp uses: both (BimanGrasp), or one (the single-hand baselines).
+HAND_MODES = ("both", "right", "left")
 
 
 @dataclass
@@ -52,7 +61,13 @@ class EnergyBuffers:
 class Energy:
     """Evaluates the grasp energy of an object for batches of two-hand poses."""
 
-    def __init__(self, obj: ObjectModel, hands: HandPair, cfg: EnergyConfig = DEFAULT.energy, seed: int = 0, bimanual: bool = True):
+    def __init__(self, obj: ObjectModel, hands: HandPair, cfg: EnergyConfig = DEFAULT.energy, seed: int = 0, bimanual: bool = True,
+                 hand_mode: str = "both"):
+        if hand_mode not in HAND_MODES:
+            raise BimanwarpError(f"hand_mode must be one of {', '.join(HAND_MODES)}, got {hand_mode!r}")
+        self.hand_mode = hand_mode
+        #: first hand evaluated and number of hands: (0, 2) both, (0, 1) right, (1, 1) left
+        self.h0, self.nh = {"both": (0, 2), "right": (0, 1), "left": (1, 1)}[hand_mode]
         self.obj, self.hands, self.cfg = obj, hands, cfg
         self.device = hands.device
         d = self.device
@@ -69,7 +84,7 @@ class Energy:
         self.object_points = wp.array(np.concatenate([pts, verts]).astype(np.float32), dtype=wp.vec3, device=d)
         self.weights = wp.array(np.asarray(cfg.weights.as_tuple(), np.float32), dtype=float, device=d)
         self.max_dist = float(DEFAULT.objects.sdf_max_dist)
-        self.bimanual = bimanual
+        self.bimanual = bimanual and hand_mode == "both"
         assert len(ENERGY_TERMS) == K.N_TERMS
 
     def allocate(self, batch: int, requires_grad: bool = True) -> EnergyBuffers:
@@ -90,30 +105,41 @@ class Energy:
         """Fill ``buf`` (records on an active wp.Tape). ``contacts``: (B, 2 * n) int32."""
         hp, d = self.hands, self.device
         B = pose.shape[0]
-        n_contacts = contacts.shape[1]
+        n_per_hand = contacts.shape[1] // 2
+        h0, nh = self.h0, self.nh
+        n_contacts = nh * n_per_hand  # contacts entering E_dis / E_fc / E_vew
         buf.zero()
         st = hp.forward(pose, buf.hand)
-        wp.launch(K.contact_sums, dim=(B, n_contacts), inputs=[self.mesh.id, self.grid, st.contact_candidates, contacts, n_contacts // 2, self.max_dist],
-                  outputs=[buf.terms, buf.force, buf.torque, buf.first, buf.second], device=d)
+        wp.launch(K.contact_sums, dim=(B, n_contacts), inputs=[self.mesh.id, self.grid, st.contact_candidates, contacts, n_per_hand, h0 * n_per_hand,
+                  self.max_dist], outputs=[buf.terms, buf.force, buf.torque, buf.first, buf.second], device=d)
         wp.launch(K.grasp_matrix_terms, dim=B, inputs=[n_contacts, self.cfg.vew_det_floor, buf.force, buf.torque, buf.first, buf.second],
                   outputs=[buf.terms], device=d)
-        wp.launch(K.hand_points_in_object, dim=(B, 2, hp.n_points("collision_points")),
-                  inputs=[self.mesh.id, self.grid, st.collision_points, hp.collision_radius, self.max_dist], outputs=[buf.terms], device=d)
+        wp.launch(K.hand_points_in_object, dim=(B, nh, hp.n_points("collision_points")),
+                  inputs=[self.mesh.id, self.grid, st.collision_points, hp.collision_radius, self.max_dist, h0], outputs=[buf.terms], device=d)
         geoms = [st.geom_inv, hp.geom_type, hp.geom_size]
         wp.copy(buf.body_tf_ng, st.body_tf)
         wp.copy(buf.geom_inv_ng, st.geom_inv)
         cull = [buf.body_tf_ng, buf.geom_inv_ng]
-        wp.launch(K.object_points_in_hand, dim=(B, 2, self.object_points.shape[0]),
-                  inputs=[self.object_points, *cull, *geoms, hp.reach], outputs=[buf.terms], device=d)
-        wp.launch(K.keypoint_self_penetration, dim=(B, 2, hp.n_points("keypoints")),
-                  inputs=[st.keypoints, hp.keypoint_radius, *geoms, hp.self_mask], outputs=[buf.terms], device=d)
+        wp.launch(K.object_points_in_hand, dim=(B, nh, self.object_points.shape[0]),
+                  inputs=[self.object_points, *cull, *geoms, hp.reach, h0], outputs=[buf.terms], device=d)
+        wp.launch(K.keypoint_self_penetration, dim=(B, nh, hp.n_points("keypoints")),
+                  inputs=[st.keypoints, hp.keypoint_radius, *geoms, hp.self_mask, h0], outputs=[buf.terms], device=d)
         if self.bimanual:
             wp.launch(K.hand_points_in_other_hand, dim=(B, 2, hp.n_points("collision_points")),
                       inputs=[st.collision_points, hp.collision_radius, *cull, *geoms, hp.reach], outputs=[buf.terms], device=d)
-        wp.launch(K.joint_limits, dim=(B, 2, hp.n_joints), inputs=[pose, hp.hand_dim, hp.joint_lower_wp, hp.joint_upper_wp],
+        wp.launch(K.joint_limits, dim=(B, nh, hp.n_joints), inputs=[pose, hp.hand_dim, hp.joint_lower_wp, hp.joint_upper_wp, h0],
                   outputs=[buf.terms], device=d)
         wp.launch(K.weighted_total, dim=B, inputs=[buf.terms, self.weights], outputs=[buf.total], device=d)
         return buf
+
+    def frozen_dims(self) -> np.ndarray | None:
+        """Bool mask (pose_dim,) of the pose entries the energy ignores (the parked hand), or None."""
+        if self.hand_mode == "both":
+            return None
+        m = np.zeros(self.hands.pose_dim, dtype=bool)
+        other = 1 - self.h0
+        m[other * self.hands.hand_dim:(other + 1) * self.hands.hand_dim] = True
+        return m
 
     # -- convenience (host arrays in and out; tests, summaries)
     def _inputs(self, pose, contacts, requires_grad):
@@ -174,7 +200,7 @@ def contact_terms_at(obj: ObjectModel, points: np.ndarray, device: str | None = 
     idx = wp.array(np.tile(np.r_[np.arange(n // 2), np.arange(n // 2)], (B, 1)).astype(np.int32), dtype=int, device=d)
     terms = wp.zeros((B, K.N_TERMS), dtype=float, device=d)
     sums = [wp.zeros(B, dtype=wp.vec3, device=d) for _ in range(3)] + [wp.zeros(B, dtype=wp.mat33, device=d)]
-    wp.launch(K.contact_sums, dim=(B, n), inputs=[obj.wp_mesh(d).id, obj.sdf_grid(d), cand, idx, n // 2, DEFAULT.objects.sdf_max_dist],
+    wp.launch(K.contact_sums, dim=(B, n), inputs=[obj.wp_mesh(d).id, obj.sdf_grid(d), cand, idx, n // 2, 0, DEFAULT.objects.sdf_max_dist],
               outputs=[terms, *sums], device=d)
     wp.launch(K.grasp_matrix_terms, dim=B, inputs=[n, cfg.vew_det_floor, *sums], outputs=[terms], device=d)
     t = terms.numpy()

@@ -1,6 +1,21 @@
-"""The paper's experiments. For now: the diversity metric (per-joint entropy).
+"""The paper's experiments: the diversity metric (per-joint entropy) and the validation sweeps.
 
-Other experiments (density, friction, diameter, baselines) follow with the validator.
+Sweeps (each writes ``<out>/<name>.csv`` and ``<out>/<name>.png`` and returns a markdown table
+with the paper's numbers alongside; nothing is fitted to them):
+
+* :func:`run_density_sweep` (``density``): the same synthesized bimanual grasps validated at
+  rho = 500 / 2500 / 5000 kg/m^3 (synthesis does not depend on density or friction);
+* :func:`run_friction_sweep` (``friction``): the same grasps at mu = 0.5 ... 3.0;
+* :func:`run_baselines` (``baselines``): bimanual vs right-only vs left-only (the same energy over
+  one hand, DexGraspNet-style; the other hand parked far away) vs Uni2Bim (the right-only and
+  left-only grasps i paired, no joint optimization), all under the same protocol;
+* :func:`run_diameter_sweep` (``diameter``): objects scaled to 0.1 ... 0.7 m (7 bins), bimanual
+  vs left-only vs right-only.
+
+All at diameter 0.2 m unless said otherwise; objects from any source
+:func:`bimanwarp.library.load_objects` takes (``"library:N"``, a folder, a mesh, a stage); object
+``name``'s grasps use seed :func:`bimanwarp.dataset.object_seed` ``(seed, name)`` (the same
+stream as a dataset run), the same seed for every hand mode.
 """
 
 from __future__ import annotations
@@ -77,4 +92,222 @@ def diversity(grasps, bins: int = DIVERSITY.bins) -> tuple[float, float]:
     return joint_entropy(q, lo, hi, bins)
 
 
-__all__ = ["diversity", "grasp_joints", "joint_entropy"]
+# ----------------------------------------------------------------------------- validation sweeps
+#: The paper's success rates (%), ../shared/REFERENCE.md "Results to compare with".
+PAPER_DENSITY = {5000.0: 41.02, 2500.0: 54.03, 500.0: 71.42}
+PAPER_FRICTION = {0.5: 45.40, 1.0: 47.04, 1.5: 49.32, 2.0: 51.14, 2.5: 52.44, 3.0: 54.03}
+PAPER_BASELINES = {  # method -> {density: %}
+    "bimanual": PAPER_DENSITY,
+    "uni2bim": {5000.0: 32.87, 2500.0: 45.26, 500.0: 56.69},
+    "left": {5000.0: 23.38, 2500.0: 41.48, 500.0: 68.42},
+    "right": {5000.0: 21.85, 2500.0: 41.95, 500.0: 68.48},
+}
+DENSITIES = (500.0, 2500.0, 5000.0)
+FRICTIONS = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
+DIAMETERS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7)  #: centres of the 7 bins over 0.1-0.7 m
+EXPERIMENT_DIAMETER = 0.2  #: m, the paper's tables
+CSV_COLUMNS = ("experiment", "method", "diameter", "density", "friction", "objects", "grasps", "success",
+               "success_rate_pct", "paper_pct", "penetration", "no_contact", "slipped")
+
+
+def _load(objects, diameter):
+    if isinstance(objects, (list, tuple)):
+        return list(objects)
+    from .library import load_objects
+
+    return load_objects(objects, diameter=diameter)
+
+
+def synthesize_modes(obj, grasps: int, steps: int | None, seed: int, device, hands, modes, cfg=None) -> dict:
+    """``{mode: GraspSet}`` for ``modes`` among both / right / left / uni2bim of one object, all with
+    the object's seed; uni2bim pairs the right-only and left-only sets (synthesized once)."""
+    from .config import DEFAULT
+    from .dataset import object_seed
+    from .optimize import synthesize, uni2bim
+
+    cfg = cfg or DEFAULT
+    s = object_seed(seed, obj.name)
+    need = set(m for m in modes if m != "uni2bim") | ({"right", "left"} if "uni2bim" in modes else set())
+    sets = {m: synthesize(obj, grasps, steps, seed=s, device=device, hands=hands, cfg=cfg, hand_mode=m)
+            for m in ("both", "right", "left") if m in need}
+    if "uni2bim" in modes:
+        sets["uni2bim"] = uni2bim(obj, sets["right"], sets["left"], hands=hands, cfg=cfg)
+    return {m: sets[m] for m in modes}
+
+
+def _vcfg(base, density=None, friction=None):
+    from dataclasses import replace
+
+    lift = base.lift
+    lift = replace(lift, **{k: float(v) for k, v in (("density", density), ("friction", friction)) if v is not None})
+    return replace(base, lift=lift)
+
+
+def _tally(results) -> dict:
+    n = sum(len(r) for r in results)
+    ok = sum(int(r.success.sum()) for r in results)
+    counts = {k: sum(int(np.sum(r.reason == k)) for r in results) for k in ("penetration", "no contact", "slipped")}
+    return {"grasps": n, "success": ok, "success_rate_pct": 100.0 * ok / n if n else float("nan"),
+            "penetration": counts["penetration"], "no_contact": counts["no contact"], "slipped": counts["slipped"]}
+
+
+def _write(out_dir, name: str, rows: list[dict], x: str, title: str, series: str = "method"):
+    """``<name>.csv`` (CSV_COLUMNS) and ``<name>.png`` (measured vs paper over ``x``) in ``out_dir``."""
+    import csv
+    from pathlib import Path
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / f"{name}.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=CSV_COLUMNS)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: r.get(k, "") for k in CSV_COLUMNS})
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for i, m in enumerate(dict.fromkeys(r[series] for r in rows)):
+        rs = [r for r in rows if r[series] == m]
+        xs = [r[x] for r in rs]
+        ax.plot(xs, [r["success_rate_pct"] for r in rs], "o-", color=f"C{i}", label=f"{m} (bimanwarp)")
+        paper = [(r[x], r["paper_pct"]) for r in rs if r.get("paper_pct") not in (None, "")]
+        if paper:
+            ax.plot(*zip(*paper), "s--", color=f"C{i}", alpha=0.6, label=f"{m} (paper)")
+    ax.set_xlabel(x)
+    ax.set_ylabel("success rate (%)")
+    ax.set_ylim(0, 100)
+    ax.set_title(title)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / f"{name}.png", dpi=120)
+    plt.close(fig)
+    return out / f"{name}.csv", out / f"{name}.png"
+
+
+def _fmt(v) -> str:
+    if v is None or v == "":
+        return "–"
+    return f"{v:.2f}" if isinstance(v, float) else str(v)
+
+
+def markdown_table(rows: list[dict], columns: tuple[str, ...], headers: tuple[str, ...]) -> str:
+    lines = ["| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
+    for r in rows:
+        lines.append("| " + " | ".join(_fmt(r.get(c)) for c in columns) + " |")
+    return "\n".join(lines)
+
+
+def _validate_sets(sets_per_obj, objs, hands, device, vbase, density=None, friction=None) -> list:
+    from .validate import validate
+
+    cfg = _vcfg(vbase, density, friction)
+    return [validate(o, g, hands=hands, cfg=cfg, device=device) for o, g in zip(objs, sets_per_obj)]
+
+
+def _setup(objects, diameter, device, hands):
+    from .device import resolve_device
+    from .hand import HandPair
+
+    device = resolve_device(device)
+    hands = hands or HandPair(device=device)
+    return _load(objects, diameter), device, hands
+
+
+def _base_row(experiment, method, diameter, density, friction, objs, tally, paper):
+    return {"experiment": experiment, "method": method, "diameter": diameter, "density": density, "friction": friction,
+            "objects": len(objs), **tally, "paper_pct": paper}
+
+
+def run_density_sweep(objects="library:4", grasps_per_object: int = 8, steps: int | None = None, device=None, out_dir="experiments",
+                      densities=DENSITIES, seed: int = 0, diameter: float = EXPERIMENT_DIAMETER, vcfg=None, hands=None) -> str:
+    """Bimanual success rate at each density for the SAME synthesized grasps; writes density.csv/.png."""
+    from .config import DEFAULT_VALIDATION
+
+    vbase = vcfg or DEFAULT_VALIDATION
+    objs, device, hands = _setup(objects, diameter, device, hands)
+    sets = [synthesize_modes(o, grasps_per_object, steps, seed, device, hands, ("both",))["both"] for o in objs]
+    rows = []
+    for rho in densities:
+        t = _tally(_validate_sets(sets, objs, hands, device, vbase, density=rho))
+        rows.append(_base_row("density", "bimanual", diameter, float(rho), vbase.lift.friction, objs, t, PAPER_DENSITY.get(float(rho))))
+    _write(out_dir, "density", rows, "density", f"success vs density (d = {diameter} m)")
+    return markdown_table(rows, ("density", "grasps", "success", "success_rate_pct", "paper_pct"),
+                          ("ρ (kg/m³)", "grasps", "success", "bimanwarp (%)", "paper (%)"))
+
+
+def run_friction_sweep(objects="library:4", grasps_per_object: int = 8, steps: int | None = None, device=None, out_dir="experiments",
+                       frictions=FRICTIONS, seed: int = 0, diameter: float = EXPERIMENT_DIAMETER, vcfg=None, hands=None) -> str:
+    """Bimanual success rate at each friction coefficient for the SAME grasps; writes friction.csv/.png."""
+    from .config import DEFAULT_VALIDATION
+
+    vbase = vcfg or DEFAULT_VALIDATION
+    objs, device, hands = _setup(objects, diameter, device, hands)
+    sets = [synthesize_modes(o, grasps_per_object, steps, seed, device, hands, ("both",))["both"] for o in objs]
+    rows = []
+    for mu in frictions:
+        t = _tally(_validate_sets(sets, objs, hands, device, vbase, friction=mu))
+        rows.append(_base_row("friction", "bimanual", diameter, vbase.lift.density, float(mu), objs, t, PAPER_FRICTION.get(float(mu))))
+    _write(out_dir, "friction", rows, "friction", f"success vs friction (d = {diameter} m)")
+    return markdown_table(rows, ("friction", "grasps", "success", "success_rate_pct", "paper_pct"),
+                          ("μ", "grasps", "success", "bimanwarp (%)", "paper (%)"))
+
+
+BASELINE_METHODS = {"both": "bimanual", "uni2bim": "uni2bim", "left": "left", "right": "right"}
+
+
+def run_baselines(objects="library:4", grasps_per_object: int = 8, steps: int | None = None, device=None, out_dir="experiments",
+                  densities=(2500.0,), seed: int = 0, diameter: float = EXPERIMENT_DIAMETER, vcfg=None, hands=None) -> str:
+    """Bimanual vs Uni2Bim vs left-only vs right-only, same protocol; writes baselines.csv/.png."""
+    from .config import DEFAULT_VALIDATION
+
+    vbase = vcfg or DEFAULT_VALIDATION
+    objs, device, hands = _setup(objects, diameter, device, hands)
+    per_obj = [synthesize_modes(o, grasps_per_object, steps, seed, device, hands, tuple(BASELINE_METHODS)) for o in objs]
+    rows = []
+    for mode, method in BASELINE_METHODS.items():
+        for rho in densities:
+            t = _tally(_validate_sets([p[mode] for p in per_obj], objs, hands, device, vbase, density=rho))
+            rows.append(_base_row("baselines", method, diameter, float(rho), vbase.lift.friction, objs, t,
+                                  PAPER_BASELINES[method].get(float(rho))))
+    _write(out_dir, "baselines", rows, "density", f"baselines (d = {diameter} m)")
+    return markdown_table(rows, ("method", "density", "grasps", "success", "success_rate_pct", "paper_pct"),
+                          ("method", "ρ (kg/m³)", "grasps", "success", "bimanwarp (%)", "paper (%)"))
+
+
+def run_diameter_sweep(objects="library:4", grasps_per_object: int = 8, steps: int | None = None, device=None, out_dir="experiments",
+                       diameters=DIAMETERS, seed: int = 0, vcfg=None, hands=None, modes=("both", "left", "right")) -> str:
+    """Success rate per object diameter (objects rescaled to each), bimanual vs left-only vs right-only;
+    writes diameter.csv/.png. The paper gives this as a figure only: no paper numbers in the table."""
+    from .config import DEFAULT_VALIDATION
+    from .device import resolve_device
+    from .hand import HandPair
+
+    vbase = vcfg or DEFAULT_VALIDATION
+    device = resolve_device(device)
+    hands = hands or HandPair(device=device)
+    rows = []
+    results = {(m, d): [] for m in modes for d in diameters}
+    for d in diameters:
+        if isinstance(objects, (list, tuple)):
+            raise BimanwarpError("run_diameter_sweep needs an object source (e.g. \"library:10\"), not loaded objects: it rescales them")
+        objs = _load(objects, float(d))
+        for o in objs:
+            sets = synthesize_modes(o, grasps_per_object, steps, seed, device, hands, modes)
+            for m in modes:
+                results[(m, d)] += _validate_sets([sets[m]], [o], hands, device, vbase)
+        for m in modes:
+            rows.append(_base_row("diameter", BASELINE_METHODS[m], float(d), vbase.lift.density, vbase.lift.friction, objs,
+                                  _tally(results[(m, d)]), None))
+    _write(out_dir, "diameter", rows, "diameter", "success vs object diameter")
+    return markdown_table(rows, ("diameter", "method", "grasps", "success", "success_rate_pct", "paper_pct"),
+                          ("diameter (m)", "method", "grasps", "success", "bimanwarp (%)", "paper (%)"))
+
+
+__all__ = [
+    "BASELINE_METHODS", "CSV_COLUMNS", "DENSITIES", "DIAMETERS", "FRICTIONS", "PAPER_BASELINES", "PAPER_DENSITY", "PAPER_FRICTION",
+    "diversity", "grasp_joints", "joint_entropy", "markdown_table", "run_baselines", "run_density_sweep", "run_diameter_sweep",
+    "run_friction_sweep", "synthesize_modes",
+]

@@ -9,6 +9,11 @@ through the object's vertical axis ((x, y, z) -> (-x, -y, z)), as the public Bim
 The hand's approach axis is its palm normal tilted towards the fingers, ``approach_tilt`` from
 the finger axis. Joints: truncated normal around the relaxed pose, sigma = jitter * range.
 Contacts: ``n_contacts`` uniform indices per hand into its contact candidates.
+
+Single-hand modes (``hand_mode="right"`` / ``"left"``): the same draws (so the active hand starts
+exactly where it would in a bimanual batch of the same seed), then the other hand is replaced
+by :func:`park_pose` -- ``PARK_DISTANCE`` from the object along a diagonal, identity rotation,
+zero joints -- where neither the energy nor the lift test can let it touch the object.
 """
 
 from __future__ import annotations
@@ -55,6 +60,29 @@ def _truncated_normal(rng, mean, sigma, lo, hi, size):
     return out
 
 
+#: Distance (m) of a parked hand from the object's centre, along (+-1, +-1, 1)/sqrt(3): beyond any
+#: reach / cull test, and far from every gravity axis of the lift test (a dropped object falls
+#: 1/2 g t^2 = 19.6 m in 2 s along an axis; the nearest an axis comes to the parked hand is
+#: sqrt(2/3) PARK_DISTANCE = 40.8 m).
+PARK_DISTANCE = 50.0
+
+
+def park_pose(hands: HandPair, side: int, centre=np.zeros(3)) -> np.ndarray:
+    """The (hand_dim,) pose of hand ``side`` (0 right, 1 left) parked out of the way."""
+    direction = np.array([1.0 if side == 0 else -1.0, 1.0, 1.0]) / np.sqrt(3.0)
+    t = np.asarray(centre, np.float64) + PARK_DISTANCE * direction
+    q = np.clip(np.zeros(hands.n_joints), hands.joint_lower, hands.joint_upper)
+    pair = hands.make_pose(np.stack([t, t])[None], np.stack([np.eye(3), np.eye(3)])[None], np.stack([q, q])[None])
+    return pair[0, side * hands.hand_dim:(side + 1) * hands.hand_dim].astype(np.float32)
+
+
+def park_hand(pose: np.ndarray, hands: HandPair, side: int, centre=np.zeros(3)) -> np.ndarray:
+    """A copy of (B, 62) ``pose`` with hand ``side`` replaced by :func:`park_pose`."""
+    out = np.array(pose, dtype=np.float32, copy=True)
+    out[:, side * hands.hand_dim:(side + 1) * hands.hand_dim] = park_pose(hands, side, centre)
+    return out
+
+
 def farthest_point_indices(p: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
     """Indices of k points of p spread by farthest-point sampling from a random start."""
     k = min(k, len(p))
@@ -67,8 +95,13 @@ def farthest_point_indices(p: np.ndarray, k: int, rng: np.random.Generator) -> n
     return np.array(idx)
 
 
-def initialize(obj: ObjectModel, hands: HandPair, batch: int, seed: int = 0, cfg: InitConfig = DEFAULT.init) -> tuple[np.ndarray, np.ndarray]:
-    """(pose (B, 62) float32, contacts (B, 8) int32) for ``batch`` grasps of ``obj``."""
+def initialize(obj: ObjectModel, hands: HandPair, batch: int, seed: int = 0, cfg: InitConfig = DEFAULT.init,
+               hand_mode: str = "both") -> tuple[np.ndarray, np.ndarray]:
+    """(pose (B, 62) float32, contacts (B, 8) int32) for ``batch`` grasps of ``obj``.
+
+    ``hand_mode`` "right" / "left": the other hand is parked (:func:`park_hand`)."""
+    if hand_mode not in ("both", "right", "left"):
+        raise BimanwarpError(f"hand_mode must be both, right or left, got {hand_mode!r}")
     if batch < 1:
         raise BimanwarpError(f"batch must be at least 1, got {batch}")
     rng = np.random.default_rng(seed)
@@ -108,4 +141,6 @@ def initialize(obj: ObjectModel, hands: HandPair, batch: int, seed: int = 0, cfg
     joints = _truncated_normal(rng, spec.relaxed_pose, cfg.jitter * (hi - lo), lo, hi, (batch, 2, hands.n_joints))
     pose = hands.make_pose(t, R, joints)
     contacts = rng.integers(0, hands.n_points("contact_candidates"), size=(batch, 2 * cfg.n_contacts)).astype(np.int32)
+    if hand_mode != "both":
+        pose = park_hand(pose, hands, 1 if hand_mode == "right" else 0)
     return pose, contacts

@@ -22,6 +22,14 @@ from .grasps import ENERGY_TERMS
 from .kernels import mala as K
 
 
+@wp.kernel
+def _hold_frozen(pose: wp.array2d(dtype=float), frozen: wp.array(dtype=int), new_pose: wp.array2d(dtype=float)):
+    """Proposal entries the energy ignores (a parked hand) stay at the current pose."""
+    b, k = wp.tid()
+    if frozen[k] != 0:
+        new_pose[b, k] = pose[b, k]
+
+
 @dataclass
 class StepStats:
     step: int
@@ -64,6 +72,10 @@ class MalaOptimizer:
         self.accepted = wp.zeros(1, dtype=int, device=d)
         self.nonfinite = wp.zeros(1, dtype=int, device=d)
         self.steps_done = 0
+        # pose entries the energy ignores (single-hand mode: the parked hand) never move: their
+        # gradient is 0, so RMSProp's v is 0 and the Langevin noise there would be huge
+        fz = energy.frozen_dims() if hasattr(energy, "frozen_dims") else None
+        self.frozen = None if fz is None else wp.array(np.asarray(fz, np.int32), dtype=int, device=d)
         self._graph = None
         self.use_graph = (wp.get_device(d).is_cuda if use_graph is None else use_graph)
         self._evaluate_proposal()
@@ -94,6 +106,8 @@ class MalaOptimizer:
             self.pose, self.grad, self.ema_hat, self.step_counter, self.seed, c.step_size, c.step_decay, c.step_period,
             c.temperature, c.temp_decay, c.temp_period, c.noise, hp.hand_dim, hp.joint_lower_wp, hp.joint_upper_wp,
             int(c.clamp_joints)], outputs=[self.new_pose], device=d)
+        if self.frozen is not None:
+            wp.launch(_hold_frozen, dim=(B, D), inputs=[self.pose, self.frozen], outputs=[self.new_pose], device=d)
         wp.launch(K.switch_contacts, dim=self.contacts.shape, inputs=[
             self.contacts, self.step_counter, self.seed, c.temp_decay, c.temp_period, c.switch_prob, c.switch_max,
             self.n_candidates], outputs=[self.new_contacts], device=d)
@@ -164,8 +178,13 @@ def clean_mask(terms: dict[str, np.ndarray], thresholds=DEFAULT.thresholds) -> n
 
 
 def synthesize(obj, batch: int, steps: int | None = None, seed: int = 0, device: str | None = None, cfg=DEFAULT,
-               hands=None, callback=None, every: int = 50, history: list | None = None):
+               hands=None, callback=None, every: int = 50, history: list | None = None, hand_mode: str = "both"):
     """Initialize and optimize ``batch`` bimanual grasps of ``obj``; returns a :class:`GraspSet`.
+
+    ``hand_mode`` "right" / "left": single-hand grasps (the DexGraspNet-style baselines) -- the
+    same initialization draws, the other hand parked (:func:`bimanwarp.init.park_hand`) and
+    excluded from the energy (:class:`~bimanwarp.energy.Energy`), so it never moves.
+    ``meta["hand_mode"]`` records it.
 
     ``callback(StepStats)`` runs every ``every`` steps; ``history`` (a list) receives
     ``(step, mean total, {term: mean})`` at the same moments.
@@ -184,8 +203,8 @@ def synthesize(obj, batch: int, steps: int | None = None, seed: int = 0, device:
     if steps < 0:
         raise BimanwarpError(f"--steps must be >= 0, got {steps}")
     hands = hands or HandPair(device=device)
-    energy = Energy(obj, hands, cfg.energy, seed=seed)
-    pose, contacts = init_mod.initialize(obj, hands, batch, seed=seed, cfg=cfg.init)
+    energy = Energy(obj, hands, cfg.energy, seed=seed, hand_mode=hand_mode)
+    pose, contacts = init_mod.initialize(obj, hands, batch, seed=seed, cfg=cfg.init, hand_mode=hand_mode)
     opt = MalaOptimizer(energy, pose, contacts, cfg.mala, seed=seed)
 
     def on_stats(st: StepStats):
@@ -205,5 +224,33 @@ def synthesize(obj, batch: int, steps: int | None = None, seed: int = 0, device:
         "bimanwarp": __version__, "seed": seed, "steps": steps, "batch": batch, "device": hands.device,
         "rejected_nonfinite": st.rejected_nonfinite, "dropped_nonfinite": int((~keep).sum()), "config": asdict(cfg),
     }
+    if hand_mode != "both":  # bimanual meta unchanged
+        meta["hand_mode"] = hand_mode
     g = GraspSet.from_object(obj, r["pose"][keep], r["contacts"][keep], r["energy"][keep], {k: v[keep] for k, v in r["terms"].items()}, meta)
     return g
+
+
+def uni2bim(obj, right, left, hands=None, cfg=DEFAULT, device: str | None = None):
+    """The Uni2Bim baseline: grasp i of a right-only and of a left-only :class:`GraspSet` of ``obj``
+    (each optimized alone with the single-hand energy, ``synthesize(..., hand_mode=...)``) placed
+    together, with no joint optimization.
+
+    pose = [right hand of ``right`` | left hand of ``left``], contacts likewise (the first
+    ``min(len(right), len(left))`` pairs); ``energy`` / ``terms`` are the *bimanual* energy of
+    the combined pose (E_bimpen included), for the record only.
+    """
+    from .grasps import GraspSet
+    from .hand import HandPair
+
+    hands = hands or HandPair(device=device)
+    n = min(len(right), len(left))
+    hd, nc = hands.hand_dim, right.contacts.shape[1] // 2
+    pose = np.concatenate([right.pose[:n, :hd], left.pose[:n, hd:]], axis=1).astype(np.float32)
+    contacts = np.concatenate([right.contacts[:n, :nc], left.contacts[:n, nc:]], axis=1).astype(np.int32)
+    if n:
+        e = Energy(obj, hands, cfg.energy).terms(pose, contacts)
+        energy, terms = e["total"], {k: e[k] for k in ENERGY_TERMS}
+    else:
+        energy, terms = np.zeros(0, np.float32), {k: np.zeros(0, np.float32) for k in ENERGY_TERMS}
+    meta = {**right.meta, "hand_mode": "uni2bim", "seed_left": left.meta.get("seed"), "steps_left": left.meta.get("steps")}
+    return GraspSet.from_object(obj, pose, contacts, energy, terms, meta)

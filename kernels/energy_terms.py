@@ -27,6 +27,7 @@ def contact_sums(
     candidates: wp.array3d(dtype=wp.vec3),
     contacts: wp.array2d(dtype=int),
     n_per_hand: int,
+    j0: int,
     max_dist: float,
     terms: wp.array2d(dtype=float),
     force: wp.array(dtype=wp.vec3),
@@ -37,8 +38,10 @@ def contact_sums(
     """Per contact j of grasp b: E_dis += |d_j|; sums of c_j, x_j x c_j, x_j, |x_j|^2 I - x_j x_j^T.
 
     c_j = -n(x_j) is the inward object normal at the contact (the paper's contact normal).
+    Thread j handles contact ``j0 + j`` (``j0 = n_per_hand * h`` for one hand h alone).
     """
-    b, j = wp.tid()
+    b, jt = wp.tid()
+    j = jt + j0
     h = j // n_per_hand
     x = candidates[b, h, contacts[b, j]]
     d, n, c = mesh_signed_distance(mesh, grid, x, max_dist)
@@ -83,11 +86,14 @@ def hand_points_in_object(
     points: wp.array3d(dtype=wp.vec3),
     radius: wp.array(dtype=float),
     max_dist: float,
+    h0: int,
     terms: wp.array2d(dtype=float),
 ):
     """E_objpen (hand -> object): depth r - SDF(p) of the hands' collision spheres (capsule axis
-    points with the capsule radius, box surface points with radius 0) inside the object."""
-    b, h, i = wp.tid()
+    points with the capsule radius, box surface points with radius 0) inside the object.
+    Hand index = h0 + thread h (h0 = 0 with 2 threads: both hands; h0 = k with 1 thread: hand k)."""
+    b, ht, i = wp.tid()
+    h = ht + h0
     p = points[b, h, i]
     r = radius[i]
     if sdf_bounds(grid, p)[0] < r:  # else certainly clear: no query at all
@@ -129,13 +135,15 @@ def object_points_in_hand(
     geom_type: wp.array(dtype=int),
     geom_size: wp.array(dtype=wp.vec3),
     reach: float,
+    h0: int,
     terms: wp.array2d(dtype=float),
 ):
     """E_objpen (object -> hand): depth of object surface points inside the hands' capsules/boxes.
 
-    ``root_ng``: link transforms without gradient (for the reach test only).
+    ``root_ng``: link transforms without gradient (for the reach test only). Hand = h0 + thread h.
     """
-    b, h, o = wp.tid()
+    b, ht, o = wp.tid()
+    h = ht + h0
     p = points[o]
     if wp.length(p - wp.transform_get_translation(root_ng[b, h, 0])) < reach:
         depth = depth_in_hand(p, 0.0, b, h, cull_inv, geom_inv, geom_type, geom_size)
@@ -151,10 +159,12 @@ def keypoint_self_penetration(
     geom_type: wp.array(dtype=int),
     geom_size: wp.array(dtype=wp.vec3),
     mask: wp.array2d(dtype=int),
+    h0: int,
     terms: wp.array2d(dtype=float),
 ):
-    """E_selfpen: overlap of each keypoint sphere with the non-adjacent links of its own hand."""
-    b, h, k = wp.tid()
+    """E_selfpen: overlap of each keypoint sphere with the non-adjacent links of its own hand (h0 + thread h)."""
+    b, ht, k = wp.tid()
+    h = ht + h0
     p = keypoints[b, h, k]
     r = radius[k]
     for g in range(geom_type.shape[0]):
@@ -192,10 +202,12 @@ def joint_limits(
     pose_stride: int,
     lower: wp.array(dtype=float),
     upper: wp.array(dtype=float),
+    h0: int,
     terms: wp.array2d(dtype=float),
 ):
-    """E_joint: sum over both hands' joints of the distance outside [lower, upper]."""
-    b, h, j = wp.tid()
+    """E_joint: sum over the hands' joints (hand h0 + thread h) of the distance outside [lower, upper]."""
+    b, ht, j = wp.tid()
+    h = ht + h0
     q = pose[b, h * pose_stride + 9 + j]
     wp.atomic_add(terms, b, JOINT, wp.max(q - upper[j], 0.0) + wp.max(lower[j] - q, 0.0))
 

@@ -1,0 +1,159 @@
+"""Single-hand baselines, Uni2Bim and the validation sweeps (Warp CPU, tiny sizes).
+
+Only plumbing and physically certain facts are asserted -- never success numbers.
+"""
+
+import csv
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from bimanwarp import experiments as X
+from bimanwarp.config import DEFAULT_VALIDATION
+from bimanwarp.energy import Energy
+from bimanwarp.hand import HandPair
+from bimanwarp.init import PARK_DISTANCE, initialize, park_hand, park_pose
+from bimanwarp.library import load_objects
+from bimanwarp.optimize import synthesize, uni2bim
+from bimanwarp.validate import penetration_depths
+
+#: a 3-control-step lift test: exercises the whole validator, says nothing about success
+FAST = replace(DEFAULT_VALIDATION, lift=replace(DEFAULT_VALIDATION.lift, duration=0.05))
+
+
+@pytest.fixture(scope="module")
+def hands():
+    return HandPair(device="cpu")
+
+
+@pytest.fixture(scope="module")
+def obj():
+    return load_objects("library:1", diameter=0.2)[0]
+
+
+@pytest.mark.parametrize("mode", ["right", "left"])
+def test_single_hand_energy_ignores_the_other_hand(obj, hands, mode):
+    pose, contacts = initialize(obj, hands, 3, seed=1, hand_mode=mode)
+    other = 1 if mode == "right" else 0
+    hd = hands.hand_dim
+    sl = slice(other * hd, (other + 1) * hd)
+    assert np.array_equal(pose[0, sl], park_pose(hands, other))
+    e = Energy(obj, hands, hand_mode=mode)
+    assert not e.bimanual
+    v, g = e.value_and_grad(pose, contacts)
+    assert np.all(np.isfinite(v)) and np.abs(g[:, sl]).max() == 0.0 and np.abs(g).max() > 0
+    moved, c2 = pose.copy(), contacts.copy()
+    moved[:, sl.start:sl.start + 3] += 1.0  # the parked hand moves 1.7 m
+    moved[:, sl.start + 9:sl.stop] = 0.3  # and bends every joint
+    c2[:, other * 4:(other + 1) * 4] = 7
+    # even placed on the active hand, the other hand changes nothing
+    on_top = pose.copy()
+    on_top[:, sl] = pose[:, slice((1 - other) * hd, (2 - other) * hd)]
+    base = e.terms(pose, contacts)
+    for p, c in ((moved, c2), (on_top, contacts)):
+        t = e.terms(p, c)
+        for k in base:
+            np.testing.assert_array_equal(t[k], base[k])
+    assert np.all(base["bimpen"] == 0)
+    # the active hand's initial pose is the bimanual initialization's
+    both, cb = initialize(obj, hands, 3, seed=1)
+    act = slice((1 - other) * hd, (2 - other) * hd)
+    np.testing.assert_array_equal(pose[:, act], both[:, act])
+    np.testing.assert_array_equal(contacts, cb)
+
+
+def test_hand_mode_rejected(obj, hands):
+    from bimanwarp.errors import BimanwarpError
+
+    with pytest.raises(BimanwarpError):
+        Energy(obj, hands, hand_mode="third")
+    assert Energy(obj, hands).frozen_dims() is None
+
+
+@pytest.fixture(scope="module")
+def single(obj, hands):
+    return {m: synthesize(obj, 2, 20, seed=3, device="cpu", hands=hands, hand_mode=m) for m in ("right", "left")}
+
+
+def test_single_hand_synthesis_keeps_the_other_hand_parked(obj, hands, single):
+    hd = hands.hand_dim
+    for mode, g in single.items():
+        other = 1 if mode == "right" else 0
+        assert g.meta["hand_mode"] == mode and len(g) == 2
+        np.testing.assert_array_equal(g.pose[:, other * hd:(other + 1) * hd], np.tile(park_pose(hands, other), (2, 1)))
+        assert np.all(g.terms["bimpen"] == 0)
+        # the parked hand is nowhere near the object: with the active hand parked too, the
+        # nearest hand point is ~PARK_DISTANCE away and nothing penetrates
+        both_parked = park_hand(g.pose, hands, 1 - other)
+        pen = penetration_depths(obj, hands, both_parked)
+        assert np.all(pen.clearance > 0.9 * PARK_DISTANCE) and np.all(pen.total == 0)
+        # the parked hand's penetration is not part of the grasp's penetration
+        pen_g = penetration_depths(obj, hands, g.pose)
+        assert np.all(pen_g.inter_hand == 0)
+
+
+def test_uni2bim_is_the_concatenation(obj, hands, single):
+    r, l = single["right"], single["left"]
+    u = uni2bim(obj, r, l, hands=hands)
+    hd = hands.hand_dim
+    np.testing.assert_array_equal(u.pose, np.concatenate([r.pose[:, :hd], l.pose[:, hd:]], axis=1))
+    np.testing.assert_array_equal(u.contacts, np.concatenate([r.contacts[:, :4], l.contacts[:, 4:]], axis=1))
+    assert u.meta["hand_mode"] == "uni2bim"
+    ref = Energy(obj, hands).terms(u.pose, u.contacts)
+    np.testing.assert_allclose(u.energy, ref["total"], rtol=1e-6)
+
+
+def _rows(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def test_density_and_friction_validate_the_same_grasps(obj, hands, tmp_path, monkeypatch):
+    import bimanwarp.optimize as O
+    import bimanwarp.validate as V
+
+    synth_calls, seen = [], []
+    real_synth, real_validate = O.synthesize, V.validate
+    monkeypatch.setattr(O, "synthesize", lambda *a, **k: synth_calls.append(k.get("hand_mode")) or real_synth(*a, **k))
+    monkeypatch.setattr(V, "validate", lambda o, g, **k: seen.append((k["cfg"].lift.density, k["cfg"].lift.friction, g.pose.copy()))
+                        or real_validate(o, g, **k))
+    table = X.run_density_sweep([obj], 2, 10, device="cpu", out_dir=tmp_path, vcfg=FAST, hands=hands)
+    assert synth_calls == ["both"]
+    assert [s[0] for s in seen] == [500.0, 2500.0, 5000.0] and all(s[1] == 3.0 for s in seen)
+    assert all(np.array_equal(s[2], seen[0][2]) for s in seen)
+    for v in ("71.42", "54.03", "41.02"):
+        assert v in table
+    rows = _rows(tmp_path / "density.csv")
+    assert [float(r["density"]) for r in rows] == [500.0, 2500.0, 5000.0]
+    assert all(int(r["grasps"]) == 2 and 0 <= int(r["success"]) <= 2 for r in rows)
+    assert (tmp_path / "density.png").stat().st_size > 1000
+
+    seen.clear()
+    synth_calls.clear()
+    table = X.run_friction_sweep([obj], 2, 10, device="cpu", out_dir=tmp_path, vcfg=FAST, hands=hands)
+    assert synth_calls == ["both"] and [s[1] for s in seen] == list(X.FRICTIONS)
+    assert all(s[0] == 2500.0 for s in seen) and all(np.array_equal(s[2], seen[0][2]) for s in seen)
+    for v in ("45.40", "47.04", "49.32", "51.14", "52.44", "54.03"):
+        assert v in table
+    assert len(_rows(tmp_path / "friction.csv")) == 6 and (tmp_path / "friction.png").exists()
+
+
+def test_baselines_table(obj, hands, tmp_path):
+    table = X.run_baselines([obj], 2, 10, device="cpu", out_dir=tmp_path, vcfg=FAST, hands=hands)
+    rows = _rows(tmp_path / "baselines.csv")
+    assert [r["method"] for r in rows] == ["bimanual", "uni2bim", "left", "right"]
+    assert all(int(r["grasps"]) == 2 for r in rows)
+    for v in ("54.03", "45.26", "41.48", "41.95"):
+        assert v in table
+    assert (tmp_path / "baselines.png").exists()
+    assert table.splitlines()[0].startswith("| method")
+
+
+def test_diameter_sweep(hands, tmp_path):
+    table = X.run_diameter_sweep("library:1", 1, 5, device="cpu", out_dir=tmp_path, diameters=(0.2, 0.4), vcfg=FAST, hands=hands)
+    rows = _rows(tmp_path / "diameter.csv")
+    assert [(float(r["diameter"]), r["method"]) for r in rows] == [
+        (d, m) for d in (0.2, 0.4) for m in ("bimanual", "left", "right")]
+    assert (tmp_path / "diameter.png").exists() and table.count("\n") == 1 + len(rows)
+    assert X.DIAMETERS == (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7)
