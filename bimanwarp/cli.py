@@ -365,8 +365,19 @@ def cmd_experiment(args) -> int:
     from .experiments import diversity
 
     con = _console()
+    if args.name in ("density", "friction", "baselines", "diameter"):
+        from . import experiments as ex
+
+        if args.grasps_per_object < 1:
+            raise BimanwarpError(f"--grasps-per-object must be at least 1, got {args.grasps_per_object}")
+        run = {"density": ex.run_density_sweep, "friction": ex.run_friction_sweep, "baselines": ex.run_baselines,
+               "diameter": ex.run_diameter_sweep}[args.name]
+        table = run(args.objects, args.grasps_per_object, steps=args.steps, device=args.device, out_dir=args.out, seed=args.seed)
+        con.print(table, markup=False, highlight=False)
+        con.print(f"wrote {args.out}/{args.name}.csv and {args.out}/{args.name}.png")
+        return 0
     if args.name != "diversity":
-        raise BimanwarpError(f"experiment {args.name!r} is not implemented yet (available: diversity)")
+        raise BimanwarpError(f"experiment {args.name!r} is not implemented yet (available: diversity, density, friction, baselines, diameter)")
     if not args.data:
         raise BimanwarpError("--data DIR (a dataset) is required")
     poses = []
@@ -494,8 +505,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("experiment", help="paper experiments on a dataset (diversity so far)")
     p.add_argument("name", choices=("diversity", "density", "friction", "baselines", "diameter", "ddpm"))
-    p.add_argument("--data", help="dataset folder")
-    p.add_argument("--successful", action="store_true", help="only validated successful grasps")
+    p.add_argument("--data", help="diversity: dataset folder")
+    p.add_argument("--successful", action="store_true", help="diversity: only validated successful grasps")
+    p.add_argument("--objects", default="library:4", help="sweeps: object source (default library:4), scaled to 0.2 m (diameter: 0.1-0.7 m)")
+    p.add_argument("--grasps-per-object", type=int, default=8)
+    p.add_argument("--steps", type=int, help="MALA steps (default 10000)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device")
+    p.add_argument("--out", default="experiments", help="folder for <name>.csv and <name>.png")
     p.set_defaults(func=cmd_experiment)
 
     p = sub.add_parser("train-ddpm", help="train BimanGrasp-DDPM on dataset shards (resumes from OUT/last.pt)")

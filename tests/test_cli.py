@@ -68,3 +68,10 @@ def test_synth_validate_and_validate_cli(tmp_path, capsys):
     assert main(["validate", str(tmp_path / "missing.usda"), "--device", "cpu"]) == 2
     assert main(["validate", str(out), "--record", "7", str(tmp_path / "r.usda"), "--device", "cpu"]) == 2  # no grasp 7
     assert main(["validate", str(out), "--record", "x", str(tmp_path / "r.usda"), "--device", "cpu"]) == 2
+
+
+def test_experiment_cli_arguments(capsys):
+    assert main(["experiment", "density", "--grasps-per-object", "0", "--device", "cpu"]) == 2
+    assert "--grasps-per-object" in capsys.readouterr().err
+    assert main(["experiment", "ddpm"]) == 2
+    assert main(["experiment", "diversity"]) == 2  # needs --data
