@@ -376,8 +376,15 @@ def cmd_experiment(args) -> int:
         con.print(table, markup=False, highlight=False)
         con.print(f"wrote {args.out}/{args.name}.csv and {args.out}/{args.name}.png")
         return 0
-    if args.name != "diversity":
-        raise BimanwarpError(f"experiment {args.name!r} is not implemented yet (available: diversity, density, friction, baselines, diameter)")
+    if args.name == "ddpm":
+        from .experiments import run_ddpm_eval
+
+        if not args.ckpt or not args.data:
+            raise BimanwarpError("experiment ddpm needs --ckpt CKPT and --data DATASET (the shards it was trained on)")
+        table = run_ddpm_eval(args.ckpt, args.data, args.grasps_per_object, device=args.device, out_dir=args.out, seed=args.seed)
+        con.print(table, markup=False, highlight=False)
+        con.print(f"wrote {args.out}/ddpm.csv and {args.out}/ddpm.png")
+        return 0
     if not args.data:
         raise BimanwarpError("--data DIR (a dataset) is required")
     poses = []
@@ -513,6 +520,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device")
     p.add_argument("--out", default="experiments", help="folder for <name>.csv and <name>.png")
+    p.add_argument("--ckpt", help="ddpm: trained checkpoint (its held-out objects are evaluated)")
     p.set_defaults(func=cmd_experiment)
 
     p = sub.add_parser("train-ddpm", help="train BimanGrasp-DDPM on dataset shards (resumes from OUT/last.pt)")

@@ -151,7 +151,7 @@ def _tally(results) -> dict:
             "penetration": counts["penetration"], "no_contact": counts["no contact"], "slipped": counts["slipped"]}
 
 
-def _write(out_dir, name: str, rows: list[dict], x: str, title: str, series: str = "method"):
+def _write(out_dir, name: str, rows: list[dict], x: str, title: str, series: str = "method", extra_columns: tuple[str, ...] = ()):
     """``<name>.csv`` (CSV_COLUMNS) and ``<name>.png`` (measured vs paper over ``x``) in ``out_dir``."""
     import csv
     from pathlib import Path
@@ -164,10 +164,11 @@ def _write(out_dir, name: str, rows: list[dict], x: str, title: str, series: str
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     with open(out / f"{name}.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=CSV_COLUMNS)
+        cols = tuple(CSV_COLUMNS) + tuple(extra_columns)
+        w = csv.DictWriter(f, fieldnames=cols)
         w.writeheader()
         for r in rows:
-            w.writerow({k: r.get(k, "") for k in CSV_COLUMNS})
+            w.writerow({k: r.get(k, "") for k in cols})
     fig, ax = plt.subplots(figsize=(6, 4))
     for i, m in enumerate(dict.fromkeys(r[series] for r in rows)):
         rs = [r for r in rows if r[series] == m]
@@ -311,3 +312,53 @@ __all__ = [
     "diversity", "grasp_joints", "joint_entropy", "markdown_table", "run_baselines", "run_density_sweep", "run_diameter_sweep",
     "run_friction_sweep", "synthesize_modes",
 ]
+
+
+# ----------------------------------------------------------------------------- DDPM evaluation
+PAPER_DDPM = {5000.0: 42.39, 2500.0: 54.06, 500.0: 69.87}  #: DDPM on 225 unseen objects
+PAPER_DDPM_DIVERSITY = (3.72, 0.49)
+
+
+def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_dir="experiments", sampler: str = "ddpm",
+                  ddim_steps: int = 50, densities=(2500.0,), seed: int = 0, vcfg=None, hands=None, objects: list[str] | None = None) -> str:
+    """Success rate, diversity and sampling speed of a trained DDPM on its held-out objects.
+
+    The test objects are the checkpoint's ``test_objects`` (its object-level split); their meshes
+    come from the dataset shards in ``data_dir``. Each gets ``grasps_per_object`` samples plus the
+    100-step post-process, validated at each density. Writes ``ddpm.csv``/``ddpm.png``.
+    """
+    from .config import DEFAULT_VALIDATION
+    from .dataset import iter_shards
+    from .ddpm.sample import sample_grasps
+    from .ddpm.train import load_checkpoint
+    from .errors import BimanwarpError
+    from .objects import make_object
+
+    vbase = vcfg or DEFAULT_VALIDATION
+    _, ck = load_checkpoint(ckpt, "cpu")
+    names = list(objects) if objects is not None else list(ck["test_objects"])
+    if not names:
+        raise BimanwarpError(f"{ckpt}: the checkpoint holds no held-out objects (train with a test split, or pass objects)")
+    train_families = {n.split("_")[0] for n in ck["train_objects"]}
+    _, device, hands = _setup([], None, device, hands)
+    objs, sets, speed = [], [], []
+    for sh in iter_shards(data_dir, names):
+        g0 = sh.grasps
+        obj = make_object(g0.object_vertices, g0.object_faces, g0.object_name, density=g0.object_density, friction=g0.object_friction)
+        gs, t = sample_grasps(obj, grasps_per_object, ckpt, device=device, sampler=sampler, ddim_steps=ddim_steps, seed=seed, hands=hands)
+        objs.append(obj)
+        sets.append(gs)
+        speed.append(t["grasps_per_s"])
+    rows = []
+    h_mean, h_std = diversity(np.concatenate([s.pose for s in sets]))
+    for rho in densities:
+        t = _tally(_validate_sets(sets, objs, hands, device, vbase, density=rho))
+        row = _base_row("ddpm", f"ddpm ({sampler})", float("nan"), float(rho), vbase.lift.friction, objs, t, PAPER_DDPM.get(float(rho)))
+        row.update(H_mean=h_mean, H_std=h_std, grasps_per_s=float(np.mean(speed)),
+                   seen_families=int(sum(n.split("_")[0] in train_families for n in names)))
+        rows.append(row)
+    _write(out_dir, "ddpm", rows, "density", f"DDPM on {len(objs)} held-out objects",
+           extra_columns=("H_mean", "H_std", "grasps_per_s", "seen_families"))
+    table = markdown_table(rows, ("density", "objects", "grasps", "success_rate_pct", "paper_pct", "H_mean", "H_std", "grasps_per_s", "seen_families"),
+                           ("ρ (kg/m³)", "test objects", "grasps", "bimanwarp (%)", "paper (%)", "H_mean", "H_std", "grasps/s", "families also in training"))
+    return table + f"\n\npaper diversity (DDPM): {PAPER_DDPM_DIVERSITY[0]} ± {PAPER_DDPM_DIVERSITY[1]}"

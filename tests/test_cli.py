@@ -73,5 +73,5 @@ def test_synth_validate_and_validate_cli(tmp_path, capsys):
 def test_experiment_cli_arguments(capsys):
     assert main(["experiment", "density", "--grasps-per-object", "0", "--device", "cpu"]) == 2
     assert "--grasps-per-object" in capsys.readouterr().err
-    assert main(["experiment", "ddpm"]) == 2
+    assert main(["experiment", "ddpm"]) == 2  # needs --ckpt and --data
     assert main(["experiment", "diversity"]) == 2  # needs --data

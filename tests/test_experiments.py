@@ -157,3 +157,21 @@ def test_diameter_sweep(hands, tmp_path):
         (d, m) for d in (0.2, 0.4) for m in ("bimanual", "left", "right")]
     assert (tmp_path / "diameter.png").exists() and table.count("\n") == 1 + len(rows)
     assert X.DIAMETERS == (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7)
+
+
+def test_ddpm_evaluation_on_held_out_objects(tmp_path, hands):
+    import bimanwarp.dataset as D
+    from bimanwarp.ddpm.train import ModelConfig, TrainConfig, train
+
+    def all_ok(obj, grasps):  # plumbing only: mark every grasp successful so there is training data
+        return {"success": np.ones(len(grasps), bool)}
+
+    D.run_dataset("library:2", 3, tmp_path / "ds", steps=3, seed=0, device="cpu", validate_fn=all_ok, hands=hands)
+    tiny = ModelConfig(feature_dim=32, widths=(64, 32), point_widths=(16, 32), T=20, beta_start=1e-3, beta_end=0.3)
+    ck = train(tmp_path / "ds", tmp_path / "ck", TrainConfig(steps=3, batch=4, n_points=64, test_fraction=0.5, ckpt_every=3, model=tiny), device="cpu")
+    assert len(ck["test_objects"]) == 1 and len(ck["train_objects"]) == 1
+    table = X.run_ddpm_eval(tmp_path / "ck", tmp_path / "ds", grasps_per_object=2, device="cpu", out_dir=tmp_path, vcfg=FAST, hands=hands)
+    assert "54.06" in table and "3.72" in table and "families also in training" in table
+    rows = (tmp_path / "ddpm.csv").read_text().splitlines()
+    assert len(rows) == 2 and "H_mean" in rows[0]
+    assert (tmp_path / "ddpm.png").exists()
