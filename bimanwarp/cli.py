@@ -243,6 +243,13 @@ def _validation_config(args):
     for k, v in over.items():
         if not np.isfinite(v) or v < 0 or (k == "density" and v == 0):
             raise BimanwarpError(f"--{k.replace('_', '-')} must be positive, got {v}")
+    k = getattr(args, "random_rotations", None) or 0
+    if k < 0:
+        raise BimanwarpError(f"--random-rotations must be >= 0, got {k}")
+    if k:
+        from .validate import trial_directions
+
+        over["directions"] = tuple(tuple(float(x) for x in d) for d in trial_directions(k, seed=getattr(args, "seed", 0) or 0))
     return replace(base, lift=replace(lift, **over))
 
 
@@ -271,7 +278,8 @@ def _run_validation(con, obj, grasps, args, usd_path, npz_path):
         t.add_row(f"failed: {reason}", str(n))
     t.add_row("held in all trials (any penetration)", f"{s['held_rate']:.1%}")
     con.print(t)
-    con.print("per-trial hold rate (-x, +x, -y, +y, -z, +z): " + ", ".join(f"{x:.0%}" for x in s["trial_success_rate"]))
+    names = ["-x", "+x", "-y", "+y", "-z", "+z"] + [f"r{i}" for i in range(len(s["trial_success_rate"]) - 6)]
+    con.print("per-trial hold rate (" + ", ".join(names) + "): " + ", ".join(f"{x:.0%}" for x in s["trial_success_rate"]))
     arrays = res.as_arrays()
     if usd_path is not None:
         write_grasp_arrays(usd_path, {k.replace("valid_", "valid:", 1): v for k, v in arrays.items()})
@@ -448,6 +456,7 @@ def _add_validation_args(p) -> None:
                    help="paper: lift test mu 3, gravity along 6 axes; strict: mu 0.6, squeeze + 10 N/kg external force, < 5 cm and < 15 deg")
     p.add_argument("--friction", type=float, help="override the protocol's friction (default 3.0)")
     p.add_argument("--close-fingers", type=float, help="close the fingers by this many radians towards their contacts first (default 0: off)")
+    p.add_argument("--random-rotations", type=int, metavar="K", help="add K random load directions to the six axis-aligned trials")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -68,6 +68,11 @@ def test_synth_validate_and_validate_cli(tmp_path, capsys):
     assert main(["validate", str(tmp_path / "missing.usda"), "--device", "cpu"]) == 2
     assert main(["validate", str(out), "--record", "7", str(tmp_path / "r.usda"), "--device", "cpu"]) == 2  # no grasp 7
     assert main(["validate", str(out), "--record", "x", str(tmp_path / "r.usda"), "--device", "cpu"]) == 2
+    # K random load directions join the six axis-aligned trials
+    assert main(["validate", str(out.with_suffix(".npz")), "--random-rotations", "2", "--device", "cpu"]) == 0
+    with np.load(out.with_suffix(".npz")) as z:
+        assert z["valid_displacement"].shape == (2, 8)
+    assert main(["validate", str(out), "--random-rotations", "-1", "--device", "cpu"]) == 2
 
 
 def test_experiment_cli_arguments(capsys):
