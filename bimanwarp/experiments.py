@@ -222,38 +222,38 @@ def _base_row(experiment, method, diameter, density, friction, objs, tally, pape
             "objects": len(objs), **tally, "paper_pct": paper}
 
 
-def run_density_sweep(objects="library:4", grasps_per_object: int = 8, steps: int | None = None, device=None, out_dir="experiments",
-                      densities=DENSITIES, seed: int = 0, diameter: float = EXPERIMENT_DIAMETER, vcfg=None, hands=None) -> str:
-    """Bimanual success rate at each density for the SAME synthesized grasps; writes density.csv/.png."""
+def _protocol_sweep(name: str, values, paper: dict, label: str, objects, grasps_per_object, steps, device, out_dir, seed, diameter,
+                    vcfg, hands) -> str:
+    """Synthesize once, validate the SAME grasps with the protocol's ``name`` (density or friction)
+    set to each value; writes ``<name>.csv``/``.png`` and returns the markdown table."""
     from .config import DEFAULT_VALIDATION
 
     vbase = vcfg or DEFAULT_VALIDATION
     objs, device, hands = _setup(objects, diameter, device, hands)
     sets = [synthesize_modes(o, grasps_per_object, steps, seed, device, hands, ("both",))["both"] for o in objs]
     rows = []
-    for rho in densities:
-        t = _tally(_validate_sets(sets, objs, hands, device, vbase, density=rho))
-        rows.append(_base_row("density", "bimanual", diameter, float(rho), vbase.lift.friction, objs, t, PAPER_DENSITY.get(float(rho))))
-    _write(out_dir, "density", rows, "density", f"success vs density (d = {diameter} m)")
-    return markdown_table(rows, ("density", "grasps", "success", "success_rate_pct", "paper_pct"),
-                          ("ρ (kg/m³)", "grasps", "success", "bimanwarp (%)", "paper (%)"))
+    for v in values:
+        t = _tally(_validate_sets(sets, objs, hands, device, vbase, **{name: v}))
+        density = float(v) if name == "density" else vbase.lift.density
+        friction = float(v) if name == "friction" else vbase.lift.friction
+        rows.append(_base_row(name, "bimanual", diameter, density, friction, objs, t, paper.get(float(v))))
+    _write(out_dir, name, rows, name, f"success vs {name} (d = {diameter} m)")
+    return markdown_table(rows, (name, "grasps", "success", "success_rate_pct", "paper_pct"),
+                          (label, "grasps", "success", "bimanwarp (%)", "paper (%)"))
+
+
+def run_density_sweep(objects="library:4", grasps_per_object: int = 8, steps: int | None = None, device=None, out_dir="experiments",
+                      densities=DENSITIES, seed: int = 0, diameter: float = EXPERIMENT_DIAMETER, vcfg=None, hands=None) -> str:
+    """Bimanual success rate at each density for the SAME synthesized grasps; writes density.csv/.png."""
+    return _protocol_sweep("density", densities, PAPER_DENSITY, "ρ (kg/m³)", objects, grasps_per_object, steps, device, out_dir,
+                           seed, diameter, vcfg, hands)
 
 
 def run_friction_sweep(objects="library:4", grasps_per_object: int = 8, steps: int | None = None, device=None, out_dir="experiments",
                        frictions=FRICTIONS, seed: int = 0, diameter: float = EXPERIMENT_DIAMETER, vcfg=None, hands=None) -> str:
     """Bimanual success rate at each friction coefficient for the SAME grasps; writes friction.csv/.png."""
-    from .config import DEFAULT_VALIDATION
-
-    vbase = vcfg or DEFAULT_VALIDATION
-    objs, device, hands = _setup(objects, diameter, device, hands)
-    sets = [synthesize_modes(o, grasps_per_object, steps, seed, device, hands, ("both",))["both"] for o in objs]
-    rows = []
-    for mu in frictions:
-        t = _tally(_validate_sets(sets, objs, hands, device, vbase, friction=mu))
-        rows.append(_base_row("friction", "bimanual", diameter, vbase.lift.density, float(mu), objs, t, PAPER_FRICTION.get(float(mu))))
-    _write(out_dir, "friction", rows, "friction", f"success vs friction (d = {diameter} m)")
-    return markdown_table(rows, ("friction", "grasps", "success", "success_rate_pct", "paper_pct"),
-                          ("μ", "grasps", "success", "bimanwarp (%)", "paper (%)"))
+    return _protocol_sweep("friction", frictions, PAPER_FRICTION, "μ", objects, grasps_per_object, steps, device, out_dir,
+                           seed, diameter, vcfg, hands)
 
 
 BASELINE_METHODS = {"both": "bimanual", "uni2bim": "uni2bim", "left": "left", "right": "right"}
