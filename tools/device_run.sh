@@ -7,6 +7,7 @@
 #   dataset                    -> #5: library:20 x 500 grasps, validated; resumable (rerun continues)
 #   pack                       -> the dataset as one archive under $OUT
 #   ddpm                       -> #6: train on the dataset, evaluate on held-out objects
+#   sample                     -> #6: bench_sample (trained checkpoint if ddpm ran, else untrained timing)
 #   density baselines          -> #5 experiment tables
 set -uo pipefail
 out=${OUT:-out}; mkdir -p "$out"
@@ -32,6 +33,8 @@ for what in "$@"; do
     ddpm)      timeout ${T_TRAIN:-240} python -m bimanwarp.cli train-ddpm --data "$work/ds" --out "$work/ckpt" --steps ${DDPM_STEPS:-20000} --batch 1024 --amp > "$out/train.log" 2>&1
                cp "$work"/ckpt/*.png "$out/" 2>/dev/null
                timeout ${T_DDPM:-120} python -m bimanwarp.cli experiment ddpm --ckpt "$work/ckpt" --device cuda --out "$out/exp" > "$out/exp_ddpm.log" 2>&1 ;;
+    sample)    c=$work/ckpt; [ -f "$c/last.pt" ] && c="--ckpt $c" || c=""
+               timeout ${T_SAMPLE:-150} python tools/bench_sample.py $c > "$out/bench_sample.json" 2> "$out/bench_sample.err" ;;
     density|baselines|friction|diameter)
                timeout ${T_EXP:-150} python -m bimanwarp.cli experiment $what --objects library:4 --grasps-per-object ${EXP_GRASPS:-256} --device cuda --out "$out/exp" > "$out/exp_$what.log" 2>&1 ;;
     diversity) timeout 60 python -m bimanwarp.cli experiment diversity --data "$work/ds" --successful --out "$out/exp" > "$out/exp_diversity.log" 2>&1 ;;
