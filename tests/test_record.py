@@ -2,35 +2,21 @@
 
 import numpy as np
 import pytest
-import trimesh
 
 from bimanwarp.config import DEFAULT_VALIDATION, TRIAL_DIRECTIONS
 from bimanwarp.errors import BimanwarpError
 from bimanwarp.grasps import ENERGY_TERMS, GraspSet
-from bimanwarp.objects import make_object
 from bimanwarp.usd import PROTOTYPES_PATH, RECORDING_PATH, check_usd, trial_name, write_recording
 from bimanwarp.validate import record_grasp
+from tests.conftest import palms_on_box
 
-BOX = (0.078, 0.06, 0.22)
 STEPS = 6
-
-
-@pytest.fixture(scope="module")
-def box():
-    m = trimesh.creation.box(BOX)
-    return make_object(m.vertices, m.faces, name="box")
 
 
 @pytest.fixture(scope="module")
 def grasps(box, hand_pair):
     """Grasp 0: palms 5 cm off the box (it falls), grasp 1: palms squeezing it 1 mm."""
-    def palms(gap):
-        y = BOX[1] / 2 + 0.0111 + gap
-        t = np.array([[[0.021, y, -0.09], [0.021, -y, -0.09]]])
-        R = np.array([[np.eye(3), np.diag([-1.0, -1.0, 1.0])]])
-        return hand_pair.make_pose(t, R, np.zeros((1, 2, hand_pair.n_joints)))
-
-    pose = np.concatenate([palms(0.05), palms(-0.001)])
+    pose = np.concatenate([palms_on_box(hand_pair, 0.05), palms_on_box(hand_pair, -0.001)])
     B = len(pose)
     return GraspSet.from_object(box, pose, np.zeros((B, 8), int), np.zeros(B), {k: np.zeros(B) for k in ENERGY_TERMS}, {})
 

@@ -1,32 +1,18 @@
 """Strict validation protocol (Warp CPU, MuJoCo-Warp): squeeze, settle, external force.
 
-The palm-squeezed box grasp is the one of ``test_validate.py``; its strict-protocol outcome is
+The palm-squeezed box grasp is the one of ``conftest.py`` (also used by ``test_validate.py``); its strict-protocol outcome is
 printed (``pytest -s``), not asserted: only physically certain facts are tested.
 """
 
 import numpy as np
 import pytest
-import trimesh
 
 from bimanwarp.config import DEFAULT_VALIDATION, STRICT_VALIDATION, TRIAL_DIRECTIONS
-from bimanwarp.objects import make_object
 from bimanwarp.validate import LiftTest, PenetrationChecker, closed_targets, validate
-from tests.test_validate import BOX, palms_on_box
 
 CFG = STRICT_VALIDATION
 FREE = [0, 1, 4, 5]  # -x, +x, -z, +z: along the palms, nothing in the way of the 5 cm-away grasp
 NORMAL = [2, 3]  # -y, +y: along the palm normals
-
-
-@pytest.fixture(scope="module")
-def box():
-    m = trimesh.creation.box(BOX)
-    return make_object(m.vertices, m.faces, name="box")
-
-
-@pytest.fixture(scope="module")
-def box_grasps(hand_pair):
-    return np.concatenate([palms_on_box(hand_pair, -0.001), palms_on_box(hand_pair, 0.05)])
 
 
 @pytest.fixture(scope="module")
