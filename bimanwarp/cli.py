@@ -116,6 +116,7 @@ def cmd_synth(args) -> int:
     from .config import DEFAULT
     from .device import resolve_device
     from .grasps import ENERGY_TERMS
+    from .hand import HandPair
     from .optimize import clean_mask, synthesize
     from .usd import write_grasps
 
@@ -131,6 +132,7 @@ def cmd_synth(args) -> int:
     if out.suffix not in (".usda", ".usdc", ".usd"):
         raise BimanwarpError(f"--out must end in .usda, .usdc or .usd, got {out}")
     obj = _pick_object(args)
+    hands = HandPair(device=device)
     con.print(f"[bold]{obj.name}[/]: diameter {obj.diameter:.3f} m, mass {obj.mass:.3f} kg; {batch} grasps x {steps} steps on {device}")
     history: list = []
     t0 = time.perf_counter()
@@ -142,7 +144,7 @@ def cmd_synth(args) -> int:
         def cb(st):
             bar.update(task, completed=st.step, energy=st.mean_energy, accept=st.accept_rate, temp=st.temperature)
 
-        grasps = synthesize(obj, batch, steps, seed=args.seed, device=device, callback=cb, every=args.report_every, history=history)
+        grasps = synthesize(obj, batch, steps, seed=args.seed, device=device, hands=hands, callback=cb, every=args.report_every, history=history)
     dt = time.perf_counter() - t0
 
     t = Table(title=f"{len(grasps)} grasps of {obj.name} after {steps} steps ({dt:.1f} s, {len(grasps) / dt:.2f} grasps/s)")
@@ -164,8 +166,8 @@ def cmd_synth(args) -> int:
                   f"{grasps.meta['dropped_nonfinite']} grasps never became finite and were dropped[/]")
     if len(grasps) == 0:
         raise BimanwarpError("every grasp was non-finite; nothing to write")
-    write_grasps(out, grasps, layout=args.layout)
-    npz = grasps.save_npz(out.with_suffix(".npz"))
+    npz = grasps.save_npz(out.with_suffix(".npz"))  # the numbers first: they survive a failing USD write
+    write_grasps(out, grasps, hands=hands, layout=args.layout)
     con.print(f"wrote {out} ({args.layout} layout) and {npz}")
     if args.validate:
         _run_validation(con, obj, grasps, args, out, npz)

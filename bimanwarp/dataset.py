@@ -61,6 +61,7 @@ from typing import Any, Callable, Iterable
 import numpy as np
 
 from .config import DATASET, DEFAULT, Config, DatasetConfig
+from .device import host_device
 from .errors import BimanwarpError, ObjectError, SceneError
 from .library import ObjectEntry, atomic_write_bytes, list_objects, npz_bytes, object_hash, sha256_file
 
@@ -764,7 +765,7 @@ def export_usd(out_dir: str | Path, names: Iterable[str] | None = None, dest: st
     dest = Path(dest) if dest is not None else out / "usd"
     m = read_manifest(out)
     names = sorted(m["objects"]) if names is None else list(names)
-    hands = hands or HandPair(device="cpu")
+    hands = hands or HandPair(device=host_device())
     written = []
     for sh in iter_shards(out, names):
         idx = slice(None) if max_grasps is None else slice(0, int(max_grasps))

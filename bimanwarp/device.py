@@ -8,10 +8,11 @@ from .errors import BimanwarpError
 
 
 def resolve_device(device: str | None = None) -> str:
-    """Return ``device`` or, when None, "cuda" if a CUDA device is present, else "cpu"."""
+    """Return ``device`` in Warp's canonical spelling ("cpu", "cuda:0", ...) or, when None, the
+    first CUDA device if one is present, else "cpu"."""
     wp.init()
     if device is None:
-        return "cuda" if wp.get_cuda_device_count() > 0 else "cpu"
+        return str(wp.get_device("cuda")) if wp.get_cuda_device_count() > 0 else "cpu"
     if str(device).startswith("cuda") and wp.get_cuda_device_count() == 0:
         raise BimanwarpError(f"device {device!r} requested but no CUDA device is available (use --device cpu)")
     try:
@@ -19,6 +20,13 @@ def resolve_device(device: str | None = None) -> str:
     except Exception:
         have = ["cpu"] + [str(d) for d in wp.get_cuda_devices()]
         raise BimanwarpError(f"unknown or unavailable device {device!r} (available: {', '.join(have)})") from None
+
+
+def host_device() -> str:
+    """Where small one-off host-side jobs run (USD posing, mesh checks): "cpu" when Warp's CPU
+    backend is there, else the default device (a GPU-only Warp install has no CPU compiler)."""
+    wp.init()
+    return "cpu" if wp.is_cpu_available() else resolve_device(None)
 
 
 def quiet_warp() -> None:

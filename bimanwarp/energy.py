@@ -35,6 +35,8 @@ from .hand import HandPair, HandState
 from .kernels import energy_terms as K
 from .objects import ObjectModel
 
+ENERGY_POINTS = ("contact_candidates", "keypoints", "collision_points")  #: the FK point sets the energy reads
+
 #: Which hands a grasp uses: both (BimanGrasp), or one (the single-hand baselines).
 HAND_MODES = ("both", "right", "left")
 
@@ -109,7 +111,7 @@ class Energy:
         h0, nh = self.h0, self.nh
         n_contacts = nh * n_per_hand  # contacts entering E_dis / E_fc / E_vew
         buf.zero()
-        st = hp.forward(pose, buf.hand)
+        st = hp.forward(pose, buf.hand, ENERGY_POINTS)  # surface points are not used: no FK (or adjoint) for them
         wp.launch(K.contact_sums, dim=(B, n_contacts), inputs=[self.mesh.id, self.grid, st.contact_candidates, contacts, n_per_hand, h0 * n_per_hand,
                   self.max_dist], outputs=[buf.terms, buf.force, buf.torque, buf.first, buf.second], device=d)
         wp.launch(K.grasp_matrix_terms, dim=B, inputs=[n_contacts, self.cfg.vew_det_floor, buf.force, buf.torque, buf.first, buf.second],
@@ -123,7 +125,7 @@ class Energy:
         wp.launch(K.object_points_in_hand, dim=(B, nh, self.object_points.shape[0]),
                   inputs=[self.object_points, *cull, *geoms, hp.reach, h0], outputs=[buf.terms], device=d)
         wp.launch(K.keypoint_self_penetration, dim=(B, nh, hp.n_points("keypoints")),
-                  inputs=[st.keypoints, hp.keypoint_radius, *geoms, hp.self_mask, h0], outputs=[buf.terms], device=d)
+                  inputs=[st.keypoints, hp.keypoint_radius, buf.geom_inv_ng, *geoms, hp.self_mask, h0], outputs=[buf.terms], device=d)
         if self.bimanual:
             wp.launch(K.hand_points_in_other_hand, dim=(B, 2, hp.n_points("collision_points")),
                       inputs=[st.collision_points, hp.collision_radius, *cull, *geoms, hp.reach], outputs=[buf.terms], device=d)

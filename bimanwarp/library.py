@@ -685,12 +685,13 @@ def _clean(v: np.ndarray, f: np.ndarray) -> bool:
     the crossing-triangle check (with its tolerance) finds nothing."""
     import trimesh
 
+    from .device import host_device
     from .objects import count_self_intersections
 
     t = trimesh.Trimesh(v, f, process=True, validate=True)
     if not (len(t.faces) == len(f) and t.is_watertight and t.is_winding_consistent and t.body_count == 1):
         return False
-    return count_self_intersections(t.vertices, t.faces, device="cpu")[0] == 0
+    return count_self_intersections(t.vertices, t.faces, device=host_device())[0] == 0
 
 
 def library_mesh(name: str, cfg: LibraryConfig = LIBRARY) -> tuple[np.ndarray, np.ndarray]:

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import DEFAULT, ObjectConfig
+from .device import host_device
 from .errors import ObjectError, SceneError
 from .objects import ObjectModel, make_object
 
@@ -297,7 +298,7 @@ def write_grasps(path: str | Path, grasps: "GraspSet", hands: "HandPair | None" 
     B = len(grasps)
     if B == 0:
         raise BimanwarpError("write_grasps: the GraspSet is empty")
-    hands = hands or HandPair(device="cpu")
+    hands = hands or HandPair(device=host_device())
     if hands.pose_dim != grasps.pose.shape[1]:
         raise BimanwarpError(f"the hand pair has pose_dim {hands.pose_dim}, the grasps {grasps.pose.shape[1]}")
     tf = hands.forward(grasps.pose, points=()).body_tf.numpy().astype(np.float64)  # (B, 2, NB, 7) p, q(xyzw)
@@ -634,7 +635,7 @@ def write_recording(path: str | Path, grasps: "GraspSet", index: int, trajectory
         raise BimanwarpError(f"write_recording: {len(names)} trial names for {T} trials")
     if not (np.isfinite(fps) and fps > 0):
         raise BimanwarpError(f"write_recording: fps must be positive, got {fps!r}")
-    hands = hands or HandPair(device="cpu")
+    hands = hands or HandPair(device=host_device())
     if hands.pose_dim != grasps.pose.shape[1]:
         raise BimanwarpError(f"the hand pair has pose_dim {hands.pose_dim}, the grasps {grasps.pose.shape[1]}")
 

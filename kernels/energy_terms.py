@@ -155,6 +155,7 @@ def object_points_in_hand(
 def keypoint_self_penetration(
     keypoints: wp.array3d(dtype=wp.vec3),
     radius: wp.array(dtype=float),
+    cull_inv: wp.array3d(dtype=wp.transform),
     geom_inv: wp.array3d(dtype=wp.transform),
     geom_type: wp.array(dtype=int),
     geom_size: wp.array(dtype=wp.vec3),
@@ -162,16 +163,19 @@ def keypoint_self_penetration(
     h0: int,
     terms: wp.array2d(dtype=float),
 ):
-    """E_selfpen: overlap of each keypoint sphere with the non-adjacent links of its own hand (h0 + thread h)."""
+    """E_selfpen: overlap of each keypoint sphere with the non-adjacent links of its own hand (h0 + thread h).
+
+    Tested first on ``cull_inv`` (``geom_inv`` without gradient, as in ``depth_in_hand``) so that
+    the differentiable read and its contended adjoint atomic only happen for overlapping pairs."""
     b, ht, k = wp.tid()
     h = ht + h0
     p = keypoints[b, h, k]
     r = radius[k]
     for g in range(geom_type.shape[0]):
         if mask[k, g] != 0:
-            sd = geom_sdf_world(geom_inv[b, h, g], geom_type[g], geom_size[g], p)
-            if sd < r:
-                wp.atomic_add(terms, b, SELFPEN, r - sd)
+            if geom_sdf_world(cull_inv[b, h, g], geom_type[g], geom_size[g], p) < r:
+                sd = geom_sdf_world(geom_inv[b, h, g], geom_type[g], geom_size[g], p)
+                wp.atomic_add(terms, b, SELFPEN, wp.max(r - sd, 0.0))
 
 
 @wp.kernel

@@ -6,7 +6,7 @@
 
 For each device and batch size B it times ``HandPair.forward`` (link transforms + all
 points: contact candidates, keypoints, surface points of both hands) and, with ``--grad``
-(default on), forward + ``wp.Tape`` backward to the pose. Throughput = hand pairs per second.
+(default on), forward + ``wp.Tape`` backward to the pose, every point's adjoint seeded with ones. Throughput = hand pairs per second.
 """
 
 from __future__ import annotations
@@ -22,13 +22,6 @@ import warp as wp
 
 from bimanwarp.device import quiet_warp
 from bimanwarp.hand import HandPair
-
-
-@wp.kernel
-def _sum_points(x: wp.array3d(dtype=wp.vec3), out: wp.array(dtype=float)):
-    b, h, i = wp.tid()
-    p = x[b, h, i]
-    wp.atomic_add(out, 0, p[0] + p[1] + p[2])
 
 
 def bench(device: str, batch: int, min_time: float, grad: bool) -> dict:
@@ -54,16 +47,15 @@ def bench(device: str, batch: int, min_time: float, grad: bool) -> dict:
     dt = timed(lambda: hp.forward(pose, state))
     rec.update(fk_ms=dt * 1e3, fk_pairs_per_s=batch / dt)
     if grad:
-        loss = wp.zeros(1, dtype=float, device=device, requires_grad=True)
+        # seed every point's adjoint with ones (no loss kernel: a scalar sum would time B x points
+        # float atomics on one address, not FK)
+        seeds = {getattr(state, name): wp.ones(getattr(state, name).shape, dtype=wp.vec3, device=device) for name in HandPair.POINT_SETS}
 
         def fwd_bwd():
             tape = wp.Tape()
             with tape:
                 hp.forward(pose, state)
-                for name in HandPair.POINT_SETS:
-                    x = getattr(state, name)
-                    wp.launch(_sum_points, dim=x.shape, inputs=[x], outputs=[loss], device=device)
-            tape.backward(loss)
+            tape.backward(grads=seeds)
             tape.zero()
 
         dt = timed(fwd_bwd)
@@ -81,7 +73,7 @@ def main() -> None:
     args = ap.parse_args()
     quiet_warp()
     wp.init()
-    devices = args.device or (["cpu"] + [str(d) for d in wp.get_cuda_devices()])
+    devices = args.device or ((["cpu"] if wp.is_cpu_available() else []) + [str(d) for d in wp.get_cuda_devices()])
     results = []
     for dev in devices:
         for b in (int(x) for x in args.batches.split(",")):

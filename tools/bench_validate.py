@@ -104,6 +104,7 @@ def main(argv=None) -> int:
             "warmup_s": warm_s, "success_rate": res.success_rate, "held_rate": float(np.mean(res.held)),
             "failures": res.summary()["failures"],
         })
+        print(json.dumps(results[-1], default=str), file=sys.stderr, flush=True)  # survives a time limit on a larger batch
         del lift
 
     dev = wp.get_device(device)

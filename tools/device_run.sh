@@ -15,19 +15,23 @@ work=${WORK:-/tmp/bw}; mkdir -p "$work"
 export PYTHONUNBUFFERED=1 PYTHONPATH=${PYTHONPATH:-}:$PWD BIMANWARP_CACHE=${BIMANWARP_CACHE:-$work/cache}
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$out/gpu.txt" 2>&1
 PY=${PY:-python3}
+# bimanwarp.kernels / bimanwarp.usd_assets come from kernels/ and usd_assets/ through the package-dir
+# mapping of an install; running from the source tree needs the same two names inside bimanwarp/
+for d in kernels usd_assets; do [ -e bimanwarp/$d ] || ln -s ../$d bimanwarp/$d; done
+$PY -c "import pxr, coacd, rtree, rich, warp as wp, newton, mujoco_warp, bimanwarp.optimize, bimanwarp.validate; wp.init(); print('imports ok; warp cpu:', wp.is_cpu_available(), wp.get_cuda_devices())" > "$out/imports.txt" 2>&1 || { cat "$out/imports.txt"; exit 3; }
 t0=$(date +%s)
 for what in "$@"; do
   echo "=== $what ($(( $(date +%s) - t0 )) s)" | tee -a "$out/steps.log"
   case $what in
-    tests)     timeout ${T_TESTS:-150} $PY -m pytest -q -x -p no:cacheprovider tests/gpu 2>&1 | tail -40 > "$out/gpu_tests.log" ;;
+    tests)     timeout ${T_TESTS:-150} $PY -m pytest -q -p no:cacheprovider tests/gpu 2>&1 | tail -40 > "$out/gpu_tests.log" ;;
     fk)        timeout ${T_FK:-60} $PY tools/bench_fk.py --min-time 1 --skip-cpu-above 16000 > "$out/bench_fk.json" 2> "$out/bench_fk.err" ;;
     synth)     timeout ${T_SYNTH:-170} $PY tools/bench_synth.py --batches "${SYNTH_BATCHES:-1000,8000,32000}" --steps 300 --settle 700 > "$out/bench_synth.json" 2> "$out/bench_synth.err" ;;
     quality)   timeout ${T_QUALITY:-150} $PY -m bimanwarp.cli synth --batch "${QUALITY_BATCH:-1024}" --steps 10000 --device cuda --out "$work/demo/demo_grasps.usdc" > "$out/quality.log" 2>&1
                cp "$work"/demo/*.npz "$out/" 2>/dev/null ;;
     validate)  g=$work/demo/demo_grasps.npz; [ -f "$g" ] || g=$(ls $PWD/.devstage/run/demo_grasps.npz 2>/dev/null)
-               timeout ${T_VAL:-80} $PY -m bimanwarp.cli validate "$g" --device cuda > "$out/validate_paper.log" 2>&1
-               timeout ${T_VAL:-80} $PY -m bimanwarp.cli validate "$g" --device cuda --protocol strict > "$out/validate_strict.log" 2>&1
-               timeout ${T_BVAL:-120} $PY tools/bench_validate.py --grasps "$g" --batch 1000,8000 > "$out/bench_validate.json" 2> "$out/bench_validate.err" ;;
+               timeout ${T_VAL:-150} $PY -m bimanwarp.cli validate "$g" --device cuda > "$out/validate_paper.log" 2>&1
+               timeout ${T_VAL:-150} $PY -m bimanwarp.cli validate "$g" --device cuda --protocol strict > "$out/validate_strict.log" 2>&1
+               timeout ${T_BVAL:-240} $PY tools/bench_validate.py --grasps "$g" --batch 1000,8000 > "$out/bench_validate.json" 2> "$out/bench_validate.err" ;;
     dataset)   timeout ${T_DATA:-300} $PY -m bimanwarp.cli dataset --objects library:20 --grasps-per-object 500 --validate --device cuda --out "$work/ds" > "$out/dataset.log" 2>&1 ;;
     pack)      (cd "$work" && tar -cf - ds | xz -T0 -6 > "$out/dataset.tar.xz") ; ls -la "$out/dataset.tar.xz" ;;
     ddpm)      timeout ${T_TRAIN:-240} $PY -m bimanwarp.cli train-ddpm --data "$work/ds" --out "$work/ckpt" --steps ${DDPM_STEPS:-20000} --batch 1024 --amp > "$out/train.log" 2>&1

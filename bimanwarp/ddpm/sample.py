@@ -60,7 +60,7 @@ def sample_grasps(obj, n: int, ckpt, device: str | None = None, sampler: str = "
     if n < 1:
         raise BimanwarpError(f"--n must be at least 1, got {n}")
     wdev = resolve_device(device)
-    tdev = "cuda" if wdev.startswith("cuda") else "cpu"
+    tdev = wdev if wdev.startswith("cuda") else "cpu"  # torch and Warp name CUDA devices alike ("cuda:0")
     model, ck = load_checkpoint(ckpt, tdev)
     hands = hands or HandPair(device=wdev)
     if model.x_dim != hands.pose_dim:
@@ -69,8 +69,8 @@ def sample_grasps(obj, n: int, ckpt, device: str | None = None, sampler: str = "
     g = torch.Generator(device=tdev).manual_seed(seed)
     t0 = time.perf_counter()
     x = model.sample(torch.tensor(pts, dtype=torch.float32, device=tdev), n, sampler=sampler, steps=ddim_steps, generator=g)
-    if tdev == "cuda":
-        torch.cuda.synchronize()
+    if tdev != "cpu":
+        torch.cuda.synchronize(tdev)
     t_sample = time.perf_counter() - t0
     pose = wp.from_torch(x.contiguous(), dtype=wp.float32)
     if str(pose.device) != wdev:
