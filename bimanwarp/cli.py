@@ -413,6 +413,47 @@ def cmd_experiment(args) -> int:
     return 0
 
 
+def cmd_view(args) -> int:
+    """Serve the local web viewer (viser) for a grasp file, a dataset folder or a recording."""
+    from .view import serve
+
+    viewer = serve(args.path, host=args.host, port=args.port, recording=args.recording, result=args.filter)
+    if args.port and viewer.port != args.port:
+        _console().print(f"[yellow]port {args.port} is taken; serving on {viewer.port}[/]")
+    _console().print(f"bimanwarp view: {args.path} at [bold]{viewer.url}[/] (Ctrl-C to stop)")
+    viewer.wait()
+    return 0
+
+
+def cmd_render(args) -> int:
+    """Offscreen MuJoCo render of N grasps in a grid (PNG)."""
+    from .render import render_grid  # first: it picks MuJoCo's OpenGL backend (OSMesa when headless) before mujoco loads
+
+    indices = None
+    if args.grasps:
+        try:
+            indices = [int(x) for x in args.grasps.split(",") if x.strip()]
+        except ValueError:
+            raise BimanwarpError(f"--grasps must be comma-separated grasp indices, got {args.grasps!r}") from None
+    from dataclasses import replace
+
+    from .config import RENDER
+
+    cfg = RENDER
+    if args.tile:
+        try:
+            w, h = (int(x) for x in args.tile.lower().split("x"))
+        except ValueError:
+            raise BimanwarpError(f"--tile must be WIDTHxHEIGHT in pixels, got {args.tile!r}") from None
+        if not (16 <= w <= 4096 and 16 <= h <= 4096):
+            raise BimanwarpError(f"--tile must be between 16 and 4096 pixels each way, got {args.tile}")
+        cfg = replace(cfg, tile=(w, h))
+    out, idx = render_grid(args.path, args.out, n=args.n, indices=indices, result=args.filter, object_name=args.object, cols=args.cols,
+                           cfg=cfg, contacts=not args.no_contacts)
+    _console().print(f"wrote {out}: grasps {', '.join(str(int(i)) for i in idx)}")
+    return 0
+
+
 def _plot_history(history, png, title=""):
     import matplotlib
 
@@ -558,6 +599,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="sampled.usda")
     p.add_argument("--layout", choices=("timeline", "grid"), default="timeline")
     p.set_defaults(func=cmd_sample)
+
+    p = sub.add_parser("view", help="browse grasps in a local web viewer (viser): grasp file, dataset folder or recording")
+    p.add_argument("path", help="grasps.usda/.usdc/.npz, a dataset folder, or a recording from `validate --record`")
+    p.add_argument("--port", type=int, default=8080)
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
+    p.add_argument("--recording", help="a recording (validate --record N OUT) to play back beside the grasps")
+    p.add_argument("--filter", choices=("all", "success", "penetration", "no contact", "slipped"), default="all",
+                   help="start with the grasps of this validation result")
+    p.set_defaults(func=cmd_view)
+
+    p = sub.add_parser("render", help="offscreen render of N grasps in a grid to a PNG (MuJoCo renderer; OSMesa when headless)")
+    p.add_argument("path", help="grasps.usda/.usdc/.npz, a dataset folder, or a recording")
+    p.add_argument("--out", default="grasps_render.png", help="PNG to write")
+    p.add_argument("--n", type=int, help="how many grasps (the first N after --filter; default 4)")
+    p.add_argument("--grasps", help="comma-separated grasp indices instead of --n")
+    p.add_argument("--filter", choices=("all", "success", "penetration", "no contact", "slipped"), default="all")
+    p.add_argument("--object", help="dataset folder: which object (default: the first)")
+    p.add_argument("--cols", type=int, help="grid columns (default: about sqrt(N))")
+    p.add_argument("--tile", help="tile size WIDTHxHEIGHT in pixels (default 480x400)")
+    p.add_argument("--no-contacts", action="store_true", help="leave out the contact points and normals")
+    p.set_defaults(func=cmd_render)
     return ap
 
 

@@ -307,3 +307,44 @@ class StrictProtocol(LiftProtocol):
 
 
 STRICT_VALIDATION = ValidationConfig(lift=StrictProtocol())
+
+
+# ----------------------------------------------------------------------------- viewer and renders
+@dataclass(frozen=True)
+class SceneLook:
+    """Colours (RGB 0-255) and overlay sizes shared by ``bimanwarp view`` and ``bimanwarp render``."""
+
+    object_color: tuple[int, int, int] = (190, 192, 200)
+    hand_colors: tuple[tuple[int, int, int], tuple[int, int, int]] = ((232, 150, 96), (96, 156, 232))  #: right, left
+    contact_color: tuple[int, int, int] = (220, 30, 40)
+    normal_color: tuple[int, int, int] = (30, 160, 60)
+    load_color: tuple[int, int, int] = (230, 40, 40)
+    contact_radius: float = 0.005  #: m, contact point markers
+    normal_length: float = 0.04  #: m, contact normal arrows (the object's inward surface normal)
+
+
+@dataclass(frozen=True)
+class ViewConfig:
+    """``bimanwarp view``: the local web viewer (viser)."""
+
+    host: str = "127.0.0.1"  #: local only unless --host says otherwise
+    port: int = 8080
+    playback_fps: float = 30.0  #: recording playback rate (the recording itself has 60 time codes per second)
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    """``bimanwarp render``: offscreen MuJoCo renders, one tile per grasp."""
+
+    n: int = 4  #: grasps (the first N after the filter) when none are named
+    tile: tuple[int, int] = (480, 400)  #: width, height in pixels
+    azimuth: float = 135.0  #: deg, camera about the object's z axis
+    elevation: float = -25.0  #: deg
+    fit: float = 1.05  #: camera distance = fit x (radius + margin) / sin(fovy / 2): the object and both hands in view
+    margin: float = 0.03  #: m added to the radius over the object's vertices and the link origins (fingertips reach past them)
+    dpi: int = 100
+
+
+LOOK = SceneLook()
+VIEW = ViewConfig()
+RENDER = RenderConfig()

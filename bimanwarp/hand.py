@@ -8,6 +8,7 @@ hand's :class:`~bimanwarp.assets.HandSpec` mirrored by code (``HandModel(mirror=
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 import warp as wp
@@ -180,6 +181,44 @@ def reach_radius(spec: HandSpec) -> float:
         ext = s[0] + s[1] if g["type"] == "capsule" else np.linalg.norm(s)
         r = max(r, chain[g["body"]] + np.linalg.norm(g["pos"]) + ext)
     return float(r)
+
+
+@lru_cache(maxsize=64)
+def _read_stl(path: str) -> tuple[np.ndarray, np.ndarray]:
+    import trimesh
+
+    m = trimesh.load(path, force="mesh")
+    return np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int32)
+
+
+@dataclass(frozen=True)
+class VisualMesh:
+    """One visual mesh of a hand link: vertices (metres) and faces in the visual's own frame, which
+    sits at ``pos`` / ``quat`` (w, x, y, z) in the link frame of ``body``."""
+
+    body: int
+    name: str
+    key: tuple  # (file, scale, mirrored): equal keys share vertices and faces
+    vertices: np.ndarray  # (V, 3) float64
+    faces: np.ndarray  # (F, 3) int32, outward winding
+    pos: np.ndarray  # (3,)
+    quat: np.ndarray  # (4,) w, x, y, z
+
+
+def visual_meshes(spec: HandSpec) -> list[VisualMesh]:
+    """The visual meshes of a hand (``HandSpec.visual``) as arrays; a mirrored spec (the left hand)
+    gets the reflected meshes (x -> -x in the mesh's own frame, winding flipped to stay outward)."""
+    out = []
+    for i, vis in enumerate(spec.visual):
+        mirror = bool(vis.get("mirror", False))
+        v, f = _read_stl(str(spec.folder / vis["file"]))
+        v = v * np.asarray(vis["scale"], dtype=np.float64)
+        if mirror:
+            v, f = v * np.array([-1.0, 1.0, 1.0]), f[:, ::-1]
+        out.append(VisualMesh(body=int(vis["body"]), name=str(vis.get("name", f"visual{i}")),
+                              key=(vis["file"], tuple(vis["scale"]), mirror), vertices=v, faces=np.ascontiguousarray(f, dtype=np.int32),
+                              pos=np.asarray(vis["pos"], dtype=np.float64), quat=np.asarray(vis["quat"], dtype=np.float64)))
+    return out
 
 
 # ----------------------------------------------------------------------------- models

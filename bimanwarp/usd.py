@@ -70,7 +70,10 @@ def _open_stage(path: Path):
     try:
         stage = Usd.Stage.Open(str(path))
     except Exception as e:
-        raise SceneError(f"{path}: cannot open as a USD stage ({e})") from None
+        import re
+
+        msgs = re.findall(r": '([^']+)'", str(e))  # USD's coded errors: keep their messages, one line
+        raise SceneError(f"{path}: cannot open as a USD stage ({msgs[0] if msgs else ' '.join(str(e).split())})") from None
     if stage is None:
         raise SceneError(f"{path}: cannot open as a USD stage")
     return stage
@@ -171,7 +174,6 @@ def write_object_stage(path: str | Path, objects: list[tuple[str, np.ndarray, np
 
 
 # ----------------------------------------------------------------------------- grasp stages
-from functools import lru_cache  # noqa: E402
 from typing import TYPE_CHECKING  # noqa: E402
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -181,14 +183,6 @@ if TYPE_CHECKING:  # pragma: no cover
 GRASP_FORMAT = "bimanwarp.grasps/1"
 GRASP_LAYOUTS = ("timeline", "grid")
 OBJECT_PATH, PROTOTYPES_PATH, GRASPS_PATH = "/World/object", "/World/Prototypes", "/World/grasps"
-
-
-@lru_cache(maxsize=64)
-def _stl(path: str) -> tuple[np.ndarray, np.ndarray]:
-    import trimesh
-
-    m = trimesh.load(path, force="mesh")
-    return np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int32)
 
 
 def _define_mesh(stage, path: str, v: np.ndarray, f: np.ndarray):
@@ -210,21 +204,18 @@ def _hand_prototypes(stage, spec, side: str) -> list[tuple[int, str, str, dict]]
     """Define one prototype mesh per distinct visual mesh of a hand; (body, name, prototype path, entry) per visual."""
     from pxr import Tf
 
+    from .hand import visual_meshes
+
     protos: dict[tuple, str] = {}
     out = []
-    for vis in spec.visual:
-        mirror = bool(vis.get("mirror", False))
-        key = (vis["file"], tuple(vis["scale"]), mirror)
+    for vis, vm in zip(spec.visual, visual_meshes(spec)):  # the left hand's meshes come reflected (x -> -x)
+        key = vm.key
         if key not in protos:
             name = Tf.MakeValidIdentifier(f"{side}_{vis.get('mesh', Path(vis['file']).stem)}")
             while f"{PROTOTYPES_PATH}/{name}" in protos.values():
                 name += "_"
-            v, f = _stl(str(spec.folder / vis["file"]))
-            v = v * np.asarray(vis["scale"], dtype=np.float64)
-            if mirror:  # reflect in the mesh's own frame (x -> -x) and keep the winding outward
-                v, f = v * np.array([-1.0, 1.0, 1.0]), f[:, ::-1]
             protos[key] = f"{PROTOTYPES_PATH}/{name}"
-            _define_mesh(stage, protos[key], v, f)
+            _define_mesh(stage, protos[key], vm.vertices, vm.faces)
         out.append((int(vis["body"]), Tf.MakeValidIdentifier(vis.get("name", f"visual{len(out)}")), protos[key], vis))
     return out
 
@@ -725,3 +716,112 @@ def write_recording(path: str | Path, grasps: "GraspSet", index: int, trajectory
     if old is not None:
         old.Reload(force=True)
     return path
+
+
+def read_grasp_arrays(path: str | Path, prefix: str = "valid:") -> dict[str, np.ndarray]:
+    """The per-grasp arrays that :func:`write_grasp_arrays` added to a grasp stage, keys without
+    ``prefix`` (default: the validation results ``valid:*``, e.g. ``success``, ``reason``); {} if none."""
+    path = Path(path)
+    stage = _open_stage(path)
+    prim = stage.GetPrimAtPath(GRASPS_PATH)
+    if not prim:
+        raise SceneError(f"{path}: not a bimanwarp grasp stage (no {GRASPS_PATH})")
+    out: dict[str, np.ndarray] = {}
+    head = f"bimanwarp:{prefix}"
+    for a in prim.GetAttributes():
+        name = a.GetName()
+        if not name.startswith(head) or name.endswith("Shape") or not a.HasAuthoredValue():
+            continue
+        raw = a.Get()
+        v = np.asarray([str(x) for x in raw]) if str(a.GetTypeName()) == "string[]" else np.asarray(raw)
+        shape = prim.GetAttribute(name + "Shape")
+        if shape and shape.HasAuthoredValue():
+            shp = tuple(int(s) for s in shape.Get())
+            if int(np.prod(shp)) != v.size:
+                raise SceneError(f"{path}:{GRASPS_PATH}: {name} has {v.size} values, not {shp}")
+            v = v.reshape(shp)
+        out[name[len(head):]] = v
+    return out
+
+
+@dataclass
+class Recording:
+    """A lift-test recording read back by :func:`read_recording` (poses in the object frame of each
+    trial, p (3) + quaternion x y z w (4), as ``HandPair.forward(...).body_tf``)."""
+
+    path: Path
+    grasp_index: int
+    object_name: str
+    pose: np.ndarray  # (62,)
+    trial_names: list[str]
+    directions: np.ndarray  # (T, 3) load directions, object frame
+    displacement: np.ndarray  # (T,) m at the last step
+    rotation: np.ndarray  # (T,) rad at the last step
+    fps: float  # time codes per second (60 = real time)
+    object_vertices: np.ndarray  # (N, 3)
+    object_faces: np.ndarray  # (M, 3)
+    object_tf: np.ndarray  # (frames, T, 7)
+    body_tf: np.ndarray  # (frames, T, 2, NB, 7), hands in SIDES order, links in HandSpec.body_names order
+
+    @property
+    def n_frames(self) -> int:
+        return self.object_tf.shape[0]
+
+
+def read_recording(path: str | Path, spec=None) -> Recording:
+    """Read a stage written by :func:`write_recording` (SceneError if it is not one or is incomplete)."""
+    from pxr import Usd, UsdGeom
+
+    from .assets import load_hand_spec
+    from .hand import SIDES
+
+    path = Path(path)
+    stage = _open_stage(path)
+    rec = stage.GetPrimAtPath(RECORDING_PATH)
+    if not rec or _attr(rec, "bimanwarp:format") != RECORDING_FORMAT:
+        raise SceneError(f"{path}: not a bimanwarp recording (no {RECORDING_PATH} prim with bimanwarp:format = {RECORDING_FORMAT!r})")
+
+    def get(name: str):
+        v = _attr(rec, f"bimanwarp:{name}")
+        if v is None:
+            raise SceneError(f"{path}:{RECORDING_PATH}: missing attribute bimanwarp:{name}")
+        return v
+
+    names = [str(x) for x in get("trialNames")]
+    steps = int(get("steps"))
+    T = len(names)
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath(f"{PROTOTYPES_PATH}/object"))
+    pts = mesh.GetPointsAttr().Get() if mesh else None
+    idx = mesh.GetFaceVertexIndicesAttr().Get() if mesh else None
+    if pts is None or idx is None or len(idx) % 3:
+        raise SceneError(f"{path}: recording has no triangle object mesh {PROTOTYPES_PATH}/object")
+    spec = spec or load_hand_spec()
+    frames = np.arange(steps + 1, dtype=np.float64)
+
+    def track(prim_path: str) -> np.ndarray:
+        prim = stage.GetPrimAtPath(prim_path)
+        if not prim:
+            raise SceneError(f"{path}: recording lacks {prim_path}")
+        t_attr, r_attr = prim.GetAttribute("xformOp:translate"), prim.GetAttribute("xformOp:orient")
+        if not t_attr or not r_attr:
+            raise SceneError(f"{path}:{prim_path}: no translate/orient ops")
+        out = np.empty((len(frames), 7))
+        for i, f in enumerate(frames):
+            p, q = t_attr.Get(Usd.TimeCode(f)), r_attr.Get(Usd.TimeCode(f))
+            if p is None or q is None:
+                raise SceneError(f"{path}:{prim_path}: no pose at time code {int(f)}")
+            im = q.GetImaginary()
+            out[i] = (p[0], p[1], p[2], im[0], im[1], im[2], q.GetReal())
+        return out
+
+    obj = np.stack([track(f"{RECORDING_PATH}/trial{k}/object") for k in range(T)], axis=1)
+    bodies = np.stack([np.stack([np.stack([track(f"{RECORDING_PATH}/trial{k}/{side}/{b}") for b in spec.body_names], axis=1)
+                                 for side in SIDES], axis=1) for k in range(T)], axis=1)
+    return Recording(
+        path=path, grasp_index=int(get("graspIndex")), object_name=str(get("objectName")),
+        pose=np.asarray(get("pose"), dtype=np.float32), trial_names=names,
+        directions=np.asarray(get("directions"), dtype=np.float64).reshape(T, 3),
+        displacement=np.asarray(get("displacement"), dtype=np.float64), rotation=np.asarray(get("rotation"), dtype=np.float64),
+        fps=float(stage.GetTimeCodesPerSecond()), object_vertices=np.asarray(pts, dtype=np.float64),
+        object_faces=np.asarray(idx, dtype=np.int32).reshape(-1, 3), object_tf=obj, body_tf=bodies,
+    )
