@@ -486,7 +486,7 @@ class GraspViewer:
         cam = self.server.initial_camera
         cam.look_at = (0.0, 0.0, 0.0)
         cam.up = (0.0, 0.0, 1.0)
-        cam.position = tuple(2.2 * reach * np.array([0.75, -0.55, 0.45]))
+        cam.position = tuple(1.6 * reach * np.array([0.75, -0.55, 0.45]))
 
     def _hide_hands(self, hidden: bool) -> None:
         for frames in self.links:

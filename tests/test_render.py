@@ -1,0 +1,73 @@
+"""``bimanwarp render``: a PNG grid of grasps from MuJoCo's offscreen renderer (OSMesa when headless).
+
+Renders run in a subprocess of the CLI: MuJoCo picks its OpenGL backend when it is first
+imported, and other tests of this session import it without one.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from .grasp_files import write_files
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory, hand_pair):
+    return write_files(tmp_path_factory.mktemp("render"), hand_pair)
+
+
+def _cli(*args, timeout=300):
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
+    return subprocess.run([sys.executable, "-m", "bimanwarp.cli", *map(str, args)], capture_output=True, text=True, env=env, timeout=timeout)
+
+
+def _pixels(path):
+    import matplotlib.image as mpimg
+
+    return (mpimg.imread(path)[..., :3] * 255).astype(np.int16)
+
+
+def test_render_png_differs_between_grasps(files, tmp_path):
+    outs = []
+    for i in (0, 1):
+        out = tmp_path / f"g{i}.png"
+        r = _cli("render", files["validated"], "--grasps", i, "--tile", "200x160", "--out", out)
+        assert r.returncode == 0, r.stderr[-2000:]
+        assert out.is_file() and out.stat().st_size > 1000 and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        outs.append(_pixels(out))
+    a, b = outs
+    assert a.shape == b.shape and a.std() > 5  # not blank
+    changed = np.mean(np.any(np.abs(a - b) > 8, axis=-1))
+    assert changed > 0.01, f"only {changed:.2%} of the pixels differ between grasps 0 and 1"
+    grid = tmp_path / "grid.png"
+    r = _cli("render", files["validated"], "--filter", "all", "--n", 3, "--tile", "120x100", "--no-contacts", "--out", grid)
+    assert r.returncode == 0, r.stderr[-2000:]
+    h, w = _pixels(grid).shape[:2]
+    assert w == 2 * 120 and h >= 2 * 100  # 3 tiles on a 2 x 2 grid (+ the title row)
+
+
+def test_render_errors(files, tmp_path, capsys):
+    from bimanwarp.cli import main
+
+    cases = [
+        ([tmp_path / "missing.usda"], "no such file"),
+        ([files["validated"], "--out", tmp_path / "x.jpg"], "must end in .png"),
+        ([files["validated"], "--grasps", "7"], "out of range"),
+        ([files["validated"], "--grasps", "a,b"], "comma-separated"),
+        ([files["validated"], "--filter", "no contact"], "no grasp with validation result"),
+        ([files["plain"], "--filter", "success"], "not validated"),
+        ([files["validated"], "--n", "0"], "at least 1"),
+        ([files["validated"], "--tile", "big"], "WIDTHxHEIGHT"),
+    ]
+    for args, msg in cases:
+        if "--out" not in map(str, args):
+            args = [*args, "--out", tmp_path / "never.png"]
+        assert main(["render", *map(str, args)]) == 2, args
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("bimanwarp: error: ") and msg in err[0], (args, err)
+    assert not (tmp_path / "never.png").exists()
