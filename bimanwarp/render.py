@@ -32,8 +32,9 @@ from .errors import BimanwarpError  # noqa: E402
 def _mujoco():
     try:
         import mujoco
-    except ImportError as e:  # pragma: no cover - a dependency of newton[sim]
-        raise BimanwarpError("bimanwarp render needs mujoco (pip install mujoco)") from e
+    except Exception as e:  # noqa: BLE001 - ImportError, or PyOpenGL failing to load the requested GL library
+        raise BimanwarpError(f"cannot import mujoco with MUJOCO_GL={os.environ.get('MUJOCO_GL', '')!r} ({type(e).__name__}: {e}); "
+                             "headless machines need OSMesa: apt-get install libosmesa6") from None
     if not hasattr(mujoco, "Renderer") or not hasattr(mujoco, "GLContext"):
         gl = os.environ.get("MUJOCO_GL", "")
         raise BimanwarpError(

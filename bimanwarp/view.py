@@ -396,7 +396,7 @@ class GraspViewer:
             with gui.add_folder("Recording"):
                 gui.add_markdown(f"lift test of grasp **{rec.grasp_index}** ({rec.object_name}), {len(rec.trial_names)} trials, "
                                  f"{rec.n_frames - 1} steps at {rec.fps:g}/s; moved " +
-                                 ", ".join(f"{n} {1e3 * d:.0f} mm" for n, d in zip(rec.trial_names, rec.displacement)))
+                                 ", ".join(f"{n} {_length(d)}" for n, d in zip(rec.trial_names, rec.displacement)))
                 self.gui_rec = gui.add_checkbox("Show recording", initial_value=self.sources.path == rec.path)
                 self.gui_trial = gui.add_dropdown("Trial", tuple(rec.trial_names), initial_value=rec.trial_names[0])
                 self.gui_frame = gui.add_slider("Step", min=0, max=rec.n_frames - 1, step=1, initial_value=0)
@@ -568,8 +568,8 @@ class GraspViewer:
                                          shaft_radius=0.004, head_radius=0.01, head_length=0.025)
             moved = np.linalg.norm(rec.object_tf[f, k, :3] - rec.object_tf[0, k, :3])
             self.gui_info.content = (f"**recording** of grasp **{rec.grasp_index}** ({rec.object_name}), trial **{rec.trial_names[k]}**, "
-                                     f"step {f} / {rec.n_frames - 1}: object moved {1e3 * moved:.1f} mm "
-                                     f"(final {1e3 * rec.displacement[k]:.1f} mm)")
+                                     f"step {f} / {rec.n_frames - 1}: object moved {_length(moved)} "
+                                     f"(final {_length(rec.displacement[k])})")
 
     def _play_loop(self) -> None:
         while not self._stop.is_set():

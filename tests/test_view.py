@@ -234,6 +234,10 @@ def test_browser_shows_and_steps_grasps(files, hand_pair):
         time.sleep(2.0)
         shot1 = ARTIFACTS / "grasp1.png"
         drv.save_screenshot(str(shot1))
+        from selenium.webdriver.common.keys import Keys
+
+        drv.find_element(By.TAG_NAME, "body").send_keys(Keys.ARROW_RIGHT)  # the arrow keys step too (viser hotkeys)
+        _wait(lambda: v.index == 2, 20, "the right-arrow key to reach the server")
         a, b = _pixels(shot0), _pixels(shot1)
         assert a.shape == b.shape and a.std() > 1.0  # not a blank page
         changed = np.mean(np.any(np.abs(a - b) > 8, axis=-1))
