@@ -315,7 +315,7 @@ class GraspViewer:
             import viser
         except ImportError as e:  # pragma: no cover - a dependency
             raise BimanwarpError("the viewer needs viser (pip install viser)") from e
-        from .hand import SIDES, HandPair, visual_meshes
+        from .hand import HandPair
 
         self.sources, self.cfg, self.look = sources, cfg, look
         self.hands = HandPair(device="cpu")
@@ -326,6 +326,16 @@ class GraspViewer:
         except OSError as e:
             raise BimanwarpError(f"cannot serve on {host}:{port} ({e})") from None
         self.host, self.port = host, int(self.server.get_port())
+        try:
+            self._build_scene(sources)
+        except BaseException:
+            self.close()  # never leave a server thread behind
+            raise
+
+    def _build_scene(self, sources: Sources) -> None:
+        from .hand import SIDES, visual_meshes
+
+        look = self.look
         sc = self.server.scene
         sc.set_up_direction("+z")
         self.links: list[list] = []
@@ -344,6 +354,8 @@ class GraspViewer:
         self._object_key = None
         self._build_gui()
         self.set_source(sources.names[0])
+        if sources.recording is not None and sources.recording.path == sources.path:
+            self.set_recording_mode(True)  # given a recording alone: start in playback
         self._player = threading.Thread(target=self._play_loop, daemon=True)
         self._player.start()
 
@@ -397,7 +409,7 @@ class GraspViewer:
                 gui.add_markdown(f"lift test of grasp **{rec.grasp_index}** ({rec.object_name}), {len(rec.trial_names)} trials, "
                                  f"{rec.n_frames - 1} steps at {rec.fps:g}/s; moved " +
                                  ", ".join(f"{n} {_length(d)}" for n, d in zip(rec.trial_names, rec.displacement)))
-                self.gui_rec = gui.add_checkbox("Show recording", initial_value=self.sources.path == rec.path)
+                self.gui_rec = gui.add_checkbox("Show recording", initial_value=False)
                 self.gui_trial = gui.add_dropdown("Trial", tuple(rec.trial_names), initial_value=rec.trial_names[0])
                 self.gui_frame = gui.add_slider("Step", min=0, max=rec.n_frames - 1, step=1, initial_value=0)
                 self.gui_play = gui.add_checkbox("Play", initial_value=False)
@@ -599,9 +611,14 @@ def serve(path: str | Path, host: str = VIEW.host, port: int = VIEW.port, record
     sources = Sources(path)
     if recording is not None:
         sources.attach_recording(recording)
+    sources.get().select(result)  # a bad filter fails before the server starts
     viewer = GraspViewer(sources, host=host, port=port)
     if result != "all":
-        viewer.set_filter(result)
+        try:
+            viewer.set_filter(result)
+        except BaseException:
+            viewer.close()
+            raise
     return viewer
 
 

@@ -60,6 +60,20 @@ def test_inputs_and_validation_results(files):
     assert not rec.get().has_contacts
 
 
+def test_recording_alone_starts_in_playback(files):
+    from bimanwarp.view import serve
+
+    v = serve(files["recording"], port=0)
+    try:
+        assert v.playing_recording and v.node("/load").visible and v.gui_filter.disabled
+        v.show_frame(5, 4)  # trial +z, last step: the synthetic object slid 4 cm up
+        np.testing.assert_allclose(np.array(v.node("/object").position), [0.0, 0.0, 0.04], atol=1e-6)
+    finally:
+        v.close()
+    with pytest.raises(BimanwarpError, match="not validated"):
+        serve(files["plain"], port=0, result="success")  # fails before a server starts
+
+
 def test_bad_inputs_give_one_line_errors(tmp_path, files, capsys):
     from bimanwarp.cli import main
     from bimanwarp.view import Sources
