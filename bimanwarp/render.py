@@ -26,6 +26,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .config import LOOK, RENDER, RenderConfig, SceneLook  # noqa: E402
+from .device import host_device  # noqa: E402
 from .errors import BimanwarpError  # noqa: E402
 
 
@@ -177,7 +178,7 @@ def render_tiles(src, indices, cfg: RenderConfig = RENDER, look: SceneLook = LOO
     from .hand import HandPair
     from .view import pose_grasps
 
-    hands = hands or HandPair(device="cpu")
+    hands = hands or HandPair(device=host_device())
     g = src.grasps
     k = g.contacts.shape[1] if contacts and src.has_contacts else 0
     scene = build_scene(g.object_vertices, g.object_faces, hands, n_contacts=max(k, 1), look=look, size=cfg.tile)

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import LOOK, VIEW, SceneLook, ViewConfig
+from .device import host_device
 from .errors import BimanwarpError
 
 #: filter choices; a grasp's validation ``reason`` "ok" is shown as "success"
@@ -318,7 +319,7 @@ class GraspViewer:
         from .hand import HandPair
 
         self.sources, self.cfg, self.look = sources, cfg, look
-        self.hands = HandPair(device="cpu")
+        self.hands = HandPair(device=host_device())
         self._lock = threading.RLock()
         self._stop = threading.Event()
         try:
@@ -350,6 +351,7 @@ class GraspViewer:
         self.shown = np.zeros(0, int)  # grasp indices passing the filter
         self.cursor = 0
         self.index = 0
+        self.displayed = -1  # the grasp whose scene update has finished (set last: GUI callbacks run on viser's threads)
         self.playing_recording = False
         self._object_key = None
         self._build_gui()
@@ -482,6 +484,7 @@ class GraspViewer:
         self._pose_hands(self._posed.body_tf)
         self._draw_contacts()
         self.gui_info.content = grasp_summary_markdown(self.source, self.index, cursor, len(self.shown))
+        self.displayed = self.index
 
     # -- drawing
     def _draw_object(self, v: np.ndarray, f: np.ndarray, key) -> None:

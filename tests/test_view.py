@@ -236,13 +236,13 @@ def test_browser_shows_and_steps_grasps(files, hand_pair):
         _wait(lambda: any(b.text.strip() == "Next" for b in drv.find_elements(By.TAG_NAME, "button")), 30, "the GUI panel")
         names = set(v.node_names())
         assert "/object" in names and "/hands/right/palm" in names and "/hands/left/palm" in names
-        assert v.index == 0
+        _wait(lambda: v.displayed == 0, 20, "the first grasp to be drawn")
         before = {s: _palm(v, s) for s in ("right", "left")}
         time.sleep(2.0)  # let the client draw the scene it was sent
         shot0 = ARTIFACTS / "grasp0.png"
         drv.save_screenshot(str(shot0))
         next(b for b in drv.find_elements(By.TAG_NAME, "button") if b.text.strip() == "Next").click()  # through the browser
-        _wait(lambda: v.index == 1, 20, "the Next button to reach the server")
+        _wait(lambda: v.displayed == 1, 20, "the Next button to reach the server and the scene to update")
         for s in ("right", "left"):
             assert not np.allclose(_palm(v, s), before[s])
         time.sleep(2.0)
@@ -251,7 +251,7 @@ def test_browser_shows_and_steps_grasps(files, hand_pair):
         from selenium.webdriver.common.keys import Keys
 
         drv.find_element(By.TAG_NAME, "body").send_keys(Keys.ARROW_RIGHT)  # the arrow keys step too (viser hotkeys)
-        _wait(lambda: v.index == 2, 20, "the right-arrow key to reach the server")
+        _wait(lambda: v.displayed == 2, 20, "the right-arrow key to reach the server and the scene to update")
         a, b = _pixels(shot0), _pixels(shot1)
         assert a.shape == b.shape and a.std() > 1.0  # not a blank page
         changed = np.mean(np.any(np.abs(a - b) > 8, axis=-1))
