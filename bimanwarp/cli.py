@@ -380,6 +380,8 @@ def cmd_experiment(args) -> int:
 
         if args.grasps_per_object < 1:
             raise BimanwarpError(f"--grasps-per-object must be at least 1, got {args.grasps_per_object}")
+        t_start = time.perf_counter()
+        ex.set_reporter(lambda msg: con.print(f"[dim]{time.perf_counter() - t_start:7.1f} s[/]  {msg}", highlight=False, soft_wrap=True))
         run = {"density": ex.run_density_sweep, "friction": ex.run_friction_sweep, "baselines": ex.run_baselines,
                "diameter": ex.run_diameter_sweep}[args.name]
         table = run(args.objects, args.grasps_per_object, steps=args.steps, device=args.device, out_dir=args.out, seed=args.seed)

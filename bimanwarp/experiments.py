@@ -118,6 +118,35 @@ def _load(objects, diameter):
     return load_objects(objects, diameter=diameter)
 
 
+_REPORT = None  #: callable(str) receiving progress lines (the CLI prints them); None: silent
+
+
+def set_reporter(fn) -> None:
+    """Send the experiments' progress lines ("<object>: synthesizing left-only ...", "... done in 41 s") to ``fn``."""
+    global _REPORT
+    _REPORT = fn
+
+
+class _stage:
+    """``with _stage("msg"):`` reports msg, then how long it took."""
+
+    def __init__(self, msg: str):
+        self.msg = msg
+
+    def __enter__(self):
+        import time
+
+        self.t0 = time.perf_counter()
+        if _REPORT is not None:
+            _REPORT(f"{self.msg} ...")
+
+    def __exit__(self, *exc):
+        import time
+
+        if _REPORT is not None and exc[0] is None:
+            _REPORT(f"{self.msg}: done in {time.perf_counter() - self.t0:.1f} s")
+
+
 def synthesize_modes(obj, grasps: int, steps: int | None, seed: int, device, hands, modes, cfg=None) -> dict:
     """``{mode: GraspSet}`` for ``modes`` among both / right / left / uni2bim of one object, all with
     the object's seed; uni2bim pairs the right-only and left-only sets (synthesized once)."""
@@ -128,8 +157,12 @@ def synthesize_modes(obj, grasps: int, steps: int | None, seed: int, device, han
     cfg = cfg or DEFAULT
     s = object_seed(seed, obj.name)
     need = set(m for m in modes if m != "uni2bim") | ({"right", "left"} if "uni2bim" in modes else set())
-    sets = {m: synthesize(obj, grasps, steps, seed=s, device=device, hands=hands, cfg=cfg, hand_mode=m)
-            for m in ("both", "right", "left") if m in need}
+    n_steps = cfg.mala.steps if steps is None else steps
+    sets = {}
+    for m in ("both", "right", "left"):
+        if m in need:
+            with _stage(f"{obj.name}: synthesizing {BASELINE_METHODS[m]} ({grasps} grasps x {n_steps} steps)"):
+                sets[m] = synthesize(obj, grasps, steps, seed=s, device=device, hands=hands, cfg=cfg, hand_mode=m)
     if "uni2bim" in modes:
         sets["uni2bim"] = uni2bim(obj, sets["right"], sets["left"], hands=hands, cfg=cfg)
     return {m: sets[m] for m in modes}
@@ -205,7 +238,11 @@ def _validate_sets(sets_per_obj, objs, hands, device, vbase, density=None, frict
     from .validate import validate
 
     cfg = _vcfg(vbase, density, friction)
-    return [validate(o, g, hands=hands, cfg=cfg, device=device) for o, g in zip(objs, sets_per_obj)]
+    out = []
+    for o, g in zip(objs, sets_per_obj):
+        with _stage(f"{o.name}: validating {len(g)} grasps (density {cfg.lift.density:g}, friction {cfg.lift.friction:g})"):
+            out.append(validate(o, g, hands=hands, cfg=cfg, device=device))
+    return out
 
 
 def _setup(objects, diameter, device, hands):
@@ -310,7 +347,7 @@ def run_diameter_sweep(objects="library:4", grasps_per_object: int = 8, steps: i
 __all__ = [
     "BASELINE_METHODS", "CSV_COLUMNS", "DENSITIES", "DIAMETERS", "FRICTIONS", "PAPER_BASELINES", "PAPER_DENSITY", "PAPER_FRICTION",
     "diversity", "grasp_joints", "joint_entropy", "markdown_table", "run_baselines", "run_density_sweep", "run_diameter_sweep",
-    "run_friction_sweep", "synthesize_modes",
+    "run_friction_sweep", "set_reporter", "synthesize_modes",
 ]
 
 
