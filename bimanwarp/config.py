@@ -81,6 +81,22 @@ class MalaConfig:
     #: clamp proposed joint angles to their limits (the public code's joint_limit_clamp);
     #: without it only E_joint keeps them in range
     clamp_joints: bool = True
+    #: Hard limit on the hands' self- and inter-hand penetration (m, the unweighted E_selfpen /
+    #: E_bimpen, sums of keypoint/point depths; 0 = off, the public code's behaviour): the
+    #: Metropolis step rejects a proposal that takes one of ``hard_terms`` above this and above
+    #: its current value -- a state beyond it may only move toward it, as ``clamp_joints`` does
+    #: for the joint limits. Why: at the early temperatures (T ~ 1-18) a 10 mm finger-into-finger
+    #: overlap costs spen * 0.01 = 0.1 and is accepted freely; its gradient cannot undo it later,
+    #: because RMSProp's batch-mean normalization is dominated by E_fc's gradient (10^2-10^5 per
+    #: unit near mesh edges, from the contact normals) and because an adjacent finger that has
+    #: crossed the other's axis is pushed *through* it, into the joint limit. Measured (demo
+    #: basin, paper protocol, 16 grasps x 10,000 steps, seeds 0 and 1): off, 7 of 32 grasps
+    #: failed the penetration check, all by adjacent-finger overlap (3-14 mm); at 0.0005, 2 of 32
+    #: (both hand-object, 1.6 and 2.3 mm; self-penetration <= 0.5 mm in all 32) -- but success
+    #: stayed 8 of 32 and more grasps slipped (held 11 -> 8 of 32), so it is opt-in until a
+    #: larger A/B decides. 0.0005 leaves the 1.5 mm check room for hand-object contact.
+    hard_penetration: float = 0.0
+    hard_terms: tuple = ("selfpen", "bimpen")
 
 
 @dataclass(frozen=True)

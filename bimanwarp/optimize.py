@@ -6,7 +6,9 @@ accept/reject -> step counter. Schedules read the step counter on the device, so
 whole step is captured once as a CUDA graph and replayed; the host syncs only when it asks
 for statistics. A proposal whose energy, pose or gradient is not finite is rejected (and
 counted), so a NaN never enters the batch; a grasp whose *initial* energy is not finite takes
-the first finite proposal.
+the first finite proposal. With ``MalaConfig.hard_penetration`` > 0, a proposal that takes the
+self- or inter-hand penetration term above that limit (and above its current value) is
+rejected as well.
 """
 
 from __future__ import annotations
@@ -72,6 +74,8 @@ class MalaOptimizer:
         self.accepted = wp.zeros(1, dtype=int, device=d)
         self.nonfinite = wp.zeros(1, dtype=int, device=d)
         self.steps_done = 0
+        #: terms under MalaConfig.hard_penetration: self- and inter-hand penetration
+        self.hard_cols = wp.array([ENERGY_TERMS.index(t) for t in cfg.hard_terms], dtype=int, device=d)
         # pose entries the energy ignores (single-hand mode: the parked hand) never move: their
         # gradient is 0, so RMSProp's v is 0 and the Langevin noise there would be huge
         fz = energy.frozen_dims() if hasattr(energy, "frozen_dims") else None
@@ -94,7 +98,7 @@ class MalaOptimizer:
         wp.launch(K.metropolis, dim=self.batch, inputs=[
             self.energy_cur, self.buf.total, self.terms, self.buf.terms, self.pose, self.new_pose, self.grad, self.new_pose.grad,
             self.contacts, self.new_contacts, self.step_counter, self.seed, c.temperature, c.temp_decay, c.temp_period, force,
-            self.accepted, self.nonfinite], device=self.device)
+            self.hard_cols, float(c.hard_penetration), self.accepted, self.nonfinite], device=self.device)
         self._tape.zero()
 
     def _step_body(self) -> None:

@@ -106,10 +106,17 @@ def metropolis(
     temp_decay: float,
     temp_period: int,
     force: int,
+    hard_cols: wp.array(dtype=int),
+    hard_limit: float,
     accepted: wp.array(dtype=int),
     rejected_nonfinite: wp.array(dtype=int),
 ):
-    """Accept the proposal with probability min(1, exp((E - E') / T)); never a non-finite one."""
+    """Accept the proposal with probability min(1, exp((E - E') / T)); never a non-finite one.
+
+    Hard limit (``hard_limit`` > 0): a proposal whose unweighted term ``hard_cols[i]`` exceeds
+    both ``hard_limit`` and the current state's value is rejected outright (a state already
+    beyond the limit may only move toward it), like the joint clamp for joint limits.
+    """
     b = wp.tid()
     e_new = new_energy[b]
     ok = wp.isfinite(e_new)
@@ -119,6 +126,11 @@ def metropolis(
     if not ok:
         wp.atomic_add(rejected_nonfinite, 0, 1)
         return
+    if force == 0 and hard_limit > 0.0 and wp.isfinite(energy[b]):
+        for i in range(hard_cols.shape[0]):
+            t = hard_cols[i]
+            if new_terms[b, t] > wp.max(hard_limit, terms[b, t]):
+                return
     accept = force != 0 or not wp.isfinite(energy[b])
     if not accept:
         T = schedule(temperature, temp_decay, temp_period, step[0])

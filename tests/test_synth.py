@@ -123,3 +123,32 @@ def test_synth_cli_bad_input(tmp_path, capsys):
     assert "no object named" in capsys.readouterr().err
     with pytest.raises(BimanwarpError):
         synthesize(load_scene_objects(demo_scene_path())[0], 0, steps=1, device="cpu")
+
+
+def test_hard_penetration_limit_holds_in_mala(hand_pair, demo_object):
+    """MalaConfig.hard_penetration: no accepted step takes E_selfpen / E_bimpen above the limit
+    (or above the current value, for a state already beyond it)."""
+    from dataclasses import replace
+
+    from bimanwarp.config import DEFAULT
+
+    limit = 1e-4  # small, so that the unconstrained run below exceeds it
+    E = Energy(demo_object, hand_pair)
+    pose, contacts = initialize(demo_object, hand_pair, 8, seed=11)
+    start = E.terms(pose, contacts)
+    cfg = replace(DEFAULT.mala, hard_penetration=limit)
+    opt = MalaOptimizer(E, pose, contacts, cfg, seed=11)
+    worst = {t: start[t].copy() for t in cfg.hard_terms}
+    for _ in range(6):
+        opt.run(25)
+        r = opt.result()
+        for t in cfg.hard_terms:
+            assert np.all(r["terms"][t] <= np.maximum(limit, worst[t]) + 1e-7), t
+            worst[t] = r["terms"][t].copy()
+    # without the limit the same run goes above it somewhere (the case exercises the limit)
+    free = MalaOptimizer(E, pose, contacts, DEFAULT.mala, seed=11)
+    peak = np.zeros(8)
+    for _ in range(6):
+        free.run(25)
+        peak = np.maximum(peak, free.result()["terms"]["selfpen"])
+    assert np.any(peak > np.maximum(limit, start["selfpen"]))
