@@ -61,6 +61,11 @@ class EnergyConfig:
     max_object_vertices: int = 2048
     #: floor of det(G G^T) in E_vew = det(G G^T)^(-1/2) (contacts on one line make it 0)
     vew_det_floor: float = 1e-12
+    #: E_vew weight in single-hand mode (the left-/right-only and Uni2Bim baselines). The paper's
+    #: unimanual baselines follow DexGraspNet, whose energy has no E_vew (a BimanGrasp addition);
+    #: over one hand's 4 contacts it also stalls the approach (basin_000 at 0.2 m, 8 grasps x
+    #: 4,000 steps: contacts 5.7-11.8 cm summed over the 4 with it, 0.5-1.8 cm without).
+    single_hand_vew: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,9 @@ E = w_fc E_fc + w_dis E_dis + w_pen E_objpen + w_spen E_selfpen + w_bimpen E_bim
 
 Single-hand mode (``hand_mode="right"`` or ``"left"``, the DexGraspNet-style baselines): every
 term is taken over that hand alone -- E_dis / E_fc / E_vew over its 4 contacts, E_objpen,
-E_selfpen, E_joint over its points and joints -- and E_bimpen is 0; the other hand's pose and
+E_selfpen, E_joint over its points and joints -- and E_bimpen is 0; E_vew is reported but
+weighted ``cfg.single_hand_vew`` (0: DexGraspNet's energy, which the paper's unimanual
+baselines follow); the other hand's pose and
 contacts do not enter the energy at all (its gradient is exactly 0). ``"both"`` (default) is the
 bimanual energy, unchanged.
 """
@@ -84,7 +86,11 @@ class Energy:
 
             verts = verts[farthest_point_indices(verts, cfg.max_object_vertices, np.random.default_rng(seed))]
         self.object_points = wp.array(np.concatenate([pts, verts]).astype(np.float32), dtype=wp.vec3, device=d)
-        self.weights = wp.array(np.asarray(cfg.weights.as_tuple(), np.float32), dtype=float, device=d)
+        w = np.asarray(cfg.weights.as_tuple(), np.float32)
+        if hand_mode != "both":  # DexGraspNet's single-hand energy (see EnergyConfig.single_hand_vew)
+            w[ENERGY_TERMS.index("vew")] = cfg.single_hand_vew
+        self.weight_values = w
+        self.weights = wp.array(w, dtype=float, device=d)
         self.max_dist = float(DEFAULT.objects.sdf_max_dist)
         self.bimanual = bimanual and hand_mode == "both"
         assert len(ENERGY_TERMS) == K.N_TERMS

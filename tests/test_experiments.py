@@ -12,6 +12,7 @@ import pytest
 from bimanwarp import experiments as X
 from bimanwarp.config import DEFAULT_VALIDATION
 from bimanwarp.energy import Energy
+from bimanwarp.grasps import ENERGY_TERMS
 from bimanwarp.hand import HandPair
 from bimanwarp.init import PARK_DISTANCE, initialize, park_hand, park_pose
 from bimanwarp.library import load_objects
@@ -56,6 +57,11 @@ def test_single_hand_energy_ignores_the_other_hand(obj, hands, mode):
         for k in base:
             np.testing.assert_array_equal(t[k], base[k])
     assert np.all(base["bimpen"] == 0)
+    # DexGraspNet's single-hand energy: E_vew is reported but not weighted
+    w = dict(zip(ENERGY_TERMS, e.weight_values))
+    assert w["vew"] == 0.0 and np.all(base["vew"] > 0)
+    np.testing.assert_allclose(base["total"], sum(w[k] * base[k] for k in ENERGY_TERMS), rtol=1e-5)
+    assert dict(zip(ENERGY_TERMS, Energy(obj, hands).weight_values))["vew"] == 0.5
     # the active hand's initial pose is the bimanual initialization's
     both, cb = initialize(obj, hands, 3, seed=1)
     act = slice((1 - other) * hd, (2 - other) * hd)
