@@ -232,6 +232,9 @@ class DecompositionConfig:
     seed: int = 0
     #: An object whose volume is at least this fraction of its convex hull's is used as its hull.
     convex_ratio: float = 0.999
+    #: vertices rounded to this many decimals (of a metre) before CoACD and its cache key, so
+    #: that copies of one mesh a few ulps apart (e.g. reloaded from a grasp file) get the same pieces
+    vertex_decimals: int = 8
 
 
 @dataclass(frozen=True)

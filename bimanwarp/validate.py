@@ -192,12 +192,15 @@ def convex_decomposition(obj, cfg: DecompositionConfig = DEFAULT_VALIDATION.deco
     """
     import trimesh
 
-    mesh = trimesh.Trimesh(obj.vertices, obj.faces, process=False)
+    # CoACD's output changes with the last bit of its input: the same object reloaded from a grasp
+    # file (re-centred, 1e-17 m apart) would get other pieces. Rounded to 10 nm, it gets the same.
+    verts = np.round(np.asarray(obj.vertices, dtype=np.float64), cfg.vertex_decimals) + 0.0  # + 0.0: no -0.0
+    mesh = trimesh.Trimesh(verts, obj.faces, process=False)
     hull = mesh.convex_hull
     if mesh.volume >= cfg.convex_ratio * hull.volume:
         return [(np.asarray(hull.vertices), np.asarray(hull.faces))]
     h = hashlib.sha256()
-    h.update(np.ascontiguousarray(obj.vertices, dtype=np.float64).tobytes())
+    h.update(np.ascontiguousarray(verts).tobytes())
     h.update(np.ascontiguousarray(obj.faces, dtype=np.int64).tobytes())
     h.update(repr((cfg.threshold, cfg.max_convex_hull, cfg.preprocess_resolution, cfg.seed)).encode())
     path = cache_dir() / "coacd" / f"{h.hexdigest()}.npz"
@@ -211,7 +214,7 @@ def convex_decomposition(obj, cfg: DecompositionConfig = DEFAULT_VALIDATION.deco
         raise BimanwarpError(f"{obj.name}: the object is not convex and coacd is not installed (pip install coacd)") from None
     coacd.set_log_level("error")
     parts = coacd.run_coacd(
-        coacd.Mesh(np.asarray(obj.vertices, np.float64), np.asarray(obj.faces, np.int32)),
+        coacd.Mesh(verts, np.asarray(obj.faces, np.int32)),
         threshold=cfg.threshold, max_convex_hull=cfg.max_convex_hull,
         preprocess_resolution=cfg.preprocess_resolution, seed=cfg.seed,
     )

@@ -163,6 +163,15 @@ def test_convex_object_is_its_own_hull_and_concave_one_is_decomposed(box, tmp_pa
     assert len(list((tmp_path / "coacd").glob("*.npz"))) == 1
     p2 = convex_decomposition(ell)  # from the cache
     assert len(p2) == len(p1) and all(np.array_equal(x[0], y[0]) for x, y in zip(p1, p2))
+    # the same mesh a few ulps off (as after reloading it from a grasp file) gets the same pieces,
+    # computed afresh as well as from the cache
+    from bimanwarp.objects import ObjectModel
+
+    nudged = ObjectModel(ell.name, ell.vertices + 1e-16 * np.sign(ell.vertices), ell.faces, ell.density, ell.friction,
+                         ell.scale, np.zeros(3), [])
+    assert not np.array_equal(nudged.vertices, ell.vertices)
+    for p3 in (convex_decomposition(nudged), convex_decomposition(nudged, use_cache=False)):
+        assert len(p3) == len(p1) and all(np.array_equal(x[0], y[0]) for x, y in zip(p1, p3))
 
 
 def test_result_summary(box_result):
