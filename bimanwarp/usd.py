@@ -391,26 +391,34 @@ def write_grasps(path: str | Path, grasps: "GraspSet", hands: "HandPair | None" 
     return path
 
 
+def _bimanwarp_prim(path: Path, prim_path: str, fmt: str, what: str):
+    """(stage, prim, get) of a stage bimanwarp wrote: ``prim_path`` must carry ``bimanwarp:format``
+    = ``fmt``; ``get(name)`` reads attribute ``bimanwarp:<name>`` or raises SceneError naming it."""
+    stage = _open_stage(path)
+    prim = stage.GetPrimAtPath(prim_path)
+    if not prim or _attr(prim, "bimanwarp:format") != fmt:
+        raise SceneError(f"{path}: not a bimanwarp {what} (no {prim_path} prim with bimanwarp:format = {fmt!r})")
+
+    def get(name: str):
+        v = _attr(prim, f"bimanwarp:{name}")
+        if v is None:
+            raise SceneError(f"{path}:{prim_path}: missing attribute bimanwarp:{name}")
+        return v
+
+    return stage, prim, get
+
+
 def read_grasps(path: str | Path) -> "GraspSet":
     """Rebuild the GraspSet from a stage written by :func:`write_grasps` (SceneError otherwise)."""
     import json
 
-    from pxr import Usd, UsdGeom
+    from pxr import UsdGeom
 
     from .errors import BimanwarpError
     from .grasps import ENERGY_TERMS, GraspSet
 
     path = Path(path)
-    stage = _open_stage(path)
-    gp = stage.GetPrimAtPath(GRASPS_PATH)
-    if not gp or _attr(gp, "bimanwarp:format") != GRASP_FORMAT:
-        raise SceneError(f"{path}: not a bimanwarp grasp stage (no {GRASPS_PATH} prim with bimanwarp:format = {GRASP_FORMAT!r})")
-
-    def get(name: str):
-        v = _attr(gp, f"bimanwarp:{name}")
-        if v is None:
-            raise SceneError(f"{path}:{GRASPS_PATH}: missing attribute bimanwarp:{name}")
-        return v
+    stage, gp, get = _bimanwarp_prim(path, GRASPS_PATH, GRASP_FORMAT, "grasp stage")
 
     def array(name: str, dtype, shape=None) -> np.ndarray:
         a = np.asarray(get(name), dtype=dtype)
@@ -777,16 +785,7 @@ def read_recording(path: str | Path, spec=None) -> Recording:
     from .hand import SIDES
 
     path = Path(path)
-    stage = _open_stage(path)
-    rec = stage.GetPrimAtPath(RECORDING_PATH)
-    if not rec or _attr(rec, "bimanwarp:format") != RECORDING_FORMAT:
-        raise SceneError(f"{path}: not a bimanwarp recording (no {RECORDING_PATH} prim with bimanwarp:format = {RECORDING_FORMAT!r})")
-
-    def get(name: str):
-        v = _attr(rec, f"bimanwarp:{name}")
-        if v is None:
-            raise SceneError(f"{path}:{RECORDING_PATH}: missing attribute bimanwarp:{name}")
-        return v
+    stage, rec, get = _bimanwarp_prim(path, RECORDING_PATH, RECORDING_FORMAT, "recording")
 
     names = [str(x) for x in get("trialNames")]
     steps = int(get("steps"))
