@@ -464,10 +464,10 @@ def _plot_history(history, png, title=""):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .config import DEFAULT
+    from .energy import term_weights
 
     steps = [h[0] for h in history]
-    w = dict(zip(("fc", "dis", "objpen", "selfpen", "bimpen", "joint", "vew"), DEFAULT.energy.weights.as_tuple()))
+    w = term_weights()  # synth is bimanual
     fig, ax = plt.subplots(figsize=(7, 4.2), dpi=120)
     ax.plot(steps, [h[1] for h in history], "k-", lw=2, label="total")
     for name in w:

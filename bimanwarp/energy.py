@@ -43,6 +43,15 @@ ENERGY_POINTS = ("contact_candidates", "keypoints", "collision_points")  #: the 
 HAND_MODES = ("both", "right", "left")
 
 
+def term_weights(cfg: EnergyConfig = DEFAULT.energy, hand_mode: str = "both") -> dict[str, float]:
+    """``{term: weight}`` in :data:`ENERGY_TERMS` order for ``hand_mode``: in single-hand mode
+    E_vew is weighted ``cfg.single_hand_vew`` (DexGraspNet's energy, see EnergyConfig)."""
+    w = dict(zip(ENERGY_TERMS, cfg.weights.as_tuple()))
+    if hand_mode in ("right", "left"):
+        w["vew"] = cfg.single_hand_vew
+    return w
+
+
 @dataclass
 class EnergyBuffers:
     """Device arrays of one energy evaluation for B grasps."""
@@ -86,11 +95,8 @@ class Energy:
 
             verts = verts[farthest_point_indices(verts, cfg.max_object_vertices, np.random.default_rng(seed))]
         self.object_points = wp.array(np.concatenate([pts, verts]).astype(np.float32), dtype=wp.vec3, device=d)
-        w = np.asarray(cfg.weights.as_tuple(), np.float32)
-        if hand_mode != "both":  # DexGraspNet's single-hand energy (see EnergyConfig.single_hand_vew)
-            w[ENERGY_TERMS.index("vew")] = cfg.single_hand_vew
-        self.weight_values = w
-        self.weights = wp.array(w, dtype=float, device=d)
+        self.weight_values = np.asarray(list(term_weights(cfg, hand_mode).values()), np.float32)
+        self.weights = wp.array(self.weight_values, dtype=float, device=d)
         self.max_dist = float(DEFAULT.objects.sdf_max_dist)
         self.bimanual = bimanual and hand_mode == "both"
         assert len(ENERGY_TERMS) == K.N_TERMS

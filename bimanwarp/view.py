@@ -271,10 +271,10 @@ def quat_xyzw_to_wxyz(q: np.ndarray) -> np.ndarray:
 
 def grasp_summary_markdown(src: GraspSource, index: int, shown: int | None = None, total_shown: int | None = None) -> str:
     """The side panel: energy terms (unweighted, with the weight) and validation numbers of one grasp."""
-    from .config import DEFAULT
+    from .energy import term_weights
 
     g = src.grasps
-    w = dict(zip(("fc", "dis", "objpen", "selfpen", "bimpen", "joint", "vew"), DEFAULT.energy.weights.as_tuple()))
+    w = term_weights(hand_mode=g.meta.get("hand_mode", "both"))  # the weights these grasps were optimized with
     pos = f" ({shown + 1} of {total_shown} shown)" if shown is not None else ""
     lines = [f"**{src.name}**, grasp **{index}** of {len(g)}{pos}", ""]
     if np.isfinite(g.energy[index]):
