@@ -143,16 +143,24 @@ def load_scene_objects(path: str | Path, diameter: float | None = None, cfg: Obj
     return out
 
 
+def _init_world(stage, meters_per_unit: float = 1.0):
+    """Z up, ``meters_per_unit``, and a ``/World`` Xform as the default prim (returned)."""
+    from pxr import UsdGeom
+
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
+    UsdGeom.SetStageMetersPerUnit(stage, meters_per_unit)
+    world = UsdGeom.Xform.Define(stage, "/World")
+    stage.SetDefaultPrim(world.GetPrim())
+    return world
+
+
 def write_object_stage(path: str | Path, objects: list[tuple[str, np.ndarray, np.ndarray, dict]], meters_per_unit: float = 1.0) -> Path:
     """Write a stage with one object prim per (name, vertices, faces, attributes) entry."""
     Usd, UsdGeom, UsdPhysics, Sdf, _ = _pxr()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     stage = Usd.Stage.CreateNew(str(path))
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
-    UsdGeom.SetStageMetersPerUnit(stage, meters_per_unit)
-    root = UsdGeom.Xform.Define(stage, "/World")
-    stage.SetDefaultPrim(root.GetPrim())
+    _init_world(stage, meters_per_unit)
     for name, v, f, attrs in objects:
         xf = UsdGeom.Xform.Define(stage, f"/World/{name}")
         prim = xf.GetPrim()
@@ -296,10 +304,7 @@ def write_grasps(path: str | Path, grasps: "GraspSet", hands: "HandPair | None" 
 
     layer = Sdf.Layer.CreateAnonymous("grasps.usda")
     stage = Usd.Stage.Open(layer)
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
-    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
-    world = UsdGeom.Xform.Define(stage, "/World")
-    stage.SetDefaultPrim(world.GetPrim())
+    _init_world(stage)
     layer.documentation = f"bimanwarp grasp stage ({GRASP_FORMAT}, layout {layout}, {B} grasps of {grasps.object_name!r})"
 
     obj = _define_mesh(stage, OBJECT_PATH, grasps.object_vertices, grasps.object_faces).GetPrim()
@@ -655,10 +660,7 @@ def write_recording(path: str | Path, grasps: "GraspSet", index: int, trajectory
 
     layer = Sdf.Layer.CreateAnonymous("recording.usda")
     stage = Usd.Stage.Open(layer)
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
-    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
-    world = UsdGeom.Xform.Define(stage, "/World")
-    stage.SetDefaultPrim(world.GetPrim())
+    _init_world(stage)
     steps = n_frames - 1
     stage.SetStartTimeCode(0)
     stage.SetEndTimeCode(steps)
