@@ -6,6 +6,8 @@ import argparse
 import sys
 import time
 
+from dataclasses import replace
+
 import numpy as np
 
 from .errors import BimanwarpError
@@ -128,6 +130,10 @@ def cmd_synth(args) -> int:
         raise BimanwarpError(f"--batch must be at least 1, got {batch}")
     if steps < 0:
         raise BimanwarpError(f"--steps must be >= 0, got {steps}")
+    if args.preload is not None and not 0 <= args.preload < 0.005:
+        raise BimanwarpError(f"--preload must be in [0, 0.005) m, got {args.preload}")
+    if args.hard_penetration is not None and args.hard_penetration < 0:
+        raise BimanwarpError(f"--hard-penetration must be >= 0 m, got {args.hard_penetration}")
     out = Path(args.out)
     if out.suffix not in (".usda", ".usdc", ".usd"):
         raise BimanwarpError(f"--out must end in .usda, .usdc or .usd, got {out}")
@@ -144,7 +150,12 @@ def cmd_synth(args) -> int:
         def cb(st):
             bar.update(task, completed=st.step, energy=st.mean_energy, accept=st.accept_rate, temp=st.temperature)
 
-        grasps = synthesize(obj, batch, steps, seed=args.seed, device=device, hands=hands, callback=cb, every=args.report_every, history=history)
+        cfg = replace(DEFAULT, energy=replace(DEFAULT.energy, contact_model=args.contact_model,
+                                              preload=DEFAULT.energy.preload if args.preload is None else args.preload),
+                      mala=replace(DEFAULT.mala, hard_penetration=DEFAULT.mala.hard_penetration if args.hard_penetration is None
+                                   else args.hard_penetration))
+        grasps = synthesize(obj, batch, steps, seed=args.seed, device=device, cfg=cfg, hands=hands, callback=cb, every=args.report_every,
+                            history=history)
     dt = time.perf_counter() - t0
 
     t = Table(title=f"{len(grasps)} grasps of {obj.name} after {steps} steps ({dt:.1f} s, {len(grasps) / dt:.2f} grasps/s)")
@@ -180,7 +191,6 @@ def cmd_synth(args) -> int:
 
 def cmd_train_ddpm(args) -> int:
     """Train BimanGrasp-DDPM on the successful grasps of dataset shards."""
-    from dataclasses import replace
 
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
@@ -221,7 +231,6 @@ def cmd_sample(args) -> int:
         raise BimanwarpError(f"--out must end in .usda, .usdc or .usd, got {out}")
     device = resolve_device(args.device)
     obj = _pick_object(args)
-    from dataclasses import replace
 
     post = None if args.post_steps == 0 else replace(POSTPROCESS, steps=args.post_steps)
     grasps, t = sample_grasps(obj, args.n, args.ckpt, device=device, sampler=args.sampler, ddim_steps=args.ddim_steps, seed=args.seed, post=post)
@@ -235,7 +244,6 @@ def cmd_sample(args) -> int:
 
 
 def _validation_config(args):
-    from dataclasses import replace
 
     from .config import DEFAULT_VALIDATION, STRICT_VALIDATION
 
@@ -439,7 +447,6 @@ def cmd_render(args) -> int:
             indices = [int(x) for x in args.grasps.split(",") if x.strip()]
         except ValueError:
             raise BimanwarpError(f"--grasps must be comma-separated grasp indices, got {args.grasps!r}") from None
-    from dataclasses import replace
 
     from .config import RENDER
 
@@ -505,6 +512,7 @@ def _add_validation_args(p) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .config import DEFAULT
     ap = argparse.ArgumentParser(prog="bimanwarp", description="Bimanual Shadow Hand grasp synthesis on NVIDIA Warp.")
     sub = ap.add_subparsers(dest="command", required=True)
 
@@ -528,6 +536,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--layout", choices=("timeline", "grid"), default="timeline",
                    help="timeline: one grasp per time code; grid: all grasps side by side")
     p.add_argument("--plot", nargs="?", const="", default=None, help="write a PNG of energy vs step (default: next to --out)")
+    p.add_argument("--contact-model", choices=("sphere", "point"), default=DEFAULT.energy.contact_model,
+                   help="sphere (default): a contact is the capsule around its candidate; point: the candidate point (the paper's code)")
+    p.add_argument("--preload", type=float, metavar="M",
+                   help=f"aim contacts this deep into the object, penalize penetration only beyond it (default {DEFAULT.energy.preload} m)")
+    p.add_argument("--hard-penetration", type=float, metavar="M",
+                   help=f"reject MALA proposals that push self/inter-hand penetration past M metres (default {DEFAULT.mala.hard_penetration}; 0 = off)")
     p.add_argument("--report-every", type=int, default=50, help=argparse.SUPPRESS)
     p.add_argument("--validate", action="store_true", help="then run the Newton lift test + penetration check")
     _add_validation_args(p)

@@ -66,6 +66,21 @@ class EnergyConfig:
     #: over one hand's 4 contacts it also stalls the approach (basin_000 at 0.2 m, 8 grasps x
     #: 4,000 steps: contacts 5.7-11.8 cm summed over the 4 with it, 0.5-1.8 cm without).
     single_hand_vew: float = 0.0
+    #: how a contact candidate meets the object in E_dis / E_fc / E_vew. "sphere": the capsule
+    #: around the candidate (its axis point with the capsule radius, HandPair.contact_spheres), so
+    #: E_dis = 0 where the capsule touches the surface; "point": the candidate on the capsule's
+    #: surface itself (the paper's public code), which sits a few mm from where the capsule
+    #: touches, so E_dis and E_objpen pull against each other.
+    contact_model: str = "sphere"
+    #: squeeze built into the grasp (m): E_dis aims each contact this deep into the object and
+    #: E_objpen counts only depth beyond it, so a PD hand holding the grasp pose presses on the
+    #: object instead of touching it with zero force (the validator's 1.5 mm penetration check
+    #: is unchanged and still applies). 0: contacts at the surface (the paper). Measured (demo
+    #: basin 3.95 kg, paper protocol, 2 x 16 grasps x 10,000 steps, sphere contacts, hard limit
+    #: 0.0005): 0 -> 9/32 held and passed, 0.0005 -> 17/32 (1 penetration failure), 0.001 ->
+    #: 17/32 (7 penetration failures: hand-object 1.6-2.6 mm). Failed grasps drop the object
+    #: completely (free fall); held ones move < 1.5 cm: a tangent contact carries no force.
+    preload: float = 0.0005
 
 
 @dataclass(frozen=True)
@@ -98,9 +113,11 @@ class MalaConfig:
     #: basin, paper protocol, 16 grasps x 10,000 steps, seeds 0 and 1): off, 7 of 32 grasps
     #: failed the penetration check, all by adjacent-finger overlap (3-14 mm); at 0.0005, 2 of 32
     #: (both hand-object, 1.6 and 2.3 mm; self-penetration <= 0.5 mm in all 32) -- but success
-    #: stayed 8 of 32 and more grasps slipped (held 11 -> 8 of 32), so it is opt-in until a
-    #: larger A/B decides. 0.0005 leaves the 1.5 mm check room for hand-object contact.
-    hard_penetration: float = 0.0
+    #: stayed 8 of 32 while the grasps touched the object without squeezing it. With
+    #: ``EnergyConfig.preload`` 0.0005 the limit decides: off, 5/32 passed (19 of 32 held, 18
+    #: penetration failures, 17 of them self-penetration 1-15 mm); 0.0005, 17/32 (1 penetration
+    #: failure). 0.0005 leaves the 1.5 mm check room for hand-object contact; 0 = off.
+    hard_penetration: float = 0.0005
     hard_terms: tuple = ("selfpen", "bimpen")
 
 

@@ -3,10 +3,12 @@
 E = w_fc E_fc + w_dis E_dis + w_pen E_objpen + w_spen E_selfpen + w_bimpen E_bimpen
     + w_joints E_joint + w_vew E_vew        (weights: :class:`bimanwarp.config.EnergyWeights`)
 
-* E_dis: sum over the 8 chosen contacts of |signed distance| to the object surface.
+* E_dis: sum over the 8 chosen contacts of their |gap| to the object surface; with
+  ``contact_model="sphere"`` (default) a candidate is the sphere of its capsule around it
+  (gap = SDF(axis point) - radius), with ``"point"`` the candidate point itself.
 * E_fc = ||G c||: G the 6 x 24 grasp matrix of the contacts, c the inward object normals.
 * E_vew = det(G G^T)^(-1/2) (paper eq. 3), floored at ``vew_det_floor`` for collinear contacts.
-* E_objpen: true depths both ways -- the hands' collision spheres (capsule axis points with
+* E_objpen: true depths (beyond ``cfg.preload``, default 0) both ways -- the hands' collision spheres (capsule axis points with
   the capsule radius, box surface grids) inside the object's SDF, plus object surface points
   and mesh vertices inside the hands' capsules/boxes (thin object edges cannot slip through);
   the same measure as the validator's penetration check.
@@ -37,7 +39,8 @@ from .hand import HandPair, HandState
 from .kernels import energy_terms as K
 from .objects import ObjectModel
 
-ENERGY_POINTS = ("contact_candidates", "keypoints", "collision_points")  #: the FK point sets the energy reads
+#: contact point set per EnergyConfig.contact_model
+CONTACT_POINTS = {"sphere": "contact_spheres", "point": "contact_candidates"}
 
 #: Which hands a grasp uses: both (BimanGrasp), or one (the single-hand baselines).
 HAND_MODES = ("both", "right", "left")
@@ -99,6 +102,13 @@ class Energy:
         self.weights = wp.array(self.weight_values, dtype=float, device=d)
         self.max_dist = float(DEFAULT.objects.sdf_max_dist)
         self.bimanual = bimanual and hand_mode == "both"
+        if cfg.contact_model not in CONTACT_POINTS:
+            raise BimanwarpError(f"contact_model must be one of {', '.join(CONTACT_POINTS)}, got {cfg.contact_model!r}")
+        self.contact_points = CONTACT_POINTS[cfg.contact_model]
+        #: the FK point sets the energy reads (surface points are not used: no FK or adjoint for them)
+        self.points = (self.contact_points, "keypoints", "collision_points")
+        radius = hands.contact_radius_np if cfg.contact_model == "sphere" else np.zeros_like(hands.contact_radius_np)
+        self.contact_radius = wp.array(radius, dtype=float, device=d)
         assert len(ENERGY_TERMS) == K.N_TERMS
 
     def allocate(self, batch: int, requires_grad: bool = True) -> EnergyBuffers:
@@ -123,19 +133,19 @@ class Energy:
         h0, nh = self.h0, self.nh
         n_contacts = nh * n_per_hand  # contacts entering E_dis / E_fc / E_vew
         buf.zero()
-        st = hp.forward(pose, buf.hand, ENERGY_POINTS)  # surface points are not used: no FK (or adjoint) for them
-        wp.launch(K.contact_sums, dim=(B, n_contacts), inputs=[self.mesh.id, self.grid, st.contact_candidates, contacts, n_per_hand, h0 * n_per_hand,
-                  self.max_dist], outputs=[buf.terms, buf.force, buf.torque, buf.first, buf.second], device=d)
+        st = hp.forward(pose, buf.hand, self.points)
+        wp.launch(K.contact_sums, dim=(B, n_contacts), inputs=[self.mesh.id, self.grid, getattr(st, self.contact_points), self.contact_radius,
+                  contacts, n_per_hand, h0 * n_per_hand, self.max_dist, self.cfg.preload], outputs=[buf.terms, buf.force, buf.torque, buf.first, buf.second], device=d)
         wp.launch(K.grasp_matrix_terms, dim=B, inputs=[n_contacts, self.cfg.vew_det_floor, buf.force, buf.torque, buf.first, buf.second],
                   outputs=[buf.terms], device=d)
         wp.launch(K.hand_points_in_object, dim=(B, nh, hp.n_points("collision_points")),
-                  inputs=[self.mesh.id, self.grid, st.collision_points, hp.collision_radius, self.max_dist, h0], outputs=[buf.terms], device=d)
+                  inputs=[self.mesh.id, self.grid, st.collision_points, hp.collision_radius, self.max_dist, self.cfg.preload, h0], outputs=[buf.terms], device=d)
         geoms = [st.geom_inv, hp.geom_type, hp.geom_size]
         wp.copy(buf.body_tf_ng, st.body_tf)
         wp.copy(buf.geom_inv_ng, st.geom_inv)
         cull = [buf.body_tf_ng, buf.geom_inv_ng]
         wp.launch(K.object_points_in_hand, dim=(B, nh, self.object_points.shape[0]),
-                  inputs=[self.object_points, *cull, *geoms, hp.reach, h0], outputs=[buf.terms], device=d)
+                  inputs=[self.object_points, *cull, *geoms, hp.reach, self.cfg.preload, h0], outputs=[buf.terms], device=d)
         wp.launch(K.keypoint_self_penetration, dim=(B, nh, hp.n_points("keypoints")),
                   inputs=[st.keypoints, hp.keypoint_radius, buf.geom_inv_ng, *geoms, hp.self_mask, h0], outputs=[buf.terms], device=d)
         if self.bimanual:
@@ -214,7 +224,8 @@ def contact_terms_at(obj: ObjectModel, points: np.ndarray, device: str | None = 
     idx = wp.array(np.tile(np.r_[np.arange(n // 2), np.arange(n // 2)], (B, 1)).astype(np.int32), dtype=int, device=d)
     terms = wp.zeros((B, K.N_TERMS), dtype=float, device=d)
     sums = [wp.zeros(B, dtype=wp.vec3, device=d) for _ in range(3)] + [wp.zeros(B, dtype=wp.mat33, device=d)]
-    wp.launch(K.contact_sums, dim=(B, n), inputs=[obj.wp_mesh(d).id, obj.sdf_grid(d), cand, idx, n // 2, 0, DEFAULT.objects.sdf_max_dist],
+    zero = wp.zeros(n // 2, dtype=float, device=d)
+    wp.launch(K.contact_sums, dim=(B, n), inputs=[obj.wp_mesh(d).id, obj.sdf_grid(d), cand, zero, idx, n // 2, 0, DEFAULT.objects.sdf_max_dist, 0.0],
               outputs=[terms, *sums], device=d)
     wp.launch(K.grasp_matrix_terms, dim=B, inputs=[n, cfg.vew_det_floor, *sums], outputs=[terms], device=d)
     t = terms.numpy()

@@ -169,6 +169,27 @@ def collision_points(spec: HandSpec, capsule_axis_points: int = 17, box_grid: in
     return PointSet(body=np.concatenate(body).astype(np.int32), pos=np.concatenate(pos), radius=np.concatenate(rad))
 
 
+def contact_spheres(spec: HandSpec) -> PointSet:
+    """The contact candidates as spheres inside their link's primitive: a candidate on a capsule
+    becomes the closest point of the capsule's axis with the capsule radius, one on a box stays
+    where it is with radius 0. ``SDF(centre) - radius`` is then the gap between the object and
+    the primitive around the candidate, 0 exactly when the capsule touches the surface there --
+    the same spheres E_objpen and the validator's penetration check measure, so closing the gap
+    (E_dis) no longer pushes the capsule into the object beside the candidate."""
+    cc = spec.contact_candidates
+    pos, rad = cc.pos.copy(), np.zeros(len(cc))
+    for i in range(len(cc)):
+        geoms = [g for g in spec.collision if g["body"] == cc.body[i]]
+        if not geoms:
+            raise BimanwarpError(f"contact candidate {i} is on link {spec.body_names[cc.body[i]]}, which has no collision primitive")
+        g = min(geoms, key=lambda g: abs(primitive_sdf_numpy(g, cc.pos[i][None])[0]))
+        if g["type"] == "capsule":
+            R, c, s = quat_to_matrix(g["quat"]), np.asarray(g["pos"], dtype=np.float64), g["size"]
+            z = np.clip(((cc.pos[i] - c) @ R)[2], -s[1], s[1])
+            pos[i], rad[i] = c + R[:, 2] * z, s[0]
+    return PointSet(body=cc.body.copy(), pos=pos, radius=rad)
+
+
 def reach_radius(spec: HandSpec) -> float:
     """Radius of a ball about the root that contains the hand's collision geometry for any joints."""
     chain = np.zeros(spec.n_bodies)
@@ -241,6 +262,7 @@ class HandState:
 
     body_tf: wp.array  # (B, 2, NB) transforms
     contact_candidates: wp.array  # (B, 2, NC) vec3
+    contact_spheres: wp.array  # (B, 2, NC) vec3 sphere centres, radii in HandPair.contact_radius
     keypoints: wp.array  # (B, 2, NK) vec3
     surface_points: wp.array  # (B, 2, NS) vec3
     collision_points: wp.array  # (B, 2, NP) vec3, radii in HandPair.collision_radius
@@ -256,7 +278,7 @@ class HandPair:
 
     #: point sets evaluated by :meth:`forward`; ``collision_points`` (with radii) stand for the
     #: capsules/boxes in the penetration energy, as in the validator's penetration check
-    POINT_SETS = ("contact_candidates", "keypoints", "surface_points", "collision_points")
+    POINT_SETS = ("contact_candidates", "contact_spheres", "keypoints", "surface_points", "collision_points")
 
     def __init__(self, spec: HandSpec | None = None, device: str | None = None):
         self.device = resolve_device(device)
@@ -280,13 +302,17 @@ class HandPair:
         self.joint_axis = pair(right.joint_axis, left.joint_axis, wp.vec3)
         self.joint_pos = pair(right.joint_pos, left.joint_pos, wp.vec3)
         self.point_body, self.point_local = {}, {}
-        sets = {n: (getattr(right, n), getattr(left, n)) for n in self.POINT_SETS if n != "collision_points"}
+        derived = ("collision_points", "contact_spheres")
+        sets = {n: (getattr(right, n), getattr(left, n)) for n in self.POINT_SETS if n not in derived}
+        sets["contact_spheres"] = (contact_spheres(right), contact_spheres(left))
         cp = collision_points(base := self.hands[0].spec)
         sets["collision_points"] = (cp, cp.mirrored() if self.hands[1].spec.mirrored_flag != base.mirrored_flag else cp)
         for name, (r, lft) in sets.items():
             self.point_body[name] = wp.array(r.body, dtype=int, device=d)
             self.point_local[name] = pair(r.pos, lft.pos, wp.vec3)
         self.collision_radius = wp.array(sets["collision_points"][0].radius.astype(np.float32), dtype=float, device=d)
+        self.contact_radius_np = sets["contact_spheres"][0].radius.astype(np.float32)
+        self.contact_radius = wp.array(self.contact_radius_np, dtype=float, device=d)
         self.joint_lower = right.joint_lower.copy()
         self.joint_upper = right.joint_upper.copy()
         self.joint_lower_wp = wp.array(self.joint_lower.astype(np.float32), dtype=float, device=d)

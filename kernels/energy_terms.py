@@ -25,10 +25,12 @@ def contact_sums(
     mesh: wp.uint64,
     grid: SdfGrid,
     candidates: wp.array3d(dtype=wp.vec3),
+    radius: wp.array(dtype=float),
     contacts: wp.array2d(dtype=int),
     n_per_hand: int,
     j0: int,
     max_dist: float,
+    preload: float,
     terms: wp.array2d(dtype=float),
     force: wp.array(dtype=wp.vec3),
     torque: wp.array(dtype=wp.vec3),
@@ -37,15 +39,22 @@ def contact_sums(
 ):
     """Per contact j of grasp b: E_dis += |d_j|; sums of c_j, x_j x c_j, x_j, |x_j|^2 I - x_j x_j^T.
 
-    c_j = -n(x_j) is the inward object normal at the contact (the paper's contact normal).
-    Thread j handles contact ``j0 + j`` (``j0 = n_per_hand * h`` for one hand h alone).
+    A candidate is a sphere (centre p, radius r; r = 0: a point): d_j = SDF(p) - r is its gap to
+    the surface, x_j = p - r n(p) its point nearest the surface, and c_j = -n(p) the inward object
+    normal there (the paper's contact normal). E_dis measures |d_j + preload|: the contacts aim
+    ``preload`` metres into the object (0: at the surface). Thread j handles contact ``j0 + j``
+    (``j0 = n_per_hand * h`` for one hand h alone).
     """
     b, jt = wp.tid()
     j = jt + j0
     h = j // n_per_hand
-    x = candidates[b, h, contacts[b, j]]
-    d, n, c = mesh_signed_distance(mesh, grid, x, max_dist)
-    wp.atomic_add(terms, b, DIS, wp.abs(d))
+    k = contacts[b, j]
+    p = candidates[b, h, k]
+    r = radius[k]
+    sd, n, c = mesh_signed_distance(mesh, grid, p, max_dist)
+    d = sd - r
+    x = p - r * n
+    wp.atomic_add(terms, b, DIS, wp.abs(d + preload))
     cn = -n
     wp.atomic_add(force, b, cn)
     wp.atomic_add(torque, b, wp.cross(x, cn))
@@ -86,16 +95,18 @@ def hand_points_in_object(
     points: wp.array3d(dtype=wp.vec3),
     radius: wp.array(dtype=float),
     max_dist: float,
+    allow: float,
     h0: int,
     terms: wp.array2d(dtype=float),
 ):
     """E_objpen (hand -> object): depth r - SDF(p) of the hands' collision spheres (capsule axis
-    points with the capsule radius, box surface points with radius 0) inside the object.
-    Hand index = h0 + thread h (h0 = 0 with 2 threads: both hands; h0 = k with 1 thread: hand k)."""
+    points with the capsule radius, box surface points with radius 0) inside the object, beyond
+    ``allow`` metres. Hand index = h0 + thread h (h0 = 0 with 2 threads: both hands; h0 = k with
+    1 thread: hand k)."""
     b, ht, i = wp.tid()
     h = ht + h0
     p = points[b, h, i]
-    r = radius[i]
+    r = radius[i] - allow
     if sdf_bounds(grid, p)[0] < r:  # else certainly clear: no query at all
         d, n, c = mesh_signed_distance(mesh, grid, p, max_dist)
         if d < r:
@@ -135,10 +146,12 @@ def object_points_in_hand(
     geom_type: wp.array(dtype=int),
     geom_size: wp.array(dtype=wp.vec3),
     reach: float,
+    allow: float,
     h0: int,
     terms: wp.array2d(dtype=float),
 ):
-    """E_objpen (object -> hand): depth of object surface points inside the hands' capsules/boxes.
+    """E_objpen (object -> hand): depth of object surface points inside the hands' capsules/boxes,
+    beyond ``allow`` metres.
 
     ``root_ng``: link transforms without gradient (for the reach test only). Hand = h0 + thread h.
     """
@@ -146,7 +159,7 @@ def object_points_in_hand(
     h = ht + h0
     p = points[o]
     if wp.length(p - wp.transform_get_translation(root_ng[b, h, 0])) < reach:
-        depth = depth_in_hand(p, 0.0, b, h, cull_inv, geom_inv, geom_type, geom_size)
+        depth = depth_in_hand(p, -allow, b, h, cull_inv, geom_inv, geom_type, geom_size)
         if depth > 0.0:
             wp.atomic_add(terms, b, OBJPEN, depth)
 

@@ -5,6 +5,7 @@ import pytest
 import trimesh
 import warp as wp
 
+from bimanwarp.config import DEFAULT
 from bimanwarp.energy import Energy
 from bimanwarp.errors import BimanwarpError
 from bimanwarp.grasps import ENERGY_TERMS
@@ -67,10 +68,13 @@ def test_fc_and_vew_match_numpy_grasp_matrix(hand_pair, sphere):
     pose, contacts = initialize(sphere, hand_pair, 6, seed=3)
     terms = E.terms(pose, contacts)
     st = hand_pair.forward(pose)
-    cand = st.contact_candidates.numpy().astype(np.float64)
+    centre = st.contact_spheres.numpy().astype(np.float64)  # default contact model: capsule spheres
+    r_all = hand_pair.contact_radius_np.astype(np.float64)
     for b in range(6):
-        x = np.concatenate([cand[b, 0, contacts[b, :4]], cand[b, 1, contacts[b, 4:]]])
-        _, n, _ = sphere.signed_distance(x)
+        p = np.concatenate([centre[b, 0, contacts[b, :4]], centre[b, 1, contacts[b, 4:]]])
+        r = r_all[contacts[b]]
+        sd, n, _ = sphere.signed_distance(p)
+        x = p - r[:, None] * n  # the sphere's point nearest the surface
         c = -n.astype(np.float64)
         G = np.zeros((6, 24))
         for j in range(8):
@@ -81,8 +85,7 @@ def test_fc_and_vew_match_numpy_grasp_matrix(hand_pair, sphere):
         vew = np.linalg.det(G @ G.T) ** -0.5
         assert terms["fc"][b] == pytest.approx(fc, rel=1e-4)
         assert terms["vew"][b] == pytest.approx(vew, rel=1e-3)
-        d, _, _ = sphere.signed_distance(x)
-        assert terms["dis"][b] == pytest.approx(np.abs(d).sum(), rel=1e-5)
+        assert terms["dis"][b] == pytest.approx(np.abs(sd - r + DEFAULT.energy.preload).sum(), rel=1e-5)
 
 
 def test_force_closure_contacts_have_zero_fc(box):
@@ -117,6 +120,37 @@ def test_objpen_inside_and_outside_a_box(hand_pair, box):
     assert e_out["objpen"][0] == 0.0
     for t in ("selfpen", "bimpen"):
         assert e_in[t][0] == 0.0 and e_out[t][0] == 0.0
+
+
+def test_sphere_contacts_and_preload_on_a_box_face(hand_pair, box):
+    """Palm-down over the +y face: a capsule contact's gap is SDF(axis point) - radius (not the
+    candidate point's distance), and ``preload`` shifts E_dis's target and E_objpen's zero."""
+    from dataclasses import replace
+
+    y_front = front_extent(hand_pair)
+    face = 0.2
+    cand = np.flatnonzero(hand_pair.contact_radius_np > 0)[:4]  # four capsule candidates
+    contacts = np.tile(cand, 2)[None].astype(np.int32)
+    pose = pose_pair(hand_pair, [0, face - y_front + 0.002, 0], [0, -3, 0])
+    st = hand_pair.forward(pose, points=("contact_spheres", "contact_candidates"))
+    centre = st.contact_spheres.numpy()[0, 0, cand]
+    point = st.contact_candidates.numpy()[0, 0, cand]
+    r = hand_pair.contact_radius_np[cand]
+    assert np.all(np.abs(centre[:, [0, 2]]) < 0.15)  # above the face: SDF = y - 0.2
+    gap = centre[:, 1] - r - face
+    E = {m: Energy(box, hand_pair, replace(DEFAULT.energy, contact_model=m, preload=0.0), hand_mode="right") for m in ("sphere", "point")}
+    assert E["sphere"].terms(pose, contacts)["dis"][0] == pytest.approx(np.abs(gap).sum(), abs=2e-6)
+    assert E["point"].terms(pose, contacts)["dis"][0] == pytest.approx(np.abs(point[:, 1] - face).sum(), abs=2e-6)
+    pre = Energy(box, hand_pair, replace(DEFAULT.energy, preload=0.0005), hand_mode="right")
+    assert pre.terms(pose, contacts)["dis"][0] == pytest.approx(np.abs(gap + 0.0005).sum(), abs=2e-6)
+    # E_objpen: 0.3 mm into the face counts without preload, not with 0.5 mm of it; 2 mm in counts less
+    st0 = hand_pair.forward(pose_pair(hand_pair, [0, 0, 0], [0, -3, 0]), points=("collision_points",))
+    deepest = (st0.collision_points.numpy()[0, 0, :, 1] - hand_pair.collision_radius.numpy()).min()  # the primitives' lowest y
+    for depth, zero_with_preload in ((0.0003, True), (0.002, False)):
+        p = pose_pair(hand_pair, [0, face - deepest - depth, 0], [0, -3, 0])
+        plain, loaded = E["sphere"].terms(p, contacts)["objpen"][0], pre.terms(p, contacts)["objpen"][0]
+        assert plain > 0
+        assert (loaded == 0) if zero_with_preload else (0 < loaded < plain)
 
 
 def test_thin_edge_cannot_slip_between_hand_points(hand_pair):

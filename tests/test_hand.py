@@ -117,6 +117,12 @@ def test_points_lie_on_collision_geometry(hand_pair, name):
             elif name == "collision_points":  # spheres inside the primitive, touching its surface
                 r = hand_pair.collision_radius.numpy()
                 assert np.all(np.abs(d + r) < 1e-6), np.abs(d + r).max()
+            elif name == "contact_spheres":  # capsule axis points with the radius; box points stay (r = 0)
+                r = hand_pair.contact_radius_np
+                assert np.all(np.abs(d + r) < 5e-4), np.abs(d + r).max()
+                assert (r > 0).sum() >= 100 and np.all(r[r > 0] >= 0.005)
+                cand = st.contact_candidates.numpy()[b, h]  # each sphere touches its candidate
+                assert np.allclose(np.linalg.norm(cand - pts[b, h], axis=1), r, atol=5e-4)
             else:
                 assert np.all(np.abs(d) < 5e-4), np.abs(d).max()
 

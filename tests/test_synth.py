@@ -146,7 +146,7 @@ def test_hard_penetration_limit_holds_in_mala(hand_pair, demo_object):
             assert np.all(r["terms"][t] <= np.maximum(limit, worst[t]) + 1e-7), t
             worst[t] = r["terms"][t].copy()
     # without the limit the same run goes above it somewhere (the case exercises the limit)
-    free = MalaOptimizer(E, pose, contacts, DEFAULT.mala, seed=11)
+    free = MalaOptimizer(E, pose, contacts, replace(DEFAULT.mala, hard_penetration=0.0), seed=11)
     peak = np.zeros(8)
     for _ in range(6):
         free.run(25)

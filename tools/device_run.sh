@@ -44,7 +44,7 @@ for what in "$@"; do
     tests)     timeout ${T_TESTS:-150} $PY -m pytest -q -p no:cacheprovider tests/gpu 2>&1 | tail -40 > "$out/gpu_tests.log" ;;
     fk)        timeout ${T_FK:-60} $PY tools/bench_fk.py --min-time 1 --skip-cpu-above 16000 > "$out/bench_fk.json" 2> "$out/bench_fk.err" ;;
     synth)     timeout ${T_SYNTH:-170} $PY tools/bench_synth.py --batches "${SYNTH_BATCHES:-1000,8000,32000}" --steps 300 --settle 700 > "$out/bench_synth.json" 2> "$out/bench_synth.err" ;;
-    quality)   timeout ${T_QUALITY:-150} $PY -m bimanwarp.cli synth --batch "${QUALITY_BATCH:-1024}" --steps 10000 --device cuda --out "$work/demo/demo_grasps.usdc" > "$out/quality.log" 2>&1
+    quality)   timeout ${T_QUALITY:-150} $PY -m bimanwarp.cli synth --batch "${QUALITY_BATCH:-1024}" --steps 10000 --device cuda ${QUALITY_ARGS:-} --out "$work/demo/demo_grasps.usdc" > "$out/quality.log" 2>&1
                cp "$work"/demo/*.npz "$out/" 2>/dev/null ;;
     validate)  g=$work/demo/demo_grasps.npz; [ -f "$g" ] || g=$(ls $PWD/.devstage/run/demo_grasps.npz 2>/dev/null)
                timeout ${T_VAL:-150} $PY -m bimanwarp.cli validate "$g" --device cuda > "$out/validate_paper.log" 2>&1

@@ -23,13 +23,20 @@ from .train import load_checkpoint
 POSTPROCESS = replace(DEFAULT.mala, steps=100, step_size=5e-4, temperature=1e-3, switch_prob=0.0)
 
 
-def nearest_contacts(obj, hands, pose: wp.array, n_per_hand: int = 4) -> wp.array:
-    """(B, 2n) int32: per hand the n contact candidates closest to the object surface."""
-    st = hands.forward(pose)
-    cand = st.contact_candidates
+def nearest_contacts(obj, hands, pose: wp.array, n_per_hand: int = 4, contact_model: str = DEFAULT.energy.contact_model) -> wp.array:
+    """(B, 2n) int32: per hand the n contact candidates closest to the object surface (the
+    energy's measure of ``contact_model``: sphere gap or candidate point distance)."""
+    from ..energy import CONTACT_POINTS
+
+    name = CONTACT_POINTS[contact_model]
+    st = hands.forward(pose, points=(name,))
+    cand = getattr(st, name)
     B, _, C = cand.shape
     d, _, _ = obj.signed_distance_wp(cand.flatten())
-    dist = wp.to_torch(d).abs().reshape(B, 2, C)
+    dist = wp.to_torch(d).reshape(B, 2, C)
+    if contact_model == "sphere":
+        dist = dist - wp.to_torch(hands.contact_radius).to(dist.device)
+    dist = dist.abs()
     idx = dist.topk(n_per_hand, dim=2, largest=False).indices.reshape(B, 2 * n_per_hand).to(torch.int32)
     return wp.from_torch(idx.contiguous())
 
@@ -39,7 +46,7 @@ def postprocess(obj, hands, pose: wp.array, cfg: MalaConfig = POSTPROCESS, seed:
     from ..energy import Energy
     from ..optimize import MalaOptimizer
 
-    contacts = nearest_contacts(obj, hands, pose)
+    contacts = nearest_contacts(obj, hands, pose, contact_model=energy_cfg.contact_model)
     opt = MalaOptimizer(Energy(obj, hands, energy_cfg, seed=seed), pose, contacts, cfg, seed=seed)
     opt.run(cfg.steps)
     return opt.result()
@@ -80,7 +87,7 @@ def sample_grasps(obj, n: int, ckpt, device: str | None = None, sampler: str = "
         r = postprocess(obj, hands, pose, post, seed=seed)
         pose_np, contacts, energy, terms = r["pose"], r["contacts"], r["energy"], r["terms"]
     else:
-        contacts = nearest_contacts(obj, hands, pose).numpy()
+        contacts = nearest_contacts(obj, hands, pose, contact_model=energy_cfg.contact_model).numpy()
         pose_np = pose.numpy()
         t = Energy(obj, hands).terms(pose_np, contacts)
         energy, terms = t["total"], {k: t[k] for k in ENERGY_TERMS}
