@@ -80,3 +80,22 @@ def test_experiment_cli_arguments(capsys):
     assert "--grasps-per-object" in capsys.readouterr().err
     assert main(["experiment", "ddpm"]) == 2  # needs --ckpt and --data
     assert main(["experiment", "diversity"]) == 2  # needs --data
+
+
+def test_synth_energy_options(tmp_path, capsys):
+    """--contact-model / --preload / --hard-penetration reach the optimized energy (recorded in
+    meta) and bad values end with one error line."""
+    from bimanwarp.grasps import GraspSet
+
+    out = tmp_path / "p.usda"
+    args = ["synth", "--batch", "1", "--steps", "2", "--device", "cpu", "--out", str(out)]
+    assert main(args + ["--contact-model", "point", "--preload", "0", "--hard-penetration", "0"]) == 0
+    cfg = GraspSet.load_npz(out.with_suffix(".npz")).meta["config"]
+    assert cfg["energy"]["contact_model"] == "point" and cfg["energy"]["preload"] == 0.0 and cfg["mala"]["hard_penetration"] == 0.0
+    assert main(args) == 0  # the defaults
+    cfg = GraspSet.load_npz(out.with_suffix(".npz")).meta["config"]
+    assert cfg["energy"]["contact_model"] == "sphere" and cfg["energy"]["preload"] == 0.0005 and cfg["mala"]["hard_penetration"] == 0.0005
+    capsys.readouterr()
+    for bad in (["--preload", "0.01"], ["--preload", "-0.001"], ["--hard-penetration", "-1"]):
+        assert main(args + bad) == 2
+        assert capsys.readouterr().err.count("bimanwarp: error:") == 1
