@@ -130,9 +130,9 @@ def cmd_synth(args) -> int:
         raise BimanwarpError(f"--batch must be at least 1, got {batch}")
     if steps < 0:
         raise BimanwarpError(f"--steps must be >= 0, got {steps}")
-    if args.preload is not None and not 0 <= args.preload < 0.005:
+    if args.preload is not None and not 0 <= args.preload < 0.005:  # also NaN
         raise BimanwarpError(f"--preload must be in [0, 0.005) m, got {args.preload}")
-    if args.hard_penetration is not None and args.hard_penetration < 0:
+    if args.hard_penetration is not None and not args.hard_penetration >= 0:  # also NaN
         raise BimanwarpError(f"--hard-penetration must be >= 0 m, got {args.hard_penetration}")
     out = Path(args.out)
     if out.suffix not in (".usda", ".usdc", ".usd"):

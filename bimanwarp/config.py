@@ -76,10 +76,13 @@ class EnergyConfig:
     #: E_objpen counts only depth beyond it, so a PD hand holding the grasp pose presses on the
     #: object instead of touching it with zero force (the validator's 1.5 mm penetration check
     #: is unchanged and still applies). 0: contacts at the surface (the paper). Measured (demo
-    #: basin 3.95 kg, paper protocol, 2 x 16 grasps x 10,000 steps, sphere contacts, hard limit
-    #: 0.0005): 0 -> 9/32 held and passed, 0.0005 -> 17/32 (1 penetration failure), 0.001 ->
-    #: 17/32 (7 penetration failures: hand-object 1.6-2.6 mm). Failed grasps drop the object
-    #: completely (free fall); held ones move < 1.5 cm: a tangent contact carries no force.
+    #: basin 3.95 kg, paper protocol, 2 x 16 grasps x 10,000 steps, sphere contacts; README
+    #: "Grasp quality"): no preload and no hard limit -> 9/32 passed; 0.0005 with the limit off
+    #: -> 5/32 (self-penetration); 0.0005 with MalaConfig.hard_penetration 0.0005 -> 17/32
+    #: (1 penetration failure); 0.001 with the limit -> 17/32 (7 penetration failures,
+    #: hand-object depth up to 2.6 mm). Failed grasps drop the object completely (free fall);
+    #: held ones move < 1.5 cm: a contact that only touches carries no force. Must stay below
+    #: the thinnest capsule radius (7 mm; Energy checks).
     preload: float = 0.0005
 
 
@@ -136,7 +139,12 @@ class InitConfig:
 
 @dataclass(frozen=True)
 class Thresholds:
-    """A grasp is "clean" when E_fc, E_dis and E_objpen are below these."""
+    """A grasp is "clean" when E_fc, E_dis and E_objpen are below these (the paper's numbers).
+
+    They apply to the terms as optimized: with ``EnergyConfig.preload`` > 0, E_dis counts each
+    contact's distance from its target depth (8 contacts exactly at the surface score
+    8 x preload) and E_objpen only depth beyond the preload, so "clean" is not the paper's
+    surface-based criterion then; the validator's penetration check is, and stays unchanged."""
 
     fc: float = 0.45
     dis: float = 0.005  #: m

@@ -10,7 +10,8 @@ Layout of a dataset folder ``OUT``::
 
 * ``shard_format`` -- ``"bimanwarp.shard/1"``; ``config_hash``, ``object_content_hash`` (hex strings);
 * ``object_diameter`` (float64, m), ``object_source`` (string);
-* ``clean`` -- (B,) bool, the energy thresholds of :func:`bimanwarp.optimize.clean_mask`;
+* ``clean`` -- (B,) bool, the energy thresholds of :func:`bimanwarp.optimize.clean_mask` (on the
+  terms as optimized, see :class:`bimanwarp.config.Thresholds`);
 * ``valid_<key>`` -- each per-grasp array the validator returned (``valid_success`` etc.);
   ``validation_keys`` -- a JSON list of those keys (empty without a validator).
 

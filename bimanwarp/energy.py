@@ -3,15 +3,17 @@
 E = w_fc E_fc + w_dis E_dis + w_pen E_objpen + w_spen E_selfpen + w_bimpen E_bimpen
     + w_joints E_joint + w_vew E_vew        (weights: :class:`bimanwarp.config.EnergyWeights`)
 
-* E_dis: sum over the 8 chosen contacts of their |gap| to the object surface; with
+* E_dis: sum over the 8 chosen contacts of |gap + preload| (gap to the object surface, aimed
+  ``cfg.preload`` into the object); with
   ``contact_model="sphere"`` (default) a candidate is the sphere of its capsule around it
   (gap = SDF(axis point) - radius), with ``"point"`` the candidate point itself.
 * E_fc = ||G c||: G the 6 x 24 grasp matrix of the contacts, c the inward object normals.
 * E_vew = det(G G^T)^(-1/2) (paper eq. 3), floored at ``vew_det_floor`` for collinear contacts.
-* E_objpen: true depths (beyond ``cfg.preload``, default 0) both ways -- the hands' collision spheres (capsule axis points with
-  the capsule radius, box surface grids) inside the object's SDF, plus object surface points
-  and mesh vertices inside the hands' capsules/boxes (thin object edges cannot slip through);
-  the same measure as the validator's penetration check.
+* E_objpen: true depths both ways, counted beyond ``cfg.preload`` (default 0.0005 m) -- the
+  hands' collision spheres (capsule axis points with the capsule radius, box surface grids)
+  inside the object's SDF, plus object surface points and mesh vertices inside the hands'
+  capsules/boxes (thin object edges cannot slip through); with ``preload = 0`` the same
+  measure as the validator's penetration check, which never subtracts the preload.
 * E_selfpen: keypoint spheres overlapping non-adjacent links of their own hand.
 * E_bimpen: each hand's collision spheres inside the other hand's capsules/boxes (both ways).
 * E_joint: distance of the 44 joint angles outside their limits.
@@ -102,6 +104,9 @@ class Energy:
         self.weights = wp.array(self.weight_values, dtype=float, device=d)
         self.max_dist = float(DEFAULT.objects.sdf_max_dist)
         self.bimanual = bimanual and hand_mode == "both"
+        min_radius = float(hands.contact_radius_np[hands.contact_radius_np > 0].min())
+        if not 0.0 <= cfg.preload < min_radius:  # also rejects NaN
+            raise BimanwarpError(f"preload must be in [0, {min_radius:g}) m (the thinnest capsule's radius), got {cfg.preload}")
         if cfg.contact_model not in CONTACT_POINTS:
             raise BimanwarpError(f"contact_model must be one of {', '.join(CONTACT_POINTS)}, got {cfg.contact_model!r}")
         self.contact_points = CONTACT_POINTS[cfg.contact_model]

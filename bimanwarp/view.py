@@ -245,9 +245,14 @@ def pose_grasps(hands, src: GraspSource, indices) -> list[PosedGrasp]:
         return []
     if idx.min() < 0 or idx.max() >= len(g):
         raise BimanwarpError(f"grasp index out of range [0, {len(g)}): {idx.tolist()}")
-    st = hands.forward(g.pose[idx], points=("contact_candidates",))
+    # the contact as the energy that made the grasp measured it: a capsule sphere's point nearest
+    # the object ("sphere") or the candidate point itself ("point"; files from before the option)
+    sphere = g.meta.get("config", {}).get("energy", {}).get("contact_model", "point") == "sphere"
+    name = "contact_spheres" if sphere else "contact_candidates"
+    st = hands.forward(g.pose[idx], points=(name,))
     tf = st.body_tf.numpy().astype(np.float64)  # (n, 2, NB, 7)
-    cand = st.contact_candidates.numpy().astype(np.float64)  # (n, 2, NC, 3)
+    cand = getattr(st, name).numpy().astype(np.float64)  # (n, 2, NC, 3)
+    radius = hands.contact_radius_np.astype(np.float64) if sphere else np.zeros(cand.shape[2])
     out = []
     k = g.contacts.shape[1] // 2
     for j, b in enumerate(idx):
@@ -257,6 +262,7 @@ def pose_grasps(hands, src: GraspSource, indices) -> list[PosedGrasp]:
                 raise BimanwarpError(f"{src.path}: grasp {b} has contact index {c.max()} >= {cand.shape[2]} candidates")
             pts = np.concatenate([cand[j, h, c[h]] for h in range(2)])
             _, nrm = closest_points_on_mesh(pts, g.object_vertices, g.object_faces)
+            pts = pts - radius[c.ravel()][:, None] * nrm  # x = p - r n, as kernels/energy_terms.contact_sums
             side = np.repeat([0, 1], k)
         else:
             pts, nrm, side = np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, int)

@@ -37,7 +37,7 @@ def contact_sums(
     first: wp.array(dtype=wp.vec3),
     second: wp.array(dtype=wp.mat33),
 ):
-    """Per contact j of grasp b: E_dis += |d_j|; sums of c_j, x_j x c_j, x_j, |x_j|^2 I - x_j x_j^T.
+    """Per contact j of grasp b: E_dis += |d_j + preload|; sums of c_j, x_j x c_j, x_j, |x_j|^2 I - x_j x_j^T.
 
     A candidate is a sphere (centre p, radius r; r = 0: a point): d_j = SDF(p) - r is its gap to
     the surface, x_j = p - r n(p) its point nearest the surface, and c_j = -n(p) the inward object

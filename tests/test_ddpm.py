@@ -158,4 +158,9 @@ def test_cli_train_and_sample(tmp_path, hand_pair):
                  "--post-steps", "3", "--device", "cpu", "--out", str(out)]) == 0
     s = GraspSet.load_npz(out.with_suffix(".npz"))
     assert len(s) == 3 and s.meta["sampler"] == "ddim" and s.meta["post_steps"] == 3
+    # without the post-process: contacts from the nearest candidates, energy evaluated once
+    assert main(["sample", "--ckpt", str(tmp_path / "ck"), "--n", "2", "--sampler", "ddim", "--ddim-steps", "3",
+                 "--post-steps", "0", "--device", "cpu", "--out", str(out)]) == 0
+    s = GraspSet.load_npz(out.with_suffix(".npz"))
+    assert len(s) == 2 and s.meta["post_steps"] == 0 and np.all(np.isfinite(s.energy))
     assert main(["sample", "--ckpt", str(tmp_path / "nope"), "--device", "cpu", "--out", str(out)]) == 2

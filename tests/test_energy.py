@@ -165,6 +165,38 @@ def test_thin_edge_cannot_slip_between_hand_points(hand_pair):
     assert e["objpen"][0] > 1e-3
 
 
+@pytest.mark.parametrize("preload", [0.0, 0.0005])
+def test_objpen_matches_numpy_both_ways_with_preload(hand_pair, preload):
+    """E_objpen of a plate cut into the palm = numpy depths of (a) the hand's collision spheres
+    inside the plate and (b) the plate's points inside every hand primitive, each beyond preload."""
+    from dataclasses import replace
+
+    from bimanwarp.hand import primitive_sdf_numpy, quat_to_matrix
+
+    plate = trimesh.creation.box((0.002, 0.3, 0.3))
+    obj = make_object(plate.vertices, plate.faces, "plate")
+    E = Energy(obj, hand_pair, replace(DEFAULT.energy, preload=preload), seed=0, hand_mode="right")
+    pose = pose_pair(hand_pair, [-0.011, -0.2, -0.038], [0, -3, 0])
+    pose[0, 1] = 0.0
+    got = E.terms(pose, np.zeros((1, 8), np.int32))["objpen"][0]
+    st = hand_pair.forward(pose)
+    cp = st.collision_points.numpy()[0, 0].astype(np.float64)
+    r = hand_pair.collision_radius.numpy().astype(np.float64) - preload
+    d, _, _ = obj.signed_distance(cp)
+    want = np.maximum(r - d, 0).sum()  # (a)
+    tf = st.body_tf.numpy()[0, 0].astype(np.float64)
+    pts = E.object_points.numpy().astype(np.float64)
+    inside_any = 0
+    for g in hand_pair.hands[0].spec.collision:
+        t, q = tf[g["body"], :3], tf[g["body"], 3:]
+        R = quat_to_matrix(np.r_[q[3], q[:3]])
+        depth = np.maximum(-primitive_sdf_numpy(g, (pts - t) @ R) - preload, 0)  # (b)
+        want += depth.sum()
+        inside_any += int((depth > 0).sum())
+    assert inside_any > 20  # object points really are inside the hand (part b is exercised)
+    assert got == pytest.approx(want, rel=2e-3)
+
+
 def test_bimanual_penetration_both_ways(hand_pair, box):
     E = Energy(box, hand_pair)
     far = pose_pair(hand_pair, [1.0, 1.0, 1.0], [-1.0, -1.0, -1.0])

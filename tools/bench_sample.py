@@ -25,7 +25,6 @@ import time
 from dataclasses import asdict, replace
 from pathlib import Path
 
-import numpy as np
 import warp as wp
 
 

@@ -23,11 +23,13 @@ from .train import load_checkpoint
 POSTPROCESS = replace(DEFAULT.mala, steps=100, step_size=5e-4, temperature=1e-3, switch_prob=0.0)
 
 
-def nearest_contacts(obj, hands, pose: wp.array, n_per_hand: int = 4, contact_model: str = DEFAULT.energy.contact_model) -> wp.array:
-    """(B, 2n) int32: per hand the n contact candidates closest to the object surface (the
-    energy's measure of ``contact_model``: sphere gap or candidate point distance)."""
+def nearest_contacts(obj, hands, pose: wp.array, n_per_hand: int = 4, energy_cfg=DEFAULT.energy) -> wp.array:
+    """(B, 2n) int32: per hand the n contact candidates nearest their E_dis target (the energy's
+    measure: sphere gap or candidate point distance, ``energy_cfg.contact_model``, aimed
+    ``energy_cfg.preload`` into the object)."""
     from ..energy import CONTACT_POINTS
 
+    contact_model = energy_cfg.contact_model
     name = CONTACT_POINTS[contact_model]
     st = hands.forward(pose, points=(name,))
     cand = getattr(st, name)
@@ -36,7 +38,7 @@ def nearest_contacts(obj, hands, pose: wp.array, n_per_hand: int = 4, contact_mo
     dist = wp.to_torch(d).reshape(B, 2, C)
     if contact_model == "sphere":
         dist = dist - wp.to_torch(hands.contact_radius).to(dist.device)
-    dist = dist.abs()
+    dist = (dist + energy_cfg.preload).abs()
     idx = dist.topk(n_per_hand, dim=2, largest=False).indices.reshape(B, 2 * n_per_hand).to(torch.int32)
     return wp.from_torch(idx.contiguous())
 
@@ -46,14 +48,14 @@ def postprocess(obj, hands, pose: wp.array, cfg: MalaConfig = POSTPROCESS, seed:
     from ..energy import Energy
     from ..optimize import MalaOptimizer
 
-    contacts = nearest_contacts(obj, hands, pose, contact_model=energy_cfg.contact_model)
+    contacts = nearest_contacts(obj, hands, pose, energy_cfg=energy_cfg)
     opt = MalaOptimizer(Energy(obj, hands, energy_cfg, seed=seed), pose, contacts, cfg, seed=seed)
     opt.run(cfg.steps)
     return opt.result()
 
 
 def sample_grasps(obj, n: int, ckpt, device: str | None = None, sampler: str = "ddpm", ddim_steps: int = 50, seed: int = 0,
-                  post: MalaConfig | None = POSTPROCESS, hands=None):
+                  post: MalaConfig | None = POSTPROCESS, hands=None, energy_cfg=DEFAULT.energy):
     """``n`` grasps of ``obj`` from a trained checkpoint (+ post-process unless ``post`` is None).
 
     Returns (GraspSet, timings dict). ``sampler``: "ddpm" = the full T-step ancestral chain,
@@ -84,12 +86,12 @@ def sample_grasps(obj, n: int, ckpt, device: str | None = None, sampler: str = "
         pose = wp.clone(pose, device=wdev)
     t1 = time.perf_counter()
     if post is not None:
-        r = postprocess(obj, hands, pose, post, seed=seed)
+        r = postprocess(obj, hands, pose, post, seed=seed, energy_cfg=energy_cfg)
         pose_np, contacts, energy, terms = r["pose"], r["contacts"], r["energy"], r["terms"]
     else:
-        contacts = nearest_contacts(obj, hands, pose, contact_model=energy_cfg.contact_model).numpy()
+        contacts = nearest_contacts(obj, hands, pose, energy_cfg=energy_cfg).numpy()
         pose_np = pose.numpy()
-        t = Energy(obj, hands).terms(pose_np, contacts)
+        t = Energy(obj, hands, energy_cfg).terms(pose_np, contacts)
         energy, terms = t["total"], {k: t[k] for k in ENERGY_TERMS}
     wp.synchronize_device(wdev)
     t_post = time.perf_counter() - t1
