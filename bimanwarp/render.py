@@ -164,7 +164,7 @@ def pose_scene(scene: GraspScene, posed) -> tuple[np.ndarray, float]:
             d.mocap_pos[mid], d.mocap_quat[mid] = posed.contacts[k], _quat_z_to(posed.normals[k])
         else:
             d.mocap_pos[mid], d.mocap_quat[mid] = far, (1.0, 0.0, 0.0, 0.0)
-    pts = np.concatenate([scene.object_vertices, tf[:, :, :3].reshape(-1, 3)])
+    pts = np.concatenate([scene.object_vertices, tf[list(posed.active), :, :3].reshape(-1, 3)])  # not a parked hand
     lo, hi = pts.min(0), pts.max(0)
     d.mocap_pos[scene.floor_mocap] = (0.0, 0.0, lo[2] - 0.03)
     mujoco.mj_kinematics(scene.model, d)

@@ -235,6 +235,8 @@ class PosedGrasp:
     contacts: np.ndarray  # (K, 3) contact points on the hands
     normals: np.ndarray  # (K, 3) the object's inward surface normal at the closest point to each contact
     contact_side: np.ndarray  # (K,) 0 right, 1 left
+    #: the hands the grasp uses ((0,) / (1,) for a single-hand baseline, whose other hand is parked far away)
+    active: tuple[int, ...] = (0, 1)
 
 
 def pose_grasps(hands, src: GraspSource, indices) -> list[PosedGrasp]:
@@ -255,18 +257,19 @@ def pose_grasps(hands, src: GraspSource, indices) -> list[PosedGrasp]:
     radius = hands.contact_radius_np.astype(np.float64) if sphere else np.zeros(cand.shape[2])
     out = []
     k = g.contacts.shape[1] // 2
+    active = {"right": (0,), "left": (1,)}.get(g.meta.get("hand_mode", "both"), (0, 1))
     for j, b in enumerate(idx):
         if src.has_contacts:
             c = g.contacts[b].reshape(2, k)
             if c.max() >= cand.shape[2]:
                 raise BimanwarpError(f"{src.path}: grasp {b} has contact index {c.max()} >= {cand.shape[2]} candidates")
-            pts = np.concatenate([cand[j, h, c[h]] for h in range(2)])
+            pts = np.concatenate([cand[j, h, c[h]] for h in active])
             _, nrm = closest_points_on_mesh(pts, g.object_vertices, g.object_faces)
-            pts = pts - radius[c.ravel()][:, None] * nrm  # x = p - r n, as kernels/energy_terms.contact_sums
-            side = np.repeat([0, 1], k)
+            pts = pts - radius[c[list(active)].ravel()][:, None] * nrm  # x = p - r n, as kernels/energy_terms.contact_sums
+            side = np.repeat(active, k)
         else:
             pts, nrm, side = np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, int)
-        out.append(PosedGrasp(body_tf=tf[j], contacts=pts, normals=-nrm, contact_side=side))
+        out.append(PosedGrasp(body_tf=tf[j], contacts=pts, normals=-nrm, contact_side=side, active=active))
     return out
 
 

@@ -71,3 +71,26 @@ def test_render_errors(files, tmp_path, capsys):
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("bimanwarp: error: ") and msg in err[0], (args, err)
     assert not (tmp_path / "never.png").exists()
+
+
+def test_single_hand_grasp_is_framed_without_its_parked_hand(hand_pair):
+    """A single-hand baseline's other hand waits 50 m away: the render frames the object and the
+    used hand only (else every tile shows empty sky), and only that hand's contacts are drawn."""
+    from .grasp_files import box_grasps
+
+    from bimanwarp.init import park_hand
+    from bimanwarp.render import build_scene, pose_scene
+    from bimanwarp.view import GraspSource, pose_grasps
+
+    g = box_grasps(hand_pair)
+    g.pose = park_hand(g.pose, hand_pair, 1)
+    g.meta["hand_mode"] = "right"
+    posed = pose_grasps(hand_pair, GraspSource(name="box", grasps=g), [0])[0]
+    assert posed.active == (0,) and len(posed.contacts) == 4 and np.all(posed.contact_side == 0)
+    assert np.linalg.norm(posed.body_tf[1, 0, :3]) > 10  # the parked hand really is far away
+    scene = build_scene(g.object_vertices, g.object_faces, hand_pair, n_contacts=4)
+    centre, radius = pose_scene(scene, posed)
+    assert radius < 0.5 and np.linalg.norm(centre) < 0.3
+    g.meta["hand_mode"] = "both"  # the same poses as a bimanual grasp: the far hand is framed too
+    centre, radius = pose_scene(scene, pose_grasps(hand_pair, GraspSource(name="box", grasps=g), [0])[0])
+    assert radius > 10
