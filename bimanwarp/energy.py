@@ -48,6 +48,16 @@ CONTACT_POINTS = {"sphere": "contact_spheres", "point": "contact_candidates"}
 HAND_MODES = ("both", "right", "left")
 
 
+def contact_geometry(hands: HandPair, contact_model: str) -> tuple[str, np.ndarray]:
+    """The FK point set and the per-candidate radii (float32, (NC,)) that ``contact_model``
+    measures contacts with: "sphere" the capsule spheres and their radii, "point" the candidate
+    points with radius 0. Gap to the surface = SDF(point) - radius (kernels' ``contact_sums``)."""
+    if contact_model not in CONTACT_POINTS:
+        raise BimanwarpError(f"contact_model must be one of {', '.join(CONTACT_POINTS)}, got {contact_model!r}")
+    r = hands.contact_radius_np
+    return CONTACT_POINTS[contact_model], (r if contact_model == "sphere" else np.zeros_like(r))
+
+
 def term_weights(cfg: EnergyConfig = DEFAULT.energy, hand_mode: str = "both") -> dict[str, float]:
     """``{term: weight}`` in :data:`ENERGY_TERMS` order for ``hand_mode``: in single-hand mode
     E_vew is weighted ``cfg.single_hand_vew`` (DexGraspNet's energy, see EnergyConfig)."""
@@ -107,12 +117,9 @@ class Energy:
         min_radius = float(hands.contact_radius_np[hands.contact_radius_np > 0].min())
         if not 0.0 <= cfg.preload < min_radius:  # also rejects NaN
             raise BimanwarpError(f"preload must be in [0, {min_radius:g}) m (the thinnest capsule's radius), got {cfg.preload}")
-        if cfg.contact_model not in CONTACT_POINTS:
-            raise BimanwarpError(f"contact_model must be one of {', '.join(CONTACT_POINTS)}, got {cfg.contact_model!r}")
-        self.contact_points = CONTACT_POINTS[cfg.contact_model]
+        self.contact_points, radius = contact_geometry(hands, cfg.contact_model)
         #: the FK point sets the energy reads (surface points are not used: no FK or adjoint for them)
         self.points = (self.contact_points, "keypoints", "collision_points")
-        radius = hands.contact_radius_np if cfg.contact_model == "sphere" else np.zeros_like(hands.contact_radius_np)
         self.contact_radius = wp.array(radius, dtype=float, device=d)
         assert len(ENERGY_TERMS) == K.N_TERMS
 

@@ -249,12 +249,13 @@ def pose_grasps(hands, src: GraspSource, indices) -> list[PosedGrasp]:
         raise BimanwarpError(f"grasp index out of range [0, {len(g)}): {idx.tolist()}")
     # the contact as the energy that made the grasp measured it: a capsule sphere's point nearest
     # the object ("sphere") or the candidate point itself ("point"; files from before the option)
-    sphere = g.meta.get("config", {}).get("energy", {}).get("contact_model", "point") == "sphere"
-    name = "contact_spheres" if sphere else "contact_candidates"
+    from .energy import contact_geometry
+
+    name, radius = contact_geometry(hands, g.meta.get("config", {}).get("energy", {}).get("contact_model", "point"))
+    radius = radius.astype(np.float64)
     st = hands.forward(g.pose[idx], points=(name,))
     tf = st.body_tf.numpy().astype(np.float64)  # (n, 2, NB, 7)
     cand = getattr(st, name).numpy().astype(np.float64)  # (n, 2, NC, 3)
-    radius = hands.contact_radius_np.astype(np.float64) if sphere else np.zeros(cand.shape[2])
     out = []
     k = g.contacts.shape[1] // 2
     active = {"right": (0,), "left": (1,)}.get(g.meta.get("hand_mode", "both"), (0, 1))

@@ -27,18 +27,15 @@ def nearest_contacts(obj, hands, pose: wp.array, n_per_hand: int = 4, energy_cfg
     """(B, 2n) int32: per hand the n contact candidates nearest their E_dis target (the energy's
     measure: sphere gap or candidate point distance, ``energy_cfg.contact_model``, aimed
     ``energy_cfg.preload`` into the object)."""
-    from ..energy import CONTACT_POINTS
+    from ..energy import contact_geometry
 
-    contact_model = energy_cfg.contact_model
-    name = CONTACT_POINTS[contact_model]
+    name, radius = contact_geometry(hands, energy_cfg.contact_model)
     st = hands.forward(pose, points=(name,))
     cand = getattr(st, name)
     B, _, C = cand.shape
     d, _, _ = obj.signed_distance_wp(cand.flatten())
     dist = wp.to_torch(d).reshape(B, 2, C)
-    if contact_model == "sphere":
-        dist = dist - wp.to_torch(hands.contact_radius).to(dist.device)
-    dist = (dist + energy_cfg.preload).abs()
+    dist = (dist - torch.from_numpy(radius).to(dist.device) + energy_cfg.preload).abs()
     idx = dist.topk(n_per_hand, dim=2, largest=False).indices.reshape(B, 2 * n_per_hand).to(torch.int32)
     return wp.from_torch(idx.contiguous())
 
