@@ -134,6 +134,8 @@ def cmd_synth(args) -> int:
         raise BimanwarpError(f"--preload must be in [0, 0.005) m, got {args.preload}")
     if args.hard_penetration is not None and not args.hard_penetration >= 0:  # also NaN
         raise BimanwarpError(f"--hard-penetration must be >= 0 m, got {args.hard_penetration}")
+    if args.oversample is not None and not args.oversample >= 1:  # also NaN
+        raise BimanwarpError(f"--oversample must be >= 1, got {args.oversample}")
     out = Path(args.out)
     if out.suffix not in (".usda", ".usdc", ".usd"):
         raise BimanwarpError(f"--out must end in .usda, .usdc or .usd, got {out}")
@@ -153,7 +155,8 @@ def cmd_synth(args) -> int:
         cfg = replace(DEFAULT, energy=replace(DEFAULT.energy, contact_model=args.contact_model,
                                               preload=DEFAULT.energy.preload if args.preload is None else args.preload),
                       mala=replace(DEFAULT.mala, hard_penetration=DEFAULT.mala.hard_penetration if args.hard_penetration is None
-                                   else args.hard_penetration))
+                                   else args.hard_penetration,
+                                   oversample=DEFAULT.mala.oversample if args.oversample is None else args.oversample))
         grasps = synthesize(obj, batch, steps, seed=args.seed, device=device, cfg=cfg, hands=hands, callback=cb, every=args.report_every,
                             history=history)
     dt = time.perf_counter() - t0
@@ -172,6 +175,10 @@ def cmd_synth(args) -> int:
         f"fc < {th.fc}: {np.mean(grasps.terms['fc'] < th.fc):.1%}   dis < {th.dis} m: {np.mean(grasps.terms['dis'] < th.dis):.1%}   "
         f"pen < {th.pen} m: {np.mean(grasps.terms['objpen'] < th.pen):.1%}   [bold]all three: {ok.mean():.1%}[/]"
     )
+    if "selection" in grasps.meta:
+        sel = grasps.meta["selection"]
+        con.print(f"oversampling: {sel['candidates']} candidates, the {sel['kept']} of lowest energy kept after step {sel['at_step']} "
+                  f"(kept energy <= {sel['energy_cutoff']:.3g}; candidates up to {sel['candidate_max_energy']:.3g})")
     if grasps.meta.get("rejected_nonfinite"):
         con.print(f"[yellow]{grasps.meta['rejected_nonfinite']} non-finite proposals were rejected; "
                   f"{grasps.meta['dropped_nonfinite']} grasps never became finite and were dropped[/]")
@@ -338,6 +345,7 @@ def cmd_validate(args) -> int:
 
 def cmd_dataset(args) -> int:
     """Synthesize (+ validate) grasps for many objects into resumable shards; export; pack."""
+    from .config import DEFAULT
     from .dataset import RichProgress, export_usd, lift_validator, pack, run_dataset
 
     con = _console()
@@ -359,11 +367,14 @@ def cmd_dataset(args) -> int:
         raise BimanwarpError("--out DIR is required")
     if args.grasps_per_object < 1:
         raise BimanwarpError(f"--grasps-per-object must be at least 1, got {args.grasps_per_object}")
+    if args.oversample is not None and not args.oversample >= 1:  # also NaN
+        raise BimanwarpError(f"--oversample must be >= 1, got {args.oversample}")
+    cfg = DEFAULT if args.oversample is None else replace(DEFAULT, mala=replace(DEFAULT.mala, oversample=args.oversample))
     validate_fn = lift_validator(_validation_config(args), device=args.device) if args.validate else None
     with RichProgress(con) as cb:
         summary = run_dataset(args.objects, args.grasps_per_object, args.out, steps=args.steps, seed=args.seed, device=args.device,
-                              validate_fn=validate_fn, batch_size=args.batch, progress=cb, diameter=args.diameter, density=args.density,
-                              ray_address=args.ray, ray_workers=args.ray_workers)
+                              validate_fn=validate_fn, batch_size=args.batch, progress=cb, cfg=cfg, diameter=args.diameter,
+                              density=args.density, ray_address=args.ray, ray_workers=args.ray_workers)
     con.print(f"{len(summary.names)} objects: {len(summary.done)} synthesized, {len(summary.skipped)} reused, "
               f"{len(summary.redone)} redone, {len(summary.failed)} failed; {summary.grasps} grasps in {summary.seconds:.1f} s")
     if summary.clean_rate is not None:
@@ -542,6 +553,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"aim contacts this deep into the object, penalize penetration only beyond it (default {DEFAULT.energy.preload} m)")
     p.add_argument("--hard-penetration", type=float, metavar="M",
                    help=f"reject MALA proposals that push self/inter-hand penetration past M metres (default {DEFAULT.mala.hard_penetration}; 0 = off)")
+    p.add_argument("--oversample", type=float, metavar="K",
+                   help=f"start K x batch chains, keep the batch of lowest energy after step {DEFAULT.mala.select_step} "
+                        f"(default {DEFAULT.mala.oversample:g}: off)")
     p.add_argument("--report-every", type=int, default=50, help=argparse.SUPPRESS)
     p.add_argument("--validate", action="store_true", help="then run the Newton lift test + penetration check")
     _add_validation_args(p)
@@ -567,6 +581,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--diameter", type=float, help="rescale every object to this diameter (m)")
     p.add_argument("--density", type=float)
     p.add_argument("--validate", action="store_true", help="run the Newton lift test + penetration check on every grasp")
+    p.add_argument("--oversample", type=float, metavar="K", help="synthesize K candidates per kept grasp (see synth --oversample)")
     p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
                    help="distribute objects over a Ray cluster (one worker per GPU); no ADDRESS: a local cluster")
     p.add_argument("--ray-workers", type=int, help="Ray workers (default: one per GPU, else per CPU)")

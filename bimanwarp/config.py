@@ -122,6 +122,22 @@ class MalaConfig:
     #: failure). 0.0005 leaves the 1.5 mm check room for hand-object contact; 0 = off.
     hard_penetration: float = 0.0005
     hard_terms: tuple = ("selfpen", "bimpen")
+    #: Candidates per returned grasp (>= 1; 1 = off, the paper). With K > 1, ceil(K B) chains
+    #: start, run the first ``select_step`` steps (all of them if fewer), and only the B of
+    #: lowest total energy then go on; cost about K select_step + (steps - select_step) chain-steps
+    #: per B (1.4x a plain 10,000-step run at K = 2). Why: a minority of chains settle early in a
+    #: local minimum the later steps never leave, e.g. all 8 contacts on the demo basin's tapered
+    #: outer wall, whose inward normals all point 24 deg up, so no squeeze balances (E_fc ~ 3.3
+    #: against 0.1-0.8 of held grasps) and the object falls in all six trials (6 of 32 default
+    #: grasps, 1 of them held). Measured (README "Grasp quality"): K = 2 leaves none of them
+    #: (E_fc <= 1.1 in 32 of 32), but paper-protocol success stayed 16/32 against 17/32: among
+    #: the remaining grasps success still falls with E_fc (15/18 below 0.3, 12/20 at 0.3-0.5,
+    #: 4/13 at 0.5-0.8), so it stays off by default.
+    oversample: float = 1.0
+    #: step after which the candidates are cut to B. With the default schedule the ranking by
+    #: energy is final by then (16 demo chains traced: Spearman 0.64 with the final energies at
+    #: step 1,750, 0.97 at 3,750, 1.00 from 4,250 on; at 2,000 the cut gained nothing).
+    select_step: int = 4000
 
 
 @dataclass(frozen=True)

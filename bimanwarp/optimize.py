@@ -140,6 +140,26 @@ class MalaOptimizer:
                 self._step_body()  # the first step loads every module before any capture
             self.steps_done += 1
 
+    def keep(self, idx) -> None:
+        """Go on with the chains ``idx`` only (in that order): pose, contacts, current energy and
+        gradient are cut to them; RMSProp statistics and the step counter carry over, so the
+        schedules continue where they were. A captured CUDA graph is dropped and recaptured."""
+        idx = np.asarray(idx, dtype=np.int64)
+        if idx.ndim != 1 or len(idx) < 1 or idx.min() < 0 or idx.max() >= self.batch:
+            raise ValueError(f"keep: indices must be in [0, {self.batch})")
+        d, B = self.device, len(idx)
+
+        def cut(a: wp.array, requires_grad: bool = False) -> wp.array:
+            return wp.array(a.numpy()[idx], dtype=a.dtype, device=d, requires_grad=requires_grad)
+
+        self.new_pose, self.new_contacts = cut(self.pose, requires_grad=True), cut(self.contacts)
+        self.pose, self.grad, self.contacts = cut(self.pose), cut(self.grad), cut(self.contacts)
+        self.energy_cur, self.terms = cut(self.energy_cur), cut(self.terms)
+        self.buf = self.energy.allocate(B, requires_grad=True)
+        self.ones = wp.ones(B, dtype=float, device=d)
+        self.batch = B
+        self._graph = None
+
     # -- host side
     def stats(self) -> StepStats:
         c, k = self.cfg, self.steps_done
@@ -190,6 +210,10 @@ def synthesize(obj, batch: int, steps: int | None = None, seed: int = 0, device:
     excluded from the energy (:class:`~bimanwarp.energy.Energy`), so it never moves.
     ``meta["hand_mode"]`` records it.
 
+    ``cfg.mala.oversample`` K > 1: ceil(K batch) chains start and, after ``cfg.mala.select_step``
+    steps (or all of them), only the ``batch`` of lowest energy go on (:meth:`MalaOptimizer.keep`);
+    ``meta["selection"]`` records the candidates, the step and the energy cut-off.
+
     ``callback(StepStats)`` runs every ``every`` steps; ``history`` (a list) receives
     ``(step, mean total, {term: mean})`` at the same moments.
     """
@@ -208,7 +232,11 @@ def synthesize(obj, batch: int, steps: int | None = None, seed: int = 0, device:
         raise BimanwarpError(f"--steps must be >= 0, got {steps}")
     hands = hands or HandPair(device=device)
     energy = Energy(obj, hands, cfg.energy, seed=seed, hand_mode=hand_mode)
-    pose, contacts = init_mod.initialize(obj, hands, batch, seed=seed, cfg=cfg.init, hand_mode=hand_mode)
+    k = float(cfg.mala.oversample)
+    if not k >= 1.0 or not cfg.mala.select_step >= 0:
+        raise BimanwarpError(f"oversample must be >= 1 and select_step >= 0, got {cfg.mala.oversample} and {cfg.mala.select_step}")
+    n_start = batch if k == 1.0 else int(np.ceil(batch * k - 1e-9))
+    pose, contacts = init_mod.initialize(obj, hands, n_start, seed=seed, cfg=cfg.init, hand_mode=hand_mode)
     opt = MalaOptimizer(energy, pose, contacts, cfg.mala, seed=seed)
 
     def on_stats(st: StepStats):
@@ -220,7 +248,21 @@ def synthesize(obj, batch: int, steps: int | None = None, seed: int = 0, device:
 
     if history is not None:
         on_stats(opt.stats())
-    opt.run(steps, on_stats, every=every)
+    selection = None
+    if n_start > batch:
+        first = min(int(cfg.mala.select_step), steps)
+        opt.run(first, on_stats, every=every)
+        e = opt.energy_cur.numpy()
+        e = np.where(np.isfinite(e), e, np.inf)
+        order = np.argsort(e, kind="stable")[:batch]
+        chosen = np.sort(order)  # the kept chains in their original order
+        opt.keep(chosen)
+        selection = {"candidates": n_start, "kept": batch, "at_step": first,
+                     "energy_cutoff": float(e[order[-1]]), "candidate_max_energy": float(e.max())}
+        steps_left = steps - first
+    else:
+        steps_left = steps
+    opt.run(steps_left, on_stats, every=every)
     r = opt.result()
     st = opt.stats()
     keep = np.isfinite(r["energy"]) & np.all(np.isfinite(r["pose"]), axis=1)
@@ -230,6 +272,8 @@ def synthesize(obj, batch: int, steps: int | None = None, seed: int = 0, device:
     }
     if hand_mode != "both":  # bimanual meta unchanged
         meta["hand_mode"] = hand_mode
+    if selection is not None:
+        meta["selection"] = selection
     g = GraspSet.from_object(obj, r["pose"][keep], r["contacts"][keep], r["energy"][keep], {k: v[keep] for k, v in r["terms"].items()}, meta)
     return g
 

@@ -152,3 +152,59 @@ def test_hard_penetration_limit_holds_in_mala(hand_pair, demo_object):
         free.run(25)
         peak = np.maximum(peak, free.result()["terms"]["selfpen"])
     assert np.any(peak > np.maximum(limit, start["selfpen"]))
+
+
+def test_keep_cuts_the_batch_and_goes_on(hand_pair, demo_object):
+    """MalaOptimizer.keep: the kept chains carry their pose, contacts, energy and gradient; the
+    step counter and RMSProp statistics carry over; stepping goes on with the smaller batch."""
+    E = Energy(demo_object, hand_pair)
+    pose, contacts = initialize(demo_object, hand_pair, 5, seed=2)
+    opt = MalaOptimizer(E, pose, contacts, seed=2)
+    opt.step(4)
+    before = opt.result()
+    grad, ema, counter = opt.grad.numpy().copy(), opt.ema.numpy().copy(), opt.step_counter.numpy().copy()
+    idx = [3, 0]
+    opt.keep(idx)
+    after = opt.result()
+    assert opt.batch == 2
+    np.testing.assert_array_equal(after["pose"], before["pose"][idx])
+    np.testing.assert_array_equal(after["contacts"], before["contacts"][idx])
+    np.testing.assert_array_equal(after["energy"], before["energy"][idx])
+    np.testing.assert_array_equal(opt.grad.numpy(), grad[idx])
+    np.testing.assert_array_equal(opt.ema.numpy(), ema)
+    np.testing.assert_array_equal(opt.step_counter.numpy(), counter)
+    opt.step(3)
+    r = opt.result()
+    assert r["pose"].shape == (2, pose.shape[1]) and np.all(np.isfinite(r["energy"]))
+    np.testing.assert_allclose(E.terms(r["pose"], r["contacts"])["total"], r["energy"], rtol=1e-4, atol=1e-4)
+    with pytest.raises(ValueError):
+        opt.keep([2])
+
+
+def test_oversample_keeps_the_lowest_energy_chains(hand_pair, demo_object):
+    """MalaConfig.oversample: ceil(K B) chains, the B of lowest energy after select_step go on."""
+    from dataclasses import replace
+
+    from bimanwarp.config import DEFAULT
+
+    cfg = replace(DEFAULT, mala=replace(DEFAULT.mala, oversample=2.5, select_step=10))
+    g = synthesize(demo_object, 2, steps=20, seed=4, device="cpu", hands=hand_pair, cfg=cfg)
+    sel = g.meta["selection"]
+    assert len(g) == 2 and sel["candidates"] == 5 and sel["kept"] == 2 and sel["at_step"] == 10
+    assert sel["energy_cutoff"] <= sel["candidate_max_energy"]
+    # the same chains run alone for the first 10 steps: the kept ones are the 2 lowest of the 5
+    E = Energy(demo_object, hand_pair)
+    pose, contacts = initialize(demo_object, hand_pair, 5, seed=4)
+    opt = MalaOptimizer(E, pose, contacts, cfg.mala, seed=4)
+    opt.step(10)
+    e = opt.result()["energy"]
+    assert np.sort(e)[1] == pytest.approx(sel["energy_cutoff"])
+    again = synthesize(demo_object, 2, steps=20, seed=4, device="cpu", hands=hand_pair, cfg=cfg)
+    np.testing.assert_array_equal(g.pose, again.pose)
+    assert "selection" not in synthesize(demo_object, 2, steps=2, seed=4, device="cpu", hands=hand_pair).meta
+    late = synthesize(demo_object, 2, steps=3, seed=4, device="cpu", hands=hand_pair, cfg=cfg)  # select_step beyond the run: at its end
+    assert late.meta["selection"]["at_step"] == 3 and len(late) == 2
+    for bad in (0.5, float("nan")):
+        with pytest.raises(BimanwarpError):
+            synthesize(demo_object, 2, steps=2, device="cpu", hands=hand_pair, cfg=replace(DEFAULT, mala=replace(DEFAULT.mala, oversample=bad)))
+    assert main(["synth", "--oversample", "0.5", "--device", "cpu"]) == 2
