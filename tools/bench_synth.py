@@ -63,6 +63,9 @@ def bench(obj, device: str, batch: int, steps: int, warmup: int, settle: int) ->
         "ms_per_step_early": early * 1e3,
         "ms_per_step_late": late * 1e3,
         "grasps_per_s_at_10k_steps": batch / (late * 10000),
+        # --steps 5000: the first half of the same schedule, same validation outcome on 128 of
+        # 128 CPU grasps (README "Grasp quality", item 6)
+        "grasps_per_s_at_5k_steps": batch / (late * 5000),
         "cuda_graph": opt._graph is not None,
         "mean_energy_after": opt.stats().mean_energy,
         "steps_run": opt.steps_done,
