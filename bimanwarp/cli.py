@@ -130,12 +130,7 @@ def cmd_synth(args) -> int:
         raise BimanwarpError(f"--batch must be at least 1, got {batch}")
     if steps < 0:
         raise BimanwarpError(f"--steps must be >= 0, got {steps}")
-    if args.preload is not None and not 0 <= args.preload < 0.005:  # also NaN
-        raise BimanwarpError(f"--preload must be in [0, 0.005) m, got {args.preload}")
-    if args.hard_penetration is not None and not args.hard_penetration >= 0:  # also NaN
-        raise BimanwarpError(f"--hard-penetration must be >= 0 m, got {args.hard_penetration}")
-    if args.oversample is not None and not args.oversample >= 1:  # also NaN
-        raise BimanwarpError(f"--oversample must be >= 1, got {args.oversample}")
+    cfg = _synthesis_config(args)
     out = Path(args.out)
     if out.suffix not in (".usda", ".usdc", ".usd"):
         raise BimanwarpError(f"--out must end in .usda, .usdc or .usd, got {out}")
@@ -152,11 +147,6 @@ def cmd_synth(args) -> int:
         def cb(st):
             bar.update(task, completed=st.step, energy=st.mean_energy, accept=st.accept_rate, temp=st.temperature)
 
-        cfg = replace(DEFAULT, energy=replace(DEFAULT.energy, contact_model=args.contact_model,
-                                              preload=DEFAULT.energy.preload if args.preload is None else args.preload),
-                      mala=replace(DEFAULT.mala, hard_penetration=DEFAULT.mala.hard_penetration if args.hard_penetration is None
-                                   else args.hard_penetration,
-                                   oversample=DEFAULT.mala.oversample if args.oversample is None else args.oversample))
         grasps = synthesize(obj, batch, steps, seed=args.seed, device=device, cfg=cfg, hands=hands, callback=cb, every=args.report_every,
                             history=history)
     dt = time.perf_counter() - t0
@@ -194,6 +184,26 @@ def cmd_synth(args) -> int:
         _plot_history(history, png, title=f"{obj.name}: {batch} grasps on {device}")
         con.print(f"wrote {png}")
     return 0
+
+
+def _synthesis_config(args):
+    """The synthesis Config with the command's flags (those it has, and was given) applied:
+    --contact-model, --preload, --hard-penetration, --oversample; bad values give one error."""
+    from .config import DEFAULT
+
+    flag = {n: getattr(args, n, None) for n in ("contact_model", "preload", "hard_penetration", "oversample")}
+    if flag["preload"] is not None and not 0 <= flag["preload"] < 0.005:  # also NaN
+        raise BimanwarpError(f"--preload must be in [0, 0.005) m, got {flag['preload']}")
+    if flag["hard_penetration"] is not None and not flag["hard_penetration"] >= 0:  # also NaN
+        raise BimanwarpError(f"--hard-penetration must be >= 0 m, got {flag['hard_penetration']}")
+    if flag["oversample"] is not None and not flag["oversample"] >= 1:  # also NaN
+        raise BimanwarpError(f"--oversample must be >= 1, got {flag['oversample']}")
+
+    def given(*names):
+        return {n: flag[n] for n in names if flag[n] is not None}
+
+    return replace(DEFAULT, energy=replace(DEFAULT.energy, **given("contact_model", "preload")),
+                   mala=replace(DEFAULT.mala, **given("hard_penetration", "oversample")))
 
 
 def cmd_train_ddpm(args) -> int:
@@ -345,7 +355,6 @@ def cmd_validate(args) -> int:
 
 def cmd_dataset(args) -> int:
     """Synthesize (+ validate) grasps for many objects into resumable shards; export; pack."""
-    from .config import DEFAULT
     from .dataset import RichProgress, export_usd, lift_validator, pack, run_dataset
 
     con = _console()
@@ -367,9 +376,7 @@ def cmd_dataset(args) -> int:
         raise BimanwarpError("--out DIR is required")
     if args.grasps_per_object < 1:
         raise BimanwarpError(f"--grasps-per-object must be at least 1, got {args.grasps_per_object}")
-    if args.oversample is not None and not args.oversample >= 1:  # also NaN
-        raise BimanwarpError(f"--oversample must be >= 1, got {args.oversample}")
-    cfg = DEFAULT if args.oversample is None else replace(DEFAULT, mala=replace(DEFAULT.mala, oversample=args.oversample))
+    cfg = _synthesis_config(args)
     validate_fn = lift_validator(_validation_config(args), device=args.device) if args.validate else None
     with RichProgress(con) as cb:
         summary = run_dataset(args.objects, args.grasps_per_object, args.out, steps=args.steps, seed=args.seed, device=args.device,

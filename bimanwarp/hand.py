@@ -262,7 +262,7 @@ class HandState:
 
     body_tf: wp.array  # (B, 2, NB) transforms
     contact_candidates: wp.array  # (B, 2, NC) vec3
-    contact_spheres: wp.array  # (B, 2, NC) vec3 sphere centres, radii in HandPair.contact_radius
+    contact_spheres: wp.array  # (B, 2, NC) vec3 sphere centres, radii in HandPair.contact_radius_np
     keypoints: wp.array  # (B, 2, NK) vec3
     surface_points: wp.array  # (B, 2, NS) vec3
     collision_points: wp.array  # (B, 2, NP) vec3, radii in HandPair.collision_radius
@@ -311,8 +311,8 @@ class HandPair:
             self.point_body[name] = wp.array(r.body, dtype=int, device=d)
             self.point_local[name] = pair(r.pos, lft.pos, wp.vec3)
         self.collision_radius = wp.array(sets["collision_points"][0].radius.astype(np.float32), dtype=float, device=d)
+        #: radii of contact_spheres (host side: Energy uploads the radii of its contact model)
         self.contact_radius_np = sets["contact_spheres"][0].radius.astype(np.float32)
-        self.contact_radius = wp.array(self.contact_radius_np, dtype=float, device=d)
         self.joint_lower = right.joint_lower.copy()
         self.joint_upper = right.joint_upper.copy()
         self.joint_lower_wp = wp.array(self.joint_lower.astype(np.float32), dtype=float, device=d)

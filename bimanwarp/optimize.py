@@ -255,14 +255,10 @@ def synthesize(obj, batch: int, steps: int | None = None, seed: int = 0, device:
         e = opt.energy_cur.numpy()
         e = np.where(np.isfinite(e), e, np.inf)
         order = np.argsort(e, kind="stable")[:batch]
-        chosen = np.sort(order)  # the kept chains in their original order
-        opt.keep(chosen)
+        opt.keep(np.sort(order))  # the kept chains in their original order
         selection = {"candidates": n_start, "kept": batch, "at_step": first,
                      "energy_cutoff": float(e[order[-1]]), "candidate_max_energy": float(e.max())}
-        steps_left = steps - first
-    else:
-        steps_left = steps
-    opt.run(steps_left, on_stats, every=every)
+    opt.run(steps - opt.steps_done, on_stats, every=every)
     r = opt.result()
     st = opt.stats()
     keep = np.isfinite(r["energy"]) & np.all(np.isfinite(r["pose"]), axis=1)
