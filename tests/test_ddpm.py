@@ -39,6 +39,27 @@ def test_shapes():
     assert m.loss(torch.randn(4, 62), pts[:1].expand(4, -1, -1)).ndim == 0
 
 
+def test_loss_with_object_index_matches_one_cloud_per_grasp():
+    """Training encodes each object's cloud once and indexes the features: same loss, same gradient."""
+    torch.manual_seed(0)
+    m = ModelConfig(feature_dim=64, widths=(64, 32), point_widths=(16, 32)).build()
+    clouds = torch.randn(3, 200, 3) * 0.1
+    obj = torch.tensor([2, 0, 0, 1, 2, 2, 1])
+    x0 = torch.randn(len(obj), 62)
+    grads = []
+    for args in ((clouds[obj],), (clouds, obj)):
+        m.zero_grad()
+        torch.manual_seed(1)  # same t and eps draws
+        loss = m.loss(x0, *args)
+        loss.backward()
+        grads.append((loss.detach(), [p.grad.clone() for p in m.parameters() if p.grad is not None]))
+    (l1, g1), (l2, g2) = grads
+    assert torch.allclose(l1, l2, rtol=1e-5, atol=1e-6)
+    assert len(g1) == len(g2) and len(g1) > 10
+    for a, b in zip(g1, g2):
+        assert torch.allclose(a, b, rtol=1e-4, atol=1e-6)
+
+
 def test_alpha_bar_matches_float64():
     s = Schedule()
     beta = np.linspace(1e-4, 0.02, 1000)

@@ -56,15 +56,22 @@ class GraspDiffusion(nn.Module):
         return z * self.std + self.mean
 
     # -- training
-    def loss(self, x0: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
-        """E_{t, eps} || eps - eps_theta(sqrt(ab_t) x0 + sqrt(1 - ab_t) eps, t, f(O)) ||^2 (eq. 6)."""
+    def loss(self, x0: torch.Tensor, points: torch.Tensor, obj: torch.Tensor | None = None) -> torch.Tensor:
+        """E_{t, eps} || eps - eps_theta(sqrt(ab_t) x0 + sqrt(1 - ab_t) eps, t, f(O)) ||^2 (eq. 6).
+
+        ``points`` is (B, N, 3), one cloud per grasp; or, with ``obj`` (B,) given, (K, N, 3), one cloud per
+        object and ``obj`` the cloud of each grasp: each cloud is then encoded once, not once per grasp
+        (the encoder normalizes per cloud, so the loss and its gradient are the same)."""
+        feature = self.encoder(points)
+        if obj is not None:
+            feature = feature[obj]
         z0 = self.normalize(x0)
         B = z0.shape[0]
         t = torch.randint(0, self.schedule.T, (B,), device=z0.device)
         eps = torch.randn_like(z0)
         ab = self.alpha_bar[t][:, None]
         zt = ab.sqrt() * z0 + (1 - ab).sqrt() * eps
-        return ((eps - self.denoiser(zt, t, self.encoder(points))) ** 2).mean()
+        return ((eps - self.denoiser(zt, t, feature)) ** 2).mean()
 
     # -- sampling
     @torch.no_grad()

@@ -173,7 +173,8 @@ def train(data_dir: str | Path, out_dir: str | Path, cfg: TrainConfig = TrainCon
     while step < cfg.steps:
         idx = torch.as_tensor(rng.integers(0, len(poses), cfg.batch), device=device)
         with torch.autocast("cuda", dtype=torch.bfloat16, enabled=use_amp):
-            loss = model.loss(poses_t[idx], pts_t[obj_t[idx]])
+            objs, which = torch.unique(obj_t[idx], return_inverse=True)  # encode each object's cloud once
+            loss = model.loss(poses_t[idx], pts_t[objs], which)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
