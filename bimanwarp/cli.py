@@ -355,9 +355,16 @@ def cmd_validate(args) -> int:
 
 def cmd_dataset(args) -> int:
     """Synthesize (+ validate) grasps for many objects into resumable shards; export; pack."""
-    from .dataset import RichProgress, export_usd, lift_validator, pack, run_dataset
+    from .dataset import RichProgress, export_usd, lift_validator, merge, pack, run_dataset
 
     con = _console()
+    if args.action == "merge":
+        if not args.paths or not args.out:
+            raise BimanwarpError("usage: bimanwarp dataset merge SRC [SRC ...] --out DIR  (SRC: dataset folders or `dataset pack` archives)")
+        m = merge(args.paths, args.out)
+        con.print(f"{args.out}: {len(m.added)} objects added, {len(m.same)} already there (identical shards)"
+                  + (f"; still failed: {', '.join(m.failed)}" if m.failed else ""))
+        return 0
     if args.action == "pack":
         if len(args.paths) != 2:
             raise BimanwarpError("usage: bimanwarp dataset pack DIR OUT.tar")
@@ -371,7 +378,7 @@ def cmd_dataset(args) -> int:
             con.print(f"wrote {p}")
         return 0
     if args.paths:
-        raise BimanwarpError(f"unexpected arguments {args.paths}; did you mean `dataset export` or `dataset pack`?")
+        raise BimanwarpError(f"unexpected arguments {args.paths}; did you mean `dataset export`, `dataset pack` or `dataset merge`?")
     if not args.out:
         raise BimanwarpError("--out DIR is required")
     if args.grasps_per_object < 1:
@@ -576,12 +583,13 @@ def build_parser() -> argparse.ArgumentParser:
     _add_validation_args(p)
     p.set_defaults(func=cmd_validate)
 
-    p = sub.add_parser("dataset", help="many objects x many grasps into resumable shards; `dataset export DIR`, `dataset pack DIR OUT.tar`")
-    p.add_argument("action", nargs="?", choices=("export", "pack"), help="omit to build or resume a dataset")
+    p = sub.add_parser("dataset", help="many objects x many grasps into resumable shards; `dataset export DIR`, `dataset pack DIR OUT.tar`, "
+                                       "`dataset merge SRC... --out DIR`")
+    p.add_argument("action", nargs="?", choices=("export", "pack", "merge"), help="omit to build or resume a dataset")
     p.add_argument("paths", nargs="*")
     p.add_argument("--objects", default="library", help="library[:N], a folder of meshes, a mesh file or a USD stage")
     p.add_argument("--grasps-per-object", type=int, default=1024)
-    p.add_argument("--out", help="dataset folder (rerun the same command to resume)")
+    p.add_argument("--out", help="dataset folder (rerun the same command to resume; merge: the destination)")
     p.add_argument("--steps", type=int, help="MALA steps (default 10000)")
     p.add_argument("--batch", type=int, help="grasps per synthesis batch (default: all of an object at once)")
     p.add_argument("--seed", type=int, default=0)

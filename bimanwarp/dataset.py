@@ -754,6 +754,97 @@ def pack(out_dir: str | Path, tar_path: str | Path) -> Path:
     return tar_path
 
 
+@dataclass
+class MergeSummary:
+    added: list[str] = field(default_factory=list)  #: objects copied into the destination
+    same: list[str] = field(default_factory=list)  #: already there with the identical shard (a rerun)
+    failed: list[str] = field(default_factory=list)  #: still failed: no source finished them
+
+
+def _merge_source(src: Path, stack) -> Path:
+    """A dataset folder, or a ``dataset pack`` archive (any tar compression) unpacked to a temp folder."""
+    import tempfile
+
+    if src.is_dir():
+        return src
+    if not (src.is_file() and tarfile.is_tarfile(src)):
+        raise BimanwarpError(f"{src}: neither a dataset folder nor a tar archive of one")
+    tmp = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="bimanwarp-merge-")))
+    with tarfile.open(src, "r:*") as tf:
+        tf.extractall(tmp, filter="data")  # refuses absolute paths, links out of the folder, devices
+    tops = [d for d in tmp.iterdir() if (d / MANIFEST).is_file()]
+    if len(tops) != 1:
+        raise BimanwarpError(f"{src}: the archive holds {len(tops)} dataset folders, expected one (made by `dataset pack`)")
+    return tops[0]
+
+
+def merge(sources: Iterable[str | Path], out_dir: str | Path) -> MergeSummary:
+    """Merge finished objects of several datasets (folders or ``dataset pack`` archives) into ``out_dir``.
+
+    Every source shard is checked against its manifest SHA-256 first; nothing is written if one is
+    bad. An object in two places must have byte-identical shards (a rerun of the same job):
+    different shards for one name raise BimanwarpError naming both, since which to keep is the
+    user's call. Shards are copied first (atomically), the manifest last, so an interrupted merge
+    leaves the destination valid and a rerun completes it. ``out_dir`` may already be a dataset;
+    its own objects stay. Objects that failed in a source stay in ``failed`` only if no source
+    (nor the destination) finished them."""
+    import contextlib
+
+    out = Path(out_dir)
+    srcs = [Path(s) for s in sources]
+    if not srcs:
+        raise BimanwarpError("merge needs at least one source dataset")
+    with contextlib.ExitStack() as stack:
+        dirs = [_merge_source(s, stack) for s in srcs]
+        for s, d in zip(srcs, dirs):
+            if d.resolve() == out.resolve():
+                raise BimanwarpError(f"{s}: is the destination itself")
+            if not (d / MANIFEST).is_file():
+                raise BimanwarpError(f"{s}: not a dataset folder (no {MANIFEST})")
+        dest = read_manifest(out)
+        bad = {n: p for n, p in ((n, shard_problem(out, r)) for n, r in dest["objects"].items()) if p}
+        if bad:
+            raise BimanwarpError(f"{out}: bad shards in the destination: " + ", ".join(f"{n} ({p})" for n, p in sorted(bad.items())))
+        origin = {n: out for n in dest["objects"]}
+        plan: dict[str, tuple[Path, dict, dict]] = {}  # name -> source dir, entry, its config
+        summary = MergeSummary()
+        failed: dict[str, Any] = dict(dest["failed"])
+        for s, d in zip(srcs, dirs):
+            m = read_manifest(d)
+            bad = {n: p for n, p in ((n, shard_problem(d, r)) for n, r in m["objects"].items()) if p}
+            if bad:
+                raise BimanwarpError(f"{s}: bad shards: " + ", ".join(f"{n} ({p})" for n, p in sorted(bad.items()))
+                                     + " -- rerun its dataset command to redo them, then merge again")
+            for name, rec in sorted(m["objects"].items()):
+                have = dest["objects"].get(name) or (plan[name][1] if name in plan else None)
+                if have is not None:
+                    if have["shard_sha256"] != rec["shard_sha256"]:
+                        where = origin.get(name, "?")
+                        raise BimanwarpError(f"object {name!r} is in {where} and in {s} with different shards; "
+                                             f"remove it from one of them (or merge into another folder) first")
+                    summary.same.append(name)
+                    continue
+                cfg = m["configs"].get(rec["config_hash"])
+                if cfg is None:
+                    raise BimanwarpError(f"{s}: manifest entry {name!r} names config {rec['config_hash'][:12]}, which it does not hold")
+                plan[name] = (d, rec, cfg)
+                origin[name] = s
+            for name, err in m["failed"].items():
+                failed.setdefault(name, err)
+        for name, (d, rec, cfg) in plan.items():
+            data = (d / rec["shard"]).read_bytes()
+            if hashlib.sha256(data).hexdigest() != rec["shard_sha256"]:  # changed since the check
+                raise BimanwarpError(f"{d / rec['shard']}: changed while merging")
+            atomic_write_bytes(out / SHARDS / f"{name}.npz", data)
+            dest["configs"].setdefault(rec["config_hash"], cfg)
+            dest["objects"][name] = dict(rec, shard=f"{SHARDS}/{name}.npz")
+            summary.added.append(name)
+        dest["failed"] = {n: e for n, e in failed.items() if n not in dest["objects"]}
+        summary.failed = sorted(dest["failed"])
+        write_manifest(out, dest)
+    return summary
+
+
 def export_usd(out_dir: str | Path, names: Iterable[str] | None = None, dest: str | Path | None = None, layout: str = "timeline",
                max_grasps: int | None = None, hands=None, suffix: str = ".usda") -> list[Path]:
     """Write ``<dest>/<name>.usda`` (default ``dest``: ``<out_dir>/usd``) per selected object with

@@ -259,6 +259,60 @@ def test_pack_and_export(tmp_path, reference):
     assert line == "2/3 objects (1 skipped) | 4 grasps | 1.5 grasps/s | clean 25.0% | success 50.0%"
 
 
+def _subset(reference, dest, names, failed=None):
+    """A copy of the reference dataset that holds only ``names`` (as if built with those objects)."""
+    shutil.copytree(reference, dest)
+    m = D.read_manifest(dest)
+    for n in NAMES:
+        if n not in names:
+            del m["objects"][n]
+            (dest / "shards" / f"{n}.npz").unlink()
+    m["failed"] = dict(failed or {})
+    D.write_manifest(dest, m)
+    return dest
+
+
+def test_merge_folders_and_archives(tmp_path, reference):
+    from bimanwarp.cli import main
+
+    a = _subset(reference, tmp_path / "a", ["basin_000", "tub_000"], failed={"crate_000": "boom", "ring_000": "kernel error"})
+    b = _subset(reference, tmp_path / "b", ["tub_000", "crate_000"])
+    b_tar = D.pack(b, tmp_path / "b.tar.gz")
+    out = tmp_path / "merged"
+    s = D.merge([a, b_tar], out)
+    assert sorted(s.added) == sorted(NAMES) and s.same == ["tub_000"] and s.failed == ["ring_000"]
+    _same_as_reference(out, reference)  # byte-identical shards, hashes and seeds, none lost or twice
+    assert D.read_manifest(out)["configs"] == D.read_manifest(reference)["configs"]
+    assert D.read_manifest(out)["failed"] == {"ring_000": "kernel error"}  # crate_000 was finished by b
+    manifest = (out / "manifest.json").read_bytes()
+    s2 = D.merge([a, b], out)  # a rerun adds nothing
+    assert s2.added == [] and sorted(s2.same) == sorted(["basin_000", "tub_000", "tub_000", "crate_000"])
+    assert json.loads((out / "manifest.json").read_bytes())["objects"] == json.loads(manifest)["objects"]
+    assert main(["dataset", "merge", str(a), str(b), "--out", str(tmp_path / "cli")]) == 0
+    _same_as_reference(tmp_path / "cli", reference)
+    assert main(["dataset", "merge", str(a)]) == 2  # no --out: usage error, not a traceback
+
+    # the same name with another shard: refused, and nothing written
+    c = _subset(reference, tmp_path / "c", ["tub_000"])
+    (c / "shards" / "tub_000.npz").write_bytes((reference / "shards" / "crate_000.npz").read_bytes())
+    mc = D.read_manifest(c)
+    mc["objects"]["tub_000"]["shard_sha256"] = D.sha256_file(c / "shards" / "tub_000.npz")
+    D.write_manifest(c, mc)
+    with pytest.raises(BimanwarpError, match="'tub_000' is in .* with different shards"):
+        D.merge([a, c], tmp_path / "conflict")
+    assert not (tmp_path / "conflict").exists()
+    # a corrupt source shard: refused before anything is copied
+    (b / "shards" / "crate_000.npz").write_bytes(b"garbage")
+    with pytest.raises(BimanwarpError, match=r"bad shards: crate_000 \(shard corrupt"):
+        D.merge([a, b], tmp_path / "corrupt")
+    assert not (tmp_path / "corrupt").exists()
+    with pytest.raises(BimanwarpError, match="is the destination itself"):
+        D.merge([out], out)
+    (tmp_path / "junk.txt").write_text("x")
+    with pytest.raises(BimanwarpError, match="neither a dataset folder nor a tar archive"):
+        D.merge([tmp_path / "junk.txt"], tmp_path / "j")
+
+
 # ----------------------------------------------------------------------------- entropy
 def test_joint_entropy_known_distributions():
     from bimanwarp.experiments import diversity, grasp_joints, joint_entropy
