@@ -378,9 +378,11 @@ def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_
         raise BimanwarpError(f"{ckpt}: the checkpoint holds no held-out objects (train with a test split, or pass objects)")
     train_families = {n.split("_")[0] for n in ck["train_objects"]}
     _, device, hands = _setup([], None, device, hands)
-    objs, sets, speed = [], [], []
+    objs, sets, speed, mala = [], [], [], []
     for sh in iter_shards(data_dir, names):
         g0 = sh.grasps
+        if "success" in sh.validation:  # the dataset's own (MALA) grasps of this object, as validated there
+            mala.append((float(g0.object_density), np.asarray(sh.validation["success"], bool)))
         obj = make_object(g0.object_vertices, g0.object_faces, g0.object_name, density=g0.object_density, friction=g0.object_friction)
         gs, t = sample_grasps(obj, grasps_per_object, ckpt, device=device, sampler=sampler, ddim_steps=ddim_steps, seed=seed, hands=hands)
         objs.append(obj)
@@ -391,11 +393,15 @@ def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_
     for rho in densities:
         t = _tally(_validate_sets(sets, objs, hands, device, vbase, density=rho))
         row = _base_row("ddpm", f"ddpm ({sampler})", float("nan"), float(rho), vbase.lift.friction, objs, t, PAPER_DDPM.get(float(rho)))
-        row.update(H_mean=h_mean, H_std=h_std, grasps_per_s=float(np.mean(speed)),
+        # MALA reference: the dataset's validated grasps of the same objects, where made at this density
+        ref = [ok for d, ok in mala if abs(d - rho) < 1e-6 * rho]
+        mala_pct = 100.0 * float(np.concatenate(ref).mean()) if len(ref) == len(objs) else float("nan")
+        row.update(H_mean=h_mean, H_std=h_std, grasps_per_s=float(np.mean(speed)), mala_pct=mala_pct,
                    seen_families=int(sum(n.split("_")[0] in train_families for n in names)))
         rows.append(row)
     _write(out_dir, "ddpm", rows, "density", f"DDPM on {len(objs)} held-out objects",
-           extra_columns=("H_mean", "H_std", "grasps_per_s", "seen_families"))
-    table = markdown_table(rows, ("density", "objects", "grasps", "success_rate_pct", "paper_pct", "H_mean", "H_std", "grasps_per_s", "seen_families"),
-                           ("ρ (kg/m³)", "test objects", "grasps", "bimanwarp (%)", "paper (%)", "H_mean", "H_std", "grasps/s", "families also in training"))
+           extra_columns=("H_mean", "H_std", "grasps_per_s", "mala_pct", "seen_families"))
+    table = markdown_table(rows, ("density", "objects", "grasps", "success_rate_pct", "mala_pct", "paper_pct", "H_mean", "H_std", "grasps_per_s", "seen_families"),
+                           ("ρ (kg/m³)", "test objects", "grasps", "bimanwarp (%)", "MALA, same objects (%)", "paper (%)", "H_mean", "H_std", "grasps/s",
+                            "families also in training"))
     return table + f"\n\npaper diversity (DDPM): {PAPER_DDPM_DIVERSITY[0]} ± {PAPER_DDPM_DIVERSITY[1]}"

@@ -180,4 +180,6 @@ def test_ddpm_evaluation_on_held_out_objects(tmp_path, hands):
     assert "54.06" in table and "3.72" in table and "families also in training" in table
     rows = (tmp_path / "ddpm.csv").read_text().splitlines()
     assert len(rows) == 2 and "H_mean" in rows[0]
+    assert float(_rows(tmp_path / "ddpm.csv")[0]["mala_pct"]) == 100.0  # the shards' own grasps, all marked successful
+    assert "MALA, same objects (%)" in table
     assert (tmp_path / "ddpm.png").exists()
