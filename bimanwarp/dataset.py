@@ -770,8 +770,17 @@ def _merge_source(src: Path, stack) -> Path:
     if not (src.is_file() and tarfile.is_tarfile(src)):
         raise BimanwarpError(f"{src}: neither a dataset folder nor a tar archive of one")
     tmp = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="bimanwarp-merge-")))
-    with tarfile.open(src, "r:*") as tf:
-        tf.extractall(tmp, filter="data")  # refuses absolute paths, links out of the folder, devices
+    try:
+        with tarfile.open(src, "r:*") as tf:
+            if hasattr(tarfile, "data_filter"):
+                tf.extractall(tmp, filter="data")  # refuses absolute paths, links out of the folder, devices
+            else:  # Python < 3.10.12 / 3.11.4: only plain files and folders with relative, inward paths
+                for ti in tf.getmembers():
+                    if not (ti.isfile() or ti.isdir()) or Path(ti.name).is_absolute() or ".." in Path(ti.name).parts:
+                        raise BimanwarpError(f"{src}: unsafe archive member {ti.name!r}")
+                tf.extractall(tmp)
+    except (tarfile.TarError, OSError, EOFError) as e:
+        raise BimanwarpError(f"{src}: cannot unpack ({type(e).__name__}: {e})") from None
     tops = [d for d in tmp.iterdir() if (d / MANIFEST).is_file()]
     if len(tops) != 1:
         raise BimanwarpError(f"{src}: the archive holds {len(tops)} dataset folders, expected one (made by `dataset pack`)")

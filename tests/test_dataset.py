@@ -1,5 +1,6 @@
 """The dataset pipeline: shards, manifest, resume after a kill, corruption, pack/export; the entropy metric (Warp CPU)."""
 
+import io
 import json
 import os
 import shutil
@@ -308,6 +309,14 @@ def test_merge_folders_and_archives(tmp_path, reference):
     assert not (tmp_path / "corrupt").exists()
     with pytest.raises(BimanwarpError, match="is the destination itself"):
         D.merge([out], out)
+    evil = tmp_path / "evil.tar"
+    with tarfile.open(evil, "w") as tf:
+        info = tarfile.TarInfo("../outside.txt")
+        info.size = 1
+        tf.addfile(info, io.BytesIO(b"x"))
+    with pytest.raises(BimanwarpError, match="evil.tar: (cannot unpack|unsafe archive member)"):
+        D.merge([evil], tmp_path / "e")
+    assert not (tmp_path.parent / "outside.txt").exists()
     (tmp_path / "junk.txt").write_text("x")
     with pytest.raises(BimanwarpError, match="neither a dataset folder nor a tar archive"):
         D.merge([tmp_path / "junk.txt"], tmp_path / "j")
