@@ -332,6 +332,12 @@ def shard_problem(out_dir: str | Path, entry: dict | None, cfg_hash: str | None 
     return None
 
 
+def bad_shards(out_dir: str | Path, manifest: dict) -> str:
+    """``"name (problem), ..."`` for every manifest entry whose shard cannot be used ("" when all can)."""
+    bad = {n: p for n, p in ((n, shard_problem(out_dir, r)) for n, r in manifest["objects"].items()) if p}
+    return ", ".join(f"{n} ({p})" for n, p in sorted(bad.items()))
+
+
 def _remove_stale_temps(shard_dir: Path) -> None:
     """Delete temp files of writers on this host that are no longer running."""
     if not shard_dir.is_dir():
@@ -725,9 +731,9 @@ def pack(out_dir: str | Path, tar_path: str | Path) -> Path:
     if not (out / MANIFEST).is_file():
         raise BimanwarpError(f"{out}: not a dataset folder (no {MANIFEST})")
     m = read_manifest(out)
-    bad = {n: p for n, p in ((n, shard_problem(out, r)) for n, r in m["objects"].items()) if p}
+    bad = bad_shards(out, m)
     if bad:
-        raise BimanwarpError(f"{out}: cannot pack, bad shards: " + ", ".join(f"{n} ({p})" for n, p in sorted(bad.items())) + " -- rerun the dataset command to redo them")
+        raise BimanwarpError(f"{out}: cannot pack, bad shards: {bad} -- rerun the dataset command to redo them")
     tar_path = Path(tar_path)
     mode = "w:gz" if tar_path.name.endswith((".tar.gz", ".tgz")) else "w"
     top = out.resolve().name
@@ -811,19 +817,18 @@ def merge(sources: Iterable[str | Path], out_dir: str | Path) -> MergeSummary:
             if not (d / MANIFEST).is_file():
                 raise BimanwarpError(f"{s}: not a dataset folder (no {MANIFEST})")
         dest = read_manifest(out)
-        bad = {n: p for n, p in ((n, shard_problem(out, r)) for n, r in dest["objects"].items()) if p}
+        bad = bad_shards(out, dest)
         if bad:
-            raise BimanwarpError(f"{out}: bad shards in the destination: " + ", ".join(f"{n} ({p})" for n, p in sorted(bad.items())))
+            raise BimanwarpError(f"{out}: bad shards in the destination: {bad}")
         origin = {n: out for n in dest["objects"]}
         plan: dict[str, tuple[Path, dict, dict]] = {}  # name -> source dir, entry, its config
         summary = MergeSummary()
         failed: dict[str, Any] = dict(dest["failed"])
         for s, d in zip(srcs, dirs):
             m = read_manifest(d)
-            bad = {n: p for n, p in ((n, shard_problem(d, r)) for n, r in m["objects"].items()) if p}
+            bad = bad_shards(d, m)
             if bad:
-                raise BimanwarpError(f"{s}: bad shards: " + ", ".join(f"{n} ({p})" for n, p in sorted(bad.items()))
-                                     + " -- rerun its dataset command to redo them, then merge again")
+                raise BimanwarpError(f"{s}: bad shards: {bad} -- rerun its dataset command to redo them, then merge again")
             for name, rec in sorted(m["objects"].items()):
                 have = dest["objects"].get(name) or (plan[name][1] if name in plan else None)
                 if have is not None:
