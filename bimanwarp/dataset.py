@@ -332,6 +332,14 @@ def shard_problem(out_dir: str | Path, entry: dict | None, cfg_hash: str | None 
     return None
 
 
+def existing_manifest(out_dir: str | Path, label: object = None) -> dict:
+    """The manifest of a folder that must already be a dataset (BimanwarpError naming ``label``, default the folder)."""
+    out = Path(out_dir)
+    if not (out / MANIFEST).is_file():
+        raise BimanwarpError(f"{label if label is not None else out}: not a dataset folder (no {MANIFEST})")
+    return read_manifest(out)
+
+
 def bad_shards(out_dir: str | Path, manifest: dict) -> str:
     """``"name (problem), ..."`` for every manifest entry whose shard cannot be used ("" when all can)."""
     bad = {n: p for n, p in ((n, shard_problem(out_dir, r)) for n, r in manifest["objects"].items()) if p}
@@ -728,9 +736,7 @@ def pack(out_dir: str | Path, tar_path: str | Path) -> Path:
     checked against its SHA-256 first (BimanwarpError naming the bad ones). ``.tar`` plain
     (shards are compressed already), ``.tar.gz``/``.tgz`` gzip; written atomically."""
     out = Path(out_dir)
-    if not (out / MANIFEST).is_file():
-        raise BimanwarpError(f"{out}: not a dataset folder (no {MANIFEST})")
-    m = read_manifest(out)
+    m = existing_manifest(out)
     bad = bad_shards(out, m)
     if bad:
         raise BimanwarpError(f"{out}: cannot pack, bad shards: {bad} -- rerun the dataset command to redo them")
@@ -811,11 +817,11 @@ def merge(sources: Iterable[str | Path], out_dir: str | Path) -> MergeSummary:
         raise BimanwarpError("merge needs at least one source dataset")
     with contextlib.ExitStack() as stack:
         dirs = [_merge_source(s, stack) for s in srcs]
+        manifests = []
         for s, d in zip(srcs, dirs):
             if d.resolve() == out.resolve():
                 raise BimanwarpError(f"{s}: is the destination itself")
-            if not (d / MANIFEST).is_file():
-                raise BimanwarpError(f"{s}: not a dataset folder (no {MANIFEST})")
+            manifests.append(existing_manifest(d, s))
         dest = read_manifest(out)
         bad = bad_shards(out, dest)
         if bad:
@@ -824,8 +830,7 @@ def merge(sources: Iterable[str | Path], out_dir: str | Path) -> MergeSummary:
         plan: dict[str, tuple[Path, dict, dict]] = {}  # name -> source dir, entry, its config
         summary = MergeSummary()
         failed: dict[str, Any] = dict(dest["failed"])
-        for s, d in zip(srcs, dirs):
-            m = read_manifest(d)
+        for s, d, m in zip(srcs, dirs, manifests):
             bad = bad_shards(d, m)
             if bad:
                 raise BimanwarpError(f"{s}: bad shards: {bad} -- rerun its dataset command to redo them, then merge again")
