@@ -202,8 +202,30 @@ def _synthesis_config(args):
     def given(*names):
         return {n: flag[n] for n in names if flag[n] is not None}
 
-    return replace(DEFAULT, energy=replace(DEFAULT.energy, **given("contact_model", "preload")),
+    weights = replace(DEFAULT.energy.weights, **_weight_overrides(getattr(args, "weight", None) or []))
+    return replace(DEFAULT, energy=replace(DEFAULT.energy, weights=weights, **given("contact_model", "preload")),
                    mala=replace(DEFAULT.mala, **given("hard_penetration", "oversample")))
+
+
+def _weight_overrides(items) -> dict:
+    """``--weight NAME=VALUE`` (repeatable) -> {name: value} for EnergyWeights; one clear error for
+    an unknown name, a malformed item or a negative / non-finite value."""
+    from dataclasses import fields
+
+    from .config import EnergyWeights
+
+    names = [f.name for f in fields(EnergyWeights)]
+    out = {}
+    for item in items:
+        name, eq, value = item.partition("=")
+        try:
+            v = float(value) if eq else None
+        except ValueError:
+            v = None
+        if name.strip() not in names or v is None or not (np.isfinite(v) and v >= 0):
+            raise BimanwarpError(f"--weight takes NAME=VALUE with NAME one of {', '.join(names)} and VALUE >= 0, got {item!r}")
+        out[name.strip()] = v
+    return out
 
 
 def cmd_train_ddpm(args) -> int:
@@ -528,6 +550,17 @@ def _add_object_args(p, pick: bool = True) -> None:
     p.add_argument("--density", type=float, help="override density (kg/m^3)")
 
 
+def _add_weight_arg(p) -> None:
+    from dataclasses import asdict
+
+    from .config import DEFAULT
+
+    w = asdict(DEFAULT.energy.weights)
+    p.add_argument("--weight", action="append", metavar="NAME=VALUE",
+                   help="override one energy weight, repeatable (defaults, the public code's: " +
+                        ", ".join(f"{k} {v:g}" for k, v in w.items()) + ")")
+
+
 def _add_validation_args(p) -> None:
     p.add_argument("--protocol", choices=("paper", "strict"), default="paper",
                    help="paper: lift test mu 3, gravity along 6 axes; strict: mu 0.6, squeeze + 10 N/kg external force, < 5 cm and < 15 deg")
@@ -570,6 +603,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--oversample", type=float, metavar="K",
                    help=f"start K x batch chains, keep the batch of lowest energy after step {DEFAULT.mala.select_step} "
                         f"(default {DEFAULT.mala.oversample:g}: off)")
+    _add_weight_arg(p)
     p.add_argument("--report-every", type=int, default=50, help=argparse.SUPPRESS)
     p.add_argument("--validate", action="store_true", help="then run the Newton lift test + penetration check")
     _add_validation_args(p)
@@ -597,6 +631,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--density", type=float)
     p.add_argument("--validate", action="store_true", help="run the Newton lift test + penetration check on every grasp")
     p.add_argument("--oversample", type=float, metavar="K", help="synthesize K candidates per kept grasp (see synth --oversample)")
+    _add_weight_arg(p)
     p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
                    help="distribute objects over a Ray cluster (one worker per GPU); no ADDRESS: a local cluster")
     p.add_argument("--ray-workers", type=int, help="Ray workers (default: one per GPU, else per CPU)")

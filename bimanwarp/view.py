@@ -22,12 +22,16 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .config import LOOK, VIEW, SceneLook, ViewConfig
 from .device import host_device
 from .errors import BimanwarpError
+
+if TYPE_CHECKING:  # the viewer imports grasps (and Warp) only when it loads a file
+    from .grasps import GraspSet
 
 #: filter choices; a grasp's validation ``reason`` "ok" is shown as "success"
 FILTERS = ("all", "success", "penetration", "no contact", "slipped")
@@ -40,7 +44,7 @@ class GraspSource:
     """The grasps of one object as the viewer and the renderer see them."""
 
     name: str
-    grasps: "GraspSet"  # noqa: F821
+    grasps: GraspSet
     validation: dict[str, np.ndarray] = field(default_factory=dict)  # keys without "valid_", e.g. success, reason
     path: Path | None = None
     has_contacts: bool = True  # False for a recording's grasp (a recording stores no contacts)

@@ -4,6 +4,8 @@ import subprocess
 import sys
 import tarfile
 
+import numpy as np
+
 from bimanwarp.cli import main
 
 
@@ -96,6 +98,22 @@ def test_synth_energy_options(tmp_path, capsys):
     cfg = GraspSet.load_npz(out.with_suffix(".npz")).meta["config"]
     assert cfg["energy"]["contact_model"] == "sphere" and cfg["energy"]["preload"] == 0.0005 and cfg["mala"]["hard_penetration"] == 0.0005
     capsys.readouterr()
-    for bad in (["--preload", "0.01"], ["--preload", "-0.001"], ["--hard-penetration", "-1"]):
+    for bad in (["--preload", "0.01"], ["--preload", "-0.001"], ["--hard-penetration", "-1"], ["--weight", "fcx=2"],
+                ["--weight", "fc"], ["--weight", "fc=-1"], ["--weight", "fc=nan"]):
         assert main(args + bad) == 2
         assert capsys.readouterr().err.count("bimanwarp: error:") == 1
+
+
+def test_synth_weight_overrides_reach_the_energy(tmp_path):
+    """--weight NAME=VALUE (repeatable) changes those weights only, and the total energy of every
+    grasp is the sum of its terms under the given weights."""
+    from bimanwarp.grasps import GraspSet
+
+    out = tmp_path / "w.usda"
+    assert main(["synth", "--batch", "2", "--steps", "2", "--device", "cpu", "--out", str(out), "--weight", "fc=3", "--weight", "pen=200"]) == 0
+    g = GraspSet.load_npz(out.with_suffix(".npz"))
+    w = g.meta["config"]["energy"]["weights"]
+    assert w == {"fc": 3.0, "dis": 100.0, "pen": 200.0, "spen": 10.0, "bimpen": 10.0, "joints": 1.0, "vew": 0.5}
+    weight_of = {"fc": "fc", "dis": "dis", "objpen": "pen", "selfpen": "spen", "bimpen": "bimpen", "joint": "joints", "vew": "vew"}
+    total = sum(w[weight_of[k]] * np.asarray(v, dtype=np.float64) for k, v in g.terms.items())
+    np.testing.assert_allclose(g.energy, total, rtol=1e-4)
