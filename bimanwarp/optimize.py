@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from .config import DEFAULT, MalaConfig
+from .config import DEFAULT, SELECT_BY, MalaConfig
 from .energy import Energy
 from .grasps import ENERGY_TERMS
 from .kernels import mala as K
@@ -201,6 +201,18 @@ def clean_mask(terms: dict[str, np.ndarray], thresholds=DEFAULT.thresholds) -> n
     return (terms["fc"] < thresholds.fc) & (terms["dis"] < thresholds.dis) & (terms["objpen"] < thresholds.pen)
 
 
+def selection_order(energy: np.ndarray, terms: dict[str, np.ndarray], by: str = "energy", thresholds=DEFAULT.thresholds) -> np.ndarray:
+    """Chain indices, best first, for the oversampling cut (``MalaConfig.select_by``): "energy" by
+    total energy; "fc" the chains meeting the E_dis and E_objpen thresholds first, each group by
+    E_fc. Non-finite chains come last either way; ties keep the original order."""
+    bad = ~np.isfinite(energy)
+    if by == "energy":
+        return np.lexsort((np.where(bad, np.inf, energy), bad))
+    fc = np.where(np.isfinite(terms["fc"]), terms["fc"], np.inf)
+    near = (terms["dis"] < thresholds.dis) & (terms["objpen"] < thresholds.pen)
+    return np.lexsort((fc, ~near, bad))
+
+
 def synthesize(obj, batch: int, steps: int | None = None, seed: int = 0, device: str | None = None, cfg=DEFAULT,
                hands=None, callback=None, every: int = 50, history: list | None = None, hand_mode: str = "both"):
     """Initialize and optimize ``batch`` bimanual grasps of ``obj``; returns a :class:`GraspSet`.
@@ -211,8 +223,9 @@ def synthesize(obj, batch: int, steps: int | None = None, seed: int = 0, device:
     ``meta["hand_mode"]`` records it.
 
     ``cfg.mala.oversample`` K > 1: ceil(K batch) chains start and, after ``cfg.mala.select_step``
-    steps (or all of them), only the ``batch`` of lowest energy go on (:meth:`MalaOptimizer.keep`);
-    ``meta["selection"]`` records the candidates, the step and the energy cut-off.
+    steps (or all of them), only the ``batch`` best by ``cfg.mala.select_by`` go on
+    (:func:`selection_order`, :meth:`MalaOptimizer.keep`); ``meta["selection"]`` records the
+    candidates, the step, the criterion and the highest kept energy.
 
     ``callback(StepStats)`` runs every ``every`` steps; ``history`` (a list) receives
     ``(step, mean total, {term: mean})`` at the same moments.
@@ -235,6 +248,8 @@ def synthesize(obj, batch: int, steps: int | None = None, seed: int = 0, device:
     k = float(cfg.mala.oversample)
     if not k >= 1.0 or not cfg.mala.select_step >= 0:
         raise BimanwarpError(f"oversample must be >= 1 and select_step >= 0, got {cfg.mala.oversample} and {cfg.mala.select_step}")
+    if cfg.mala.select_by not in SELECT_BY:
+        raise BimanwarpError(f"select_by must be one of {', '.join(SELECT_BY)}, got {cfg.mala.select_by!r}")
     n_start = batch if k == 1.0 else int(np.ceil(batch * k - 1e-9))
     pose, contacts = init_mod.initialize(obj, hands, n_start, seed=seed, cfg=cfg.init, hand_mode=hand_mode)
     opt = MalaOptimizer(energy, pose, contacts, cfg.mala, seed=seed)
@@ -254,10 +269,11 @@ def synthesize(obj, batch: int, steps: int | None = None, seed: int = 0, device:
         opt.run(first, on_stats, every=every)
         e = opt.energy_cur.numpy()
         e = np.where(np.isfinite(e), e, np.inf)
-        order = np.argsort(e, kind="stable")[:batch]
+        t = opt.terms.numpy()
+        order = selection_order(e, {n: t[:, i] for i, n in enumerate(ENERGY_TERMS)}, cfg.mala.select_by, cfg.thresholds)[:batch]
         opt.keep(np.sort(order))  # the kept chains in their original order
-        selection = {"candidates": n_start, "kept": batch, "at_step": first,
-                     "energy_cutoff": float(e[order[-1]]), "candidate_max_energy": float(e.max())}
+        selection = {"candidates": n_start, "kept": batch, "at_step": first, "by": cfg.mala.select_by,
+                     "energy_cutoff": float(e[order].max()), "candidate_max_energy": float(e.max())}
     opt.run(steps - opt.steps_done, on_stats, every=every)
     r = opt.result()
     st = opt.stats()

@@ -208,3 +208,45 @@ def test_oversample_keeps_the_lowest_energy_chains(hand_pair, demo_object):
         with pytest.raises(BimanwarpError):
             synthesize(demo_object, 2, steps=2, device="cpu", hands=hand_pair, cfg=replace(DEFAULT, mala=replace(DEFAULT.mala, oversample=bad)))
     assert main(["synth", "--oversample", "0.5", "--device", "cpu"]) == 2
+
+
+def test_selection_order_by_energy_and_by_force_closure():
+    """selection_order: "energy" ranks by total energy; "fc" puts the chains within the E_dis and
+    E_objpen thresholds first, each group by E_fc; non-finite chains come last either way."""
+    from bimanwarp.config import DEFAULT
+    from bimanwarp.optimize import selection_order
+
+    th = DEFAULT.thresholds
+    energy = np.array([5.0, 1.0, np.nan, 3.0, 2.0])
+    terms = {"fc": np.array([0.1, 0.9, 0.0, 0.2, 0.3]),
+             "dis": np.array([0.001, 0.001, 0.001, 0.02, 0.001]),  # chain 3 is too far from the surface
+             "objpen": np.array([0.0, 0.0, 0.0, 0.0, 0.0])}
+    assert selection_order(energy, terms, "energy", th).tolist() == [1, 4, 3, 0, 2]
+    assert selection_order(energy, terms, "fc", th).tolist() == [0, 4, 1, 3, 2]
+
+
+def test_oversample_select_by_fc_keeps_the_lowest_force_closure_chains(hand_pair, demo_object):
+    """select_by="fc" with the cut at the end of the run: the returned grasps are exactly the
+    candidates ``selection_order`` ranks first, here the ones of lowest E_fc."""
+    from dataclasses import replace
+
+    from bimanwarp.config import DEFAULT
+    from bimanwarp.optimize import selection_order
+
+    cfg = replace(DEFAULT, mala=replace(DEFAULT.mala, oversample=2.5, select_step=10, select_by="fc"))
+    g = synthesize(demo_object, 2, steps=10, seed=4, device="cpu", hands=hand_pair, cfg=cfg)
+    assert g.meta["selection"]["by"] == "fc" and g.meta["config"]["mala"]["select_by"] == "fc"
+    E = Energy(demo_object, hand_pair)
+    pose, contacts = initialize(demo_object, hand_pair, 5, seed=4)
+    opt = MalaOptimizer(E, pose, contacts, cfg.mala, seed=4)
+    opt.step(10)
+    r = opt.result()
+    best = np.sort(selection_order(r["energy"], r["terms"], "fc", DEFAULT.thresholds)[:2])
+    np.testing.assert_allclose(g.terms["fc"], r["terms"]["fc"][best], rtol=1e-6)
+    np.testing.assert_allclose(g.pose, r["pose"][best], rtol=1e-6)
+    # at this seed the criteria disagree, so the test tells them apart: by energy chains 0 and 2 would stay
+    assert not np.array_equal(best, np.sort(np.argsort(r["energy"])[:2]))
+    with pytest.raises(BimanwarpError):
+        synthesize(demo_object, 2, steps=2, device="cpu", hands=hand_pair, cfg=replace(cfg, mala=replace(cfg.mala, select_by="dis")))
+    with pytest.raises(SystemExit):
+        main(["synth", "--oversample", "2", "--select-by", "nope", "--device", "cpu"])
