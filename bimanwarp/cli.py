@@ -260,6 +260,7 @@ def cmd_sample(args) -> int:
     """Sample grasps for an object from a trained DDPM, then the 100-step energy post-process."""
     from pathlib import Path
 
+    from .config import DEFAULT
     from .ddpm.sample import POSTPROCESS, sample_grasps
     from .device import resolve_device
     from .optimize import clean_mask
@@ -273,13 +274,21 @@ def cmd_sample(args) -> int:
     obj = _pick_object(args)
 
     post = None if args.post_steps == 0 else replace(POSTPROCESS, steps=args.post_steps)
-    grasps, t = sample_grasps(obj, args.n, args.ckpt, device=device, sampler=args.sampler, ddim_steps=args.ddim_steps, seed=args.seed, post=post)
+    grasps, t = sample_grasps(obj, args.n, args.ckpt, device=device, sampler=args.sampler, ddim_steps=args.ddim_steps, seed=args.seed, post=post,
+                              oversample=1.0 if args.oversample is None else args.oversample, select_by=args.select_by or DEFAULT.mala.select_by)
     ok = clean_mask(grasps.terms)
-    con.print(f"{len(grasps)} grasps of {obj.name}: sampling ({args.sampler}) {t['sample_s']:.2f} s, post-process "
+    sel = grasps.meta.get("selection")
+    con.print(f"{len(grasps)} grasps of {obj.name}" + (f" (best {sel['kept']} of {sel['candidates']} samples by {sel['by']})" if sel else "") +
+              f": sampling ({args.sampler}) {t['sample_s']:.2f} s, post-process "
               f"({args.post_steps} steps) {t['postprocess_s']:.2f} s -> {t['grasps_per_s']:.1f} grasps/s; "
               f"{ok.mean():.1%} meet fc/dis/pen thresholds")
+    if len(grasps) == 0:
+        raise BimanwarpError("every sampled grasp was non-finite; nothing to write")
+    npz = grasps.save_npz(out.with_suffix(".npz"))
     write_grasps(out, grasps, layout=args.layout)
-    con.print(f"wrote {out} and {grasps.save_npz(out.with_suffix('.npz'))}")
+    con.print(f"wrote {out} and {npz}")
+    if args.validate:
+        _run_validation(con, obj, grasps, args, out, npz)
     return 0
 
 
@@ -449,7 +458,8 @@ def cmd_experiment(args) -> int:
 
         if not args.ckpt or not args.data:
             raise BimanwarpError("experiment ddpm needs --ckpt CKPT and --data DATASET (the shards it was trained on)")
-        table = run_ddpm_eval(args.ckpt, args.data, args.grasps_per_object, device=args.device, out_dir=args.out, seed=args.seed)
+        table = run_ddpm_eval(args.ckpt, args.data, args.grasps_per_object, device=args.device, out_dir=args.out, seed=args.seed,
+                              oversample=1.0 if args.oversample is None else args.oversample, select_by=args.select_by or "energy")
         con.print(table, markup=False, highlight=False)
         con.print(f"wrote {args.out}/ddpm.csv and {args.out}/ddpm.png")
         return 0
@@ -665,6 +675,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device")
     p.add_argument("--out", default="experiments", help="folder for <name>.csv and <name>.png")
     p.add_argument("--ckpt", help="ddpm: trained checkpoint (its held-out objects are evaluated)")
+    p.add_argument("--oversample", type=float, metavar="K", help="ddpm: draw K x the samples, keep the best by --select-by (see sample)")
+    _add_select_arg(p)
     p.set_defaults(func=cmd_experiment)
 
     p = sub.add_parser("train-ddpm", help="train BimanGrasp-DDPM on dataset shards (resumes from OUT/last.pt)")
@@ -692,6 +704,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device")
     p.add_argument("--out", default="sampled.usda")
     p.add_argument("--layout", choices=("timeline", "grid"), default="timeline")
+    p.add_argument("--oversample", type=float, metavar="K", help="draw and post-process K x n samples, keep the n best by --select-by")
+    _add_select_arg(p)
+    p.add_argument("--validate", action="store_true", help="then run the Newton lift test + penetration check (as synth --validate)")
+    _add_validation_args(p)
     p.set_defaults(func=cmd_sample)
 
     p = sub.add_parser("view", help="browse grasps in a local web viewer (viser): grasp file, dataset folder or recording")

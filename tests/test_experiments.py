@@ -183,3 +183,7 @@ def test_ddpm_evaluation_on_held_out_objects(tmp_path, hands):
     assert float(_rows(tmp_path / "ddpm.csv")[0]["mala_pct"]) == 100.0  # the shards' own grasps, all marked successful
     assert "MALA, same objects (%)" in table
     assert (tmp_path / "ddpm.png").exists()
+    X.run_ddpm_eval(tmp_path / "ck", tmp_path / "ds", grasps_per_object=2, device="cpu", out_dir=tmp_path, vcfg=FAST, hands=hands,
+                    oversample=2, select_by="fc")
+    row = _rows(tmp_path / "ddpm.csv")[0]
+    assert row["method"] == "ddpm (ddpm), best of 2x by fc" and int(float(row["grasps"])) == 2

@@ -52,19 +52,28 @@ def postprocess(obj, hands, pose: wp.array, cfg: MalaConfig = POSTPROCESS, seed:
 
 
 def sample_grasps(obj, n: int, ckpt, device: str | None = None, sampler: str = "ddpm", ddim_steps: int = 50, seed: int = 0,
-                  post: MalaConfig | None = POSTPROCESS, hands=None, energy_cfg=DEFAULT.energy):
+                  post: MalaConfig | None = POSTPROCESS, hands=None, energy_cfg=DEFAULT.energy, oversample: float = 1.0,
+                  select_by: str = DEFAULT.mala.select_by):
     """``n`` grasps of ``obj`` from a trained checkpoint (+ post-process unless ``post`` is None).
 
     Returns (GraspSet, timings dict). ``sampler``: "ddpm" = the full T-step ancestral chain,
-    "ddim" = deterministic DDIM on ``ddim_steps`` timesteps.
+    "ddim" = deterministic DDIM on ``ddim_steps`` timesteps. ``oversample`` K > 1: ceil(K n)
+    samples are drawn and post-processed, and the n best by ``select_by`` (as synthesis's
+    oversampling cut, :func:`bimanwarp.optimize.selection_order`) are returned;
+    ``meta["selection"]`` records it.
     """
+    from ..config import SELECT_BY
     from ..device import resolve_device
     from ..energy import Energy
     from ..grasps import ENERGY_TERMS, GraspSet
     from ..hand import HandPair
+    from ..optimize import selection_order
 
     if n < 1:
         raise BimanwarpError(f"--n must be at least 1, got {n}")
+    if not oversample >= 1 or select_by not in SELECT_BY:  # also NaN
+        raise BimanwarpError(f"--oversample must be >= 1 and --select-by one of {', '.join(SELECT_BY)}, got {oversample} and {select_by!r}")
+    n_out, n = n, int(np.ceil(n * oversample - 1e-9))
     wdev = resolve_device(device)
     tdev = wdev if wdev.startswith("cuda") else "cpu"  # torch and Warp name CUDA devices alike ("cuda:0")
     model, ck = load_checkpoint(ckpt, tdev)
@@ -92,10 +101,18 @@ def sample_grasps(obj, n: int, ckpt, device: str | None = None, sampler: str = "
         energy, terms = t["total"], {k: t[k] for k in ENERGY_TERMS}
     wp.synchronize_device(wdev)
     t_post = time.perf_counter() - t1
-    keep = np.isfinite(energy) & np.all(np.isfinite(pose_np), axis=1)
+    finite = keep = np.isfinite(energy) & np.all(np.isfinite(pose_np), axis=1)
+    selection = None
+    if n > n_out:
+        energy = np.where(finite, energy, np.nan)  # a non-finite pose ranks last
+        order = selection_order(energy, {k: np.asarray(v) for k, v in terms.items()}, select_by, DEFAULT.thresholds)[:n_out]
+        keep = finite & np.isin(np.arange(n), order)
+        selection = {"candidates": n, "kept": int(keep.sum()), "by": select_by}
     meta = {"sampler": sampler, "ddim_steps": ddim_steps if sampler == "ddim" else None, "seed": seed, "device": wdev,
             "post_steps": post.steps if post is not None else 0, "post_temperature": post.temperature if post is not None else None,
             "post_step_size": post.step_size if post is not None else None, "checkpoint_step": ck["step"],
-            "dropped_nonfinite": int((~keep).sum())}
+            "dropped_nonfinite": int((~finite).sum())}
+    if selection is not None:
+        meta["selection"] = selection
     gs = GraspSet.from_object(obj, pose_np[keep], np.asarray(contacts)[keep], np.asarray(energy)[keep], {k: np.asarray(v)[keep] for k, v in terms.items()}, meta)
-    return gs, {"sample_s": t_sample, "postprocess_s": t_post, "grasps_per_s": n / (t_sample + t_post)}
+    return gs, {"sample_s": t_sample, "postprocess_s": t_post, "grasps_per_s": n_out / (t_sample + t_post)}
