@@ -188,24 +188,26 @@ def cmd_synth(args) -> int:
 
 def _synthesis_config(args):
     """The synthesis Config with the command's flags (those it has, and was given) applied:
-    --contact-model, --preload, --hard-penetration, --oversample, --select-by, --weight; bad values
-    give one error."""
+    --contact-model, --preload, --hard-penetration, --oversample, --select-by, --select-step,
+    --weight; bad values give one error."""
     from .config import DEFAULT
 
-    flag = {n: getattr(args, n, None) for n in ("contact_model", "preload", "hard_penetration", "oversample", "select_by")}
+    flag = {n: getattr(args, n, None) for n in ("contact_model", "preload", "hard_penetration", "oversample", "select_by", "select_step")}
     if flag["preload"] is not None and not 0 <= flag["preload"] < 0.005:  # also NaN
         raise BimanwarpError(f"--preload must be in [0, 0.005) m, got {flag['preload']}")
     if flag["hard_penetration"] is not None and not flag["hard_penetration"] >= 0:  # also NaN
         raise BimanwarpError(f"--hard-penetration must be >= 0 m, got {flag['hard_penetration']}")
     if flag["oversample"] is not None and not flag["oversample"] >= 1:  # also NaN
         raise BimanwarpError(f"--oversample must be >= 1, got {flag['oversample']}")
+    if flag["select_step"] is not None and flag["select_step"] < 0:
+        raise BimanwarpError(f"--select-step must be >= 0, got {flag['select_step']}")
 
     def given(*names):
         return {n: flag[n] for n in names if flag[n] is not None}
 
     weights = replace(DEFAULT.energy.weights, **_weight_overrides(getattr(args, "weight", None) or []))
     return replace(DEFAULT, energy=replace(DEFAULT.energy, weights=weights, **given("contact_model", "preload")),
-                   mala=replace(DEFAULT.mala, **given("hard_penetration", "oversample", "select_by")))
+                   mala=replace(DEFAULT.mala, **given("hard_penetration", "oversample", "select_by", "select_step")))
 
 
 def _weight_overrides(items) -> dict:
@@ -561,12 +563,15 @@ def _add_object_args(p, pick: bool = True) -> None:
     p.add_argument("--density", type=float, help="override density (kg/m^3)")
 
 
-def _add_select_arg(p) -> None:
-    from .config import SELECT_BY
+def _add_select_arg(p, step: bool = False) -> None:
+    from .config import DEFAULT, SELECT_BY
 
     p.add_argument("--select-by", choices=SELECT_BY,
                    help="with --oversample: keep the lowest total energy (default), or (fc) the chains meeting the "
                         "distance and penetration thresholds, lowest E_fc first")
+    if step:
+        p.add_argument("--select-step", type=int, metavar="N",
+                       help=f"with --oversample: make the cut after step N (default {DEFAULT.mala.select_step}; >= --steps: at the end)")
 
 
 def _add_weight_arg(p) -> None:
@@ -620,9 +625,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--hard-penetration", type=float, metavar="M",
                    help=f"reject MALA proposals that push self/inter-hand penetration past M metres (default {DEFAULT.mala.hard_penetration}; 0 = off)")
     p.add_argument("--oversample", type=float, metavar="K",
-                   help=f"start K x batch chains, keep the batch best by --select-by after step {DEFAULT.mala.select_step} "
+                   help="start K x batch chains, keep the batch best by --select-by after --select-step "
                         f"(default {DEFAULT.mala.oversample:g}: off)")
-    _add_select_arg(p)
+    _add_select_arg(p, step=True)
     _add_weight_arg(p)
     p.add_argument("--report-every", type=int, default=50, help=argparse.SUPPRESS)
     p.add_argument("--validate", action="store_true", help="then run the Newton lift test + penetration check")
@@ -651,7 +656,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--density", type=float)
     p.add_argument("--validate", action="store_true", help="run the Newton lift test + penetration check on every grasp")
     p.add_argument("--oversample", type=float, metavar="K", help="synthesize K candidates per kept grasp (see synth --oversample)")
-    _add_select_arg(p)
+    _add_select_arg(p, step=True)
     _add_weight_arg(p)
     p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
                    help="distribute objects over a Ray cluster (one worker per GPU); no ADDRESS: a local cluster")

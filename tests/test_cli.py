@@ -94,11 +94,14 @@ def test_synth_energy_options(tmp_path, capsys):
     assert main(args + ["--contact-model", "point", "--preload", "0", "--hard-penetration", "0"]) == 0
     cfg = GraspSet.load_npz(out.with_suffix(".npz")).meta["config"]
     assert cfg["energy"]["contact_model"] == "point" and cfg["energy"]["preload"] == 0.0 and cfg["mala"]["hard_penetration"] == 0.0
+    assert main(args + ["--oversample", "2", "--select-by", "fc", "--select-step", "5"]) == 0  # the cut at the end of the 2 steps
+    g = GraspSet.load_npz(out.with_suffix(".npz"))
+    assert g.meta["selection"]["by"] == "fc" and g.meta["selection"]["at_step"] == 2 and g.meta["config"]["mala"]["select_step"] == 5
     assert main(args) == 0  # the defaults
     cfg = GraspSet.load_npz(out.with_suffix(".npz")).meta["config"]
     assert cfg["energy"]["contact_model"] == "sphere" and cfg["energy"]["preload"] == 0.0005 and cfg["mala"]["hard_penetration"] == 0.0005
     capsys.readouterr()
-    for bad in (["--preload", "0.01"], ["--preload", "-0.001"], ["--hard-penetration", "-1"], ["--weight", "fcx=2"],
+    for bad in (["--preload", "0.01"], ["--preload", "-0.001"], ["--hard-penetration", "-1"], ["--select-step", "-1"], ["--weight", "fcx=2"],
                 ["--weight", "fc"], ["--weight", "fc=-1"], ["--weight", "fc=nan"]):
         assert main(args + bad) == 2
         assert capsys.readouterr().err.count("bimanwarp: error:") == 1
