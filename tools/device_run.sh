@@ -5,7 +5,7 @@
 #   tests fk synth quality     -> #2/#3 figures (GPU tests, bench_fk, bench_synth, 1024 demo grasps)
 #   quality2                   -> 1024 demo grasps again with --oversample 2 (2048 candidates)
 #   fc2                        -> 1024 demo grasps with --weight fc=2 (5,000 steps), both protocols: README item 7
-#   osfc                       -> 1024 demo grasps with --oversample 2 --select-by fc (5,000 steps), both protocols: item 8
+#   osfc                       -> 1024 demo grasps, best of 2 by E_fc at the end of 5,000 steps, both protocols: item 8
 #   validate                   -> #4 figures (paper + strict protocol on the demo grasps, bench_validate)
 #   dataset                    -> #5: library:20 x 500 grasps, validated; resumable (rerun continues)
 #   pack                       -> the dataset as one archive under $OUT
@@ -51,7 +51,7 @@ for what in "$@"; do
                cp "$work"/demo/*.npz "$out/" 2>/dev/null ;;
     quality2)  timeout ${T_QUALITY:-150} $PY -m bimanwarp.cli synth --batch "${QUALITY_BATCH:-1024}" --steps 10000 --device cuda --oversample 2 ${QUALITY_ARGS:-} --out "$work/demo_os2/demo_grasps.usdc" > "$out/quality_os2.log" 2>&1
                cp "$work"/demo_os2/demo_grasps.npz "$out/demo_grasps_os2.npz" 2>/dev/null ;;
-    fc2|osfc)  v=(--weight fc=2); [ $what = osfc ] && v=(--oversample 2 --select-by fc)
+    fc2|osfc)  v=(--weight fc=2); [ $what = osfc ] && v=(--oversample 2 --select-by fc --select-step 5000)
                timeout ${T_QUALITY:-150} $PY -m bimanwarp.cli synth --batch "${QUALITY_BATCH:-1024}" --steps 5000 --device cuda "${v[@]}" --validate --out "$work/demo_$what/demo_grasps.usdc" > "$out/quality_$what.log" 2>&1
                timeout ${T_VAL:-150} $PY -m bimanwarp.cli validate "$work/demo_$what/demo_grasps.npz" --device cuda --protocol strict > "$out/validate_strict_$what.log" 2>&1 ;;
     validate)  g=$work/demo/demo_grasps.npz; [ -f "$g" ] || g=$(ls $PWD/.devstage/run/demo_grasps.npz 2>/dev/null)
