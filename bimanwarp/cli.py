@@ -567,8 +567,7 @@ def _add_select_arg(p, step: bool = False) -> None:
     from .config import DEFAULT, SELECT_BY
 
     p.add_argument("--select-by", choices=SELECT_BY,
-                   help="with --oversample: keep the lowest total energy (default), or (fc) the chains meeting the "
-                        "distance and penetration thresholds, lowest E_fc first")
+                   help="with --oversample: keep the lowest total energy (default) or the lowest E_fc (fc)")
     if step:
         p.add_argument("--select-step", type=int, metavar="N",
                        help=f"with --oversample: make the cut after step N (default {DEFAULT.mala.select_step}; >= --steps: at the end)")

@@ -138,9 +138,8 @@ class MalaConfig:
     #: energy is final by then (16 demo chains traced: Spearman 0.64 with the final energies at
     #: step 1,750, 0.97 at 3,750, 1.00 from 4,250 on; at 2,000 the cut gained nothing).
     select_step: int = 4000
-    #: What the cut keeps: "energy" -- the B of lowest total energy; "fc" -- the chains that meet
-    #: the E_dis and E_objpen thresholds (``Thresholds``) first, each group by lowest E_fc (the
-    #: term that predicts the lift test best: README "Grasp quality", item 8).
+    #: What the cut keeps: "energy" -- the B of lowest total energy; "fc" -- the B of lowest E_fc,
+    #: the term that predicts the lift test best (README "Grasp quality", item 8).
     select_by: str = "energy"
 
 

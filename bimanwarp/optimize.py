@@ -201,16 +201,13 @@ def clean_mask(terms: dict[str, np.ndarray], thresholds=DEFAULT.thresholds) -> n
     return (terms["fc"] < thresholds.fc) & (terms["dis"] < thresholds.dis) & (terms["objpen"] < thresholds.pen)
 
 
-def selection_order(energy: np.ndarray, terms: dict[str, np.ndarray], by: str = "energy", thresholds=DEFAULT.thresholds) -> np.ndarray:
+def selection_order(energy: np.ndarray, terms: dict[str, np.ndarray], by: str = "energy") -> np.ndarray:
     """Chain indices, best first, for the oversampling cut (``MalaConfig.select_by``): "energy" by
-    total energy; "fc" the chains meeting the E_dis and E_objpen thresholds first, each group by
-    E_fc. Non-finite chains come last either way; ties keep the original order."""
+    total energy, "fc" by E_fc. Non-finite chains come last either way; ties keep the original order."""
     bad = ~np.isfinite(energy)
-    if by == "energy":
-        return np.lexsort((np.where(bad, np.inf, energy), bad))
-    fc = np.where(np.isfinite(terms["fc"]), terms["fc"], np.inf)
-    near = (terms["dis"] < thresholds.dis) & (terms["objpen"] < thresholds.pen)
-    return np.lexsort((fc, ~near, bad))
+    key = energy if by == "energy" else terms["fc"]
+    bad = bad | ~np.isfinite(key)
+    return np.lexsort((np.where(bad, np.inf, key), bad))
 
 
 def synthesize(obj, batch: int, steps: int | None = None, seed: int = 0, device: str | None = None, cfg=DEFAULT,
@@ -270,7 +267,7 @@ def synthesize(obj, batch: int, steps: int | None = None, seed: int = 0, device:
         e = opt.energy_cur.numpy()
         e = np.where(np.isfinite(e), e, np.inf)
         t = opt.terms.numpy()
-        order = selection_order(e, {n: t[:, i] for i, n in enumerate(ENERGY_TERMS)}, cfg.mala.select_by, cfg.thresholds)[:batch]
+        order = selection_order(e, {n: t[:, i] for i, n in enumerate(ENERGY_TERMS)}, cfg.mala.select_by)[:batch]
         opt.keep(np.sort(order))  # the kept chains in their original order
         selection = {"candidates": n_start, "kept": batch, "at_step": first, "by": cfg.mala.select_by,
                      "energy_cutoff": float(e[order].max()), "candidate_max_energy": float(e.max())}

@@ -161,7 +161,6 @@ def test_postprocess_lowers_penetration(hand_pair):
 def test_cli_train_and_sample(tmp_path, hand_pair):
     from bimanwarp.assets import demo_scene_path
     from bimanwarp.cli import main
-    from bimanwarp.config import DEFAULT
     from bimanwarp.grasps import GraspSet
     from bimanwarp.optimize import selection_order, synthesize
     from bimanwarp.usd import load_scene_objects
@@ -191,7 +190,7 @@ def test_cli_train_and_sample(tmp_path, hand_pair):
     assert main(common + ["--n", "2", "--oversample", "2", "--select-by", "fc", "--validate", "--out", str(out)]) == 0
     every, best = GraspSet.load_npz(tmp_path / "all.npz"), GraspSet.load_npz(out.with_suffix(".npz"))
     assert best.meta["selection"] == {"candidates": 4, "kept": 2, "by": "fc"}
-    order = np.sort(selection_order(every.energy, every.terms, "fc", DEFAULT.thresholds)[:2])
+    order = np.sort(selection_order(every.energy, every.terms, "fc")[:2])
     np.testing.assert_allclose(best.pose, every.pose[order], rtol=1e-5, atol=1e-6)
     with np.load(out.with_suffix(".npz")) as z:
         assert z["valid_success"].shape == (2,) and z["valid_reason"].shape == (2,)

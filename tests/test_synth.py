@@ -211,18 +211,13 @@ def test_oversample_keeps_the_lowest_energy_chains(hand_pair, demo_object):
 
 
 def test_selection_order_by_energy_and_by_force_closure():
-    """selection_order: "energy" ranks by total energy; "fc" puts the chains within the E_dis and
-    E_objpen thresholds first, each group by E_fc; non-finite chains come last either way."""
-    from bimanwarp.config import DEFAULT
+    """selection_order: "energy" ranks by total energy, "fc" by E_fc; non-finite chains come last."""
     from bimanwarp.optimize import selection_order
 
-    th = DEFAULT.thresholds
     energy = np.array([5.0, 1.0, np.nan, 3.0, 2.0])
-    terms = {"fc": np.array([0.1, 0.9, 0.0, 0.2, 0.3]),
-             "dis": np.array([0.001, 0.001, 0.001, 0.02, 0.001]),  # chain 3 is too far from the surface
-             "objpen": np.array([0.0, 0.0, 0.0, 0.0, 0.0])}
-    assert selection_order(energy, terms, "energy", th).tolist() == [1, 4, 3, 0, 2]
-    assert selection_order(energy, terms, "fc", th).tolist() == [0, 4, 1, 3, 2]
+    terms = {"fc": np.array([0.1, 0.9, 0.0, 0.2, np.inf])}
+    assert selection_order(energy, terms, "energy").tolist() == [1, 4, 3, 0, 2]
+    assert selection_order(energy, terms, "fc").tolist() == [0, 3, 1, 2, 4]
 
 
 def test_oversample_select_by_fc_keeps_the_lowest_force_closure_chains(hand_pair, demo_object):
@@ -241,7 +236,7 @@ def test_oversample_select_by_fc_keeps_the_lowest_force_closure_chains(hand_pair
     opt = MalaOptimizer(E, pose, contacts, cfg.mala, seed=4)
     opt.step(10)
     r = opt.result()
-    best = np.sort(selection_order(r["energy"], r["terms"], "fc", DEFAULT.thresholds)[:2])
+    best = np.sort(selection_order(r["energy"], r["terms"], "fc")[:2])
     np.testing.assert_allclose(g.terms["fc"], r["terms"]["fc"][best], rtol=1e-6)
     np.testing.assert_allclose(g.pose, r["pose"][best], rtol=1e-6)
     # at this seed the criteria disagree, so the test tells them apart: by energy chains 0 and 2 would stay

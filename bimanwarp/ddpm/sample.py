@@ -105,7 +105,7 @@ def sample_grasps(obj, n: int, ckpt, device: str | None = None, sampler: str = "
     selection = None
     if n > n_out:
         energy = np.where(finite, energy, np.nan)  # a non-finite pose ranks last
-        order = selection_order(energy, {k: np.asarray(v) for k, v in terms.items()}, select_by, DEFAULT.thresholds)[:n_out]
+        order = selection_order(energy, {k: np.asarray(v) for k, v in terms.items()}, select_by)[:n_out]
         keep = finite & np.isin(np.arange(n), order)
         selection = {"candidates": n, "kept": int(keep.sum()), "by": select_by}
     meta = {"sampler": sampler, "ddim_steps": ddim_steps if sampler == "ddim" else None, "seed": seed, "device": wdev,
