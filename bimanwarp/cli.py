@@ -437,7 +437,7 @@ def cmd_dataset(args) -> int:
 def cmd_experiment(args) -> int:
     from rich.table import Table
 
-    from .config import DIVERSITY
+    from .config import DEFAULT, DIVERSITY
     from .dataset import iter_shards
     from .experiments import diversity
 
@@ -461,7 +461,7 @@ def cmd_experiment(args) -> int:
         if not args.ckpt or not args.data:
             raise BimanwarpError("experiment ddpm needs --ckpt CKPT and --data DATASET (the shards it was trained on)")
         table = run_ddpm_eval(args.ckpt, args.data, args.grasps_per_object, device=args.device, out_dir=args.out, seed=args.seed,
-                              oversample=1.0 if args.oversample is None else args.oversample, select_by=args.select_by or "energy")
+                              oversample=1.0 if args.oversample is None else args.oversample, select_by=args.select_by or DEFAULT.mala.select_by)
         con.print(table, markup=False, highlight=False)
         con.print(f"wrote {args.out}/ddpm.csv and {args.out}/ddpm.png")
         return 0
@@ -567,10 +567,10 @@ def _add_select_arg(p, step: bool = False) -> None:
     from .config import DEFAULT, SELECT_BY
 
     p.add_argument("--select-by", choices=SELECT_BY,
-                   help="with --oversample: keep the lowest total energy (default) or the lowest E_fc (fc)")
+                   help=f"what the oversampling cut keeps: lowest total energy or lowest E_fc (default {DEFAULT.mala.select_by})")
     if step:
         p.add_argument("--select-step", type=int, metavar="N",
-                       help=f"with --oversample: make the cut after step N (default {DEFAULT.mala.select_step}; >= --steps: at the end)")
+                       help="make the oversampling cut after step N (default: at the end of the run)")
 
 
 def _add_weight_arg(p) -> None:
@@ -609,8 +609,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("synth", help="synthesize bimanual grasps (MALA over the grasp energy)")
     _add_object_args(p)
-    p.add_argument("--batch", type=int, help="grasps (default 1024 on CUDA, 8 on CPU: 10,000 steps in about 3 minutes on 2 cores)")
-    p.add_argument("--steps", type=int, help="MALA steps (default 10000, the paper's)")
+    p.add_argument("--batch", type=int, help="grasps (default 1024 on CUDA, 8 on CPU: 2 x 8 chains x 5,000 steps in about 3 minutes on 2 cores)")
+    p.add_argument("--steps", type=int, help="MALA steps (default 5000 with --oversample 2; the paper: --steps 10000 --oversample 1)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", help='"cpu", "cuda", "cuda:1" (default: CUDA if present)')
     p.add_argument("--out", default="grasps.usda", help="output USD (an .npz with the same numbers is written beside it)")
@@ -625,7 +625,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"reject MALA proposals that push self/inter-hand penetration past M metres (default {DEFAULT.mala.hard_penetration}; 0 = off)")
     p.add_argument("--oversample", type=float, metavar="K",
                    help="start K x batch chains, keep the batch best by --select-by after --select-step "
-                        f"(default {DEFAULT.mala.oversample:g}: off)")
+                        f"(default {DEFAULT.mala.oversample:g}; 1: off, the paper)")
     _add_select_arg(p, step=True)
     _add_weight_arg(p)
     p.add_argument("--report-every", type=int, default=50, help=argparse.SUPPRESS)
@@ -648,7 +648,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--objects", default="library", help="library[:N], a folder of meshes, a mesh file or a USD stage")
     p.add_argument("--grasps-per-object", type=int, default=1024)
     p.add_argument("--out", help="dataset folder (rerun the same command to resume; merge: the destination)")
-    p.add_argument("--steps", type=int, help="MALA steps (default 10000)")
+    p.add_argument("--steps", type=int, help="MALA steps (default 5000, see synth --steps)")
     p.add_argument("--batch", type=int, help="grasps per synthesis batch (default: all of an object at once)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--diameter", type=float, help="rescale every object to this diameter (m)")
@@ -674,7 +674,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--successful", action="store_true", help="diversity: only validated successful grasps")
     p.add_argument("--objects", default="library:4", help="sweeps: object source (default library:4), scaled to 0.2 m (diameter: 0.1-0.7 m)")
     p.add_argument("--grasps-per-object", type=int, default=8)
-    p.add_argument("--steps", type=int, help="MALA steps (default 10000)")
+    p.add_argument("--steps", type=int, help="MALA steps (default 5000, see synth --steps)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device")
     p.add_argument("--out", default="experiments", help="folder for <name>.csv and <name>.png")

@@ -32,6 +32,11 @@ class ObjectConfig:
     sdf_grid_cells: int = 48
     #: Merge vertices closer than this before repair (metres, after scaling to the input units).
     merge_tolerance: float = 1e-9
+    #: Self-intersection check: a segment must cross a triangle's interior by more than this
+    #: fraction of the triangles' edges (barycentric / segment parameter) to count. float32
+    #: points carry ~1e-8 m of rounding, 3e-6 of a 5 mm edge: at 1e-6 a library basin written
+    #: to OBJ (vertices rounded by 5e-9 m) read back with 4 "crossings" where two rims touch.
+    self_intersection_tolerance: float = 1e-4
 
 
 @dataclass(frozen=True)
@@ -90,7 +95,9 @@ class EnergyConfig:
 class MalaConfig:
     """MALA with RMSProp preconditioning (paper Sec. III-B, public-code defaults)."""
 
-    steps: int = 10000
+    #: 5,000 steps x 2 chains per grasp (``oversample``); the paper's plain run is
+    #: ``steps=10000, oversample=1`` (``synth --steps 10000 --oversample 1``).
+    steps: int = 5000
     step_size: float = 0.005  #: s_k = step_size * step_decay ** (k // step_period)
     step_decay: float = 0.95
     step_period: int = 50
@@ -122,25 +129,23 @@ class MalaConfig:
     #: failure). 0.0005 leaves the 1.5 mm check room for hand-object contact; 0 = off.
     hard_penetration: float = 0.0005
     hard_terms: tuple = ("selfpen", "bimpen")
-    #: Candidates per returned grasp (>= 1; 1 = off, the paper). With K > 1, ceil(K B) chains
-    #: start, run the first ``select_step`` steps (all of them if fewer), and only the B of
-    #: lowest total energy then go on; cost about K select_step + (steps - select_step) chain-steps
-    #: per B (1.4x a plain 10,000-step run at K = 2). Why: a minority of chains settle early in a
-    #: local minimum the later steps never leave, e.g. all 8 contacts on the demo basin's tapered
-    #: outer wall, whose inward normals all point 24 deg up, so no squeeze balances (E_fc ~ 3.3
-    #: against 0.1-0.8 of held grasps) and the object falls in all six trials (6 of 32 default
-    #: grasps, 1 of them held). Measured (README "Grasp quality"): K = 2 leaves none of them
-    #: (E_fc <= 1.1 in 32 of 32), but paper-protocol success stayed 16/32 against 17/32: among
-    #: the remaining grasps success still falls with E_fc (15/18 below 0.3, 12/20 at 0.3-0.5,
-    #: 4/13 at 0.5-0.8), so it stays off by default.
-    oversample: float = 1.0
-    #: step after which the candidates are cut to B. With the default schedule the ranking by
-    #: energy is final by then (16 demo chains traced: Spearman 0.64 with the final energies at
-    #: step 1,750, 0.97 at 3,750, 1.00 from 4,250 on; at 2,000 the cut gained nothing).
-    select_step: int = 4000
-    #: What the cut keeps: "energy" -- the B of lowest total energy; "fc" -- the B of lowest E_fc,
-    #: the term that predicts the lift test best (README "Grasp quality", item 8).
-    select_by: str = "energy"
+    #: Candidates per returned grasp (>= 1; 1 = the paper's plain run). With K > 1, ceil(K B)
+    #: chains start, run the first ``select_step`` steps (None: all of them), and only the B best
+    #: by ``select_by`` go on (or are returned). Default: K = 2 over 5,000 steps, cut at the end
+    #: by E_fc -- the same chain-steps per returned grasp as the paper's plain 10,000-step run,
+    #: whose second half changes no outcome (README "Grasp quality", item 6). Why: success falls
+    #: steeply with the final E_fc (demo basin, 192 plain 5,000-step grasps: 95 % of those below
+    #: E_fc 0.3 hold, 20 % of those at 0.8-2) while a heavier fc weight or a cut at step 4,000
+    #: moved neither (item 7, 8); the best half of two chains by final E_fc passes the paper
+    #: protocol far more often than a plain run (measured in README "Grasp quality", item 8).
+    oversample: float = 2.0
+    #: step after which the candidates are cut to B; None = at the end of the run. A cut at
+    #: 4,000 (where the energy ranking is final: Spearman 0.97 at 3,750 with the final one) is
+    #: 10 % cheaper at K = 2 but gained nothing measurable (item 5, 8).
+    select_step: int | None = None
+    #: What the cut keeps: "energy" -- the B of lowest total energy; "fc" -- the B of lowest
+    #: E_fc, the term that predicts the lift test best.
+    select_by: str = "fc"
 
 
 SELECT_BY = ("energy", "fc")  #: the choices of ``MalaConfig.select_by``

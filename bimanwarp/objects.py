@@ -38,15 +38,17 @@ def diameter_of(vertices: np.ndarray) -> float:
     return best
 
 
-def count_self_intersections(vertices: np.ndarray, faces: np.ndarray, device: str | None = None) -> tuple[int, tuple[int, int]]:
-    """Number of crossing triangle pairs (sharing no vertex), and one example pair."""
+def count_self_intersections(vertices: np.ndarray, faces: np.ndarray, device: str | None = None,
+                             tolerance: float = DEFAULT.objects.self_intersection_tolerance) -> tuple[int, tuple[int, int]]:
+    """Number of crossing triangle pairs (sharing no vertex), and one example pair
+    (``ObjectConfig.self_intersection_tolerance``)."""
     device = resolve_device(device)
     pts = wp.array(np.asarray(vertices, dtype=np.float32), dtype=wp.vec3, device=device)
     idx = wp.array(np.asarray(faces, dtype=np.int32), dtype=int, device=device)
     mesh = wp.Mesh(points=pts, indices=idx.flatten())
     count = wp.zeros(1, dtype=int, device=device)
     example = wp.full(2, -1, dtype=int, device=device)
-    wp.launch(kcheck.count_self_intersections, dim=len(faces), inputs=[mesh.id, pts, idx, 1e-6], outputs=[count, example], device=device)
+    wp.launch(kcheck.count_self_intersections, dim=len(faces), inputs=[mesh.id, pts, idx, float(tolerance)], outputs=[count, example], device=device)
     ex = example.numpy()
     return int(count.numpy()[0]), (int(ex[0]), int(ex[1]))
 

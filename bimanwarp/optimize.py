@@ -219,8 +219,9 @@ def synthesize(obj, batch: int, steps: int | None = None, seed: int = 0, device:
     excluded from the energy (:class:`~bimanwarp.energy.Energy`), so it never moves.
     ``meta["hand_mode"]`` records it.
 
-    ``cfg.mala.oversample`` K > 1: ceil(K batch) chains start and, after ``cfg.mala.select_step``
-    steps (or all of them), only the ``batch`` best by ``cfg.mala.select_by`` go on
+    ``cfg.mala.oversample`` K > 1 (default 2): ceil(K batch) chains start and, after
+    ``cfg.mala.select_step`` steps (default None: all of them), only the ``batch`` best by
+    ``cfg.mala.select_by`` (default E_fc) go on
     (:func:`selection_order`, :meth:`MalaOptimizer.keep`); ``meta["selection"]`` records the
     candidates, the step, the criterion and the highest kept energy.
 
@@ -243,7 +244,7 @@ def synthesize(obj, batch: int, steps: int | None = None, seed: int = 0, device:
     hands = hands or HandPair(device=device)
     energy = Energy(obj, hands, cfg.energy, seed=seed, hand_mode=hand_mode)
     k = float(cfg.mala.oversample)
-    if not k >= 1.0 or not cfg.mala.select_step >= 0:
+    if not k >= 1.0 or not (cfg.mala.select_step is None or cfg.mala.select_step >= 0):
         raise BimanwarpError(f"oversample must be >= 1 and select_step >= 0, got {cfg.mala.oversample} and {cfg.mala.select_step}")
     if cfg.mala.select_by not in SELECT_BY:
         raise BimanwarpError(f"select_by must be one of {', '.join(SELECT_BY)}, got {cfg.mala.select_by!r}")
@@ -262,7 +263,7 @@ def synthesize(obj, batch: int, steps: int | None = None, seed: int = 0, device:
         on_stats(opt.stats())
     selection = None
     if n_start > batch:
-        first = min(int(cfg.mala.select_step), steps)
+        first = steps if cfg.mala.select_step is None else min(int(cfg.mala.select_step), steps)
         opt.run(first, on_stats, every=every)
         e = opt.energy_cur.numpy()
         e = np.where(np.isfinite(e), e, np.inf)

@@ -5,7 +5,8 @@ import warp as wp
 
 @wp.func
 def segment_hits_triangle(p: wp.vec3, q: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3, eps: float) -> bool:
-    """Moeller-Trumbore for the segment p-q (strict interior, with a relative tolerance)."""
+    """Moeller-Trumbore for the segment p-q: true if it crosses the triangle's interior by more than
+    eps (barycentric and segment parameters; a relative tolerance)."""
     d = q - p
     e1 = b - a
     e2 = c - a

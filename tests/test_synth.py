@@ -92,8 +92,17 @@ def test_synthesize_drops_and_counts_nonfinite(hand_pair, demo_object, monkeypat
         return pose, contacts
 
     monkeypatch.setattr(init_mod, "initialize", corrupt)
-    g = synthesize(demo_object, 4, steps=5, seed=0, device="cpu", hands=hand_pair)
+    from dataclasses import replace
+
+    from bimanwarp.config import DEFAULT
+
+    plain = replace(DEFAULT, mala=replace(DEFAULT.mala, oversample=1.0))
+    g = synthesize(demo_object, 4, steps=5, seed=0, device="cpu", hands=hand_pair, cfg=plain)
     assert len(g) == 3 and g.meta["dropped_nonfinite"] == 1
+    assert np.all(np.isfinite(g.pose)) and np.all(np.isfinite(g.energy))
+    # with the default oversampling the non-finite chain ranks last and the cut leaves it out
+    g = synthesize(demo_object, 4, steps=5, seed=0, device="cpu", hands=hand_pair)
+    assert len(g) == 4 and g.meta["dropped_nonfinite"] == 0 and g.meta["selection"]["candidates"] == 8
     assert np.all(np.isfinite(g.pose)) and np.all(np.isfinite(g.energy))
 
 
@@ -187,7 +196,7 @@ def test_oversample_keeps_the_lowest_energy_chains(hand_pair, demo_object):
 
     from bimanwarp.config import DEFAULT
 
-    cfg = replace(DEFAULT, mala=replace(DEFAULT.mala, oversample=2.5, select_step=10))
+    cfg = replace(DEFAULT, mala=replace(DEFAULT.mala, oversample=2.5, select_step=10, select_by="energy"))
     g = synthesize(demo_object, 2, steps=20, seed=4, device="cpu", hands=hand_pair, cfg=cfg)
     sel = g.meta["selection"]
     assert len(g) == 2 and sel["candidates"] == 5 and sel["kept"] == 2 and sel["at_step"] == 10
@@ -201,7 +210,10 @@ def test_oversample_keeps_the_lowest_energy_chains(hand_pair, demo_object):
     assert np.sort(e)[1] == pytest.approx(sel["energy_cutoff"])
     again = synthesize(demo_object, 2, steps=20, seed=4, device="cpu", hands=hand_pair, cfg=cfg)
     np.testing.assert_array_equal(g.pose, again.pose)
-    assert "selection" not in synthesize(demo_object, 2, steps=2, seed=4, device="cpu", hands=hand_pair).meta
+    plain = replace(DEFAULT, mala=replace(DEFAULT.mala, oversample=1.0))
+    assert "selection" not in synthesize(demo_object, 2, steps=2, seed=4, device="cpu", hands=hand_pair, cfg=plain).meta
+    default = synthesize(demo_object, 2, steps=2, seed=4, device="cpu", hands=hand_pair).meta["selection"]
+    assert default == {**default, "candidates": 4, "kept": 2, "at_step": 2, "by": "fc"}  # the default: best 2 of 4 by E_fc, at the end
     late = synthesize(demo_object, 2, steps=3, seed=4, device="cpu", hands=hand_pair, cfg=cfg)  # select_step beyond the run: at its end
     assert late.meta["selection"]["at_step"] == 3 and len(late) == 2
     for bad in (0.5, float("nan")):
