@@ -27,6 +27,7 @@ from bimanwarp.device import quiet_warp
 from bimanwarp.energy import Energy
 from bimanwarp.hand import HandPair
 from bimanwarp.init import initialize
+from bimanwarp.config import DEFAULT
 from bimanwarp.optimize import MalaOptimizer
 from bimanwarp.usd import load_scene_objects
 
@@ -66,6 +67,9 @@ def bench(obj, device: str, batch: int, steps: int, warmup: int, settle: int) ->
         # --steps 5000: the first half of the same schedule, same validation outcome on 128 of
         # 128 CPU grasps (README "Grasp quality", item 6)
         "grasps_per_s_at_5k_steps": batch / (late * 5000),
+        # the default synthesis: oversample x chains per returned grasp, steps each (2 x 5,000:
+        # the chain-steps of the 10,000-step figure); measured per chain, as every figure here
+        "grasps_per_s_default": batch / (late * DEFAULT.mala.steps * DEFAULT.mala.oversample),
         "cuda_graph": opt._graph is not None,
         "mean_energy_after": opt.stats().mean_energy,
         "steps_run": opt.steps_done,
