@@ -134,10 +134,10 @@ class MalaConfig:
     #: by ``select_by`` go on (or are returned). Default: K = 2 over 5,000 steps, cut at the end
     #: by E_fc -- the same chain-steps per returned grasp as the paper's plain 10,000-step run,
     #: whose second half changes no outcome (README "Grasp quality", item 6). Why: success falls
-    #: steeply with the final E_fc (demo basin, 192 plain 5,000-step grasps: 95 % of those below
-    #: E_fc 0.3 hold, 20 % of those at 0.8-2) while a heavier fc weight or a cut at step 4,000
+    #: steeply with the final E_fc (demo basin, 192 plain 5,000-step grasps: 92 % of those below
+    #: E_fc 0.3 pass the paper protocol, 20 % of those at 0.8-2) while a heavier fc weight or a cut at step 4,000
     #: moved neither (item 7, 8); the best half of two chains by final E_fc passes the paper
-    #: protocol far more often than a plain run (measured in README "Grasp quality", item 8).
+    #: protocol far more often than a plain run: 189/288 = 65.6 % against 91/192 = 47.4 % (item 8).
     oversample: float = 2.0
     #: step after which the candidates are cut to B; None = at the end of the run. A cut at
     #: 4,000 (where the energy ranking is final: Spearman 0.97 at 3,750 with the final one) is
