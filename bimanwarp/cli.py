@@ -136,7 +136,9 @@ def cmd_synth(args) -> int:
         raise BimanwarpError(f"--out must end in .usda, .usdc or .usd, got {out}")
     obj = _pick_object(args)
     hands = HandPair(device=device)
-    con.print(f"[bold]{obj.name}[/]: diameter {obj.diameter:.3f} m, mass {obj.mass:.3f} kg; {batch} grasps x {steps} steps on {device}")
+    k = cfg.mala.oversample
+    chains = f" (best of {int(np.ceil(batch * k - 1e-9))} chains by {cfg.mala.select_by})" if k > 1 else ""
+    con.print(f"[bold]{obj.name}[/]: diameter {obj.diameter:.3f} m, mass {obj.mass:.3f} kg; {batch} grasps{chains} x {steps} steps on {device}")
     history: list = []
     t0 = time.perf_counter()
     with Progress(TextColumn("[bold]synth"), BarColumn(), TextColumn("{task.completed}/{task.total} steps"),
@@ -167,7 +169,8 @@ def cmd_synth(args) -> int:
     )
     if "selection" in grasps.meta:
         sel = grasps.meta["selection"]
-        con.print(f"oversampling: {sel['candidates']} candidates, the {sel['kept']} of lowest energy kept after step {sel['at_step']} "
+        crit = "lowest E_fc" if sel.get("by") == "fc" else "lowest energy"
+        con.print(f"oversampling: {sel['candidates']} candidates, the {sel['kept']} of {crit} kept after step {sel['at_step']} "
                   f"(kept energy <= {sel['energy_cutoff']:.3g}; candidates up to {sel['candidate_max_energy']:.3g})")
     if grasps.meta.get("rejected_nonfinite"):
         con.print(f"[yellow]{grasps.meta['rejected_nonfinite']} non-finite proposals were rejected; "
