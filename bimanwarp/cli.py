@@ -119,7 +119,7 @@ def cmd_synth(args) -> int:
     from .device import resolve_device
     from .grasps import ENERGY_TERMS
     from .hand import HandPair
-    from .optimize import clean_mask, synthesize
+    from .optimize import candidate_count, clean_mask, synthesize
     from .usd import write_grasps
 
     con = _console()
@@ -136,8 +136,7 @@ def cmd_synth(args) -> int:
         raise BimanwarpError(f"--out must end in .usda, .usdc or .usd, got {out}")
     obj = _pick_object(args)
     hands = HandPair(device=device)
-    k = cfg.mala.oversample
-    chains = f" (best of {int(np.ceil(batch * k - 1e-9))} chains by {cfg.mala.select_by})" if k > 1 else ""
+    chains = f" (best of {candidate_count(batch, cfg.mala.oversample)} chains by {cfg.mala.select_by})" if cfg.mala.oversample > 1 else ""
     con.print(f"[bold]{obj.name}[/]: diameter {obj.diameter:.3f} m, mass {obj.mass:.3f} kg; {batch} grasps{chains} x {steps} steps on {device}")
     history: list = []
     t0 = time.perf_counter()
@@ -234,6 +233,13 @@ def _weight_overrides(items) -> dict:
     return out
 
 
+def _sample_selection(args) -> dict:
+    """``sample`` / ``experiment ddpm``: --oversample (default 1: every sample kept) and --select-by."""
+    from .config import DEFAULT
+
+    return {"oversample": 1.0 if args.oversample is None else args.oversample, "select_by": args.select_by or DEFAULT.mala.select_by}
+
+
 def cmd_train_ddpm(args) -> int:
     """Train BimanGrasp-DDPM on the successful grasps of dataset shards."""
 
@@ -265,7 +271,6 @@ def cmd_sample(args) -> int:
     """Sample grasps for an object from a trained DDPM, then the 100-step energy post-process."""
     from pathlib import Path
 
-    from .config import DEFAULT
     from .ddpm.sample import POSTPROCESS, sample_grasps
     from .device import resolve_device
     from .optimize import clean_mask
@@ -280,7 +285,7 @@ def cmd_sample(args) -> int:
 
     post = None if args.post_steps == 0 else replace(POSTPROCESS, steps=args.post_steps)
     grasps, t = sample_grasps(obj, args.n, args.ckpt, device=device, sampler=args.sampler, ddim_steps=args.ddim_steps, seed=args.seed, post=post,
-                              oversample=1.0 if args.oversample is None else args.oversample, select_by=args.select_by or DEFAULT.mala.select_by)
+                              **_sample_selection(args))
     ok = clean_mask(grasps.terms)
     sel = grasps.meta.get("selection")
     con.print(f"{len(grasps)} grasps of {obj.name}" + (f" (best {sel['kept']} of {sel['candidates']} samples by {sel['by']})" if sel else "") +
@@ -440,7 +445,7 @@ def cmd_dataset(args) -> int:
 def cmd_experiment(args) -> int:
     from rich.table import Table
 
-    from .config import DEFAULT, DIVERSITY
+    from .config import DIVERSITY
     from .dataset import iter_shards
     from .experiments import diversity
 
@@ -464,7 +469,7 @@ def cmd_experiment(args) -> int:
         if not args.ckpt or not args.data:
             raise BimanwarpError("experiment ddpm needs --ckpt CKPT and --data DATASET (the shards it was trained on)")
         table = run_ddpm_eval(args.ckpt, args.data, args.grasps_per_object, device=args.device, out_dir=args.out, seed=args.seed,
-                              oversample=1.0 if args.oversample is None else args.oversample, select_by=args.select_by or DEFAULT.mala.select_by)
+                              **_sample_selection(args))
         con.print(table, markup=False, highlight=False)
         con.print(f"wrote {args.out}/ddpm.csv and {args.out}/ddpm.png")
         return 0

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .config import DIVERSITY
+from .config import DEFAULT, DIVERSITY
 from .errors import BimanwarpError
 
 
@@ -150,7 +150,6 @@ class _stage:
 def synthesize_modes(obj, grasps: int, steps: int | None, seed: int, device, hands, modes, cfg=None) -> dict:
     """``{mode: GraspSet}`` for ``modes`` among both / right / left / uni2bim of one object, all with
     the object's seed; uni2bim pairs the right-only and left-only sets (synthesized once)."""
-    from .config import DEFAULT
     from .dataset import object_seed
     from .optimize import synthesize, uni2bim
 
@@ -358,7 +357,7 @@ PAPER_DDPM_DIVERSITY = (3.72, 0.49)
 
 def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_dir="experiments", sampler: str = "ddpm",
                   ddim_steps: int = 50, densities=(2500.0,), seed: int = 0, vcfg=None, hands=None, objects: list[str] | None = None,
-                  oversample: float = 1.0, select_by: str = "energy") -> str:
+                  oversample: float = 1.0, select_by: str = DEFAULT.mala.select_by) -> str:
     """Success rate, diversity and sampling speed of a trained DDPM on its held-out objects.
 
     The test objects are the checkpoint's ``test_objects`` (its object-level split); their meshes

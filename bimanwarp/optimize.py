@@ -201,6 +201,11 @@ def clean_mask(terms: dict[str, np.ndarray], thresholds=DEFAULT.thresholds) -> n
     return (terms["fc"] < thresholds.fc) & (terms["dis"] < thresholds.dis) & (terms["objpen"] < thresholds.pen)
 
 
+def candidate_count(n: int, oversample: float) -> int:
+    """Chains (or samples) drawn for ``n`` returned grasps at ``oversample`` K: ceil(K n)."""
+    return n if oversample == 1.0 else int(np.ceil(n * oversample - 1e-9))
+
+
 def selection_order(energy: np.ndarray, terms: dict[str, np.ndarray], by: str = "energy") -> np.ndarray:
     """Chain indices, best first, for the oversampling cut (``MalaConfig.select_by``): "energy" by
     total energy, "fc" by E_fc. Non-finite chains come last either way; ties keep the original order."""
@@ -248,7 +253,7 @@ def synthesize(obj, batch: int, steps: int | None = None, seed: int = 0, device:
         raise BimanwarpError(f"oversample must be >= 1 and select_step >= 0, got {cfg.mala.oversample} and {cfg.mala.select_step}")
     if cfg.mala.select_by not in SELECT_BY:
         raise BimanwarpError(f"select_by must be one of {', '.join(SELECT_BY)}, got {cfg.mala.select_by!r}")
-    n_start = batch if k == 1.0 else int(np.ceil(batch * k - 1e-9))
+    n_start = candidate_count(batch, k)
     pose, contacts = init_mod.initialize(obj, hands, n_start, seed=seed, cfg=cfg.init, hand_mode=hand_mode)
     opt = MalaOptimizer(energy, pose, contacts, cfg.mala, seed=seed)
 

@@ -23,11 +23,11 @@ import time
 import warp as wp
 
 from bimanwarp.assets import demo_scene_path
+from bimanwarp.config import DEFAULT
 from bimanwarp.device import quiet_warp
 from bimanwarp.energy import Energy
 from bimanwarp.hand import HandPair
 from bimanwarp.init import initialize
-from bimanwarp.config import DEFAULT
 from bimanwarp.optimize import MalaOptimizer
 from bimanwarp.usd import load_scene_objects
 

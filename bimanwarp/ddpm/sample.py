@@ -67,13 +67,13 @@ def sample_grasps(obj, n: int, ckpt, device: str | None = None, sampler: str = "
     from ..energy import Energy
     from ..grasps import ENERGY_TERMS, GraspSet
     from ..hand import HandPair
-    from ..optimize import selection_order
+    from ..optimize import candidate_count, selection_order
 
     if n < 1:
         raise BimanwarpError(f"--n must be at least 1, got {n}")
     if not oversample >= 1 or select_by not in SELECT_BY:  # also NaN
         raise BimanwarpError(f"--oversample must be >= 1 and --select-by one of {', '.join(SELECT_BY)}, got {oversample} and {select_by!r}")
-    n_out, n = n, int(np.ceil(n * oversample - 1e-9))
+    n_out, n = n, candidate_count(n, oversample)
     wdev = resolve_device(device)
     tdev = wdev if wdev.startswith("cuda") else "cpu"  # torch and Warp name CUDA devices alike ("cuda:0")
     model, ck = load_checkpoint(ckpt, tdev)
