@@ -78,8 +78,16 @@ class EnergyBuffers:
     torque: wp.array
     first: wp.array
     second: wp.array
-    body_tf_ng: wp.array  # gradient-free copies, for culling tests only
-    geom_inv_ng: wp.array
+    geom_inv_ng: wp.array  # gradient-free copy, for culling tests only
+    # what the culling passes found (kernels/energy_terms.py): per collision sphere the object
+    # face it penetrates (-1: none) and its (u, v, sign); per object point / collision sphere the
+    # bit mask of the (other) hand's primitives it lies in
+    pen_face: wp.array
+    pen_uvs: wp.array
+    obj_mask: wp.array
+    bim_mask: wp.array
+    geom_center: wp.array  # (B, 2, G) primitive centres and (B, 2) hand bounding spheres
+    hand_sphere: wp.array
 
     def zero(self) -> None:
         for a in (self.terms, self.force, self.torque, self.first, self.second):
@@ -122,9 +130,15 @@ class Energy:
         self.points = (self.contact_points, "keypoints", "collision_points")
         self.contact_radius = wp.array(radius, dtype=float, device=d)
         assert len(ENERGY_TERMS) == K.N_TERMS
+        if hands.n_geoms > 32:  # the culling passes keep one bit per primitive in an int32
+            raise BimanwarpError(f"the penetration terms handle at most 32 collision primitives per hand, got {hands.n_geoms}")
+        # bounding radius of each capsule (radius + half length) / box (half diagonal)
+        size, kind = hands.geom_size.numpy(), hands.geom_type.numpy()
+        self.geom_radius = wp.array(np.where(kind == 0, size[:, 0] + size[:, 1], np.linalg.norm(size, axis=1)).astype(np.float32), dtype=float, device=d)
 
     def allocate(self, batch: int, requires_grad: bool = True) -> EnergyBuffers:
         d, rg = self.device, requires_grad
+        nc = self.hands.n_points("collision_points")
         return EnergyBuffers(
             hand=self.hands.allocate(batch, requires_grad=rg),
             terms=wp.zeros((batch, K.N_TERMS), dtype=float, device=d, requires_grad=rg),
@@ -133,8 +147,13 @@ class Energy:
             torque=wp.zeros(batch, dtype=wp.vec3, device=d, requires_grad=rg),
             first=wp.zeros(batch, dtype=wp.vec3, device=d, requires_grad=rg),
             second=wp.zeros(batch, dtype=wp.mat33, device=d, requires_grad=rg),
-            body_tf_ng=wp.zeros((batch, 2, self.hands.n_bodies), dtype=wp.transform, device=d),
             geom_inv_ng=wp.zeros((batch, 2, self.hands.n_geoms), dtype=wp.transform, device=d),
+            pen_face=wp.zeros((batch, 2, nc), dtype=int, device=d),
+            pen_uvs=wp.zeros((batch, 2, nc), dtype=wp.vec3, device=d),
+            obj_mask=wp.zeros((batch, 2, self.object_points.shape[0]), dtype=int, device=d),
+            bim_mask=wp.zeros((batch, 2, nc), dtype=int, device=d),
+            geom_center=wp.zeros((batch, 2, self.hands.n_geoms), dtype=wp.vec3, device=d),
+            hand_sphere=wp.zeros((batch, 2), dtype=wp.vec4, device=d),
         )
 
     def evaluate(self, pose: wp.array, contacts: wp.array, buf: EnergyBuffers) -> EnergyBuffers:
@@ -150,19 +169,29 @@ class Energy:
                   contacts, n_per_hand, h0 * n_per_hand, self.max_dist, self.cfg.preload], outputs=[buf.terms, buf.force, buf.torque, buf.first, buf.second], device=d)
         wp.launch(K.grasp_matrix_terms, dim=B, inputs=[n_contacts, self.cfg.vew_det_floor, buf.force, buf.torque, buf.first, buf.second],
                   outputs=[buf.terms], device=d)
-        wp.launch(K.hand_points_in_object, dim=(B, nh, hp.n_points("collision_points")),
-                  inputs=[self.mesh.id, self.grid, st.collision_points, hp.collision_radius, self.max_dist, self.cfg.preload, h0], outputs=[buf.terms], device=d)
-        geoms = [st.geom_inv, hp.geom_type, hp.geom_size]
-        wp.copy(buf.body_tf_ng, st.body_tf)
+        n_cp, n_op = hp.n_points("collision_points"), self.object_points.shape[0]
+        allow = self.cfg.preload
+        # culling passes (off the tape: they only decide which depths the next launch computes)
+        wp.launch(K.hand_points_closest, dim=(B, nh, n_cp), inputs=[self.mesh.id, self.grid, st.collision_points, hp.collision_radius,
+                  self.max_dist, allow, h0], outputs=[buf.pen_face, buf.pen_uvs], device=d, record_tape=False)
+        wp.launch(K.hand_points_in_object, dim=(B, nh, n_cp), inputs=[self.mesh.id, st.collision_points, hp.collision_radius, allow, h0,
+                  buf.pen_face, buf.pen_uvs], outputs=[buf.terms], device=d)
+        geoms = [hp.geom_type, hp.geom_size]
         wp.copy(buf.geom_inv_ng, st.geom_inv)
-        cull = [buf.body_tf_ng, buf.geom_inv_ng]
-        wp.launch(K.object_points_in_hand, dim=(B, nh, self.object_points.shape[0]),
-                  inputs=[self.object_points, *cull, *geoms, hp.reach, self.cfg.preload, h0], outputs=[buf.terms], device=d)
+        wp.launch(K.hand_bounds, dim=(B, 2), inputs=[buf.geom_inv_ng, self.geom_radius], outputs=[buf.geom_center, buf.hand_sphere],
+                  device=d, record_tape=False)
+        bounds = [buf.hand_sphere, buf.geom_inv_ng, buf.geom_center, self.geom_radius, *geoms]
+        wp.launch(K.object_points_overlap, dim=(B, nh, n_op), inputs=[self.object_points, *bounds, allow, h0], outputs=[buf.obj_mask],
+                  device=d, record_tape=False)
+        wp.launch(K.object_points_in_hand, dim=(B, nh, n_op), inputs=[self.object_points, buf.obj_mask, st.geom_inv, *geoms, allow, h0],
+                  outputs=[buf.terms], device=d)
         wp.launch(K.keypoint_self_penetration, dim=(B, nh, hp.n_points("keypoints")),
-                  inputs=[st.keypoints, hp.keypoint_radius, buf.geom_inv_ng, *geoms, hp.self_mask, h0], outputs=[buf.terms], device=d)
+                  inputs=[st.keypoints, hp.keypoint_radius, buf.geom_inv_ng, st.geom_inv, *geoms, hp.self_mask, h0], outputs=[buf.terms], device=d)
         if self.bimanual:
-            wp.launch(K.hand_points_in_other_hand, dim=(B, 2, hp.n_points("collision_points")),
-                      inputs=[st.collision_points, hp.collision_radius, *cull, *geoms, hp.reach], outputs=[buf.terms], device=d)
+            wp.launch(K.hand_points_overlap, dim=(B, 2, n_cp), inputs=[st.collision_points, hp.collision_radius, *bounds], outputs=[buf.bim_mask],
+                      device=d, record_tape=False)
+            wp.launch(K.hand_points_in_other_hand, dim=(B, 2, n_cp), inputs=[st.collision_points, hp.collision_radius, buf.bim_mask, st.geom_inv,
+                      *geoms], outputs=[buf.terms], device=d)
         wp.launch(K.joint_limits, dim=(B, nh, hp.n_joints), inputs=[pose, hp.hand_dim, hp.joint_lower_wp, hp.joint_upper_wp, h0],
                   outputs=[buf.terms], device=d)
         wp.launch(K.weighted_total, dim=B, inputs=[buf.terms, self.weights], outputs=[buf.total], device=d)

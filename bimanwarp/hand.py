@@ -190,20 +190,6 @@ def contact_spheres(spec: HandSpec) -> PointSet:
     return PointSet(body=cc.body.copy(), pos=pos, radius=rad)
 
 
-def reach_radius(spec: HandSpec) -> float:
-    """Radius of a ball about the root that contains the hand's collision geometry for any joints."""
-    chain = np.zeros(spec.n_bodies)
-    for k in range(spec.n_bodies):
-        p = spec.body_parent[k]
-        chain[k] = (chain[p] if p >= 0 else 0.0) + np.linalg.norm(spec.body_pos[k]) + 2 * np.linalg.norm(spec.joint_pos[k])
-    r = 0.0
-    for g in spec.collision:
-        s = np.asarray(g["size"])
-        ext = s[0] + s[1] if g["type"] == "capsule" else np.linalg.norm(s)
-        r = max(r, chain[g["body"]] + np.linalg.norm(g["pos"]) + ext)
-    return float(r)
-
-
 @lru_cache(maxsize=64)
 def _read_stl(path: str) -> tuple[np.ndarray, np.ndarray]:
     import trimesh
@@ -331,7 +317,6 @@ class HandPair:
         self.keypoint_radius = wp.array(right.keypoints.radius.astype(np.float32), dtype=float, device=d)
         self.self_mask_np = self_collision_mask(right)
         self.self_mask = wp.array(self.self_mask_np, dtype=int, device=d)
-        self.reach = reach_radius(right)
 
     # -- sizes
     def n_points(self, name: str) -> int:

@@ -73,34 +73,57 @@ def closest_normal(mesh: wp.uint64, face: int, u: float, v: float, delta: wp.vec
 
 
 @wp.func
+def mesh_closest_face(mesh: wp.uint64, grid: SdfGrid, p: wp.vec3, max_dist: float):
+    """(face, u, v, sign) of the mesh point closest to p: the BVH query alone, not differentiable.
+
+    face = -1 where no face lies within ``max_dist``. Where the grid bound decides the sign
+    (sign = +-1) one unsigned query suffices, else the generalized winding number decides it.
+    """
+    b = sdf_bounds(grid, p)
+    face = int(-1)
+    u = float(0.0)
+    v = float(0.0)
+    sign = float(1.0)
+    if b[0] > 0.0 or b[1] < 0.0:
+        if b[1] < 0.0:
+            sign = -1.0
+        q = wp.mesh_query_point_no_sign(mesh, p, max_dist)
+        if q.result:
+            face = q.face
+            u = q.u
+            v = q.v
+    else:
+        q = wp.mesh_query_point_sign_winding_number(mesh, p, max_dist, 2.0, 0.5)
+        if q.result:
+            face = q.face
+            u = q.u
+            v = q.v
+            sign = q.sign
+    return face, u, v, sign
+
+
+@wp.func
+def face_signed_distance(mesh: wp.uint64, face: int, u: float, v: float, sign: float, p: wp.vec3):
+    """(signed distance, outward unit normal, closest point) of p to a closest face found by
+    :func:`mesh_closest_face` -- differentiable in p, no BVH query."""
+    c = closest_feature_point(mesh, face, u, v, p)
+    delta = p - c
+    dist = wp.length(delta)
+    return sign * dist, closest_normal(mesh, face, u, v, delta, dist, sign), c
+
+
+@wp.func
 def mesh_signed_distance(mesh: wp.uint64, grid: SdfGrid, p: wp.vec3, max_dist: float):
     """(signed distance, outward unit normal = SDF gradient, closest point) of p.
 
     Far points (no face within ``max_dist``) return +max_dist.
     """
-    b = sdf_bounds(grid, p)
+    face, u, v, sign = mesh_closest_face(mesh, grid, p, max_dist)
     d = max_dist
     n = wp.vec3(0.0, 0.0, 1.0)
     c = p
-    if b[0] > 0.0 or b[1] < 0.0:
-        sign = 1.0
-        if b[1] < 0.0:
-            sign = -1.0
-        q = wp.mesh_query_point_no_sign(mesh, p, max_dist)
-        if q.result:
-            c = closest_feature_point(mesh, q.face, q.u, q.v, p)
-            delta = p - c
-            dist = wp.length(delta)
-            d = sign * dist
-            n = closest_normal(mesh, q.face, q.u, q.v, delta, dist, sign)
-    else:
-        q = wp.mesh_query_point_sign_winding_number(mesh, p, max_dist, 2.0, 0.5)
-        if q.result:
-            c = closest_feature_point(mesh, q.face, q.u, q.v, p)
-            delta = p - c
-            dist = wp.length(delta)
-            d = q.sign * dist
-            n = closest_normal(mesh, q.face, q.u, q.v, delta, dist, q.sign)
+    if face >= 0:
+        d, n, c = face_signed_distance(mesh, face, u, v, sign, p)
     return d, n, c
 
 

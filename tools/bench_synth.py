@@ -9,7 +9,8 @@ On the demo object, for each device and batch B: initialize, run ``--warmup`` MA
 the warm-up ("early": hands still approaching, cheap culling) and after ``--settle`` more
 steps ("late": hands on the object, the dearest phase). grasps/s at 10,000 steps uses the
 late window, so it is a lower bound for a full run. Peak device memory is Warp's mempool
-high-water mark (CUDA) divided by B.
+high-water mark (CUDA) divided by B. ``--profile N`` (CUDA) adds ``kernel_ms_per_step``: Warp's
+per-kernel timing over N more steps run without the CUDA graph.
 """
 
 from __future__ import annotations
@@ -40,7 +41,21 @@ def timed_steps(opt: MalaOptimizer, n: int, device: str) -> float:
     return (time.perf_counter() - t0) / n
 
 
-def bench(obj, device: str, batch: int, steps: int, warmup: int, settle: int) -> dict:
+def kernel_profile(opt: MalaOptimizer, n: int) -> dict[str, float]:
+    """ms per step of each kernel (forward / backward) over n steps, CUDA graph off."""
+    graph, opt._graph, use = opt._graph, None, opt.use_graph
+    opt.use_graph = False
+    wp.timing_begin(cuda_filter=wp.TIMING_KERNEL | wp.TIMING_KERNEL_BUILTIN)
+    opt.step(n)
+    results = wp.timing_end()
+    opt._graph, opt.use_graph = graph, use
+    acc: dict[str, float] = {}
+    for r in results:
+        acc[r.name] = acc.get(r.name, 0.0) + r.elapsed / n
+    return dict(sorted(acc.items(), key=lambda kv: -kv[1]))
+
+
+def bench(obj, device: str, batch: int, steps: int, warmup: int, settle: int, profile: int = 0) -> dict:
     is_cuda = wp.get_device(device).is_cuda
     if is_cuda:
         wp.synchronize_device(device)
@@ -77,6 +92,8 @@ def bench(obj, device: str, batch: int, steps: int, warmup: int, settle: int) ->
     if is_cuda:
         high = wp.get_mempool_used_mem_high(device) - base
         rec["peak_mem_bytes_per_grasp"] = high / batch
+        if profile > 0:
+            rec["kernel_ms_per_step"] = kernel_profile(opt, profile)
     return rec
 
 
@@ -87,6 +104,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, help="timed steps per window (default 500 on CUDA, 20 on CPU)")
     ap.add_argument("--warmup", type=int, default=20)
     ap.add_argument("--settle", type=int, help="steps between the two windows (default 1500 on CUDA, 100 on CPU)")
+    ap.add_argument("--profile", type=int, default=0, metavar="N", help="CUDA: per-kernel ms per step over N more steps")
     args = ap.parse_args()
     quiet_warp()
     wp.init()
@@ -98,7 +116,8 @@ def main() -> None:
         batches = args.batches or ("1000,8000,32000" if cuda else "16")
         for b in (int(x) for x in batches.split(",")):
             wp.set_mempool_release_threshold(dev, 0) if cuda else None
-            results.append(bench(obj, dev, b, args.steps or (500 if cuda else 20), args.warmup, args.settle if args.settle is not None else (1500 if cuda else 100)))
+            results.append(bench(obj, dev, b, args.steps or (500 if cuda else 20), args.warmup, args.settle if args.settle is not None else (1500 if cuda else 100),
+                                 args.profile))
             print(json.dumps(results[-1]), flush=True, file=__import__("sys").stderr)
     print(json.dumps({"bench": "synth", "object": obj.name, "warp": wp.__version__, "cpu": platform.machine(), "cpu_cores": os.cpu_count(), "results": results}))
 

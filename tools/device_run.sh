@@ -7,6 +7,7 @@
 #   quality2                   -> 1024 demo grasps of the paper's plain run (--steps 10000 --oversample 1)
 #   fc2                        -> 1024 demo grasps with --weight fc=2 (defaults otherwise), both protocols: README item 7
 #   validate                   -> #4 figures (paper + strict protocol on the demo grasps, bench_validate)
+#   vsub4                      -> bench_validate on the demo grasps with 4 physics substeps instead of 8 (speed vs outcome)
 #   dataset                    -> #5: library:20 x 500 grasps, validated; resumable (rerun continues)
 #   pack                       -> the dataset as one archive under $OUT
 #   ddpm                       -> #6: train on the dataset, evaluate on held-out objects
@@ -44,9 +45,9 @@ t0=$(date +%s)
 for what in "$@"; do
   echo "=== $what ($(( $(date +%s) - t0 )) s)" | tee -a "$out/steps.log"
   case $what in
-    tests)     timeout ${T_TESTS:-150} $PY -m pytest -q -p no:cacheprovider tests/gpu 2>&1 | tail -40 > "$out/gpu_tests.log" ;;
+    tests)     timeout ${T_TESTS:-150} $PY -m pytest -q --tb=short -p no:cacheprovider tests/gpu 2>&1 | tail -100 > "$out/gpu_tests.log" ;;
     fk)        timeout ${T_FK:-60} $PY tools/bench_fk.py --min-time 1 --skip-cpu-above 16000 > "$out/bench_fk.json" 2> "$out/bench_fk.err" ;;
-    synth)     timeout ${T_SYNTH:-170} $PY tools/bench_synth.py --batches "${SYNTH_BATCHES:-1000,8000,32000}" --steps 300 --settle 700 > "$out/bench_synth.json" 2> "$out/bench_synth.err" ;;
+    synth)     timeout ${T_SYNTH:-170} $PY tools/bench_synth.py --batches "${SYNTH_BATCHES:-1000,8000,32000}" --steps 300 --settle 700 ${SYNTH_ARGS:-} > "$out/bench_synth.json" 2> "$out/bench_synth.err" ;;
     quality)   timeout ${T_QUALITY:-150} $PY -m bimanwarp.cli synth --batch "${QUALITY_BATCH:-1024}" --device cuda ${QUALITY_ARGS:-} --out "$work/demo/demo_grasps.usdc" > "$out/quality.log" 2>&1
                cp "$work"/demo/*.npz "$out/" 2>/dev/null ;;
     quality2)  timeout ${T_QUALITY:-150} $PY -m bimanwarp.cli synth --batch "${QUALITY_BATCH:-1024}" --steps 10000 --oversample 1 --device cuda ${QUALITY_ARGS:-} --out "$work/demo_plain/demo_grasps.usdc" > "$out/quality_plain.log" 2>&1
@@ -62,6 +63,7 @@ for what in "$@"; do
                  timeout ${T_VAL:-150} $PY -m bimanwarp.cli validate "$g2" --device cuda --protocol strict > "$out/validate_strict_plain.log" 2>&1
                fi
                timeout ${T_BVAL:-240} $PY tools/bench_validate.py --grasps "$g" --batch 1000,8000 > "$out/bench_validate.json" 2> "$out/bench_validate.err" ;;
+    vsub4)     timeout ${T_BVAL:-240} $PY tools/bench_validate.py --grasps "$work/demo/demo_grasps.npz" --batch ${VSUB_BATCH:-8000} --substeps 4 > "$out/bench_validate_sub4.json" 2> "$out/bench_validate_sub4.err" ;;
     dataset)   timeout ${T_DATA:-300} $PY -m bimanwarp.cli dataset --objects library:20 --grasps-per-object 500 --validate --device cuda --out "$work/ds" > "$out/dataset.log" 2>&1 ;;
     pack)      (cd "$work" && tar -cf - ds | xz -T0 -6 > "$out/dataset.tar.xz") ; ls -la "$out/dataset.tar.xz" ;;
     ddpm)      timeout ${T_TRAIN:-240} $PY -m bimanwarp.cli train-ddpm --data "$work/ds" --out "$work/ckpt" --steps ${DDPM_STEPS:-20000} --batch 1024 --amp > "$out/train.log" 2>&1
