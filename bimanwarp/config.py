@@ -30,6 +30,9 @@ class ObjectConfig:
     sdf_max_dist: float = 10.0
     #: Cells along the longest side of the coarse exact-SDF grid that bounds the SDF (speed only).
     sdf_grid_cells: int = 48
+    #: The grid reaches this far past the object's bounding box (metres; at least 2 cells): outside
+    #: it the SDF is bounded by the distance to the box alone, too loose for hands on the object.
+    sdf_grid_margin: float = 0.03
     #: Merge vertices closer than this before repair (metres, after scaling to the input units).
     merge_tolerance: float = 1e-9
     #: Self-intersection check: a segment must cross a triangle's interior by more than this

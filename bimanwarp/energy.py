@@ -84,6 +84,8 @@ class EnergyBuffers:
     # bit mask of the (other) hand's primitives it lies in
     pen_face: wp.array
     pen_uvs: wp.array
+    contact_face: wp.array  # the same for the chosen contacts, (B, 2n)
+    contact_uvs: wp.array
     obj_mask: wp.array
     bim_mask: wp.array
     geom_center: wp.array  # (B, 2, G) primitive centres and (B, 2) hand bounding spheres
@@ -150,6 +152,8 @@ class Energy:
             geom_inv_ng=wp.zeros((batch, 2, self.hands.n_geoms), dtype=wp.transform, device=d),
             pen_face=wp.zeros((batch, 2, nc), dtype=int, device=d),
             pen_uvs=wp.zeros((batch, 2, nc), dtype=wp.vec3, device=d),
+            contact_face=wp.zeros((batch, 2 * DEFAULT.init.n_contacts), dtype=int, device=d),
+            contact_uvs=wp.zeros((batch, 2 * DEFAULT.init.n_contacts), dtype=wp.vec3, device=d),
             obj_mask=wp.zeros((batch, 2, self.object_points.shape[0]), dtype=int, device=d),
             bim_mask=wp.zeros((batch, 2, nc), dtype=int, device=d),
             geom_center=wp.zeros((batch, 2, self.hands.n_geoms), dtype=wp.vec3, device=d),
@@ -164,9 +168,16 @@ class Energy:
         h0, nh = self.h0, self.nh
         n_contacts = nh * n_per_hand  # contacts entering E_dis / E_fc / E_vew
         buf.zero()
+        if buf.contact_face.shape != contacts.shape:  # another contact count than the default
+            buf.contact_face = wp.zeros(contacts.shape, dtype=int, device=d)
+            buf.contact_uvs = wp.zeros(contacts.shape, dtype=wp.vec3, device=d)
         st = hp.forward(pose, buf.hand, self.points)
-        wp.launch(K.contact_sums, dim=(B, n_contacts), inputs=[self.mesh.id, self.grid, getattr(st, self.contact_points), self.contact_radius,
-                  contacts, n_per_hand, h0 * n_per_hand, self.max_dist, self.cfg.preload], outputs=[buf.terms, buf.force, buf.torque, buf.first, buf.second], device=d)
+        cand = getattr(st, self.contact_points)
+        wp.launch(K.contact_closest, dim=(B, n_contacts), inputs=[self.mesh.id, self.grid, cand, contacts, n_per_hand, h0 * n_per_hand,
+                  self.max_dist], outputs=[buf.contact_face, buf.contact_uvs], device=d, record_tape=False)
+        wp.launch(K.contact_sums, dim=(B, n_contacts), inputs=[self.mesh.id, cand, self.contact_radius, contacts, n_per_hand, h0 * n_per_hand,
+                  self.max_dist, self.cfg.preload, buf.contact_face, buf.contact_uvs], outputs=[buf.terms, buf.force, buf.torque, buf.first, buf.second],
+                  device=d)
         wp.launch(K.grasp_matrix_terms, dim=B, inputs=[n_contacts, self.cfg.vew_det_floor, buf.force, buf.torque, buf.first, buf.second],
                   outputs=[buf.terms], device=d)
         n_cp, n_op = hp.n_points("collision_points"), self.object_points.shape[0]
@@ -266,8 +277,10 @@ def contact_terms_at(obj: ObjectModel, points: np.ndarray, device: str | None = 
     terms = wp.zeros((B, K.N_TERMS), dtype=float, device=d)
     sums = [wp.zeros(B, dtype=wp.vec3, device=d) for _ in range(3)] + [wp.zeros(B, dtype=wp.mat33, device=d)]
     zero = wp.zeros(n // 2, dtype=float, device=d)
-    wp.launch(K.contact_sums, dim=(B, n), inputs=[obj.wp_mesh(d).id, obj.sdf_grid(d), cand, zero, idx, n // 2, 0, DEFAULT.objects.sdf_max_dist, 0.0],
-              outputs=[terms, *sums], device=d)
+    mesh, max_dist = obj.wp_mesh(d).id, DEFAULT.objects.sdf_max_dist
+    face, uvs = wp.zeros((B, n), dtype=int, device=d), wp.zeros((B, n), dtype=wp.vec3, device=d)
+    wp.launch(K.contact_closest, dim=(B, n), inputs=[mesh, obj.sdf_grid(d), cand, idx, n // 2, 0, max_dist], outputs=[face, uvs], device=d)
+    wp.launch(K.contact_sums, dim=(B, n), inputs=[mesh, cand, zero, idx, n // 2, 0, max_dist, 0.0, face, uvs], outputs=[terms, *sums], device=d)
     wp.launch(K.grasp_matrix_terms, dim=B, inputs=[n, cfg.vew_det_floor, *sums], outputs=[terms], device=d)
     t = terms.numpy()
     return {name: t[:, ENERGY_TERMS.index(name)] for name in ("dis", "fc", "vew")}

@@ -287,7 +287,7 @@ class HandPair:
         self.body_rot = pair(right.body_quat[:, [1, 2, 3, 0]], left.body_quat[:, [1, 2, 3, 0]], wp.quat)
         self.joint_axis = pair(right.joint_axis, left.joint_axis, wp.vec3)
         self.joint_pos = pair(right.joint_pos, left.joint_pos, wp.vec3)
-        self.point_body, self.point_local = {}, {}
+        self.point_body, self.point_local, self.point_groups = {}, {}, {}
         derived = ("collision_points", "contact_spheres")
         sets = {n: (getattr(right, n), getattr(left, n)) for n in self.POINT_SETS if n not in derived}
         sets["contact_spheres"] = (contact_spheres(right), contact_spheres(left))
@@ -296,6 +296,10 @@ class HandPair:
         for name, (r, lft) in sets.items():
             self.point_body[name] = wp.array(r.body, dtype=int, device=d)
             self.point_local[name] = pair(r.pos, lft.pos, wp.vec3)
+            # the points of each link (CSR: link k owns index[start[k]:start[k + 1]]) for kfk.link_points
+            order = np.argsort(r.body, kind="stable")
+            start = np.searchsorted(r.body[order], np.arange(self.n_bodies + 1))
+            self.point_groups[name] = (wp.array(start.astype(np.int32), dtype=int, device=d), wp.array(order.astype(np.int32), dtype=int, device=d))
         self.collision_radius = wp.array(sets["collision_points"][0].radius.astype(np.float32), dtype=float, device=d)
         #: radii of contact_spheres (host side: Energy uploads the radii of its contact model)
         self.contact_radius_np = sets["contact_spheres"][0].radius.astype(np.float32)
@@ -362,8 +366,8 @@ class HandPair:
         for name in points:
             wp.launch(
                 kfk.link_points,
-                dim=(B, 2, self.n_points(name)),
-                inputs=[state.body_tf, self.point_body[name], self.point_local[name]],
+                dim=(B, 2, self.n_bodies),
+                inputs=[state.body_tf, *self.point_groups[name], self.point_local[name]],
                 outputs=[getattr(state, name)],
                 device=self.device,
             )

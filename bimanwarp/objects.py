@@ -186,8 +186,9 @@ class ObjectModel:
             # coarse grid of exact SDF values: bounds the SDF everywhere (see kernels/sdf.py)
             lo, hi = self.vertices.min(0), self.vertices.max(0)
             cell = float((hi - lo).max()) / DEFAULT.objects.sdf_grid_cells
-            origin = lo - 2 * cell
-            dims = tuple(int(x) for x in np.ceil((hi - lo) / cell).astype(int) + 5)
+            pad = int(np.ceil(max(2.0, DEFAULT.objects.sdf_grid_margin / cell)))
+            origin = lo - pad * cell
+            dims = tuple(int(x) for x in np.ceil((hi - lo) / cell).astype(int) + 2 * pad + 1)
             grid = ksdf.SdfGrid()
             grid.values = wp.zeros(dims, dtype=float, device=device)
             grid.origin = wp.vec3(*origin)

@@ -8,7 +8,7 @@ Columns of ``terms`` (see :data:`bimanwarp.grasps.ENERGY_TERMS`): 0 fc, 1 dis, 2
 import warp as wp
 
 from .geometry import geom_sdf_world
-from .sdf import SdfGrid, face_signed_distance, mesh_closest_face, mesh_signed_distance, sdf_bounds
+from .sdf import SdfGrid, face_signed_distance, mesh_closest_face, sdf_bounds
 
 FC = wp.constant(0)
 DIS = wp.constant(1)
@@ -21,9 +21,29 @@ N_TERMS = 7
 
 
 @wp.kernel
-def contact_sums(
+def contact_closest(
     mesh: wp.uint64,
     grid: SdfGrid,
+    candidates: wp.array3d(dtype=wp.vec3),
+    contacts: wp.array2d(dtype=int),
+    n_per_hand: int,
+    j0: int,
+    max_dist: float,
+    face_out: wp.array2d(dtype=int),
+    uvs_out: wp.array2d(dtype=wp.vec3),
+):
+    """Query pass of :func:`contact_sums` (off the tape): the closest object face of each chosen
+    contact (thread j: contact ``j0 + j``), -1 where none lies within ``max_dist``."""
+    b, jt = wp.tid()
+    j = jt + j0
+    f, u, v, sign = mesh_closest_face(mesh, grid, candidates[b, j // n_per_hand, contacts[b, j]], max_dist)
+    face_out[b, j] = f
+    uvs_out[b, j] = wp.vec3(u, v, sign)
+
+
+@wp.kernel
+def contact_sums(
+    mesh: wp.uint64,
     candidates: wp.array3d(dtype=wp.vec3),
     radius: wp.array(dtype=float),
     contacts: wp.array2d(dtype=int),
@@ -31,6 +51,8 @@ def contact_sums(
     j0: int,
     max_dist: float,
     preload: float,
+    face_in: wp.array2d(dtype=int),
+    uvs_in: wp.array2d(dtype=wp.vec3),
     terms: wp.array2d(dtype=float),
     force: wp.array(dtype=wp.vec3),
     torque: wp.array(dtype=wp.vec3),
@@ -43,7 +65,7 @@ def contact_sums(
     the surface, x_j = p - r n(p) its point nearest the surface, and c_j = -n(p) the inward object
     normal there (the paper's contact normal). E_dis measures |d_j + preload|: the contacts aim
     ``preload`` metres into the object (0: at the surface). Thread j handles contact ``j0 + j``
-    (``j0 = n_per_hand * h`` for one hand h alone).
+    (``j0 = n_per_hand * h`` for one hand h alone), at the face :func:`contact_closest` found.
     """
     b, jt = wp.tid()
     j = jt + j0
@@ -51,7 +73,12 @@ def contact_sums(
     k = contacts[b, j]
     p = candidates[b, h, k]
     r = radius[k]
-    sd, n, c = mesh_signed_distance(mesh, grid, p, max_dist)
+    f = face_in[b, j]
+    sd = max_dist
+    n = wp.vec3(0.0, 0.0, 1.0)
+    if f >= 0:
+        w = uvs_in[b, j]
+        sd, n, c = face_signed_distance(mesh, f, w[0], w[1], w[2], p)
     d = sd - r
     x = p - r * n
     wp.atomic_add(terms, b, DIS, wp.abs(d + preload))

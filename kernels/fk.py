@@ -58,13 +58,20 @@ def hand_fk(
 @wp.kernel
 def link_points(
     body_tf: wp.array3d(dtype=wp.transform),
-    point_body: wp.array(dtype=int),
+    start: wp.array(dtype=int),
+    index: wp.array(dtype=int),
     point_local: wp.array2d(dtype=wp.vec3),
     out: wp.array3d(dtype=wp.vec3),
 ):
-    """World position of points fixed to links: one thread per (grasp, hand, point)."""
-    b, h, i = wp.tid()
-    out[b, h, i] = wp.transform_point(body_tf[b, h, point_body[i]], point_local[h, i])
+    """World position of points fixed to links: one thread per (grasp, hand, link), over the
+    link's points ``index[start[k]:start[k + 1]]``. One read of the link transform per thread:
+    under wp.Tape its gradient is summed in registers and added once (a thread per point would
+    add it atomically per point, all points of a link contending for one address)."""
+    b, h, k = wp.tid()
+    X = body_tf[b, h, k]
+    for j in range(start[k], start[k + 1]):
+        i = index[j]
+        out[b, h, i] = wp.transform_point(X, point_local[h, i])
 
 
 @wp.kernel

@@ -3,8 +3,9 @@
 Exact, and cheap where it can be: a coarse grid of exact signed distances at its nodes
 (``SdfGrid``) bounds the SDF anywhere by the 1-Lipschitz property, |SDF(p) - SDF(node)| <=
 |p - node|. Where the bound decides the sign, one unsigned closest-point query gives the
-exact distance; only points in the thin shell around the surface where it does not, pay for
-the generalized winding number (~10x dearer). Outside the grid's box the point is outside.
+exact distance; in the thin shell around the surface where it does not, the closest face's
+normal decides it, and only points whose closest point lies on an edge or vertex pay for the
+generalized winding number (~10x dearer). Outside the grid's box the point is outside.
 """
 
 import warp as wp
@@ -21,18 +22,26 @@ class SdfGrid:
 
 @wp.func
 def sdf_bounds(grid: SdfGrid, p: wp.vec3) -> wp.vec2:
-    """(lower, upper) bound of the signed distance at p."""
+    """(lower, upper) bound of the signed distance at p: the tightest of the eight bounds
+    SDF(node) -+ |p - node| over the corners of p's grid cell."""
     if p[0] < grid.lo[0] or p[1] < grid.lo[1] or p[2] < grid.lo[2] or p[0] > grid.hi[0] or p[1] > grid.hi[1] or p[2] > grid.hi[2]:
         q = wp.max(grid.lo - p, wp.max(p - grid.hi, wp.vec3(0.0)))
         return wp.vec2(wp.length(q), 1.0e6)
     x = (p - grid.origin) / grid.cell
-    i = wp.clamp(int(wp.round(x[0])), 0, grid.values.shape[0] - 1)
-    j = wp.clamp(int(wp.round(x[1])), 0, grid.values.shape[1] - 1)
-    k = wp.clamp(int(wp.round(x[2])), 0, grid.values.shape[2] - 1)
-    node = grid.origin + grid.cell * wp.vec3(float(i), float(j), float(k))
-    s = grid.values[i, j, k]
-    r = wp.length(p - node)
-    return wp.vec2(s - r, s + r)
+    i0 = wp.clamp(int(wp.floor(x[0])), 0, grid.values.shape[0] - 2)
+    j0 = wp.clamp(int(wp.floor(x[1])), 0, grid.values.shape[1] - 2)
+    k0 = wp.clamp(int(wp.floor(x[2])), 0, grid.values.shape[2] - 2)
+    lo = float(-1.0e6)
+    hi = float(1.0e6)
+    for c in range(8):
+        i = i0 + (c & 1)
+        j = j0 + ((c >> 1) & 1)
+        k = k0 + ((c >> 2) & 1)
+        r = wp.length(p - (grid.origin + grid.cell * wp.vec3(float(i), float(j), float(k))))
+        s = grid.values[i, j, k]
+        lo = wp.max(lo, s - r)
+        hi = wp.min(hi, s + r)
+    return wp.vec2(lo, hi)
 
 
 @wp.func
@@ -84,6 +93,9 @@ def mesh_closest_face(mesh: wp.uint64, grid: SdfGrid, p: wp.vec3, max_dist: floa
     u = float(0.0)
     v = float(0.0)
     sign = float(1.0)
+    # |SDF(p)| <= max(|lower|, |upper|): the closest face lies within that radius, and a BVH
+    # query with a tight radius prunes far more of the tree (0.1 mm slack for rounding)
+    max_dist = wp.min(max_dist, wp.max(wp.abs(b[0]), wp.abs(b[1])) + 1.0e-4)
     if b[0] > 0.0 or b[1] < 0.0:
         if b[1] < 0.0:
             sign = -1.0
@@ -93,12 +105,24 @@ def mesh_closest_face(mesh: wp.uint64, grid: SdfGrid, p: wp.vec3, max_dist: floa
             u = q.u
             v = q.v
     else:
-        q = wp.mesh_query_point_sign_winding_number(mesh, p, max_dist, 2.0, 0.5)
+        # near the surface: where the closest point is inside a face, that face's normal gives
+        # the sign (exact on a closed, consistently oriented mesh); only closest points on an
+        # edge or vertex pay for the generalized winding number
+        q = wp.mesh_query_point_no_sign(mesh, p, max_dist)
         if q.result:
             face = q.face
             u = q.u
             v = q.v
-            sign = q.sign
+            if wp.min(wp.min(u, v), 1.0 - u - v) > 1.0e-4:
+                if wp.dot(p - wp.mesh_eval_position(mesh, face, u, v), wp.mesh_eval_face_normal(mesh, face)) < 0.0:
+                    sign = -1.0
+            else:
+                qw = wp.mesh_query_point_sign_winding_number(mesh, p, max_dist, 2.0, 0.5)
+                if qw.result:
+                    face = qw.face
+                    u = qw.u
+                    v = qw.v
+                    sign = qw.sign
     return face, u, v, sign
 
 

@@ -48,4 +48,8 @@ def test_sdf_cuda_matches_cpu_and_trimesh():
     if wp.is_cpu_available():
         d_cpu, n_cpu, _ = obj.signed_distance(pts, device="cpu")
         np.testing.assert_allclose(d_gpu, d_cpu, atol=1e-6)
-        np.testing.assert_allclose(n_gpu, n_cpu, atol=1e-4)
+        # a closest point within 1e-4 (barycentric) of an edge takes the face normal on one
+        # side of that threshold, the direction to the edge on the other: CPU and CUDA rounding
+        # can pick different sides (H100: 28 of 60,000 entries, at most 3.8e-4 apart)
+        dn = np.abs(n_gpu - n_cpu).max(axis=1)
+        assert np.mean(dn > 1e-4) < 1e-3 and dn.max() < 1e-2, (np.mean(dn > 1e-4), dn.max())
