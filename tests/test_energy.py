@@ -280,3 +280,31 @@ def test_bad_contacts(hand_pair, sphere):
     with pytest.raises(BimanwarpError, match="contacts must be"):
         E.terms(pose, contacts[:1])
     wp.synchronize()
+
+
+@pytest.mark.parametrize("offset", [[1.02, 1.0, 1.0], [1.0, 1.03, 1.01]])
+def test_bimpen_matches_numpy_both_ways(hand_pair, box, offset):
+    """E_bimpen of two overlapping hands = numpy depths of each hand's collision spheres inside
+    every primitive of the other hand: the culling pass (hand and primitive bounding spheres,
+    bit masks) drops no penetrating pair."""
+    from bimanwarp.hand import primitive_sdf_numpy, quat_to_matrix
+
+    E = Energy(box, hand_pair)
+    q = np.random.default_rng(3).uniform(0, 0.4, size=hand_pair.n_joints)
+    pose = pose_pair(hand_pair, [1.0, 1.0, 1.0], offset, q_right=q, q_left=q[::-1].copy())
+    got = E.terms(pose, np.zeros((1, 8), np.int32))["bimpen"][0]
+    st = hand_pair.forward(pose)
+    cp = st.collision_points.numpy()[0].astype(np.float64)
+    r = hand_pair.collision_radius.numpy().astype(np.float64)
+    want, pairs = 0.0, 0
+    for h in (0, 1):
+        o = 1 - h
+        tf = st.body_tf.numpy()[0, o].astype(np.float64)
+        for g in hand_pair.hands[o].spec.collision:
+            t, qt = tf[g["body"], :3], tf[g["body"], 3:]
+            R = quat_to_matrix(np.r_[qt[3], qt[:3]])
+            depth = np.maximum(r - primitive_sdf_numpy(g, (cp[h] - t) @ R), 0)
+            want += depth.sum()
+            pairs += int((depth > 0).sum())
+    assert pairs > 20  # many sphere-primitive pairs overlap
+    assert got == pytest.approx(want, rel=2e-3)

@@ -3,8 +3,10 @@
 import numpy as np
 import pytest
 import trimesh
+import warp as wp
 
 from bimanwarp.errors import ObjectError
+from bimanwarp.kernels import sdf as ksdf
 from bimanwarp.objects import count_self_intersections, diameter_of, load_object, make_object
 
 
@@ -181,3 +183,30 @@ def test_mesh_formats(tmp_path, suffix):
     obj = load_object(p, diameter=0.3)
     assert obj.diameter == pytest.approx(0.3, rel=1e-5)
     assert obj.name == "sphere"
+
+
+@wp.kernel
+def _bounds(grid: ksdf.SdfGrid, pts: wp.array(dtype=wp.vec3), out: wp.array(dtype=wp.vec2)):
+    i = wp.tid()
+    out[i] = ksdf.sdf_bounds(grid, pts[i])
+
+
+def test_sdf_bounds_contain_the_sdf():
+    """The grid's (lower, upper) bound holds everywhere -- inside the grid, near the surface, in
+    the margin and outside the grid box -- and is tight near the surface (the query cull)."""
+    raw = overlapping_boxes()
+    obj = make_object(raw.vertices, raw.faces, "boxes")
+    m = obj.trimesh
+    lo, hi = m.bounds
+    rng = np.random.default_rng(4)
+    surf = m.sample(1000, seed=5)
+    pts = np.concatenate([rng.uniform(lo - 0.1, hi + 0.1, size=(3000, 3)), surf + rng.normal(scale=0.004, size=(1000, 3))])
+    d, _, _ = obj.signed_distance(pts, device="cpu")
+    out = wp.zeros(len(pts), dtype=wp.vec2, device="cpu")
+    wp.launch(_bounds, dim=len(pts), inputs=[obj.sdf_grid("cpu"), wp.array(pts.astype(np.float32), dtype=wp.vec3, device="cpu")],
+              outputs=[out], device="cpu")
+    b = out.numpy()
+    assert np.all(b[:, 0] <= d + 1e-5) and np.all(d <= b[:, 1] + 1e-5)
+    near = np.abs(d[3000:]) < 0.004
+    cell = obj.sdf_grid("cpu").cell
+    assert np.median(d[3000:][near] - b[3000:, 0][near]) < 0.5 * cell  # well under the nearest node's half-diagonal
