@@ -47,7 +47,7 @@ for what in "$@"; do
   case $what in
     tests)     timeout ${T_TESTS:-150} $PY -m pytest -q --tb=short -p no:cacheprovider tests/gpu 2>&1 | tail -100 > "$out/gpu_tests.log" ;;
     fk)        timeout ${T_FK:-60} $PY tools/bench_fk.py --min-time 1 --skip-cpu-above 16000 > "$out/bench_fk.json" 2> "$out/bench_fk.err" ;;
-    synth)     timeout ${T_SYNTH:-170} $PY tools/bench_synth.py --batches "${SYNTH_BATCHES:-1000,8000,32000}" --steps 300 --settle 700 ${SYNTH_ARGS:-} > "$out/bench_synth.json" 2> "$out/bench_synth.err" ;;
+    synth)     timeout ${T_SYNTH:-170} $PY tools/bench_synth.py --batches "${SYNTH_BATCHES:-1000,8000,32000}" --steps 500 --settle 700 ${SYNTH_ARGS:-} > "$out/bench_synth.json" 2> "$out/bench_synth.err" ;;
     quality)   timeout ${T_QUALITY:-150} $PY -m bimanwarp.cli synth --batch "${QUALITY_BATCH:-1024}" --device cuda ${QUALITY_ARGS:-} --out "$work/demo/demo_grasps.usdc" > "$out/quality.log" 2>&1
                cp "$work"/demo/*.npz "$out/" 2>/dev/null ;;
     quality2)  timeout ${T_QUALITY:-150} $PY -m bimanwarp.cli synth --batch "${QUALITY_BATCH:-1024}" --steps 10000 --oversample 1 --device cuda ${QUALITY_ARGS:-} --out "$work/demo_plain/demo_grasps.usdc" > "$out/quality_plain.log" 2>&1
@@ -55,7 +55,8 @@ for what in "$@"; do
     fc2)       timeout ${T_QUALITY:-150} $PY -m bimanwarp.cli synth --batch "${QUALITY_BATCH:-1024}" --device cuda --weight fc=2 --validate --out "$work/demo_$what/demo_grasps.usdc" > "$out/quality_$what.log" 2>&1
                timeout ${T_VAL:-150} $PY -m bimanwarp.cli validate "$work/demo_$what/demo_grasps.npz" --device cuda --protocol strict > "$out/validate_strict_$what.log" 2>&1 ;;
     validate)  g=$work/demo/demo_grasps.npz; [ -f "$g" ] || g=$(ls $PWD/.devstage/run/demo_grasps.npz 2>/dev/null)
-               timeout ${T_VAL:-150} $PY -m bimanwarp.cli validate "$g" --device cuda > "$out/validate_paper.log" 2>&1
+               # the first validation on a fresh machine also compiles MuJoCo-Warp's kernels (1-2 min): T_VAL0
+               timeout ${T_VAL0:-240} $PY -m bimanwarp.cli validate "$g" --device cuda > "$out/validate_paper.log" 2>&1
                timeout ${T_VAL:-150} $PY -m bimanwarp.cli validate "$g" --device cuda --protocol strict > "$out/validate_strict.log" 2>&1
                g2=$work/demo_plain/demo_grasps.npz
                if [ -f "$g2" ]; then
