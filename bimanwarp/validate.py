@@ -125,10 +125,6 @@ def _pose_array(grasps, hands: HandPair) -> np.ndarray:
     return pose
 
 
-def cache_dir() -> Path:
-    return Path(os.environ.get("BIMANWARP_CACHE", Path.home() / ".cache" / "bimanwarp"))
-
-
 def trial_directions(random_rotations: int = 0, seed: int = 0) -> tuple:
     """The six axis directions of the protocol plus ``random_rotations`` uniformly random unit
     vectors (the gravity direction of a uniformly random rotation of the scene), for
@@ -203,7 +199,9 @@ def convex_decomposition(obj, cfg: DecompositionConfig = DEFAULT_VALIDATION.deco
     h.update(np.ascontiguousarray(verts).tobytes())
     h.update(np.ascontiguousarray(obj.faces, dtype=np.int64).tobytes())
     h.update(repr((cfg.threshold, cfg.max_convex_hull, cfg.preprocess_resolution, cfg.seed)).encode())
-    path = cache_dir() / "coacd" / f"{h.hexdigest()}.npz"
+    from .library import cache_dir
+
+    path = cache_dir("coacd") / f"{h.hexdigest()}.npz"
     if use_cache and path.is_file():
         with np.load(path) as z:
             n = int(z["n"])

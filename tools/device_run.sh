@@ -21,10 +21,11 @@
 #   pip download --no-deps --only-binary=:all: --python-version 3.12 --implementation cp \
 #     --platform manylinux_2_28_x86_64 --platform manylinux2014_x86_64 -d .whl coacd==1.0.14 rtree==1.4.1
 #   pip download (same flags) -d .whl2 usd-core==26.8              (.whl/ .whl2/ in .git/info/exclude)
+#   BIMANWARP_CACHE=.devstage/cache python tools/prewarm_cache.py --objects library:20 --demo   (CoACD, ~4 min)
 # Then three calls back to back:
 #   1 carry [.devstage/site.part00]:  mkdir -p /root/stage && cp .devstage/site.part00 /root/stage/
 #   2 carry [.devstage/site.part01, .whl]:  cp .devstage/site.part01 .whl/*.whl /root/stage/
-#   3 carry [.whl2, .devstage/warp-clang.so.xz]:  cp .whl2/*.whl /root/stage/ && mkdir -p /root/site &&
+#   3 carry [.whl2, .devstage/warp-clang.so.xz, .devstage/cache]:  cp .whl2/*.whl /root/stage/ && mkdir -p /root/site &&
 #     cat /root/stage/site.part* | xz -dc | tar -x -C /root/site &&
 #     xz -dc .devstage/warp-clang.so.xz > /root/site/warp/bin/warp-clang.so &&
 #     python3 -m pip install -q --no-index --no-deps --target /root/site2 /root/stage/*.whl &&
@@ -35,6 +36,8 @@ set -uo pipefail
 out=${OUT:-out}; mkdir -p "$out"
 work=${WORK:-/tmp/bw}; mkdir -p "$work"
 export PYTHONUNBUFFERED=1 PYTHONPATH=${PYTHONPATH:-}:$PWD BIMANWARP_CACHE=${BIMANWARP_CACHE:-$work/cache}
+# CoACD pieces prepared on the CPU machine (tools/prewarm_cache.py; 8-21 s per object saved here)
+[ -d .devstage/cache ] && mkdir -p "$BIMANWARP_CACHE" && cp -rn .devstage/cache/. "$BIMANWARP_CACHE"/
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$out/gpu.txt" 2>&1
 PY=${PY:-python3}
 # bimanwarp.kernels / bimanwarp.usd_assets come from kernels/ and usd_assets/ through the package-dir
