@@ -31,6 +31,8 @@ def main(argv=None) -> int:
     ap.add_argument("--synth-batch", type=int, default=None, help="grasps synthesized when --grasps is absent (default 64 CUDA, 2 CPU)")
     ap.add_argument("--synth-steps", type=int, default=None, help="MALA steps for them (default 2000 CUDA, 300 CPU)")
     ap.add_argument("--substeps", type=int, default=None, help="override LiftProtocol.substeps")
+    ap.add_argument("--iterations", type=int, default=None, help="override LiftProtocol.iterations (solver)")
+    ap.add_argument("--ls-iterations", type=int, default=None, help="override LiftProtocol.ls_iterations (solver line search)")
     ap.add_argument("--steps", type=int, default=None, help="control steps (default: the protocol's 120)")
     ap.add_argument("--close-fingers", type=float, default=None, help="override LiftProtocol.close_fingers (rad)")
     args = ap.parse_args(argv)
@@ -60,7 +62,8 @@ def main(argv=None) -> int:
 
         obj = load_scene_objects(demo_scene_path())[0]
     cfg = DEFAULT_VALIDATION
-    lift_kw = {k: v for k, v in (("substeps", args.substeps), ("close_fingers", args.close_fingers)) if v is not None}
+    lift_kw = {k: v for k, v in (("substeps", args.substeps), ("close_fingers", args.close_fingers), ("iterations", args.iterations),
+                                 ("ls_iterations", args.ls_iterations)) if v is not None}
     if lift_kw:
         cfg = replace(cfg, lift=replace(cfg.lift, **lift_kw))
     if args.steps is not None:

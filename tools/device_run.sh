@@ -8,6 +8,7 @@
 #   fc2                        -> 1024 demo grasps with --weight fc=2 (defaults otherwise), both protocols: README item 7
 #   validate                   -> #4 figures (paper + strict protocol on the demo grasps, bench_validate)
 #   vsub4                      -> bench_validate on the demo grasps with 4 physics substeps instead of 8 (speed vs outcome)
+#   vfast                      -> bench_validate with 20 / 10 solver (line-search) iterations instead of 50 / 25 (same 48 CPU verdicts)
 #   dataset                    -> #5: library:20 x 500 grasps, validated; resumable (rerun continues)
 #   pack                       -> the dataset as one archive under $OUT
 #   ddpm                       -> #6: train on the dataset, evaluate on held-out objects
@@ -68,6 +69,7 @@ for what in "$@"; do
                fi
                timeout ${T_BVAL:-240} $PY tools/bench_validate.py --grasps "$g" --batch 1000,8000 > "$out/bench_validate.json" 2> "$out/bench_validate.err" ;;
     vsub4)     timeout ${T_BVAL:-240} $PY tools/bench_validate.py --grasps "$work/demo/demo_grasps.npz" --batch ${VSUB_BATCH:-8000} --substeps 4 > "$out/bench_validate_sub4.json" 2> "$out/bench_validate_sub4.err" ;;
+    vfast)     timeout ${T_BVAL:-240} $PY tools/bench_validate.py --grasps "$work/demo/demo_grasps.npz" --batch ${VSUB_BATCH:-8000} --iterations 20 --ls-iterations 10 > "$out/bench_validate_it20.json" 2> "$out/bench_validate_it20.err" ;;
     dataset)   timeout ${T_DATA:-300} $PY -m bimanwarp.cli dataset --objects library:20 --grasps-per-object 500 --validate --device cuda --out "$work/ds" > "$out/dataset.log" 2>&1 ;;
     pack)      (cd "$work" && tar -cf - ds | xz -T0 -6 > "$out/dataset.tar.xz") ; ls -la "$out/dataset.tar.xz" ;;
     ddpm)      timeout ${T_TRAIN:-240} $PY -m bimanwarp.cli train-ddpm --data "$work/ds" --out "$work/ckpt" --steps ${DDPM_STEPS:-20000} --batch 1024 --amp > "$out/train.log" 2>&1
