@@ -72,11 +72,16 @@ def closest_feature_point(mesh: wp.uint64, face: int, u: float, v: float, p: wp.
 
 
 @wp.func
+def inside_face(u: float, v: float) -> bool:
+    """The closest point (barycentrics u, v, 1 - u - v) lies inside its face, off every edge."""
+    return wp.min(wp.min(u, v), 1.0 - u - v) > 1.0e-4
+
+
+@wp.func
 def closest_normal(mesh: wp.uint64, face: int, u: float, v: float, delta: wp.vec3, dist: float, sign: float) -> wp.vec3:
     """SDF gradient: the face normal where the closest point is inside a face (float32-safe),
     else the sign-corrected direction from the closest edge/vertex point."""
-    w = 1.0 - u - v
-    if wp.min(wp.min(u, v), w) > 1.0e-4 or dist < 1.0e-9:
+    if inside_face(u, v) or dist < 1.0e-9:
         return wp.mesh_eval_face_normal(mesh, face)
     return delta * (sign / dist)
 
@@ -85,8 +90,10 @@ def closest_normal(mesh: wp.uint64, face: int, u: float, v: float, delta: wp.vec
 def mesh_closest_face(mesh: wp.uint64, grid: SdfGrid, p: wp.vec3, max_dist: float):
     """(face, u, v, sign) of the mesh point closest to p: the BVH query alone, not differentiable.
 
-    face = -1 where no face lies within ``max_dist``. Where the grid bound decides the sign
-    (sign = +-1) one unsigned query suffices, else the generalized winding number decides it.
+    face = -1 where no face lies within ``max_dist`` (sign is then meaningless). One unsigned
+    query finds the face; the grid bound gives the sign where it decides it, else (the thin
+    shell around the surface) the face's normal where the closest point is inside the face,
+    else the generalized winding number.
     """
     b = sdf_bounds(grid, p)
     face = int(-1)
@@ -96,24 +103,16 @@ def mesh_closest_face(mesh: wp.uint64, grid: SdfGrid, p: wp.vec3, max_dist: floa
     # |SDF(p)| <= max(|lower|, |upper|): the closest face lies within that radius, and a BVH
     # query with a tight radius prunes far more of the tree (0.1 mm slack for rounding)
     max_dist = wp.min(max_dist, wp.max(wp.abs(b[0]), wp.abs(b[1])) + 1.0e-4)
-    if b[0] > 0.0 or b[1] < 0.0:
+    q = wp.mesh_query_point_no_sign(mesh, p, max_dist)
+    if q.result:
+        face = q.face
+        u = q.u
+        v = q.v
         if b[1] < 0.0:
             sign = -1.0
-        q = wp.mesh_query_point_no_sign(mesh, p, max_dist)
-        if q.result:
-            face = q.face
-            u = q.u
-            v = q.v
-    else:
-        # near the surface: where the closest point is inside a face, that face's normal gives
-        # the sign (exact on a closed, consistently oriented mesh); only closest points on an
-        # edge or vertex pay for the generalized winding number
-        q = wp.mesh_query_point_no_sign(mesh, p, max_dist)
-        if q.result:
-            face = q.face
-            u = q.u
-            v = q.v
-            if wp.min(wp.min(u, v), 1.0 - u - v) > 1.0e-4:
+        elif b[0] <= 0.0:  # the bound leaves the sign open
+            # exact on a closed, consistently oriented mesh where the closest point is inside a face
+            if inside_face(u, v):
                 if wp.dot(p - wp.mesh_eval_position(mesh, face, u, v), wp.mesh_eval_face_normal(mesh, face)) < 0.0:
                     sign = -1.0
             else:
