@@ -37,7 +37,7 @@ set -uo pipefail
 out=${OUT:-out}; mkdir -p "$out"
 work=${WORK:-/tmp/bw}; mkdir -p "$work"
 export PYTHONUNBUFFERED=1 PYTHONPATH=${PYTHONPATH:-}:$PWD BIMANWARP_CACHE=${BIMANWARP_CACHE:-$work/cache}
-# CoACD pieces prepared on the CPU machine (tools/prewarm_cache.py; 8-21 s per object saved here)
+# CoACD pieces prepared on the CPU machine (tools/prewarm_cache.py; up to 42 s per object saved here)
 [ -d .devstage/cache ] && mkdir -p "$BIMANWARP_CACHE" && cp -rn .devstage/cache/. "$BIMANWARP_CACHE"/
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$out/gpu.txt" 2>&1
 PY=${PY:-python3}

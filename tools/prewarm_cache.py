@@ -3,9 +3,9 @@
 
     BIMANWARP_CACHE=.devstage/cache python tools/prewarm_cache.py --objects library:20 --demo
 
-CoACD runs on one CPU core and takes 8-21 s per library object (0.3 m); done here once, a
-GPU machine that receives the cache (``tools/device_run.sh`` copies ``.devstage/cache`` into
-its ``$BIMANWARP_CACHE``) skips it. Entries are keyed by the mesh's content hash, so only
+CoACD runs on one CPU core: 0-42 s per library object at 0.3 m (library:20: ~5 min in all).
+Done here once, a GPU machine that receives the cache (``tools/device_run.sh`` copies
+``.devstage/cache`` into its ``$BIMANWARP_CACHE``) skips it. Entries are keyed by the mesh's content hash, so only
 identical meshes hit. Prints one line per object.
 """
 
