@@ -241,6 +241,10 @@ class LiftProtocol:
     iterations: int = 50
     ls_iterations: int = 25
     integrator: str = "implicitfast"
+    solver: str = "newton"  #: constraint solver: "newton" or "cg"
+    tolerance: float = 1e-8  #: solver early-termination tolerance (MuJoCo's default)
+    ls_tolerance: float = 0.01  #: line-search tolerance (MuJoCo's default)
+    ccd_iterations: int = 35  #: GJK/EPA iterations of convex collision (MuJoCo's default)
     #: Contact and constraint capacities **per world** (Newton 1.8 semantics). Measured on the
     #: demo basin (17 convex pieces) with synthesized grasps: <= 42 constraint rows per world;
     #: MuJoCo-Warp raises nconmax to its own minimum (74-90 here) on its own. njmax costs CPU

@@ -23,7 +23,7 @@ Shards are written with fixed zip timestamps, so the same grasps give byte-ident
      "configs": {config_hash: run config},            # every config a shard was made with
      "objects": {name: {"name", "source", "content_hash", "config_hash", "shard": "shards/<name>.npz",
                         "shard_sha256", "requested", "grasps", "dropped_nonfinite", "clean",
-                        "validated", "success", "seed", "seconds", "device",
+                        "validated", "success", "seed", "seconds", "synth_seconds", "validate_seconds", "device",
                         "diameter", "scale", "density", "friction"[, "worker" (Ray runs: host and GPU)]}},
      "failed": {name: {"name", "source", "error", "config_hash"}}}   # objects that raised, retried next run
 
@@ -253,9 +253,11 @@ def make_shard(entry: ObjectEntry, run_cfg: dict, device: str | None = None, val
                 rejected_nonfinite=sum(c["rejected_nonfinite"] for c in chunks),
                 dataset={"seed": seed, "object_seed": object_seed(seed, entry.name), "batches": chunks, "config_hash": cfg_hash})
     grasps = _concat(parts, meta)
+    t_synth = time.perf_counter()
     validation = {}
     if validate_fn is not None and len(grasps):
         validation = _check_validation(validate_fn(obj, grasps), len(grasps), entry.name)
+    t_valid = time.perf_counter()
     clean = clean_mask(grasps.terms, cfg.thresholds) if len(grasps) else np.zeros(0, bool)
     content = object_hash(obj)
     diameter = float(obj.diameter)
@@ -269,6 +271,8 @@ def make_shard(entry: ObjectEntry, run_cfg: dict, device: str | None = None, val
         "validated": int(len(grasps)) if validate_fn is not None else 0,
         "success": int(np.asarray(succ, bool).sum()) if succ is not None else None,
         "seed": object_seed(seed, entry.name), "seconds": round(time.perf_counter() - t0, 3), "device": str(hands.device),
+        # load + synthesis, and validation (model build + simulation + penetration check), apart
+        "synth_seconds": round(t_synth - t0, 3), "validate_seconds": round(t_valid - t_synth, 3),
         "diameter": diameter, "scale": float(obj.scale), "density": float(obj.density), "friction": float(obj.friction),
     }
 
@@ -428,6 +432,8 @@ class RichProgress:
             self._task = self._p.add_task("dataset", total=p.objects_total, info="")
         info = format_progress(p).split(" | ", 1)[-1] + (f" | {p.name}" if p.name else "")
         self._p.update(self._task, completed=p.objects_done, info=info)
+        if p.event in ("done", "failed") and not self._p.console.is_terminal:  # a log file gets one line per object
+            self._p.console.print(f"{p.event} {p.name} ({p.elapsed:.0f} s): {format_progress(p)}", soft_wrap=True)
 
 
 # ----------------------------------------------------------------------------- the run

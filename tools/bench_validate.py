@@ -8,6 +8,12 @@ tiled, so that the contact load is that of real grasps.
 
     python tools/bench_validate.py                       # CUDA: 1k and 8k grasps; CPU: 2 grasps
     python tools/bench_validate.py --device cpu --batch 2
+
+``--variant KEY=VALUE[,KEY=VALUE]`` (repeatable) times LiftProtocol overrides one after the other
+on the same grasps, e.g. ``--variant base --variant tolerance=1e-6 --variant solver=cg``; every
+result after the first names the fraction of grasps whose verdict (success) and per-trial hold
+agree with the first one's. ``--profile N`` (CUDA) adds ``kernel_ms_per_control_step``: Warp's
+per-kernel timing over N more control steps without the CUDA graph.
 """
 
 from __future__ import annotations
@@ -17,10 +23,42 @@ import json
 import platform
 import sys
 import time
-from dataclasses import asdict, replace
+from dataclasses import asdict, fields, replace
 
 import numpy as np
 import warp as wp
+
+
+def parse_variant(text: str) -> dict:
+    """``"solver=cg,tolerance=1e-6"`` -> ``{"solver": "cg", "tolerance": 1e-06}`` (``"base"`` -> ``{}``)."""
+    from bimanwarp.config import LiftProtocol
+
+    if text.strip() in ("", "base"):
+        return {}
+    kinds = {f.name: f.type for f in fields(LiftProtocol)}
+    out = {}
+    for item in text.split(","):
+        key, _, val = item.partition("=")
+        key = key.strip()
+        if key not in kinds or not val:
+            raise SystemExit(f"--variant: {item!r} is not KEY=VALUE of a LiftProtocol field ({', '.join(sorted(kinds))})")
+        typ = kinds[key] if isinstance(kinds[key], str) else kinds[key].__name__
+        out[key] = int(val) if typ == "int" else float(val) if typ == "float" else val
+    return out
+
+
+def kernel_profile(lift, n: int) -> dict[str, float]:
+    """ms per control step of each kernel over n control steps, CUDA graph off (top 25)."""
+    wp.synchronize_device(lift.device)
+    wp.timing_begin(cuda_filter=wp.TIMING_KERNEL | wp.TIMING_KERNEL_BUILTIN)
+    for _ in range(n):
+        lift._simulate_control_step()
+    results = wp.timing_end()
+    acc: dict[str, float] = {}
+    for r in results:
+        acc[r.name] = acc.get(r.name, 0.0) + r.elapsed / n
+    top = sorted(acc.items(), key=lambda kv: -kv[1])
+    return {"total": sum(acc.values()), **dict(top[:25])}
 
 
 def main(argv=None) -> int:
@@ -35,6 +73,9 @@ def main(argv=None) -> int:
     ap.add_argument("--ls-iterations", type=int, default=None, help="override LiftProtocol.ls_iterations (solver line search)")
     ap.add_argument("--steps", type=int, default=None, help="control steps (default: the protocol's 120)")
     ap.add_argument("--close-fingers", type=float, default=None, help="override LiftProtocol.close_fingers (rad)")
+    ap.add_argument("--variant", action="append", default=None, metavar="KEY=VALUE[,KEY=VALUE]",
+                    help="LiftProtocol overrides to time in turn ('base' = none); repeatable")
+    ap.add_argument("--profile", type=int, default=0, metavar="N", help="CUDA: per-kernel ms per control step over N steps")
     args = ap.parse_args(argv)
 
     from bimanwarp.device import quiet_warp, resolve_device
@@ -83,32 +124,43 @@ def main(argv=None) -> int:
     parts = convex_decomposition(obj, cfg.decomposition)
     decomp_s = time.perf_counter() - t0
 
-    results = []
+    variants = [parse_variant(v) for v in (args.variant or ["base"])]
+    results, first = [], {}
     for B in batches:
         pose = np.resize(base, (B, base.shape[1])).astype(np.float32)
-        t0 = time.perf_counter()
-        lift = LiftTest(obj, hands, B, cfg, device=device, parts=parts)
-        build_s = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        lift.run(pose, steps=2)  # loads/compiles every kernel and captures the CUDA graph
-        warm_s = time.perf_counter() - t0
-        checker = PenetrationChecker(obj, hands, cfg.penetration)
-        checker(pose[: min(B, 8)])
-        t0 = time.perf_counter()
-        res = validate(obj, pose, hands, cfg, lift_test=lift)
-        wp.synchronize_device(device)
-        total_s = time.perf_counter() - t0
-        sim_s = res.meta["sim_seconds"]
-        world_steps = lift.n_worlds * cfg.lift.steps * cfg.lift.substeps
-        results.append({
-            "batch": B, "worlds": lift.n_worlds, "grasps_per_s": B / total_s, "grasps_per_s_sim_only": B / sim_s,
-            "grasps_per_s_incl_build": B / (total_s + build_s),
-            "world_steps_per_s": world_steps / sim_s, "validate_s": total_s, "sim_s": sim_s, "build_s": build_s,
-            "warmup_s": warm_s, "success_rate": res.success_rate, "held_rate": float(np.mean(res.held)),
-            "failures": res.summary()["failures"],
-        })
-        print(json.dumps(results[-1], default=str), file=sys.stderr, flush=True)  # survives a time limit on a larger batch
-        del lift
+        for vi, over in enumerate(variants):
+            vcfg = replace(cfg, lift=replace(cfg.lift, **over)) if over else cfg
+            t0 = time.perf_counter()
+            lift = LiftTest(obj, hands, B, vcfg, device=device, parts=parts)
+            build_s = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            lift.run(pose, steps=2)  # loads/compiles every kernel and captures the CUDA graph
+            warm_s = time.perf_counter() - t0
+            checker = PenetrationChecker(obj, hands, vcfg.penetration)
+            checker(pose[: min(B, 8)])
+            t0 = time.perf_counter()
+            res = validate(obj, pose, hands, vcfg, lift_test=lift)
+            wp.synchronize_device(device)
+            total_s = time.perf_counter() - t0
+            sim_s = res.meta["sim_seconds"]
+            world_steps = lift.n_worlds * vcfg.lift.steps * vcfg.lift.substeps
+            rec = {
+                "batch": B, "variant": over, "worlds": lift.n_worlds, "grasps_per_s": B / total_s, "grasps_per_s_sim_only": B / sim_s,
+                "grasps_per_s_incl_build": B / (total_s + build_s),
+                "world_steps_per_s": world_steps / sim_s, "validate_s": total_s, "sim_s": sim_s, "build_s": build_s,
+                "warmup_s": warm_s, "success_rate": res.success_rate, "held_rate": float(np.mean(res.held)),
+                "failures": res.summary()["failures"],
+            }
+            if vi == 0:
+                first[B] = res
+            else:
+                rec["agree_success"] = float(np.mean(res.success == first[B].success))
+                rec["agree_trials"] = float(np.mean(res.trial_held == first[B].trial_held))
+            if args.profile > 0 and wp.get_device(device).is_cuda:
+                rec["kernel_ms_per_control_step"] = kernel_profile(lift, args.profile)
+            results.append(rec)
+            print(json.dumps(rec, default=str), file=sys.stderr, flush=True)  # survives a time limit on a larger batch
+            del lift
 
     dev = wp.get_device(device)
     print(json.dumps({

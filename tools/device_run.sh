@@ -9,7 +9,11 @@
 #   validate                   -> #4 figures (paper + strict protocol on the demo grasps, bench_validate)
 #   vsub4                      -> bench_validate on the demo grasps with 4 physics substeps instead of 8 (speed vs outcome)
 #   vfast                      -> bench_validate with 20 / 10 solver (line-search) iterations instead of 50 / 25 (same 48 CPU verdicts)
+#   q4                         -> 1024 demo grasps with --oversample 4 (best 1024 of 4096 chains), both protocols
+#   vsweep                     -> bench_validate: solver settings (VARIANTS, ';'-separated) on the same 2000 grasps, verdict
+#                                 agreement with the first, per-kernel profile (VPROF control steps)
 #   dataset                    -> #5: library:20 x 500 grasps, validated; resumable (rerun continues)
+#   dspar                      -> the same in DS_PROCS (3) processes on the one GPU, merged (+ DS_PREV, an earlier archive)
 #   pack                       -> the dataset as one archive under $OUT
 #   ddpm                       -> #6: train on the dataset, evaluate on held-out objects
 #   sample                     -> #6: bench_sample (trained checkpoint if ddpm ran, else untrained timing)
@@ -56,6 +60,12 @@ for what in "$@"; do
                cp "$work"/demo/*.npz "$out/" 2>/dev/null ;;
     quality2)  timeout ${T_QUALITY:-150} $PY -m bimanwarp.cli synth --batch "${QUALITY_BATCH:-1024}" --steps 10000 --oversample 1 --device cuda ${QUALITY_ARGS:-} --out "$work/demo_plain/demo_grasps.usdc" > "$out/quality_plain.log" 2>&1
                cp "$work"/demo_plain/demo_grasps.npz "$out/demo_grasps_plain.npz" 2>/dev/null ;;
+    q4)        timeout ${T_QUALITY:-150} $PY -m bimanwarp.cli synth --batch "${QUALITY_BATCH:-1024}" --oversample 4 --device cuda --validate --out "$work/demo_q4/demo_grasps.usdc" > "$out/quality_q4.log" 2>&1
+               timeout ${T_VAL:-150} $PY -m bimanwarp.cli validate "$work/demo_q4/demo_grasps.npz" --device cuda --protocol strict > "$out/validate_strict_q4.log" 2>&1
+               cp "$work"/demo_q4/demo_grasps.npz "$out/demo_grasps_q4.npz" 2>/dev/null ;;
+    vsweep)    v=(); IFS=';' read -ra vs <<< "${VARIANTS:-base;tolerance=1e-6;iterations=20,ls_iterations=10;solver=cg;ccd_iterations=12}"
+               for x in "${vs[@]}"; do v+=(--variant "$x"); done
+               timeout ${T_BVAL:-240} $PY tools/bench_validate.py --grasps "$work/demo/demo_grasps.npz" --batch ${VSUB_BATCH:-2000} "${v[@]}" --profile ${VPROF:-2} > "$out/bench_validate_sweep.json" 2> "$out/bench_validate_sweep.err" ;;
     fc2)       timeout ${T_QUALITY:-150} $PY -m bimanwarp.cli synth --batch "${QUALITY_BATCH:-1024}" --device cuda --weight fc=2 --validate --out "$work/demo_$what/demo_grasps.usdc" > "$out/quality_$what.log" 2>&1
                timeout ${T_VAL:-150} $PY -m bimanwarp.cli validate "$work/demo_$what/demo_grasps.npz" --device cuda --protocol strict > "$out/validate_strict_$what.log" 2>&1 ;;
     validate)  g=$work/demo/demo_grasps.npz; [ -f "$g" ] || g=$(ls $PWD/.devstage/run/demo_grasps.npz 2>/dev/null)
@@ -71,6 +81,28 @@ for what in "$@"; do
     vsub4)     timeout ${T_BVAL:-240} $PY tools/bench_validate.py --grasps "$work/demo/demo_grasps.npz" --batch ${VSUB_BATCH:-8000} --substeps 4 > "$out/bench_validate_sub4.json" 2> "$out/bench_validate_sub4.err" ;;
     vfast)     timeout ${T_BVAL:-240} $PY tools/bench_validate.py --grasps "$work/demo/demo_grasps.npz" --batch ${VSUB_BATCH:-8000} --iterations 20 --ls-iterations 10 > "$out/bench_validate_it20.json" 2> "$out/bench_validate_it20.err" ;;
     dataset)   timeout ${T_DATA:-300} $PY -m bimanwarp.cli dataset --objects library:20 --grasps-per-object 500 --validate --device cuda --out "$work/ds" > "$out/dataset.log" 2>&1 ;;
+    dspar)     # the dataset as DS_PROCS processes on the one GPU, each on its own share of the objects not yet done
+               # (round robin), then `dataset merge` of their folders (+ an earlier run's archive, DS_PREV) into $work/ds
+               prev=${DS_PREV:-.devstage/ds_prev.tar.xz}; [ -f "$prev" ] && [ ! -d "$work/ds" ] && $PY -m bimanwarp.cli dataset merge "$prev" --out "$work/ds" > "$out/dsmerge0.log" 2>&1
+               P=${DS_PROCS:-3}
+               mapfile -t lists < <($PY - "$work/ds" "$P" "${DS_OBJECTS:-20}" <<'PYEOF'
+import json, sys
+from pathlib import Path
+from bimanwarp.library import object_names
+ds, P, n = Path(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
+done = set(json.loads((ds / "manifest.json").read_text())["objects"]) if (ds / "manifest.json").is_file() else set()
+todo = [x for x in object_names(n) if x not in done]
+for i in range(P):
+    print(",".join(todo[i::P]))
+PYEOF
+)
+               for i in "${!lists[@]}"; do
+                 [ -n "${lists[$i]}" ] || continue
+                 timeout ${T_DATA:-300} $PY -m bimanwarp.cli dataset --objects "library:${lists[$i]}" --grasps-per-object 500 --validate --device cuda --out "$work/ds_p$i" > "$out/dataset_p$i.log" 2>&1 &
+               done
+               wait
+               $PY -m bimanwarp.cli dataset merge "$work"/ds_p* --out "$work/ds" > "$out/dsmerge.log" 2>&1
+               cp "$work/ds/manifest.json" "$out/manifest.json" ;;
     pack)      (cd "$work" && tar -cf - ds | xz -T0 -6 > "$out/dataset.tar.xz") ; ls -la "$out/dataset.tar.xz" ;;
     ddpm)      timeout ${T_TRAIN:-240} $PY -m bimanwarp.cli train-ddpm --data "$work/ds" --out "$work/ckpt" --steps ${DDPM_STEPS:-20000} --batch 1024 --amp > "$out/train.log" 2>&1
                cp "$work"/ckpt/*.png "$out/" 2>/dev/null
