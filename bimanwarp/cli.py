@@ -253,6 +253,8 @@ def cmd_train_ddpm(args) -> int:
                                           ("ckpt_every", args.ckpt_every), ("seed", args.seed)) if v is not None}, amp=args.amp)
     if cfg.steps < 1 or cfg.batch < 1:
         raise BimanwarpError("--steps and --batch must be at least 1")
+    if args.max_minutes is not None and not args.max_minutes > 0:
+        raise BimanwarpError(f"--max-minutes must be positive, got {args.max_minutes}")
     device = args.device or ("cuda" if __import__("torch").cuda.is_available() else "cpu")
     data = load_training_data(args.data, cfg.n_points, cfg.seed)
     tr, te = split_objects([d.name for d in data], cfg.test_fraction, cfg.seed)
@@ -262,7 +264,8 @@ def cmd_train_ddpm(args) -> int:
                   TimeElapsedColumn(), TimeRemainingColumn(), console=con) as bar:
         task = bar.add_task("train", total=cfg.steps, loss=float("nan"))
         ck = train(args.data, args.out, cfg, device=device, resume=not args.no_resume,
-                   progress=lambda step, loss: bar.update(task, completed=step, loss=loss) if step % 10 == 0 or step == cfg.steps else None, data=data)
+                   progress=lambda step, loss: bar.update(task, completed=step, loss=loss) if step % 10 == 0 or step == cfg.steps else None, data=data,
+                   max_seconds=None if args.max_minutes is None else 60.0 * args.max_minutes)
     con.print(f"step {ck['step']}: loss (mean of last 100) {np.mean(ck['losses'][-100:]):.4f}; wrote {args.out}/last.pt and loss.png")
     return 0
 
@@ -701,6 +704,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ckpt-every", type=int)
     p.add_argument("--seed", type=int)
     p.add_argument("--amp", action="store_true", help="bfloat16 autocast on CUDA")
+    p.add_argument("--max-minutes", type=float, help="stop after this much training time, checkpoint written (rerun resumes)")
     p.add_argument("--no-resume", action="store_true")
     p.add_argument("--device", help="torch device (default: cuda if available)")
     p.set_defaults(func=cmd_train_ddpm)

@@ -112,6 +112,18 @@ def test_checkpoint_resume_is_exact(tmp_path):
         torch.testing.assert_close(v, resumed["model"][k], rtol=0, atol=0)
 
 
+def test_time_budget_stops_with_a_checkpoint_and_resumes_exactly(tmp_path):
+    data = toy_data()
+    cfg = TrainConfig(steps=12, batch=16, lr=1e-3, n_points=64, test_fraction=0.0, ckpt_every=100, model=TINY)
+    full = train(None, tmp_path / "a", cfg, device="cpu", resume=False, data=data)
+    cut = train(None, tmp_path / "b", cfg, device="cpu", resume=False, data=data, max_seconds=0.0)  # spent after one step
+    assert cut["step"] == 1 and load_checkpoint(tmp_path / "b" / "last.pt")[1]["step"] == 1
+    resumed = train(None, tmp_path / "b", cfg, device="cpu", resume=True, data=data)
+    assert resumed["step"] == 12
+    for k, v in full["model"].items():
+        torch.testing.assert_close(resumed["model"][k], v, rtol=0, atol=0)
+
+
 def test_bad_checkpoints(tmp_path):
     with pytest.raises(BimanwarpError, match="no checkpoint"):
         load_checkpoint(tmp_path / "missing")

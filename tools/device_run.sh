@@ -104,7 +104,7 @@ PYEOF
                $PY -m bimanwarp.cli dataset merge "$work"/ds_p* --out "$work/ds" > "$out/dsmerge.log" 2>&1
                cp "$work/ds/manifest.json" "$out/manifest.json" ;;
     pack)      (cd "$work" && tar -cf - ds | xz -T0 -6 > "$out/dataset.tar.xz") ; ls -la "$out/dataset.tar.xz" ;;
-    ddpm)      timeout ${T_TRAIN:-240} $PY -m bimanwarp.cli train-ddpm --data "$work/ds" --out "$work/ckpt" --steps ${DDPM_STEPS:-20000} --batch 1024 --amp > "$out/train.log" 2>&1
+    ddpm)      timeout ${T_TRAIN:-240} $PY -m bimanwarp.cli train-ddpm --data "$work/ds" --out "$work/ckpt" --steps ${DDPM_STEPS:-20000} --batch 1024 --amp --max-minutes ${DDPM_MIN:-3} > "$out/train.log" 2>&1
                cp "$work"/ckpt/*.png "$out/" 2>/dev/null
                timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --ckpt "$work/ckpt" --data "$work/ds" --device cuda --out "$out/exp" > "$out/exp_ddpm.log" 2>&1 ;;
     sample)    c=$work/ckpt; [ -f "$c/last.pt" ] && c="--ckpt $c" || c=""

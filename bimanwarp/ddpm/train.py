@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -122,8 +123,13 @@ def load_checkpoint(ckpt: str | Path, device: str = "cpu") -> tuple[GraspDiffusi
 
 
 def train(data_dir: str | Path, out_dir: str | Path, cfg: TrainConfig = TrainConfig(), device: str | None = None,
-          resume: bool = True, progress=None, data: list[ObjectGrasps] | None = None) -> dict:
-    """Train (or resume) and return the final checkpoint dict. ``progress(step, loss)`` per step."""
+          resume: bool = True, progress=None, data: list[ObjectGrasps] | None = None, max_seconds: float | None = None) -> dict:
+    """Train (or resume) and return the final checkpoint dict. ``progress(step, loss)`` per step.
+
+    ``max_seconds``: a wall-clock budget for this call's steps; when it is spent the run stops
+    after the current step and writes the checkpoint (a later call resumes from it).
+    """
+    t_start = time.perf_counter()
     device = device or ("cuda" if torch.cuda.is_available() else "cpu")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -182,9 +188,12 @@ def train(data_dir: str | Path, out_dir: str | Path, cfg: TrainConfig = TrainCon
         losses.append(float(loss.detach()))
         if progress is not None:
             progress(step, losses[-1])
-        if step % cfg.ckpt_every == 0 or step == cfg.steps:
+        out_of_time = max_seconds is not None and time.perf_counter() - t_start >= max_seconds
+        if step % cfg.ckpt_every == 0 or step == cfg.steps or out_of_time:
             ck = checkpoint()
             plot_losses(losses, out / "loss.png")
+        if out_of_time:
+            break
     return ck if ck is not None else checkpoint()
 
 
