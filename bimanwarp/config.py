@@ -245,6 +245,7 @@ class LiftProtocol:
     tolerance: float = 1e-8  #: solver early-termination tolerance (MuJoCo's default)
     ls_tolerance: float = 0.01  #: line-search tolerance (MuJoCo's default)
     ccd_iterations: int = 35  #: GJK/EPA iterations of convex collision (MuJoCo's default)
+    jacobian: str = "auto"  #: constraint Jacobian: "dense", "sparse" or "auto" (MuJoCo's default; sparse here)
     #: Contact and constraint capacities **per world** (Newton 1.8 semantics). Measured on the
     #: demo basin (17 convex pieces) with synthesized grasps: <= 42 constraint rows per world;
     #: MuJoCo-Warp raises nconmax to its own minimum (74-90 here) on its own. njmax costs CPU

@@ -63,9 +63,9 @@ for what in "$@"; do
     q4)        timeout ${T_QUALITY:-150} $PY -m bimanwarp.cli synth --batch "${QUALITY_BATCH:-1024}" --oversample 4 --device cuda --validate --out "$work/demo_q4/demo_grasps.usdc" > "$out/quality_q4.log" 2>&1
                timeout ${T_VAL:-150} $PY -m bimanwarp.cli validate "$work/demo_q4/demo_grasps.npz" --device cuda --protocol strict > "$out/validate_strict_q4.log" 2>&1
                cp "$work"/demo_q4/demo_grasps.npz "$out/demo_grasps_q4.npz" 2>/dev/null ;;
-    vsweep)    v=(); IFS=';' read -ra vs <<< "${VARIANTS:-base;tolerance=1e-6;iterations=20,ls_iterations=10;solver=cg;ccd_iterations=12}"
+    vsweep)    v=(); IFS=';' read -ra vs <<< "${VARIANTS:-base;jacobian=dense;ccd_iterations=12}"
                for x in "${vs[@]}"; do v+=(--variant "$x"); done
-               timeout ${T_BVAL:-240} $PY tools/bench_validate.py --grasps "$work/demo/demo_grasps.npz" --batch ${VSUB_BATCH:-2000} "${v[@]}" --profile ${VPROF:-2} > "$out/bench_validate_sweep.json" 2> "$out/bench_validate_sweep.err" ;;
+               timeout ${T_BVAL:-240} $PY tools/bench_validate.py --grasps "$work/demo/demo_grasps.npz" --batch ${VSUB_BATCH:-2000} "${v[@]}" --profile ${VPROF:-2} 2> "$out/bench_validate_sweep.err" | tail -n 1 > "$out/bench_validate_sweep.json" ;;  # stdout also holds MuJoCo-Warp's overflow prints
     fc2)       timeout ${T_QUALITY:-150} $PY -m bimanwarp.cli synth --batch "${QUALITY_BATCH:-1024}" --device cuda --weight fc=2 --validate --out "$work/demo_$what/demo_grasps.usdc" > "$out/quality_$what.log" 2>&1
                timeout ${T_VAL:-150} $PY -m bimanwarp.cli validate "$work/demo_$what/demo_grasps.npz" --device cuda --protocol strict > "$out/validate_strict_$what.log" 2>&1 ;;
     validate)  g=$work/demo/demo_grasps.npz; [ -f "$g" ] || g=$(ls $PWD/.devstage/run/demo_grasps.npz 2>/dev/null)
@@ -115,4 +115,7 @@ PYEOF
   esac
   echo "    rc=$? ($(( $(date +%s) - t0 )) s)" | tee -a "$out/steps.log"
 done
+# the device tool brings back at most 8 files: every log and JSON goes into one logs.tgz, big artifacts stay apart
+(cd "$out" && find . -maxdepth 2 -type f ! -name '*.tar.xz' ! -name '*.npz' ! -name '*.pt' ! -name logs.tgz -print0 > /tmp/bw_logs.lst &&
+ tar -czf logs.tgz --null -T /tmp/bw_logs.lst && xargs -0 rm -f < /tmp/bw_logs.lst)
 ls -la "$out"
