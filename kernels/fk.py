@@ -75,6 +75,19 @@ def link_points(
 
 
 @wp.kernel
+def link_points_each(
+    body_tf: wp.array3d(dtype=wp.transform),
+    point_body: wp.array(dtype=int),
+    point_local: wp.array2d(dtype=wp.vec3),
+    out: wp.array3d(dtype=wp.vec3),
+):
+    """The same points as :func:`link_points`, one thread per (grasp, hand, point): the faster
+    layout when no gradient is wanted (nothing accumulates into the link transforms)."""
+    b, h, i = wp.tid()
+    out[b, h, i] = wp.transform_point(body_tf[b, h, point_body[i]], point_local[h, i])
+
+
+@wp.kernel
 def geom_inverse_transforms(
     body_tf: wp.array3d(dtype=wp.transform),
     geom_body: wp.array(dtype=int),

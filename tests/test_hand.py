@@ -137,6 +137,19 @@ def test_point_counts():
     assert {"palm", "ffdistal", "mfdistal", "rfdistal", "lfdistal", "thdistal"} <= names
 
 
+def test_points_without_gradient_equal_the_differentiable_layout(hand_pair):
+    """forward() without requires_grad runs one thread per point, with it one thread per link:
+    the same arithmetic, so the same bits."""
+    import warp as wp
+
+    pose = hand_pair.random_pose(5, seed=3)
+    plain = hand_pair.forward(pose)
+    graded = hand_pair.forward(wp.array(pose, dtype=float, device=hand_pair.device, requires_grad=True))
+    assert not plain.body_tf.requires_grad and graded.body_tf.requires_grad
+    for name in hand_pair.POINT_SETS:
+        np.testing.assert_array_equal(getattr(plain, name).numpy(), getattr(graded, name).numpy(), err_msg=name)
+
+
 def test_rot6d_roundtrip(rng):
     R = random_rotations(32, rng)
     np.testing.assert_allclose(matrix_from_rot6d(rot6d_from_matrix(R)), R, atol=1e-12)

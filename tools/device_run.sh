@@ -13,7 +13,8 @@
 #   vsweep                     -> bench_validate: solver settings (VARIANTS, ';'-separated) on the same 2000 grasps, verdict
 #                                 agreement with the first, per-kernel profile (VPROF control steps)
 #   dataset                    -> #5: library:20 x 500 grasps, validated; resumable (rerun continues)
-#   dspar                      -> the same in DS_PROCS (3) processes on the one GPU, merged (+ DS_PREV, an earlier archive)
+#   dspar                      -> library:DS_OBJECTS (20) x 500 in DS_PROCS (6) processes on the one GPU, merged (+ DS_PREV,
+#                                 an earlier archive: .devstage/ds_prev.tar.xz, carried); 3 processes ran 2.7x one
 #   pack                       -> the dataset as one archive under $OUT
 #   ddpm                       -> #6: train on the dataset, evaluate on held-out objects
 #   sample                     -> #6: bench_sample (trained checkpoint if ddpm ran, else untrained timing)
@@ -84,7 +85,7 @@ for what in "$@"; do
     dspar)     # the dataset as DS_PROCS processes on the one GPU, each on its own share of the objects not yet done
                # (round robin), then `dataset merge` of their folders (+ an earlier run's archive, DS_PREV) into $work/ds
                prev=${DS_PREV:-.devstage/ds_prev.tar.xz}; [ -f "$prev" ] && [ ! -d "$work/ds" ] && $PY -m bimanwarp.cli dataset merge "$prev" --out "$work/ds" > "$out/dsmerge0.log" 2>&1
-               P=${DS_PROCS:-3}
+               P=${DS_PROCS:-6}
                mapfile -t lists < <($PY - "$work/ds" "$P" "${DS_OBJECTS:-20}" <<'PYEOF'
 import json, sys
 from pathlib import Path
@@ -106,6 +107,8 @@ PYEOF
     pack)      (cd "$work" && tar -cf - ds | xz -T0 -6 > "$out/dataset.tar.xz") ; ls -la "$out/dataset.tar.xz" ;;
     ddpm)      timeout ${T_TRAIN:-240} $PY -m bimanwarp.cli train-ddpm --data "$work/ds" --out "$work/ckpt" --steps ${DDPM_STEPS:-20000} --batch 1024 --amp --max-minutes ${DDPM_MIN:-3} > "$out/train.log" 2>&1
                cp "$work"/ckpt/*.png "$out/" 2>/dev/null
+               # weights only (no optimizer state: 12 MB instead of 36, under the tool's 16 MB a file); sampling reads it as a checkpoint
+               $PY -c "import torch,sys; ck=torch.load(sys.argv[1], weights_only=False); ck.pop('optim'); torch.save(ck, sys.argv[2])" "$work/ckpt/last.pt" "$out/model.pt"
                timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --ckpt "$work/ckpt" --data "$work/ds" --device cuda --out "$out/exp" > "$out/exp_ddpm.log" 2>&1 ;;
     sample)    c=$work/ckpt; [ -f "$c/last.pt" ] && c="--ckpt $c" || c=""
                timeout ${T_SAMPLE:-150} $PY tools/bench_sample.py $c > "$out/bench_sample.json" 2> "$out/bench_sample.err" ;;

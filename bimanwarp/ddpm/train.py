@@ -154,6 +154,8 @@ def train(data_dir: str | Path, out_dir: str | Path, cfg: TrainConfig = TrainCon
         _, ck = load_checkpoint(last, device)
         if ck["train_objects"] != train_names or ck["x_dim"] != x_dim:
             raise BimanwarpError(f"{last}: checkpoint was trained on other data; use another --out or --no-resume")
+        if "optim" not in ck:
+            raise BimanwarpError(f"{last}: a weights-only checkpoint (for sampling); training cannot resume from it, use --no-resume")
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optim"])
         step, losses = ck["step"], list(ck["losses"])
