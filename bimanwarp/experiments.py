@@ -400,11 +400,13 @@ def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_
         ref = [ok for d, ok in mala if abs(d - rho) < 1e-6 * rho]
         mala_pct = 100.0 * float(np.concatenate(ref).mean()) if len(ref) == len(objs) else float("nan")
         row.update(H_mean=h_mean, H_std=h_std, grasps_per_s=float(np.mean(speed)), mala_pct=mala_pct,
-                   seen_families=int(sum(n.split("_")[0] in train_families for n in names)))
+                   seen_families=int(sum(n.split("_")[0] in train_families for n in names)),
+                   failures=f"{t['penetration']} / {t['slipped']} / {t['no_contact']}")
         rows.append(row)
     _write(out_dir, "ddpm", rows, "density", f"DDPM on {len(objs)} held-out objects",
            extra_columns=("H_mean", "H_std", "grasps_per_s", "mala_pct", "seen_families"))
-    table = markdown_table(rows, ("density", "objects", "grasps", "success_rate_pct", "mala_pct", "paper_pct", "H_mean", "H_std", "grasps_per_s", "seen_families"),
-                           ("ρ (kg/m³)", "test objects", "grasps", "bimanwarp (%)", "MALA, same objects (%)", "paper (%)", "H_mean", "H_std", "grasps/s",
-                            "families also in training"))
+    table = markdown_table(rows, ("density", "objects", "grasps", "success_rate_pct", "failures", "mala_pct", "paper_pct", "H_mean", "H_std",
+                                  "grasps_per_s", "seen_families"),
+                           ("ρ (kg/m³)", "test objects", "grasps", "bimanwarp (%)", "failed: penetration / slipped / no contact",
+                            "MALA, same objects (%)", "paper (%)", "H_mean", "H_std", "grasps/s", "families also in training"))
     return table + f"\n\npaper diversity (DDPM): {PAPER_DDPM_DIVERSITY[0]} ± {PAPER_DDPM_DIVERSITY[1]}"
