@@ -109,7 +109,7 @@ PYEOF
                cp "$work"/ckpt/*.png "$out/" 2>/dev/null
                # weights only (no optimizer state: 12 MB instead of 36, under the tool's 16 MB a file); sampling reads it as a checkpoint
                $PY -c "import torch,sys; ck=torch.load(sys.argv[1], weights_only=False); ck.pop('optim'); torch.save(ck, sys.argv[2])" "$work/ckpt/last.pt" "$out/model.pt"
-               timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --ckpt "$work/ckpt" --data "$work/ds" --device cuda --out "$out/exp" > "$out/exp_ddpm.log" 2>&1 ;;
+               timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --ckpt "$work/ckpt" --data "$work/ds" --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp" > "$out/exp_ddpm.log" 2>&1 ;;
     sample)    c=$work/ckpt; [ -f "$c/last.pt" ] && c="--ckpt $c" || c=""
                timeout ${T_SAMPLE:-150} $PY tools/bench_sample.py $c > "$out/bench_sample.json" 2> "$out/bench_sample.err" ;;
     density|baselines|friction|diameter)
