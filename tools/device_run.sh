@@ -27,9 +27,10 @@
 #   pip download --no-deps --only-binary=:all: --python-version 3.12 --implementation cp \
 #     --platform manylinux_2_28_x86_64 --platform manylinux2014_x86_64 -d .whl coacd==1.0.14 rtree==1.4.1
 #   pip download (same flags) -d .whl2 usd-core==26.8              (.whl/ .whl2/ in .git/info/exclude)
-#   BIMANWARP_CACHE=.devstage/cache python tools/prewarm_cache.py --objects library:20 --demo   (CoACD, ~4 min)
+#   BIMANWARP_CACHE=.devstage/cache python tools/prewarm_cache.py --objects library:100 --demo   (CoACD, ~30 min, 8 MB)
 # Then three calls back to back:
-#   1 carry [.devstage/site.part00]:  mkdir -p /root/stage && cp .devstage/site.part00 /root/stage/
+#   1 carry [.devstage/site.part00, .devstage/ds_prev.tar.xz]:  mkdir -p /root/stage && cp .devstage/site.part00 /root/stage/
+#     (ds_prev.tar.xz: the last dataset archive, merged by dspar; each call's carry + the tree must stay < 64 MiB)
 #   2 carry [.devstage/site.part01, .whl]:  cp .devstage/site.part01 .whl/*.whl /root/stage/
 #   3 carry [.whl2, .devstage/warp-clang.so.xz, .devstage/cache]:  cp .whl2/*.whl /root/stage/ && mkdir -p /root/site &&
 #     cat /root/stage/site.part* | xz -dc | tar -x -C /root/site &&
