@@ -433,7 +433,7 @@ def cmd_dataset(args) -> int:
     with RichProgress(con) as cb:
         summary = run_dataset(args.objects, args.grasps_per_object, args.out, steps=args.steps, seed=args.seed, device=args.device,
                               validate_fn=validate_fn, batch_size=args.batch, progress=cb, cfg=cfg, diameter=args.diameter,
-                              density=args.density, ray_address=args.ray, ray_workers=args.ray_workers)
+                              density=args.density, ray_address=args.ray, ray_workers=args.ray_workers, part=args.part)
     con.print(f"{len(summary.names)} objects: {len(summary.done)} synthesized, {len(summary.skipped)} reused, "
               f"{len(summary.redone)} redone, {len(summary.failed)} failed; {summary.grasps} grasps in {summary.seconds:.1f} s")
     if summary.clean_rate is not None:
@@ -671,6 +671,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
                    help="distribute objects over a Ray cluster (one worker per GPU); no ADDRESS: a local cluster")
     p.add_argument("--ray-workers", type=int, help="Ray workers (default: one per GPU, else per CPU)")
+    p.add_argument("--part", metavar="K/N", help="only every N-th object from the K-th (N processes side by side, each with its own --out; then `dataset merge`)")
     _add_validation_args(p)
     p.add_argument("--device")
     p.add_argument("--usd", action="store_true", help="export: write USD (the only export format)")

@@ -473,12 +473,25 @@ class _ModelEntry(ObjectEntry):
         return self.model
 
 
+def select_part(entries: list, part: str | tuple[int, int] | None) -> list:
+    """Every N-th entry from the K-th for ``part`` ``"K/N"`` or ``(K, N)``, 0 <= K < N (None: all)."""
+    if part is None:
+        return list(entries)
+    try:
+        k, n = (int(x) for x in (part.split("/") if isinstance(part, str) else part))
+    except (ValueError, TypeError):
+        raise BimanwarpError(f"part {part!r}: expected K/N, e.g. 0/3") from None
+    if not 0 <= k < n:
+        raise BimanwarpError(f"part {part!r}: need 0 <= K < N")
+    return list(entries)[k::n]
+
+
 def run_dataset(objects_source, grasps_per_object: int = DATASET.grasps_per_object, out_dir: str | Path = "dataset",
                 steps: int | None = None, seed: int = 0, device: str | None = None, validate_fn: ValidateFn | None = None,
                 batch_size: int | None = DATASET.batch_size, progress: Callable[[DatasetProgress], None] | None = None,
                 cfg: Config = DEFAULT, diameter: float | None = None, density: float | None = None, friction: float | None = None,
                 dcfg: DatasetConfig = DATASET, hands=None, ray_address: str | None = None,
-                ray_workers: int | None = None) -> DatasetSummary:
+                ray_workers: int | None = None, part: str | tuple[int, int] | None = None) -> DatasetSummary:
     """Synthesize ``grasps_per_object`` grasps per object of ``objects_source`` into ``out_dir``, resuming.
 
     ``objects_source``: anything :func:`bimanwarp.library.list_objects` takes (``"library[:N[:SEED]]"``,
@@ -496,6 +509,10 @@ def run_dataset(objects_source, grasps_per_object: int = DATASET.grasps_per_obje
     One worker per GPU (``num_gpus=1``) when ``device`` is None and the cluster has GPUs or
     ``device`` is a CUDA device; else ``ray_workers`` (default: the cluster's CPUs) workers run
     Warp on ``"cpu"``. Shards are byte-identical to a serial run's and resume the same way.
+    ``part`` ``"K/N"`` (or ``(K, N)``): only every N-th object of the list from the K-th
+    (:func:`select_part`) -- N processes with K = 0..N-1 and their own ``out_dir`` share one
+    machine or GPU, and ``merge`` joins their folders (each object's seed depends on its name
+    alone, so the merged dataset equals a single run's).
     See the module doc for the folder layout and the resume rules.
     """
     if int(grasps_per_object) < 1:
@@ -506,7 +523,7 @@ def run_dataset(objects_source, grasps_per_object: int = DATASET.grasps_per_obje
         raise BimanwarpError(f"ray workers must be at least 1, got {ray_workers}")
     t_start = time.perf_counter()
     out = Path(out_dir)
-    entries = _entries(objects_source, diameter, density, friction)
+    entries = select_part(_entries(objects_source, diameter, density, friction), part)
     rcfg = run_config(int(grasps_per_object), steps, seed, batch_size, cfg, validate_fn)
     chash = config_hash(rcfg)
     manifest = read_manifest(out, repair=True)
@@ -896,7 +913,7 @@ def export_usd(out_dir: str | Path, names: Iterable[str] | None = None, dest: st
 
 
 __all__ = [
-    "DatasetProgress", "DatasetSummary", "MANIFEST", "RichProgress", "SHARDS", "Shard", "batch_seeds", "config_hash",
+    "DatasetProgress", "DatasetSummary", "MANIFEST", "RichProgress", "SHARDS", "Shard", "batch_seeds", "config_hash", "select_part",
     "export_usd", "format_progress", "iter_shards", "lift_validator", "load_shard", "object_seed", "pack", "process_object", "read_manifest",
     "run_config", "run_dataset", "shard_problem", "verify_dataset", "write_manifest",
 ]

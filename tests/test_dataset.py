@@ -273,6 +273,27 @@ def _subset(reference, dest, names, failed=None):
     return dest
 
 
+def test_parts_side_by_side_then_merge_equal_one_run(tmp_path, reference):
+    """--part K/N: N runs over disjoint shares of the objects; merged, they are the single run."""
+    from bimanwarp.library import list_objects
+
+    entries = list_objects(SOURCE)
+    shares = [[e.name for e in D.select_part(entries, f"{k}/2")] for k in range(2)]
+    assert sorted(shares[0] + shares[1]) == sorted(NAMES) and not set(shares[0]) & set(shares[1])
+    assert shares[0] == [e.name for e in entries][0::2]
+    for k in range(2):
+        s = D.run_dataset(SOURCE, N, tmp_path / f"p{k}", steps=STEPS, seed=SEED, device="cpu", part=(k, 2))
+        assert s.done == shares[k]
+    D.merge([tmp_path / "p0", tmp_path / "p1"], tmp_path / "all")
+    _same_as_reference(tmp_path / "all", reference)
+    for bad in ("2/2", "1", "a/b", (0, 0)):
+        with pytest.raises(BimanwarpError, match="part"):
+            D.select_part(entries, bad)
+    from bimanwarp.cli import main
+
+    assert main(["dataset", "--objects", SOURCE, "--part", "3/2", "--out", str(tmp_path / "bad"), "--device", "cpu"]) == 2
+
+
 def test_merge_folders_and_archives(tmp_path, reference):
     from bimanwarp.cli import main
 
