@@ -33,14 +33,16 @@ def main() -> None:
 
     quiet_warp()
     wp.init()
-    k, n = (int(x) for x in args.part.split("/"))
+    from bimanwarp.dataset import select_part
+
+    share = select_part(list_objects(args.objects, diameter=args.diameter), args.part)  # the same K/N as dataset --part
     loaders = []
-    if args.demo and k == 0:
+    if args.demo and args.part.split("/")[0].strip() == "0":
         from bimanwarp.assets import demo_scene_path
         from bimanwarp.usd import load_scene_objects
 
         loaders.append(("demo", lambda: load_scene_objects(demo_scene_path())[0]))
-    loaders += [(e.name, e.load) for i, e in enumerate(list_objects(args.objects, diameter=args.diameter)) if i % n == k]
+    loaders += [(e.name, e.load) for e in share]
     print(f"cache: {cache_dir('coacd').parent} (BIMANWARP_CACHE={os.environ.get('BIMANWARP_CACHE', 'unset')})", flush=True)
     for name, load in loaders:
         t = time.perf_counter()
