@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Callable
+
 import warp as wp
 
 from .errors import BimanwarpError
@@ -35,3 +37,14 @@ def quiet_warp() -> None:
         wp.config.log_level = wp.LOG_WARNING
     else:  # pragma: no cover - older Warp
         wp.config.quiet = True
+
+
+def kernel_times(run: Callable[[], None], n: int) -> dict[str, float]:
+    """Warp's per-kernel CUDA timing of ``run()``, which performs ``n`` steps: ms per step of each
+    kernel, dearest first (launches inside a replayed CUDA graph are not seen: run it without)."""
+    wp.timing_begin(cuda_filter=wp.TIMING_KERNEL | wp.TIMING_KERNEL_BUILTIN)
+    run()
+    acc: dict[str, float] = {}
+    for r in wp.timing_end():
+        acc[r.name] = acc.get(r.name, 0.0) + r.elapsed / n
+    return dict(sorted(acc.items(), key=lambda kv: -kv[1]))

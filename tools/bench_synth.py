@@ -25,7 +25,7 @@ import warp as wp
 
 from bimanwarp.assets import demo_scene_path
 from bimanwarp.config import DEFAULT
-from bimanwarp.device import quiet_warp
+from bimanwarp.device import kernel_times, quiet_warp
 from bimanwarp.energy import Energy
 from bimanwarp.hand import HandPair
 from bimanwarp.init import initialize
@@ -45,14 +45,9 @@ def kernel_profile(opt: MalaOptimizer, n: int) -> dict[str, float]:
     """ms per step of each kernel (forward / backward) over n steps, CUDA graph off."""
     graph, opt._graph, use = opt._graph, None, opt.use_graph
     opt.use_graph = False
-    wp.timing_begin(cuda_filter=wp.TIMING_KERNEL | wp.TIMING_KERNEL_BUILTIN)
-    opt.step(n)
-    results = wp.timing_end()
+    times = kernel_times(lambda: opt.step(n), n)
     opt._graph, opt.use_graph = graph, use
-    acc: dict[str, float] = {}
-    for r in results:
-        acc[r.name] = acc.get(r.name, 0.0) + r.elapsed / n
-    return dict(sorted(acc.items(), key=lambda kv: -kv[1]))
+    return times
 
 
 def bench(obj, device: str, batch: int, steps: int, warmup: int, settle: int, profile: int = 0) -> dict:
