@@ -49,16 +49,11 @@ def parse_variant(text: str) -> dict:
 
 def kernel_profile(lift, n: int) -> dict[str, float]:
     """ms per control step of each kernel over n control steps, CUDA graph off (top 25)."""
+    from bimanwarp.device import kernel_times
+
     wp.synchronize_device(lift.device)
-    wp.timing_begin(cuda_filter=wp.TIMING_KERNEL | wp.TIMING_KERNEL_BUILTIN)
-    for _ in range(n):
-        lift._simulate_control_step()
-    results = wp.timing_end()
-    acc: dict[str, float] = {}
-    for r in results:
-        acc[r.name] = acc.get(r.name, 0.0) + r.elapsed / n
-    top = sorted(acc.items(), key=lambda kv: -kv[1])
-    return {"total": sum(acc.values()), **dict(top[:25])}
+    times = kernel_times(lambda: [lift._simulate_control_step() for _ in range(n)], n)
+    return {"total": sum(times.values()), **dict(list(times.items())[:25])}
 
 
 def main(argv=None) -> int:
@@ -69,8 +64,6 @@ def main(argv=None) -> int:
     ap.add_argument("--synth-batch", type=int, default=None, help="grasps synthesized when --grasps is absent (default 64 CUDA, 2 CPU)")
     ap.add_argument("--synth-steps", type=int, default=None, help="MALA steps for them (default 2000 CUDA, 300 CPU)")
     ap.add_argument("--substeps", type=int, default=None, help="override LiftProtocol.substeps")
-    ap.add_argument("--iterations", type=int, default=None, help="override LiftProtocol.iterations (solver)")
-    ap.add_argument("--ls-iterations", type=int, default=None, help="override LiftProtocol.ls_iterations (solver line search)")
     ap.add_argument("--steps", type=int, default=None, help="control steps (default: the protocol's 120)")
     ap.add_argument("--close-fingers", type=float, default=None, help="override LiftProtocol.close_fingers (rad)")
     ap.add_argument("--variant", action="append", default=None, metavar="KEY=VALUE[,KEY=VALUE]",
@@ -103,8 +96,7 @@ def main(argv=None) -> int:
 
         obj = load_scene_objects(demo_scene_path())[0]
     cfg = DEFAULT_VALIDATION
-    lift_kw = {k: v for k, v in (("substeps", args.substeps), ("close_fingers", args.close_fingers), ("iterations", args.iterations),
-                                 ("ls_iterations", args.ls_iterations)) if v is not None}
+    lift_kw = {k: v for k, v in (("substeps", args.substeps), ("close_fingers", args.close_fingers)) if v is not None}
     if lift_kw:
         cfg = replace(cfg, lift=replace(cfg.lift, **lift_kw))
     if args.steps is not None:

@@ -81,7 +81,7 @@ for what in "$@"; do
                fi
                timeout ${T_BVAL:-240} $PY tools/bench_validate.py --grasps "$g" --batch 1000,8000 > "$out/bench_validate.json" 2> "$out/bench_validate.err" ;;
     vsub4)     timeout ${T_BVAL:-240} $PY tools/bench_validate.py --grasps "$work/demo/demo_grasps.npz" --batch ${VSUB_BATCH:-8000} --substeps 4 > "$out/bench_validate_sub4.json" 2> "$out/bench_validate_sub4.err" ;;
-    vfast)     timeout ${T_BVAL:-240} $PY tools/bench_validate.py --grasps "$work/demo/demo_grasps.npz" --batch ${VSUB_BATCH:-8000} --iterations 20 --ls-iterations 10 > "$out/bench_validate_it20.json" 2> "$out/bench_validate_it20.err" ;;
+    vfast)     timeout ${T_BVAL:-240} $PY tools/bench_validate.py --grasps "$work/demo/demo_grasps.npz" --batch ${VSUB_BATCH:-8000} --variant iterations=20,ls_iterations=10 > "$out/bench_validate_it20.json" 2> "$out/bench_validate_it20.err" ;;
     dataset)   timeout ${T_DATA:-300} $PY -m bimanwarp.cli dataset --objects library:20 --grasps-per-object 500 --validate --device cuda --out "$work/ds" > "$out/dataset.log" 2>&1 ;;
     dspar)     # the dataset as DS_PROCS processes on the one GPU, each on its own share of the objects not yet done
                # (round robin), then `dataset merge` of their folders (+ an earlier run's archive, DS_PREV) into $work/ds

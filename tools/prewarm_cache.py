@@ -37,7 +37,7 @@ def main() -> None:
 
     share = select_part(list_objects(args.objects, diameter=args.diameter), args.part)  # the same K/N as dataset --part
     loaders = []
-    if args.demo and args.part.split("/")[0].strip() == "0":
+    if args.demo and select_part(["demo"], args.part):  # the demo object goes with part 0
         from bimanwarp.assets import demo_scene_path
         from bimanwarp.usd import load_scene_objects
 
