@@ -471,8 +471,13 @@ def cmd_experiment(args) -> int:
 
         if not args.ckpt or not args.data:
             raise BimanwarpError("experiment ddpm needs --ckpt CKPT and --data DATASET (the shards it was trained on)")
+        objects = None
+        if args.train_objects:  # seen objects instead of the held-out ones: does the model reproduce its training data?
+            from .ddpm.train import load_checkpoint
+
+            objects = load_checkpoint(args.ckpt, "cpu")[1]["train_objects"][: args.train_objects]
         table = run_ddpm_eval(args.ckpt, args.data, args.grasps_per_object, device=args.device, out_dir=args.out, seed=args.seed,
-                              **_sample_selection(args))
+                              objects=objects, **_sample_selection(args))
         con.print(table, markup=False, highlight=False)
         con.print(f"wrote {args.out}/ddpm.csv and {args.out}/ddpm.png")
         return 0
@@ -692,6 +697,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="experiments", help="folder for <name>.csv and <name>.png")
     p.add_argument("--ckpt", help="ddpm: trained checkpoint (its held-out objects are evaluated)")
     p.add_argument("--oversample", type=float, metavar="K", help="ddpm: draw K x the samples, keep the best by --select-by (see sample)")
+    p.add_argument("--train-objects", type=int, metavar="N", help="ddpm: evaluate the first N training objects instead of the held-out ones")
     _add_select_arg(p)
     p.set_defaults(func=cmd_experiment)
 

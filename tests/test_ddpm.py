@@ -104,12 +104,20 @@ def test_checkpoint_resume_is_exact(tmp_path):
     assert part["step"] == 20
     resumed = train(None, tmp_path / "b", cfg, device="cpu", resume=True, data=data)
     assert resumed["step"] == 30 and len(resumed["losses"]) == 30
-    for k, v in full["model"].items():
-        torch.testing.assert_close(resumed["model"][k], v, rtol=0, atol=0)
-    # save -> load gives identical weights
+    for key in ("model", "ema"):  # the weights and their moving average
+        for k, v in full[key].items():
+            torch.testing.assert_close(resumed[key][k], v, rtol=0, atol=0)
+    # save -> load gives identical weights; sampling gets the average (it differs from the last weights)
     model, ck = load_checkpoint(tmp_path / "b" / "last.pt")
     for k, v in model.state_dict().items():
-        torch.testing.assert_close(v, resumed["model"][k], rtol=0, atol=0)
+        torch.testing.assert_close(v, resumed["ema"][k], rtol=0, atol=0)
+    assert any(not torch.equal(resumed["ema"][k], v) for k, v in resumed["model"].items())
+    # without the average, the last weights
+    off = train(None, tmp_path / "c", TrainConfig(**{**cfg.__dict__, "ema": 0.0}), device="cpu", resume=False, data=data)
+    assert off["ema"] is None
+    model, _ = load_checkpoint(tmp_path / "c")
+    for k, v in model.state_dict().items():
+        torch.testing.assert_close(v, off["model"][k], rtol=0, atol=0)
 
 
 def test_time_budget_stops_with_a_checkpoint_and_resumes_exactly(tmp_path):

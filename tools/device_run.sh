@@ -108,13 +108,15 @@ PYEOF
     pack)      (cd "$work" && tar -cf - ds | xz -T0 -6 > "$out/dataset.tar.xz") ; ls -la "$out/dataset.tar.xz" ;;
     ddpm)      timeout ${T_TRAIN:-240} $PY -m bimanwarp.cli train-ddpm --data "$work/ds" --out "$work/ckpt" --steps ${DDPM_STEPS:-20000} --batch 1024 --amp --max-minutes ${DDPM_MIN:-3} > "$out/train.log" 2>&1
                cp "$work"/ckpt/*.png "$out/" 2>/dev/null
-               # weights only (no optimizer state: 12 MB instead of 36, under the tool's 16 MB a file); sampling reads it as a checkpoint
-               $PY -c "import torch,sys; ck=torch.load(sys.argv[1], weights_only=False); ck.pop('optim'); torch.save(ck, sys.argv[2])" "$work/ckpt/last.pt" "$out/model.pt"
-               timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --ckpt "$work/ckpt" --data "$work/ds" --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp" > "$out/exp_ddpm.log" 2>&1 ;;
+               # the weight average only (no optimizer state, no raw weights: 12 MB, under the tool's 16 MB a file); sampling reads it as a checkpoint
+               $PY -c "import torch,sys; ck=torch.load(sys.argv[1], weights_only=False); ck.pop('optim'); e=ck.pop('ema', None); ck['model']=e if e is not None else ck['model']; torch.save(ck, sys.argv[2])" "$work/ckpt/last.pt" "$out/model.pt"
+               timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --ckpt "$work/ckpt" --data "$work/ds" --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp" > "$out/exp_ddpm.log" 2>&1
+               # the same on DDPM_SEEN (5) training objects: does the model reproduce what it was trained on?
+               [ "${DDPM_SEEN:-5}" -gt 0 ] && timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --ckpt "$work/ckpt" --data "$work/ds" --train-objects ${DDPM_SEEN:-5} --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp_seen" > "$out/exp_ddpm_seen.log" 2>&1 ;;
     sample)    c=$work/ckpt; [ -f "$c/last.pt" ] && c="--ckpt $c" || c=""
                timeout ${T_SAMPLE:-150} $PY tools/bench_sample.py $c > "$out/bench_sample.json" 2> "$out/bench_sample.err" ;;
     density|baselines|friction|diameter)
-               timeout ${T_EXP:-150} $PY -m bimanwarp.cli experiment $what --objects library:4 --grasps-per-object ${EXP_GRASPS:-256} --device cuda --out "$out/exp" > "$out/exp_$what.log" 2>&1 ;;
+               timeout ${T_EXP:-150} $PY -m bimanwarp.cli experiment $what --objects library:${EXP_OBJECTS:-4} --grasps-per-object ${EXP_GRASPS:-256} --device cuda --out "$out/exp" > "$out/exp_$what.log" 2>&1 ;;
     diversity) timeout 60 $PY -m bimanwarp.cli experiment diversity --data "$work/ds" --successful --out "$out/exp" > "$out/exp_diversity.log" 2>&1 ;;
   esac
   echo "    rc=$? ($(( $(date +%s) - t0 )) s)" | tee -a "$out/steps.log"

@@ -40,6 +40,9 @@ class TrainConfig:
     ckpt_every: int = 1000
     seed: int = 0
     amp: bool = False  #: bfloat16 autocast on CUDA
+    #: Exponential moving average of the weights (decay per step, warmed up as
+    #: min(ema, (1 + step) / (10 + step))); sampling uses the average. 0 = off.
+    ema: float = 0.999
     model: ModelConfig = field(default_factory=ModelConfig)
 
 
@@ -118,6 +121,8 @@ def load_checkpoint(ckpt: str | Path, device: str = "cpu") -> tuple[GraspDiffusi
         model.load_state_dict(ck["model"])
     except RuntimeError as e:
         raise BimanwarpError(f"{p}: checkpoint does not match its model configuration ({str(e).splitlines()[0]})") from None
+    if ck.get("ema") is not None:  # sampling uses the weight average when the run kept one
+        model.load_state_dict(ck["ema"])
     model.eval()
     return model, ck
 
@@ -147,6 +152,7 @@ def train(data_dir: str | Path, out_dir: str | Path, cfg: TrainConfig = TrainCon
     model = cfg.model.build(x_dim).to(device)
     model.set_normalization(poses.mean(0), poses.std(0))
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr)
+    ema = [p.detach().clone() for p in model.parameters()] if cfg.ema > 0 else None
     rng = np.random.default_rng(cfg.seed)
     step, losses = 0, []
     last = out / "last.pt"
@@ -158,6 +164,10 @@ def train(data_dir: str | Path, out_dir: str | Path, cfg: TrainConfig = TrainCon
             raise BimanwarpError(f"{last}: a weights-only checkpoint (for sampling); training cannot resume from it, use --no-resume")
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optim"])
+        if ema is not None:
+            if ck.get("ema") is None:
+                raise BimanwarpError(f"{last}: checkpoint has no weight average (trained with ema 0); use --no-resume")
+            ema = [ck["ema"][n].detach().clone() for n, _ in model.named_parameters()]
         step, losses = ck["step"], list(ck["losses"])
         torch.set_rng_state(ck["torch_rng"])
         rng.bit_generator.state = ck["numpy_rng"]
@@ -166,9 +176,16 @@ def train(data_dir: str | Path, out_dir: str | Path, cfg: TrainConfig = TrainCon
     poses_t = torch.tensor(poses, device=device)
     obj_t = torch.tensor(obj_of, device=device)
 
+    def ema_state() -> dict | None:
+        if ema is None:
+            return None
+        sd = {k: v.clone() for k, v in model.state_dict().items()}  # buffers (normalization, schedule) as the model's
+        sd.update({n: e.clone() for (n, _), e in zip(model.named_parameters(), ema)})
+        return sd
+
     def checkpoint() -> dict:
         ck = {
-            "format": CKPT_FORMAT, "model": model.state_dict(), "optim": opt.state_dict(), "step": step, "losses": losses,
+            "format": CKPT_FORMAT, "model": model.state_dict(), "ema": ema_state(), "optim": opt.state_dict(), "step": step, "losses": losses,
             "x_dim": x_dim, "model_config": asdict(cfg.model), "train_config": asdict(cfg),
             "train_objects": train_names, "test_objects": test_names, "n_train_grasps": int(len(poses)),
             "torch_rng": torch.get_rng_state(), "numpy_rng": rng.bit_generator.state,
@@ -187,6 +204,9 @@ def train(data_dir: str | Path, out_dir: str | Path, cfg: TrainConfig = TrainCon
         loss.backward()
         opt.step()
         step += 1
+        if ema is not None:
+            with torch.no_grad():
+                torch._foreach_lerp_(ema, [p.detach() for p in model.parameters()], 1.0 - min(cfg.ema, (1 + step) / (10 + step)))
         losses.append(float(loss.detach()))
         if progress is not None:
             progress(step, losses[-1])
