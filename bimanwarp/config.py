@@ -246,12 +246,6 @@ class LiftProtocol:
     ls_tolerance: float = 0.01  #: line-search tolerance (MuJoCo's default)
     ccd_iterations: int = 35  #: GJK/EPA iterations of convex collision (MuJoCo's default)
     jacobian: str = "auto"  #: constraint Jacobian: "dense", "sparse" or "auto" (MuJoCo's default; sparse here)
-    #: MuJoCo-Warp sleeping (``SolverMuJoCo(enable_sleeping=True)``): a world whose trees (both
-    #: hands, the object) all move slower than ``sleep_tolerance`` for MuJoCo's minimum awake
-    #: time is frozen and skipped until a contact or force wakes it. Off by default (see the
-    #: validate module doc for what it changes).
-    sleep: bool = False
-    sleep_tolerance: float = 1e-3  #: MuJoCo's default (velocity units)
     #: Contact and constraint capacities **per world** (Newton 1.8 semantics). Measured on the
     #: demo basin (17 convex pieces) with synthesized grasps: <= 42 constraint rows per world;
     #: MuJoCo-Warp raises nconmax to its own minimum (74-90 here) on its own. njmax costs CPU

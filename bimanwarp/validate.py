@@ -394,7 +394,7 @@ class LiftTest:
             m, separate_worlds=True, use_mujoco_cpu=False, nconmax=lift.nconmax, njmax=lift.njmax, cone=lift.cone,
             impratio=lift.impratio, iterations=lift.iterations, ls_iterations=lift.ls_iterations, integrator=lift.integrator,
             solver=lift.solver, tolerance=lift.tolerance, ls_tolerance=lift.ls_tolerance, ccd_iterations=lift.ccd_iterations,
-            jacobian=lift.jacobian, **({"enable_sleeping": True, "sleep_tolerance": lift.sleep_tolerance} if lift.sleep else {}),
+            jacobian=lift.jacobian,
         )
         self.state_0, self.state_1 = m.state(), m.state()
         self.control = m.control()
