@@ -240,6 +240,23 @@ def _sample_selection(args) -> dict:
     return {"oversample": 1.0 if args.oversample is None else args.oversample, "select_by": args.select_by or DEFAULT.mala.select_by}
 
 
+def _add_post_args(p) -> None:
+    from .ddpm.sample import POSTPROCESS
+
+    p.add_argument("--post-steps", type=int, default=POSTPROCESS.steps, help=f"energy post-process steps (default {POSTPROCESS.steps}; 0: none)")
+    p.add_argument("--post-temperature", type=float, default=POSTPROCESS.temperature,
+                   help=f"its starting MALA temperature (default {POSTPROCESS.temperature:g}; decays as in synthesis)")
+
+
+def _post_config(args):
+    """``sample`` / ``experiment ddpm``: the post-process MalaConfig (None: no post-process)."""
+    from .ddpm.sample import POSTPROCESS
+
+    if args.post_steps < 0 or not args.post_temperature > 0:
+        raise BimanwarpError(f"--post-steps must be >= 0 and --post-temperature > 0, got {args.post_steps} and {args.post_temperature}")
+    return None if args.post_steps == 0 else replace(POSTPROCESS, steps=args.post_steps, temperature=args.post_temperature)
+
+
 def cmd_train_ddpm(args) -> int:
     """Train BimanGrasp-DDPM on the successful grasps of dataset shards."""
 
@@ -274,7 +291,7 @@ def cmd_sample(args) -> int:
     """Sample grasps for an object from a trained DDPM, then the 100-step energy post-process."""
     from pathlib import Path
 
-    from .ddpm.sample import POSTPROCESS, sample_grasps
+    from .ddpm.sample import sample_grasps
     from .device import resolve_device
     from .optimize import clean_mask
     from .usd import write_grasps
@@ -286,7 +303,7 @@ def cmd_sample(args) -> int:
     device = resolve_device(args.device)
     obj = _pick_object(args)
 
-    post = None if args.post_steps == 0 else replace(POSTPROCESS, steps=args.post_steps)
+    post = _post_config(args)
     grasps, t = sample_grasps(obj, args.n, args.ckpt, device=device, sampler=args.sampler, ddim_steps=args.ddim_steps, seed=args.seed, post=post,
                               **_sample_selection(args))
     ok = clean_mask(grasps.terms)
@@ -477,7 +494,7 @@ def cmd_experiment(args) -> int:
 
             objects = load_checkpoint(args.ckpt, "cpu")[1]["train_objects"][: args.train_objects]
         table = run_ddpm_eval(args.ckpt, args.data, args.grasps_per_object, device=args.device, out_dir=args.out, seed=args.seed,
-                              objects=objects, **_sample_selection(args))
+                              objects=objects, post=_post_config(args), **_sample_selection(args))
         con.print(table, markup=False, highlight=False)
         con.print(f"wrote {args.out}/ddpm.csv and {args.out}/ddpm.png")
         return 0
@@ -698,6 +715,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ckpt", help="ddpm: trained checkpoint (its held-out objects are evaluated)")
     p.add_argument("--oversample", type=float, metavar="K", help="ddpm: draw K x the samples, keep the best by --select-by (see sample)")
     p.add_argument("--train-objects", type=int, metavar="N", help="ddpm: evaluate the first N training objects instead of the held-out ones")
+    _add_post_args(p)
     _add_select_arg(p)
     p.set_defaults(func=cmd_experiment)
 
@@ -722,7 +740,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ckpt", required=True, help="checkpoint file or folder")
     p.add_argument("--sampler", choices=("ddpm", "ddim"), default="ddpm", help="ddpm: full chain; ddim: --ddim-steps deterministic steps")
     p.add_argument("--ddim-steps", type=int, default=50)
-    p.add_argument("--post-steps", type=int, default=100, help="energy post-process steps (0: none)")
+    _add_post_args(p)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device")
     p.add_argument("--out", default="sampled.usda")

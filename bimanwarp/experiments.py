@@ -357,21 +357,24 @@ PAPER_DDPM_DIVERSITY = (3.72, 0.49)
 
 def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_dir="experiments", sampler: str = "ddpm",
                   ddim_steps: int = 50, densities=(2500.0,), seed: int = 0, vcfg=None, hands=None, objects: list[str] | None = None,
-                  oversample: float = 1.0, select_by: str = DEFAULT.mala.select_by) -> str:
+                  oversample: float = 1.0, select_by: str = DEFAULT.mala.select_by, post="default") -> str:
     """Success rate, diversity and sampling speed of a trained DDPM on its held-out objects.
 
     The test objects are the checkpoint's ``test_objects`` (its object-level split); their meshes
     come from the dataset shards in ``data_dir``. Each gets ``grasps_per_object`` samples plus the
     100-step post-process, validated at each density (``oversample`` K > 1: the best of K x as
-    many by ``select_by``, :func:`bimanwarp.ddpm.sample.sample_grasps`). Writes ``ddpm.csv``/``ddpm.png``.
+    many by ``select_by``, :func:`bimanwarp.ddpm.sample.sample_grasps`). ``post``: the post-process's
+    MalaConfig ("default": :data:`~bimanwarp.ddpm.sample.POSTPROCESS`; None: none). Writes ``ddpm.csv``/``ddpm.png``.
     """
     from .config import DEFAULT_VALIDATION
     from .dataset import iter_shards
-    from .ddpm.sample import sample_grasps
+    from .ddpm.sample import POSTPROCESS, sample_grasps
     from .ddpm.train import load_checkpoint
     from .errors import BimanwarpError
     from .objects import make_object
 
+    if isinstance(post, str):
+        post = POSTPROCESS
     vbase = vcfg or DEFAULT_VALIDATION
     _, ck = load_checkpoint(ckpt, "cpu")
     names = list(objects) if objects is not None else list(ck["test_objects"])
@@ -386,7 +389,7 @@ def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_
             mala.append((float(g0.object_density), np.asarray(sh.validation["success"], bool)))
         obj = make_object(g0.object_vertices, g0.object_faces, g0.object_name, density=g0.object_density, friction=g0.object_friction)
         gs, t = sample_grasps(obj, grasps_per_object, ckpt, device=device, sampler=sampler, ddim_steps=ddim_steps, seed=seed, hands=hands,
-                              oversample=oversample, select_by=select_by)
+                              oversample=oversample, select_by=select_by, post=post)
         objs.append(obj)
         sets.append(gs)
         speed.append(t["grasps_per_s"])
@@ -395,6 +398,7 @@ def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_
     for rho in densities:
         t = _tally(_validate_sets(sets, objs, hands, device, vbase, density=rho))
         label = f"ddpm ({sampler})" + (f", best of {oversample:g}x by {select_by}" if oversample > 1 else "")
+        label += ", no post-process" if post is None else f", post-process {post.steps} steps at T {post.temperature:g}"
         row = _base_row("ddpm", label, float("nan"), float(rho), vbase.lift.friction, objs, t, PAPER_DDPM.get(float(rho)))
         # MALA reference: the dataset's validated grasps of the same objects, where made at this density
         ref = [ok for d, ok in mala if abs(d - rho) < 1e-6 * rho]

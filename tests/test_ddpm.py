@@ -215,4 +215,7 @@ def test_cli_train_and_sample(tmp_path, hand_pair):
     with np.load(out.with_suffix(".npz")) as z:
         assert z["valid_success"].shape == (2,) and z["valid_reason"].shape == (2,)
     assert main(common + ["--n", "2", "--oversample", "0.5", "--out", str(out)]) == 2
+    assert main(common + ["--n", "2", "--post-temperature", "0", "--out", str(out)]) == 2
+    assert main(common + ["--n", "2", "--post-temperature", "0.05", "--out", str(out)]) == 0
+    assert GraspSet.load_npz(out.with_suffix(".npz")).meta["post_temperature"] == 0.05
     assert main(["sample", "--ckpt", str(tmp_path / "nope"), "--device", "cpu", "--out", str(out)]) == 2

@@ -112,6 +112,9 @@ PYEOF
                $PY -c "import torch,sys; ck=torch.load(sys.argv[1], weights_only=False); ck.pop('optim'); e=ck.pop('ema', None); ck['model']=e if e is not None else ck['model']; torch.save(ck, sys.argv[2])" "$work/ckpt/last.pt" "$out/model.pt"
                timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --ckpt "$work/ckpt" --data "$work/ds" --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp" > "$out/exp_ddpm.log" 2>&1
                # the same on DDPM_SEEN (5) training objects: does the model reproduce what it was trained on?
+               # and the held-out objects with a longer, warmer post-process (DDPM_REFINE "steps temperature"; README, DDPM)
+               read -r rs rt <<< "${DDPM_REFINE:-2000 0.39}"
+               [ -n "$rs" ] && timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --ckpt "$work/ckpt" --data "$work/ds" --post-steps $rs --post-temperature $rt --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp_refine" > "$out/exp_ddpm_refine.log" 2>&1
                [ "${DDPM_SEEN:-5}" -gt 0 ] && timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --ckpt "$work/ckpt" --data "$work/ds" --train-objects ${DDPM_SEEN:-5} --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp_seen" > "$out/exp_ddpm_seen.log" 2>&1 ;;
     sample)    c=$work/ckpt; [ -f "$c/last.pt" ] && c="--ckpt $c" || c=""
                timeout ${T_SAMPLE:-150} $PY tools/bench_sample.py $c > "$out/bench_sample.json" 2> "$out/bench_sample.err" ;;
