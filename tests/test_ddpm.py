@@ -94,6 +94,17 @@ def test_tiny_model_overfits_and_samples_near_training_grasps(tmp_path):
     spread = np.linalg.norm(train_x[:, None] - train_x[None], axis=2)[np.triu_indices(4, 1)].min()
     assert np.median(d_own) < 0.25 * spread  # samples land on this object's grasps ...
     assert np.median(d_own) < 0.5 * np.median(d_other)  # ... not on the other objects'
+    # denoise_from: training grasps noised to step t0 come back nearer to themselves than the noise put them
+    g = torch.Generator().manual_seed(1)
+    x0 = torch.tensor(train_x)
+    for t0 in (5, 20):
+        back = model.denoise_from(x0, torch.tensor(data[0].points), t0, generator=g)
+        err = (model.normalize(back) - model.normalize(x0)).norm(dim=1)
+        ab = float(model.alpha_bar[t0])
+        noise = np.sqrt((1 - ab) / ab * x0.shape[1])  # expected distance of x_t0 / sqrt(ab) from x0
+        assert float(err.median()) < 0.5 * noise, (t0, float(err.median()), noise)
+    with pytest.raises(ValueError, match="t0"):
+        model.denoise_from(x0, torch.tensor(data[0].points), TINY.T)
 
 
 def test_checkpoint_resume_is_exact(tmp_path):

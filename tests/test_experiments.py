@@ -196,3 +196,16 @@ def test_ddpm_evaluation_on_held_out_objects(tmp_path, hands):
     row = _rows(tmp_path / "seen" / "ddpm.csv")[0]
     assert row["method"] == "ddpm (ddpm), post-process 2 steps at T 0.01" and int(float(row["grasps"])) == 1
     assert row["seen_families"] == "1"
+    # tools/ddpm_precision.py (denoising test) on the training object: one JSON line, one row per t0
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    tool = Path(__file__).resolve().parents[1] / "tools" / "ddpm_precision.py"
+    out = subprocess.run([sys.executable, str(tool), "--ckpt", str(tmp_path / "ck"), "--data", str(tmp_path / "ds"), "--object", ck["train_objects"][0],
+                          "--t0", "3,10", "--n", "2", "--device", "cpu", "--no-validate"], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    assert [r["t0"] for r in res["results"]] == [3, 10] and res["grasps"] == 2
+    assert all(np.isfinite(r["translation_err_mm"]) and r["noise_sigma"] > 0 for r in res["results"])

@@ -85,16 +85,7 @@ class GraspDiffusion(nn.Module):
         z = torch.randn(n, self.x_dim, device=dev, generator=generator)
         T = self.schedule.T
         if sampler == "ddpm":
-            for t in range(T - 1, -1, -1):
-                tt = torch.full((n,), t, device=dev, dtype=torch.long)
-                eps = self.denoiser(z, tt, feat)
-                beta, ab = self.betas[t], self.alpha_bar[t]
-                mean = (z - beta / (1 - ab).sqrt() * eps) / (1 - beta).sqrt()
-                if t > 0:
-                    var = beta * (1 - self.alpha_bar[t - 1]) / (1 - ab)  # posterior variance
-                    z = mean + var.sqrt() * torch.randn(z.shape, device=dev, generator=generator)
-                else:
-                    z = mean
+            z = self._ancestral(z, feat, T - 1, generator)
         elif sampler == "ddim":
             ts = np.linspace(T - 1, 0, steps or 50).round().astype(int)
             for i, t in enumerate(ts):
@@ -107,3 +98,31 @@ class GraspDiffusion(nn.Module):
         else:
             raise ValueError(f"unknown sampler {sampler!r} (ddpm or ddim)")
         return self.denormalize(z)
+
+    def _ancestral(self, z: torch.Tensor, feat: torch.Tensor, t_start: int, generator: torch.Generator | None) -> torch.Tensor:
+        """The DDPM reverse chain from step ``t_start`` down to 0 (normalized units)."""
+        n, dev = z.shape[0], z.device
+        for t in range(t_start, -1, -1):
+            tt = torch.full((n,), t, device=dev, dtype=torch.long)
+            eps = self.denoiser(z, tt, feat)
+            beta, ab = self.betas[t], self.alpha_bar[t]
+            mean = (z - beta / (1 - ab).sqrt() * eps) / (1 - beta).sqrt()
+            if t > 0:
+                var = beta * (1 - self.alpha_bar[t - 1]) / (1 - ab)  # posterior variance
+                z = mean + var.sqrt() * torch.randn(z.shape, device=dev, generator=generator)
+            else:
+                z = mean
+        return z
+
+    @torch.no_grad()
+    def denoise_from(self, x0: torch.Tensor, points: torch.Tensor, t0: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Noise grasps ``x0`` (B, x_dim, physical units) to step ``t0`` (q(x_t0 | x0)) and run the DDPM
+        chain back to 0 -- a test of how precisely the model has learned the data near them."""
+        if not 0 <= t0 < self.schedule.T:
+            raise ValueError(f"t0 must be in [0, {self.schedule.T}), got {t0}")
+        if points.dim() == 2:
+            points = points[None]
+        z0 = self.normalize(x0)
+        ab = self.alpha_bar[t0]
+        z = ab.sqrt() * z0 + (1 - ab).sqrt() * torch.randn(z0.shape, device=z0.device, generator=generator)
+        return self.denormalize(self._ancestral(z, self.encoder(points).expand(len(x0), -1), t0, generator))
