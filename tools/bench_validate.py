@@ -43,10 +43,7 @@ def parse_variant(text: str) -> dict:
         if key not in kinds or not val:
             raise SystemExit(f"--variant: {item!r} is not KEY=VALUE of a LiftProtocol field ({', '.join(sorted(kinds))})")
         typ = kinds[key] if isinstance(kinds[key], str) else kinds[key].__name__
-        if typ == "bool" and val.lower() not in ("true", "false", "1", "0"):
-            raise SystemExit(f"--variant: {item!r}: {key} takes true or false")
-        out[key] = (int(val) if typ == "int" else float(val) if typ == "float" else val.lower() in ("true", "1") if typ == "bool"
-                    else val)
+        out[key] = int(val) if typ == "int" else float(val) if typ == "float" else val
     return out
 
 

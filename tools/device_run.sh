@@ -16,7 +16,8 @@
 #   dspar                      -> library:DS_OBJECTS (20) x 500 in DS_PROCS (6) processes on the one GPU, merged (+ DS_PREV,
 #                                 an earlier archive: .devstage/ds_prev.tar.xz, carried); 3 processes ran 2.7x one
 #   pack                       -> the dataset as one archive under $OUT
-#   ddpm                       -> #6: train on the dataset, evaluate on held-out objects
+#   train                      -> #6: train the DDPM on the dataset for DDPM_MIN minutes (resumes: repeat to train on)
+#   ddpm                       -> #6: denoising test, then held-out (100-step and DDPM_REFINE post-process) and seen objects
 #   sample                     -> #6: bench_sample (trained checkpoint if ddpm ran, else untrained timing)
 #   density baselines          -> #5 experiment tables
 #
@@ -38,7 +39,7 @@
 #     python3 -m pip install -q --no-index --no-deps --target /root/site2 /root/stage/*.whl &&
 #     export PYTHONPATH=/root/site:/root/site2:$PWD && tools/device_run.sh tests fk synth quality
 #   next calls (no carry): export PYTHONPATH=/root/site:/root/site2:$PWD && tools/device_run.sh validate dataset pack
-#                          ... ddpm sample | dataset pack (resumes) | density baselines
+#                          ... train ddpm sample | dataset pack (resumes) | density baselines
 set -uo pipefail
 out=${OUT:-out}; mkdir -p "$out"
 work=${WORK:-/tmp/bw}; mkdir -p "$work"
@@ -106,15 +107,18 @@ PYEOF
                $PY -m bimanwarp.cli dataset merge "$work"/ds_p* --out "$work/ds" > "$out/dsmerge.log" 2>&1
                cp "$work/ds/manifest.json" "$out/manifest.json" ;;
     pack)      (cd "$work" && tar -cf - ds | xz -T0 -6 > "$out/dataset.tar.xz") ; ls -la "$out/dataset.tar.xz" ;;
-    ddpm)      timeout ${T_TRAIN:-240} $PY -m bimanwarp.cli train-ddpm --data "$work/ds" --out "$work/ckpt" --steps ${DDPM_STEPS:-20000} --batch 1024 --amp --max-minutes ${DDPM_MIN:-3} > "$out/train.log" 2>&1
+    train)     # resumes from $work/ckpt: run again (next call, machine still warm) to train on
+               timeout ${T_TRAIN:-$(( ${DDPM_MIN:-3} * 60 + 60 ))} $PY -m bimanwarp.cli train-ddpm --data "$work/ds" --out "$work/ckpt" --steps ${DDPM_STEPS:-20000} --batch 1024 --amp --max-minutes ${DDPM_MIN:-3} > "$out/train.log" 2>&1
                cp "$work"/ckpt/*.png "$out/" 2>/dev/null
                # the weight average only (no optimizer state, no raw weights: 12 MB, under the tool's 16 MB a file); sampling reads it as a checkpoint
-               $PY -c "import torch,sys; ck=torch.load(sys.argv[1], weights_only=False); ck.pop('optim'); e=ck.pop('ema', None); ck['model']=e if e is not None else ck['model']; torch.save(ck, sys.argv[2])" "$work/ckpt/last.pt" "$out/model.pt"
+               $PY -c "import torch,sys; ck=torch.load(sys.argv[1], weights_only=False); ck.pop('optim'); e=ck.pop('ema', None); ck['model']=e if e is not None else ck['model']; torch.save(ck, sys.argv[2])" "$work/ckpt/last.pt" "$out/model.pt" ;;
+    ddpm)      # denoising test on a training object (tools/ddpm_precision.py), then the evaluations
+               timeout ${T_DDPM:-120} $PY tools/ddpm_precision.py --ckpt "$work/ckpt" --data "$work/ds" --object ${DDPM_PREC_OBJECT:-basin_001} --device cuda > "$out/ddpm_precision.json" 2> "$out/ddpm_precision.err"
                timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --ckpt "$work/ckpt" --data "$work/ds" --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp" > "$out/exp_ddpm.log" 2>&1
-               # the same on DDPM_SEEN (5) training objects: does the model reproduce what it was trained on?
-               # and the held-out objects with a longer, warmer post-process (DDPM_REFINE "steps temperature"; README, DDPM)
+               # the held-out objects with a longer, warmer post-process (DDPM_REFINE "steps temperature"; README, DDPM)
                read -r rs rt <<< "${DDPM_REFINE:-2000 0.39}"
                [ -n "$rs" ] && timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --ckpt "$work/ckpt" --data "$work/ds" --post-steps $rs --post-temperature $rt --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp_refine" > "$out/exp_ddpm_refine.log" 2>&1
+               # the default post-process on DDPM_SEEN (5) training objects: does the model reproduce what it was trained on?
                [ "${DDPM_SEEN:-5}" -gt 0 ] && timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --ckpt "$work/ckpt" --data "$work/ds" --train-objects ${DDPM_SEEN:-5} --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp_seen" > "$out/exp_ddpm_seen.log" 2>&1 ;;
     sample)    c=$work/ckpt; [ -f "$c/last.pt" ] && c="--ckpt $c" || c=""
                timeout ${T_SAMPLE:-150} $PY tools/bench_sample.py $c > "$out/bench_sample.json" 2> "$out/bench_sample.err" ;;

@@ -164,10 +164,9 @@ def train(data_dir: str | Path, out_dir: str | Path, cfg: TrainConfig = TrainCon
             raise BimanwarpError(f"{last}: a weights-only checkpoint (for sampling); training cannot resume from it, use --no-resume")
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optim"])
-        if ema is not None:
-            if ck.get("ema") is None:
-                raise BimanwarpError(f"{last}: checkpoint has no weight average (trained with ema 0); use --no-resume")
-            ema = [ck["ema"][n].detach().clone() for n, _ in model.named_parameters()]
+        if ema is not None:  # a checkpoint without an average (made before it existed, or with ema 0) starts one from its weights
+            src = ck["ema"] if ck.get("ema") is not None else ck["model"]
+            ema = [src[n].detach().clone() for n, _ in model.named_parameters()]
         step, losses = ck["step"], list(ck["losses"])
         torch.set_rng_state(ck["torch_rng"])
         rng.bit_generator.state = ck["numpy_rng"]
