@@ -129,6 +129,10 @@ def test_checkpoint_resume_is_exact(tmp_path):
     model, _ = load_checkpoint(tmp_path / "c")
     for k, v in model.state_dict().items():
         torch.testing.assert_close(v, off["model"][k], rtol=0, atol=0)
+    # resuming it with the average on starts the average from its weights
+    more = train(None, tmp_path / "c", TrainConfig(**{**cfg.__dict__, "steps": 32}), device="cpu", resume=True, data=data)
+    assert more["step"] == 32 and more["ema"] is not None
+    assert any(not torch.equal(more["ema"][k], v) for k, v in more["model"].items())
 
 
 def test_time_budget_stops_with_a_checkpoint_and_resumes_exactly(tmp_path):
