@@ -6,7 +6,8 @@
 The object's first ``--n`` successful grasps (its shard's validation) are noised to step t0 of
 the schedule (q(x_t0 | x0)) and run back through the DDPM chain (``GraspDiffusion.denoise_from``);
 printed per t0: the noise level, the median root-translation (mm) and joint (rad) error against
-the starting grasps, and -- unless ``--no-validate`` -- how many of them pass the paper protocol
+the starting grasps beside the same medians of the noise itself (what a chain that removed
+nothing would leave), and -- unless ``--no-validate`` -- how many of them pass the paper protocol
 raw and after the 100-step post-process. A model that has learned the grasps returns them nearer
 than the noise put them; README "BimanGrasp-DDPM" has the numbers measured so far. One JSON line.
 """
@@ -60,14 +61,18 @@ def main() -> None:
     hands = HandPair(device=wdev)
     gen = torch.Generator(device=tdev).manual_seed(args.seed)
     x0 = torch.tensor(pose, device=tdev)
+    std = model.std.cpu().numpy().reshape(2, -1)  # per-dimension std of the training grasps (the normalization)
     rows = []
     for t0 in (int(t) for t in args.t0.split(",")):
         t_start = time.perf_counter()
         x = model.denoise_from(x0, torch.tensor(pts, dtype=torch.float32, device=tdev), t0, generator=gen).cpu().numpy()
         d = np.abs(x - pose).reshape(n, 2, -1)
         ab = float(model.alpha_bar[t0])
-        row = {"t0": t0, "noise_sigma": float(np.sqrt((1 - ab) / ab)), "translation_err_mm": float(np.median(d[:, :, :3]) * 1e3),
-               "joint_err_rad": float(np.median(d[:, :, 9:])), "denoise_s": time.perf_counter() - t_start}
+        sig = float(np.sqrt((1 - ab) / ab))
+        # for reference, the same medians if the chain removed nothing: |noise| of x_t0 / sqrt(ab_t0) in physical units
+        row = {"t0": t0, "noise_sigma": sig, "translation_err_mm": float(np.median(d[:, :, :3]) * 1e3),
+               "joint_err_rad": float(np.median(d[:, :, 9:])), "noise_translation_mm": float(0.6745 * sig * np.median(std[:, :3]) * 1e3),
+               "noise_joint_rad": float(0.6745 * sig * np.median(std[:, 9:])), "denoise_s": time.perf_counter() - t_start}
         if not args.no_validate:
             raw = validate(obj, x, hands, device=wdev)
             pp = postprocess(obj, hands, wp.array(x, dtype=wp.float32, device=wdev))
