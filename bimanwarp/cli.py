@@ -387,7 +387,6 @@ def cmd_validate(args) -> int:
     from pathlib import Path
 
     from .grasps import GraspSet
-    from .objects import make_object
     from .usd import read_grasps
 
     con = _console()
@@ -397,7 +396,7 @@ def cmd_validate(args) -> int:
     else:
         grasps, usd_path = read_grasps(path), path
         npz_path = path.with_suffix(".npz") if path.with_suffix(".npz").exists() else None
-    obj = make_object(grasps.object_vertices, grasps.object_faces, grasps.object_name, density=grasps.object_density, friction=grasps.object_friction)
+    obj = grasps.object_model()
     if args.record:
         from .usd import write_recording
         from .validate import record_grasp

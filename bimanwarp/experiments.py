@@ -371,7 +371,6 @@ def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_
     from .ddpm.sample import POSTPROCESS, sample_grasps
     from .ddpm.train import load_checkpoint
     from .errors import BimanwarpError
-    from .objects import make_object
 
     if isinstance(post, str):
         post = POSTPROCESS
@@ -387,7 +386,7 @@ def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_
         g0 = sh.grasps
         if "success" in sh.validation:  # the dataset's own (MALA) grasps of this object, as validated there
             mala.append((float(g0.object_density), np.asarray(sh.validation["success"], bool)))
-        obj = make_object(g0.object_vertices, g0.object_faces, g0.object_name, density=g0.object_density, friction=g0.object_friction)
+        obj = g0.object_model()
         gs, t = sample_grasps(obj, grasps_per_object, ckpt, device=device, sampler=sampler, ddim_steps=ddim_steps, seed=seed, hands=hands,
                               oversample=oversample, select_by=select_by, post=post)
         objs.append(obj)

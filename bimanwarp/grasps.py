@@ -112,6 +112,14 @@ class GraspSet:
             object_friction=obj.friction, object_scale=obj.scale, meta=dict(meta or {}),
         )
 
+    def object_model(self):
+        """The grasps' object as an :class:`~bimanwarp.objects.ObjectModel` (through
+        :func:`~bimanwarp.objects.make_object`: its mesh, name, density and friction)."""
+        from .objects import make_object
+
+        return make_object(self.object_vertices, self.object_faces, self.object_name, density=self.object_density,
+                           friction=self.object_friction)
+
     def __len__(self) -> int:
         return len(self.pose)
 

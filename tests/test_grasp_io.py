@@ -55,6 +55,14 @@ def test_graspset_basics(grasps):
     assert len(grasps.select(2)) == 1 and len(grasps.select(grasps.energy > 0)) == int((grasps.energy > 0).sum())
 
 
+def test_object_model_gives_back_the_object(grasps, obj):
+    back = grasps.object_model()
+    assert (back.name, back.density, back.friction) == (obj.name, obj.density, obj.friction)
+    np.testing.assert_allclose(back.vertices, obj.vertices, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(back.faces, obj.faces)
+    assert abs(back.volume - obj.volume) < 1e-9
+
+
 def test_npz_round_trip(tmp_path, grasps):
     p = grasps.save_npz(tmp_path / "g.npz")
     assert_same(GraspSet.load_npz(p), grasps)

@@ -42,7 +42,6 @@ def main() -> None:
     from bimanwarp.device import quiet_warp, resolve_device
     from bimanwarp.errors import BimanwarpError
     from bimanwarp.hand import HandPair
-    from bimanwarp.objects import make_object
     from bimanwarp.validate import validate
 
     quiet_warp()
@@ -56,7 +55,7 @@ def main() -> None:
         raise BimanwarpError(f"{args.object}: no successful grasps in its shard")
     pose = g.pose[ok][: args.n].astype(np.float32)
     n = len(pose)
-    obj = make_object(g.object_vertices, g.object_faces, g.object_name, density=g.object_density, friction=g.object_friction)
+    obj = g.object_model()
     pts, _ = obj.surface_points(ck["train_config"]["n_points"], seed=args.seed)
     hands = HandPair(device=wdev)
     gen = torch.Generator(device=tdev).manual_seed(args.seed)
