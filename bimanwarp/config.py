@@ -221,7 +221,8 @@ class LiftProtocol:
     control_hz: float = 60.0
     #: Physics substeps per control step: dt = 1 / (60 * 8) = 2.08 ms, about MuJoCo's default
     #: 2 ms; PD with Kp 1000 on the 0.001 kg m^2 armature is stable well beyond this
-    #: (implicitfast integrates the Kd term implicitly).
+    #: (implicitfast integrates the Kd term implicitly). Converged: 8 and 16 substeps agree on
+    #: 97.9 % of 96 demo grasps' verdicts, 4 and 16 on 90.6 % (README, "Validation in Newton").
     substeps: int = 8
     #: Success: object displacement relative to the hands (object frame) below this in every trial (m).
     threshold: float = 0.02
