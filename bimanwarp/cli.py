@@ -478,7 +478,8 @@ def cmd_experiment(args) -> int:
         ex.set_reporter(lambda msg: con.print(f"[dim]{time.perf_counter() - t_start:7.1f} s[/]  {msg}", highlight=False, soft_wrap=True))
         run = {"density": ex.run_density_sweep, "friction": ex.run_friction_sweep, "baselines": ex.run_baselines,
                "diameter": ex.run_diameter_sweep}[args.name]
-        table = run(args.objects, args.grasps_per_object, steps=args.steps, device=args.device, out_dir=args.out, seed=args.seed)
+        table = run(args.objects, args.grasps_per_object, steps=args.steps, device=args.device, out_dir=args.out, seed=args.seed,
+                    resume=not args.no_resume)
         con.print(table, markup=False, highlight=False)
         con.print(f"wrote {args.out}/{args.name}.csv and {args.out}/{args.name}.png")
         return 0
@@ -701,7 +702,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--layout", choices=("timeline", "grid"), default="timeline")
     p.set_defaults(func=cmd_dataset)
 
-    p = sub.add_parser("experiment", help="paper experiments on a dataset (diversity so far)")
+    p = sub.add_parser("experiment", help="the paper's experiments: diversity of a dataset, the validation sweeps, the DDPM evaluation")
     p.add_argument("name", choices=("diversity", "density", "friction", "baselines", "diameter", "ddpm"))
     p.add_argument("--data", help="diversity: dataset folder")
     p.add_argument("--successful", action="store_true", help="diversity: only validated successful grasps")
@@ -710,7 +711,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, help="MALA steps (default 5000, see synth --steps)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device")
-    p.add_argument("--out", default="experiments", help="folder for <name>.csv and <name>.png")
+    p.add_argument("--out", default="experiments", help="folder for <name>.csv and <name>.png (sweeps keep their finished stages "
+                   "in OUT/work/: rerun the same command to resume)")
+    p.add_argument("--no-resume", action="store_true", help="sweeps: recompute every stage, overwriting OUT/work/")
     p.add_argument("--ckpt", help="ddpm: trained checkpoint (its held-out objects are evaluated)")
     p.add_argument("--oversample", type=float, metavar="K", help="ddpm: draw K x the samples, keep the best by --select-by (see sample)")
     p.add_argument("--train-objects", type=int, metavar="N", help="ddpm: evaluate the first N training objects instead of the held-out ones")

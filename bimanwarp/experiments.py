@@ -16,6 +16,15 @@ All at diameter 0.2 m unless said otherwise; objects from any source
 :func:`bimanwarp.library.load_objects` takes (``"library:N"``, a folder, a mesh, a stage); object
 ``name``'s grasps use seed :func:`bimanwarp.dataset.object_seed` ``(seed, name)`` (the same
 stream as a dataset run), the same seed for every hand mode.
+
+**Resume.** A sweep keeps what it finishes under ``<out>/work/``: each object's synthesized grasp
+set per hand mode (a :class:`~bimanwarp.grasps.GraspSet` ``.npz``) and each validation's
+per-grasp outcome, written atomically as they finish. Rerunning the same command loads them
+instead of recomputing, so an interrupted sweep continues where it stopped. A file is used only
+under its key -- SHA-256 of the object's content (:func:`bimanwarp.library.object_hash`), hand
+mode, grasp count, steps, seed, device, the full synthesis config and bimanwarp's version (for
+an outcome: the poses validated and the protocol) -- and an unreadable one is redone.
+``resume=False`` (``--no-resume``) recomputes everything and overwrites the files.
 """
 
 from __future__ import annotations
@@ -147,10 +156,69 @@ class _stage:
             _REPORT(f"{self.msg}: done in {time.perf_counter() - self.t0:.1f} s")
 
 
-def synthesize_modes(obj, grasps: int, steps: int | None, seed: int, device, hands, modes, cfg=None) -> dict:
+# ----------------------------------------------------------------------------- resume (module doc)
+WORK = "work"  #: ``<out>/work/``: the finished stages of a sweep
+
+
+def _work_dir(out_dir):
+    from pathlib import Path
+
+    return Path(out_dir) / WORK
+
+
+def _work_file(work, name: str, stage: str, key: dict):
+    """``<work>/<name>-<stage>-<16 hex of the key's SHA-256>.npz`` (None without a work folder)."""
+    if work is None:
+        return None
+    import hashlib
+    import json
+    from pathlib import Path
+
+    from . import __version__
+    from .library import safe_name
+
+    h = hashlib.sha256(json.dumps({**key, "stage": stage, "bimanwarp": __version__}, sort_keys=True, default=str).encode())
+    return Path(work) / f"{safe_name(name)}-{stage}-{h.hexdigest()[:16]}.npz"
+
+
+def _resumed(path, load, resume: bool):
+    """What ``load(path)`` reads, or None: no file, ``resume`` off, or unreadable (then redone)."""
+    if path is None or not resume or not path.is_file():
+        return None
+    try:
+        out = load(path)
+    except (BimanwarpError, OSError, ValueError, KeyError) as e:
+        if _REPORT is not None:
+            _REPORT(f"{path.name}: unreadable ({e}); redoing it")
+        return None
+    if _REPORT is not None:
+        _REPORT(f"resumed {path.name}")
+    return out
+
+
+def _keep(path, write) -> None:
+    """``write(tmp)``, then rename it to ``path`` (a reader never sees a half-written file)."""
+    if path is None:
+        return
+    import os
+    import socket
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{socket.gethostname()}-{os.getpid()}")
+    write(tmp)
+    os.replace(tmp, path)
+
+
+def synthesize_modes(obj, grasps: int, steps: int | None, seed: int, device, hands, modes, cfg=None, work=None,
+                     resume: bool = True) -> dict:
     """``{mode: GraspSet}`` for ``modes`` among both / right / left / uni2bim of one object, all with
-    the object's seed; uni2bim pairs the right-only and left-only sets (synthesized once)."""
+    the object's seed; uni2bim pairs the right-only and left-only sets (synthesized once).
+    ``work``: folder of finished sets (module doc, "Resume")."""
+    from dataclasses import asdict
+
     from .dataset import object_seed
+    from .grasps import GraspSet
+    from .library import object_hash
     from .optimize import synthesize, uni2bim
 
     cfg = cfg or DEFAULT
@@ -160,8 +228,13 @@ def synthesize_modes(obj, grasps: int, steps: int | None, seed: int, device, han
     sets = {}
     for m in ("both", "right", "left"):
         if m in need:
-            with _stage(f"{obj.name}: synthesizing {BASELINE_METHODS[m]} ({grasps} grasps x {n_steps} steps)"):
-                sets[m] = synthesize(obj, grasps, steps, seed=s, device=device, hands=hands, cfg=cfg, hand_mode=m)
+            path = _work_file(work, obj.name, f"synth-{m}", {"object": object_hash(obj), "grasps": int(grasps), "steps": n_steps,
+                                                              "seed": s, "device": str(device), "cfg": asdict(cfg)})
+            sets[m] = _resumed(path, GraspSet.load_npz, resume)
+            if sets[m] is None:
+                with _stage(f"{obj.name}: synthesizing {BASELINE_METHODS[m]} ({grasps} grasps x {n_steps} steps)"):
+                    sets[m] = synthesize(obj, grasps, steps, seed=s, device=device, hands=hands, cfg=cfg, hand_mode=m)
+                _keep(path, sets[m].save_npz)
     if "uni2bim" in modes:
         sets["uni2bim"] = uni2bim(obj, sets["right"], sets["left"], hands=hands, cfg=cfg)
     return {m: sets[m] for m in modes}
@@ -173,6 +246,28 @@ def _vcfg(base, density=None, friction=None):
     lift = base.lift
     lift = replace(lift, **{k: float(v) for k, v in (("density", density), ("friction", friction)) if v is not None})
     return replace(base, lift=lift)
+
+
+class _Outcome:
+    """What a sweep keeps of a validation: per grasp ``success`` and the failure ``reason``."""
+
+    def __init__(self, success, reason):
+        self.success, self.reason = np.asarray(success, bool), np.asarray(reason).astype(str)
+
+    def __len__(self) -> int:
+        return len(self.success)
+
+    def save(self, path) -> None:
+        with open(path, "wb") as f:
+            np.savez(f, success=self.success, reason=self.reason)
+
+    @classmethod
+    def load(cls, path) -> "_Outcome":
+        with np.load(path, allow_pickle=False) as z:
+            out = cls(z["success"], z["reason"])
+        if out.reason.shape != out.success.shape:
+            raise ValueError("success and reason differ in length")
+        return out
 
 
 def _tally(results) -> dict:
@@ -233,14 +328,26 @@ def markdown_table(rows: list[dict], columns: tuple[str, ...], headers: tuple[st
     return "\n".join(lines)
 
 
-def _validate_sets(sets_per_obj, objs, hands, device, vbase, density=None, friction=None) -> list:
+def _validate_sets(sets_per_obj, objs, hands, device, vbase, density=None, friction=None, work=None, resume: bool = True) -> list:
+    """One :class:`_Outcome` per object (``work``: folder of finished ones, module doc)."""
+    import hashlib
+    from dataclasses import asdict
+
+    from .library import object_hash
     from .validate import validate
 
     cfg = _vcfg(vbase, density, friction)
     out = []
     for o, g in zip(objs, sets_per_obj):
-        with _stage(f"{o.name}: validating {len(g)} grasps (density {cfg.lift.density:g}, friction {cfg.lift.friction:g})"):
-            out.append(validate(o, g, hands=hands, cfg=cfg, device=device))
+        poses = hashlib.sha256(np.ascontiguousarray(g.pose, np.float32).tobytes()).hexdigest()
+        path = _work_file(work, o.name, "valid", {"object": object_hash(o), "poses": poses, "device": str(device), "cfg": asdict(cfg)})
+        r = _resumed(path, _Outcome.load, resume)
+        if r is None:
+            with _stage(f"{o.name}: validating {len(g)} grasps (density {cfg.lift.density:g}, friction {cfg.lift.friction:g})"):
+                v = validate(o, g, hands=hands, cfg=cfg, device=device)
+            r = _Outcome(v.success, v.reason)
+            _keep(path, r.save)
+        out.append(r)
     return out
 
 
@@ -259,17 +366,18 @@ def _base_row(experiment, method, diameter, density, friction, objs, tally, pape
 
 
 def _protocol_sweep(name: str, values, paper: dict, label: str, objects, grasps_per_object, steps, device, out_dir, seed, diameter,
-                    vcfg, hands) -> str:
+                    vcfg, hands, resume: bool = True) -> str:
     """Synthesize once, validate the SAME grasps with the protocol's ``name`` (density or friction)
     set to each value; writes ``<name>.csv``/``.png`` and returns the markdown table."""
     from .config import DEFAULT_VALIDATION
 
     vbase = vcfg or DEFAULT_VALIDATION
     objs, device, hands = _setup(objects, diameter, device, hands)
-    sets = [synthesize_modes(o, grasps_per_object, steps, seed, device, hands, ("both",))["both"] for o in objs]
+    work = _work_dir(out_dir)
+    sets = [synthesize_modes(o, grasps_per_object, steps, seed, device, hands, ("both",), work=work, resume=resume)["both"] for o in objs]
     rows = []
     for v in values:
-        t = _tally(_validate_sets(sets, objs, hands, device, vbase, **{name: v}))
+        t = _tally(_validate_sets(sets, objs, hands, device, vbase, **{name: v}, work=work, resume=resume))
         density = float(v) if name == "density" else vbase.lift.density
         friction = float(v) if name == "friction" else vbase.lift.friction
         rows.append(_base_row(name, "bimanual", diameter, density, friction, objs, t, paper.get(float(v))))
@@ -279,34 +387,39 @@ def _protocol_sweep(name: str, values, paper: dict, label: str, objects, grasps_
 
 
 def run_density_sweep(objects="library:4", grasps_per_object: int = 8, steps: int | None = None, device=None, out_dir="experiments",
-                      densities=DENSITIES, seed: int = 0, diameter: float = EXPERIMENT_DIAMETER, vcfg=None, hands=None) -> str:
+                      densities=DENSITIES, seed: int = 0, diameter: float = EXPERIMENT_DIAMETER, vcfg=None, hands=None,
+                      resume: bool = True) -> str:
     """Bimanual success rate at each density for the SAME synthesized grasps; writes density.csv/.png."""
     return _protocol_sweep("density", densities, PAPER_DENSITY, "ρ (kg/m³)", objects, grasps_per_object, steps, device, out_dir,
-                           seed, diameter, vcfg, hands)
+                           seed, diameter, vcfg, hands, resume)
 
 
 def run_friction_sweep(objects="library:4", grasps_per_object: int = 8, steps: int | None = None, device=None, out_dir="experiments",
-                       frictions=FRICTIONS, seed: int = 0, diameter: float = EXPERIMENT_DIAMETER, vcfg=None, hands=None) -> str:
+                       frictions=FRICTIONS, seed: int = 0, diameter: float = EXPERIMENT_DIAMETER, vcfg=None, hands=None,
+                       resume: bool = True) -> str:
     """Bimanual success rate at each friction coefficient for the SAME grasps; writes friction.csv/.png."""
     return _protocol_sweep("friction", frictions, PAPER_FRICTION, "μ", objects, grasps_per_object, steps, device, out_dir,
-                           seed, diameter, vcfg, hands)
+                           seed, diameter, vcfg, hands, resume)
 
 
 BASELINE_METHODS = {"both": "bimanual", "uni2bim": "uni2bim", "left": "left", "right": "right"}
 
 
 def run_baselines(objects="library:4", grasps_per_object: int = 8, steps: int | None = None, device=None, out_dir="experiments",
-                  densities=(2500.0,), seed: int = 0, diameter: float = EXPERIMENT_DIAMETER, vcfg=None, hands=None) -> str:
+                  densities=(2500.0,), seed: int = 0, diameter: float = EXPERIMENT_DIAMETER, vcfg=None, hands=None,
+                  resume: bool = True) -> str:
     """Bimanual vs Uni2Bim vs left-only vs right-only, same protocol; writes baselines.csv/.png."""
     from .config import DEFAULT_VALIDATION
 
     vbase = vcfg or DEFAULT_VALIDATION
     objs, device, hands = _setup(objects, diameter, device, hands)
-    per_obj = [synthesize_modes(o, grasps_per_object, steps, seed, device, hands, tuple(BASELINE_METHODS)) for o in objs]
+    work = _work_dir(out_dir)
+    per_obj = [synthesize_modes(o, grasps_per_object, steps, seed, device, hands, tuple(BASELINE_METHODS), work=work, resume=resume)
+               for o in objs]
     rows = []
     for mode, method in BASELINE_METHODS.items():
         for rho in densities:
-            t = _tally(_validate_sets([p[mode] for p in per_obj], objs, hands, device, vbase, density=rho))
+            t = _tally(_validate_sets([p[mode] for p in per_obj], objs, hands, device, vbase, density=rho, work=work, resume=resume))
             rows.append(_base_row("baselines", method, diameter, float(rho), vbase.lift.friction, objs, t,
                                   PAPER_BASELINES[method].get(float(rho))))
     _write(out_dir, "baselines", rows, "density", f"baselines (d = {diameter} m)")
@@ -315,7 +428,8 @@ def run_baselines(objects="library:4", grasps_per_object: int = 8, steps: int | 
 
 
 def run_diameter_sweep(objects="library:4", grasps_per_object: int = 8, steps: int | None = None, device=None, out_dir="experiments",
-                       diameters=DIAMETERS, seed: int = 0, vcfg=None, hands=None, modes=("both", "left", "right")) -> str:
+                       diameters=DIAMETERS, seed: int = 0, vcfg=None, hands=None, modes=("both", "left", "right"),
+                       resume: bool = True) -> str:
     """Success rate per object diameter (objects rescaled to each), bimanual vs left-only vs right-only;
     writes diameter.csv/.png. The paper gives this as a figure only: no paper numbers in the table."""
     from .config import DEFAULT_VALIDATION
@@ -325,6 +439,7 @@ def run_diameter_sweep(objects="library:4", grasps_per_object: int = 8, steps: i
     vbase = vcfg or DEFAULT_VALIDATION
     device = resolve_device(device)
     hands = hands or HandPair(device=device)
+    work = _work_dir(out_dir)
     rows = []
     results = {(m, d): [] for m in modes for d in diameters}
     for d in diameters:
@@ -332,9 +447,9 @@ def run_diameter_sweep(objects="library:4", grasps_per_object: int = 8, steps: i
             raise BimanwarpError("run_diameter_sweep needs an object source (e.g. \"library:10\"), not loaded objects: it rescales them")
         objs = _load(objects, float(d))
         for o in objs:
-            sets = synthesize_modes(o, grasps_per_object, steps, seed, device, hands, modes)
+            sets = synthesize_modes(o, grasps_per_object, steps, seed, device, hands, modes, work=work, resume=resume)
             for m in modes:
-                results[(m, d)] += _validate_sets([sets[m]], [o], hands, device, vbase)
+                results[(m, d)] += _validate_sets([sets[m]], [o], hands, device, vbase, work=work, resume=resume)
         for m in modes:
             rows.append(_base_row("diameter", BASELINE_METHODS[m], float(d), vbase.lift.density, vbase.lift.friction, objs,
                                   _tally(results[(m, d)]), None))

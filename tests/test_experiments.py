@@ -137,12 +137,49 @@ def test_density_and_friction_validate_the_same_grasps(obj, hands, tmp_path, mon
 
     seen.clear()
     synth_calls.clear()
-    table = X.run_friction_sweep([obj], 2, 10, device="cpu", out_dir=tmp_path, vcfg=FAST, hands=hands)
+    table = X.run_friction_sweep([obj], 2, 10, device="cpu", out_dir=tmp_path / "f", vcfg=FAST, hands=hands)  # its own work folder
     assert synth_calls == ["both"] and [s[1] for s in seen] == list(X.FRICTIONS)
     assert all(s[0] == 2500.0 for s in seen) and all(np.array_equal(s[2], seen[0][2]) for s in seen)
     for v in ("45.40", "47.04", "49.32", "51.14", "52.44", "54.03"):
         assert v in table
-    assert len(_rows(tmp_path / "friction.csv")) == 6 and (tmp_path / "friction.png").exists()
+    assert len(_rows(tmp_path / "f" / "friction.csv")) == 6 and (tmp_path / "f" / "friction.png").exists()
+
+
+def test_sweeps_resume_from_their_work_folder(obj, hands, tmp_path, monkeypatch):
+    """An interrupted sweep redoes only what it had not finished; a damaged work file is redone;
+    resume=False recomputes all and gives the same table."""
+    import bimanwarp.optimize as O
+    import bimanwarp.validate as V
+
+    synth, valid, stop_at = [], [], [2]
+    real_synth, real_validate = O.synthesize, V.validate
+
+    def validate(o, g, **k):
+        valid.append(k["cfg"].lift.density)
+        if len(valid) == stop_at[0]:
+            raise KeyboardInterrupt  # the run is killed during its second validation
+        return real_validate(o, g, **k)
+
+    monkeypatch.setattr(O, "synthesize", lambda *a, **k: synth.append(k.get("hand_mode")) or real_synth(*a, **k))
+    monkeypatch.setattr(V, "validate", validate)
+    run = lambda **k: X.run_density_sweep([obj], 2, 10, device="cpu", out_dir=tmp_path, vcfg=FAST, hands=hands, **k)  # noqa: E731
+    with pytest.raises(KeyboardInterrupt):
+        run()
+    assert synth == ["both"] and valid == [500.0, 2500.0] and not (tmp_path / "density.csv").exists()
+    work = sorted(p.name for p in (tmp_path / X.WORK).iterdir())
+    assert len(work) == 2 and sum("-synth-both-" in n for n in work) == 1  # the grasps and the finished validation, no temp file
+    synth.clear(), valid.clear()
+    stop_at[0] = -1
+    resumed = run()
+    assert synth == [] and valid == [2500.0, 5000.0]  # nothing done twice
+    rows = _rows(tmp_path / "density.csv")
+    # a damaged grasp file is synthesized again (the same grasps: the outcomes, keyed by the poses, still count)
+    (tmp_path / X.WORK / next(n for n in work if "-synth-" in n)).write_bytes(b"not an npz")
+    synth.clear(), valid.clear()
+    assert run() == resumed and synth == ["both"] and valid == []
+    synth.clear(), valid.clear()
+    assert run(resume=False) == resumed and synth == ["both"] and len(valid) == 3
+    assert _rows(tmp_path / "density.csv") == rows
 
 
 def test_baselines_table(obj, hands, tmp_path):
