@@ -126,7 +126,7 @@ PYEOF
                # into $work/exp, which resumes (OUT/work/): a step cut by its timeout goes on in the next call, and the
                # sweeps share what they have in common (baselines' bimanual grasps and their rho 2500 outcome = density's)
                timeout ${T_EXP:-150} $PY -m bimanwarp.cli experiment $what --objects library:${EXP_OBJECTS:-4} --grasps-per-object ${EXP_GRASPS:-256} --device cuda --out "$work/exp" > "$out/exp_$what.log" 2>&1
-               mkdir -p "$out/exp" && cp "$work"/exp/$what.* "$out/exp/" 2>/dev/null ;;
+               r=$?; mkdir -p "$out/exp" && cp "$work"/exp/$what.* "$out/exp/" 2>/dev/null; (exit $r) ;;
     diversity) timeout 60 $PY -m bimanwarp.cli experiment diversity --data "$work/ds" --successful --out "$out/exp" > "$out/exp_diversity.log" 2>&1 ;;
   esac
   echo "    rc=$? ($(( $(date +%s) - t0 )) s)" | tee -a "$out/steps.log"
