@@ -134,13 +134,8 @@ class Shard:
 
 def shard_arrays(grasps, clean: np.ndarray, validation: dict[str, np.ndarray], diameter: float, content_hash: str,
                  cfg_hash: str, source: str) -> dict[str, np.ndarray]:
-    """The arrays of a shard file (see the module doc)."""
-    from .grasps import _ARRAY_FIELDS, _SCALAR_FIELDS, NPZ_FORMAT
-
-    data: dict[str, np.ndarray] = {k: getattr(grasps, k) for k in _ARRAY_FIELDS}
-    data.update({f"term_{k}": v for k, v in grasps.terms.items()})
-    data.update({k: np.float64(getattr(grasps, k)) for k in _SCALAR_FIELDS})
-    data.update(object_name=np.str_(grasps.object_name), meta=np.str_(grasps.meta_json()), format=np.str_(NPZ_FORMAT))
+    """The arrays of a shard file (see the module doc): the GraspSet's own, then the shard's."""
+    data = grasps.arrays()
     data.update(shard_format=np.str_(SHARD_FORMAT), config_hash=np.str_(cfg_hash), object_content_hash=np.str_(content_hash),
                 object_diameter=np.float64(diameter), object_source=np.str_(source), clean=np.asarray(clean, dtype=bool),
                 validation_keys=np.str_(json.dumps(list(validation))))

@@ -196,17 +196,12 @@ def _resumed(path, load, resume: bool):
     return out
 
 
-def _keep(path, write) -> None:
-    """``write(tmp)``, then rename it to ``path`` (a reader never sees a half-written file)."""
-    if path is None:
-        return
-    import os
-    import socket
+def _keep(path, arrays: dict) -> None:
+    """``arrays`` as an ``.npz`` at ``path``, atomically (a reader never sees a half-written file)."""
+    if path is not None:
+        from .library import atomic_write_bytes, npz_bytes
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{socket.gethostname()}-{os.getpid()}")
-    write(tmp)
-    os.replace(tmp, path)
+        atomic_write_bytes(path, npz_bytes(arrays))
 
 
 def synthesize_modes(obj, grasps: int, steps: int | None, seed: int, device, hands, modes, cfg=None, work=None,
@@ -234,7 +229,7 @@ def synthesize_modes(obj, grasps: int, steps: int | None, seed: int, device, han
             if sets[m] is None:
                 with _stage(f"{obj.name}: synthesizing {BASELINE_METHODS[m]} ({grasps} grasps x {n_steps} steps)"):
                     sets[m] = synthesize(obj, grasps, steps, seed=s, device=device, hands=hands, cfg=cfg, hand_mode=m)
-                _keep(path, sets[m].save_npz)
+                _keep(path, sets[m].arrays())
     if "uni2bim" in modes:
         sets["uni2bim"] = uni2bim(obj, sets["right"], sets["left"], hands=hands, cfg=cfg)
     return {m: sets[m] for m in modes}
@@ -256,10 +251,6 @@ class _Outcome:
 
     def __len__(self) -> int:
         return len(self.success)
-
-    def save(self, path) -> None:
-        with open(path, "wb") as f:
-            np.savez(f, success=self.success, reason=self.reason)
 
     @classmethod
     def load(cls, path) -> "_Outcome":
@@ -346,7 +337,7 @@ def _validate_sets(sets_per_obj, objs, hands, device, vbase, density=None, frict
             with _stage(f"{o.name}: validating {len(g)} grasps (density {cfg.lift.density:g}, friction {cfg.lift.friction:g})"):
                 v = validate(o, g, hands=hands, cfg=cfg, device=device)
             r = _Outcome(v.success, v.reason)
-            _keep(path, r.save)
+            _keep(path, {"success": r.success, "reason": r.reason})
         out.append(r)
     return out
 

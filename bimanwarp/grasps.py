@@ -154,16 +154,20 @@ class GraspSet:
         return same and all(getattr(self, k) == getattr(other, k) for k in ("object_name", *_SCALAR_FIELDS, "meta"))
 
     # -- files
-    def save_npz(self, path: str | Path) -> Path:
-        """Write a compressed ``.npz`` (keys in the module doc); returns the path."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The arrays of the ``.npz`` file (keys in the module doc)."""
         data: dict[str, np.ndarray] = {k: getattr(self, k) for k in _ARRAY_FIELDS}
         data.update({f"term_{k}": v for k, v in self.terms.items()})
         data.update({k: np.float64(getattr(self, k)) for k in _SCALAR_FIELDS})
         data.update(object_name=np.str_(self.object_name), meta=np.str_(self.meta_json()), format=np.str_(NPZ_FORMAT))
+        return data
+
+    def save_npz(self, path: str | Path) -> Path:
+        """Write a compressed ``.npz`` (keys in the module doc); returns the path."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
         with open(path, "wb") as f:  # a file object: numpy would otherwise append ".npz" to other suffixes
-            np.savez_compressed(f, **data)
+            np.savez_compressed(f, **self.arrays())
         return path
 
     @classmethod
