@@ -234,3 +234,22 @@ def test_cli_train_and_sample(tmp_path, hand_pair):
     assert main(common + ["--n", "2", "--post-temperature", "0.05", "--out", str(out)]) == 0
     assert GraspSet.load_npz(out.with_suffix(".npz")).meta["post_temperature"] == 0.05
     assert main(["sample", "--ckpt", str(tmp_path / "nope"), "--device", "cpu", "--out", str(out)]) == 2
+
+
+def test_bench_train_times_the_training_loop():
+    """tools/bench_train.py: one JSON line, one result per batch size, from the real train() loop."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    tool = Path(__file__).resolve().parents[1] / "tools" / "bench_train.py"
+    out = subprocess.run([sys.executable, str(tool), "--device", "cpu", "--batch", "4,8", "--steps", "4", "--warmup", "1",
+                          "--objects", "2", "--points", "32"], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    assert res["benchmark"] == "bench_train" and [r["batch"] for r in res["results"]] == [4, 8]
+    assert all(r["steps_per_s"] > 0 and abs(r["grasps_per_s"] - r["batch"] * r["steps_per_s"]) < 1e-6 * r["grasps_per_s"]
+               for r in res["results"])
+    bad = subprocess.run([sys.executable, str(tool), "--device", "cpu", "--steps", "3", "--warmup", "3"], capture_output=True, text=True, timeout=120)
+    assert bad.returncode != 0 and "--warmup must be" in bad.stderr
