@@ -84,6 +84,18 @@ def test_experiment_cli_arguments(capsys):
     assert main(["experiment", "diversity"]) == 2  # needs --data
 
 
+def test_experiment_sweeps_resume_unless_told(monkeypatch, tmp_path):
+    """The sweeps resume from OUT/work/ by default; --no-resume reaches them as resume=False."""
+    import bimanwarp.experiments as X
+
+    seen = []
+    monkeypatch.setattr(X, "run_baselines", lambda *a, **k: seen.append(k) or "| table |")
+    out = str(tmp_path / "exp")
+    assert main(["experiment", "baselines", "--device", "cpu", "--out", out]) == 0
+    assert main(["experiment", "baselines", "--device", "cpu", "--out", out, "--no-resume"]) == 0
+    assert [k["resume"] for k in seen] == [True, False] and all(k["out_dir"] == out for k in seen)
+
+
 def test_synth_energy_options(tmp_path, capsys):
     """--contact-model / --preload / --hard-penetration reach the optimized energy (recorded in
     meta) and bad values end with one error line."""
