@@ -180,6 +180,11 @@ def test_sweeps_resume_from_their_work_folder(obj, hands, tmp_path, monkeypatch)
     synth.clear(), valid.clear()
     assert run(resume=False) == resumed and synth == ["both"] and len(valid) == 3
     assert _rows(tmp_path / "density.csv") == rows
+    # baselines into the same folder: the bimanual grasps and their rho 2500 outcome are density's
+    synth.clear(), valid.clear()
+    X.run_baselines([obj], 2, 10, device="cpu", out_dir=tmp_path, vcfg=FAST, hands=hands)
+    assert synth == ["right", "left"] and len(valid) == 3  # uni2bim, left, right
+    assert _rows(tmp_path / "baselines.csv")[0]["success"] == next(r for r in rows if float(r["density"]) == 2500.0)["success"]
 
 
 def test_baselines_table(obj, hands, tmp_path):
