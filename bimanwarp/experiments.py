@@ -183,11 +183,13 @@ def _work_file(work, name: str, stage: str, key: dict):
 
 def _resumed(path, load, resume: bool):
     """What ``load(path)`` reads, or None: no file, ``resume`` off, or unreadable (then redone)."""
+    import zipfile
+
     if path is None or not resume or not path.is_file():
         return None
     try:
         out = load(path)
-    except (BimanwarpError, OSError, ValueError, KeyError) as e:
+    except (BimanwarpError, OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
         if _REPORT is not None:
             _REPORT(f"{path.name}: unreadable ({e}); redoing it")
         return None

@@ -173,10 +173,13 @@ def test_sweeps_resume_from_their_work_folder(obj, hands, tmp_path, monkeypatch)
     resumed = run()
     assert synth == [] and valid == [2500.0, 5000.0]  # nothing done twice
     rows = _rows(tmp_path / "density.csv")
-    # a damaged grasp file is synthesized again (the same grasps: the outcomes, keyed by the poses, still count)
+    # a damaged grasp file is synthesized again (the same grasps: the outcomes, keyed by the poses, still count),
+    # a truncated outcome file is validated again
     (tmp_path / X.WORK / next(n for n in work if "-synth-" in n)).write_bytes(b"not an npz")
+    outcome = next((tmp_path / X.WORK).glob("*-valid-*.npz"))
+    outcome.write_bytes(outcome.read_bytes()[:40])
     synth.clear(), valid.clear()
-    assert run() == resumed and synth == ["both"] and valid == []
+    assert run() == resumed and synth == ["both"] and len(valid) == 1
     synth.clear(), valid.clear()
     assert run(resume=False) == resumed and synth == ["both"] and len(valid) == 3
     assert _rows(tmp_path / "density.csv") == rows
