@@ -166,19 +166,18 @@ def _work_dir(out_dir):
     return Path(out_dir) / WORK
 
 
-def _work_file(work, name: str, stage: str, key: dict):
-    """``<work>/<name>-<stage>-<16 hex of the key's SHA-256>.npz`` (None without a work folder)."""
+def _work_file(work, obj, stage: str, *arrays, **key):
+    """``<work>/<object name>-<stage>-<16 hex>.npz``: the hex is the SHA-256 of the object's content,
+    ``arrays`` and ``key`` (:func:`bimanwarp.library.hash_arrays`). None without a work folder."""
     if work is None:
         return None
-    import hashlib
-    import json
     from pathlib import Path
 
     from . import __version__
-    from .library import safe_name
+    from .library import hash_arrays, object_hash, safe_name
 
-    h = hashlib.sha256(json.dumps({**key, "stage": stage, "bimanwarp": __version__}, sort_keys=True, default=str).encode())
-    return Path(work) / f"{safe_name(name)}-{stage}-{h.hexdigest()[:16]}.npz"
+    h = hash_arrays(*arrays, extra={**key, "object": object_hash(obj), "stage": stage, "bimanwarp": __version__})
+    return Path(work) / f"{safe_name(obj.name)}-{stage}-{h[:16]}.npz"
 
 
 def _resumed(path, load, resume: bool):
@@ -215,7 +214,6 @@ def synthesize_modes(obj, grasps: int, steps: int | None, seed: int, device, han
 
     from .dataset import object_seed
     from .grasps import GraspSet
-    from .library import object_hash
     from .optimize import synthesize, uni2bim
 
     cfg = cfg or DEFAULT
@@ -225,8 +223,7 @@ def synthesize_modes(obj, grasps: int, steps: int | None, seed: int, device, han
     sets = {}
     for m in ("both", "right", "left"):
         if m in need:
-            path = _work_file(work, obj.name, f"synth-{m}", {"object": object_hash(obj), "grasps": int(grasps), "steps": n_steps,
-                                                              "seed": s, "device": str(device), "cfg": asdict(cfg)})
+            path = _work_file(work, obj, f"synth-{m}", grasps=int(grasps), steps=n_steps, seed=s, device=str(device), cfg=asdict(cfg))
             sets[m] = _resumed(path, GraspSet.load_npz, resume)
             if sets[m] is None:
                 with _stage(f"{obj.name}: synthesizing {BASELINE_METHODS[m]} ({grasps} grasps x {n_steps} steps)"):
@@ -323,17 +320,14 @@ def markdown_table(rows: list[dict], columns: tuple[str, ...], headers: tuple[st
 
 def _validate_sets(sets_per_obj, objs, hands, device, vbase, density=None, friction=None, work=None, resume: bool = True) -> list:
     """One :class:`_Outcome` per object (``work``: folder of finished ones, module doc)."""
-    import hashlib
     from dataclasses import asdict
 
-    from .library import object_hash
     from .validate import validate
 
     cfg = _vcfg(vbase, density, friction)
     out = []
     for o, g in zip(objs, sets_per_obj):
-        poses = hashlib.sha256(np.ascontiguousarray(g.pose, np.float32).tobytes()).hexdigest()
-        path = _work_file(work, o.name, "valid", {"object": object_hash(o), "poses": poses, "device": str(device), "cfg": asdict(cfg)})
+        path = _work_file(work, o, "valid", np.asarray(g.pose, np.float32), device=str(device), cfg=asdict(cfg))
         r = _resumed(path, _Outcome.load, resume)
         if r is None:
             with _stage(f"{o.name}: validating {len(g)} grasps (density {cfg.lift.density:g}, friction {cfg.lift.friction:g})"):

@@ -111,7 +111,8 @@ def sha256_file(path: str | Path) -> str:
     return h.hexdigest()
 
 
-def _hash_arrays(*arrays: np.ndarray, extra: object = None) -> str:
+def hash_arrays(*arrays: np.ndarray, extra: object = None) -> str:
+    """SHA-256 hex of arrays (dtype, shape and bytes each) and of ``extra`` as canonical JSON."""
     h = hashlib.sha256()
     for a in arrays:
         a = np.ascontiguousarray(a)
@@ -125,7 +126,7 @@ def _hash_arrays(*arrays: np.ndarray, extra: object = None) -> str:
 def object_hash(obj: ObjectModel) -> str:
     """Content hash of an object as grasps see it: repaired vertices (float64) and faces (int32),
     density and friction (SHA-256 hex). The name is not part of it."""
-    return _hash_arrays(np.asarray(obj.vertices, np.float64), np.asarray(obj.faces, np.int32),
+    return hash_arrays(np.asarray(obj.vertices, np.float64), np.asarray(obj.faces, np.int32),
                         extra={"density": float(obj.density), "friction": float(obj.friction)})
 
 
@@ -156,7 +157,7 @@ def _options(diameter, density, friction, cfg: ObjectConfig) -> dict:
 
 
 def _cache_key(vertices, faces, diameter, density, friction, cfg: ObjectConfig) -> str:
-    return _hash_arrays(np.asarray(vertices, np.float64), np.asarray(faces, np.int64), extra=_options(diameter, density, friction, cfg))
+    return hash_arrays(np.asarray(vertices, np.float64), np.asarray(faces, np.int64), extra=_options(diameter, density, friction, cfg))
 
 
 def _cache_load(key: str, name: str, source: str) -> ObjectModel | None:
@@ -881,6 +882,6 @@ def load_objects(source, diameter: float | None = None, density: float | None = 
 
 __all__ = [
     "CACHE_ENV", "FAMILIES", "ObjectEntry", "atomic_write_bytes", "cache_dir", "cached_make_object", "family_counts",
-    "library_mesh", "list_objects", "load_objects", "make_library_object", "npz_bytes", "object_hash", "object_names",
+    "hash_arrays", "library_mesh", "list_objects", "load_objects", "make_library_object", "npz_bytes", "object_hash", "object_names",
     "parse_name", "safe_name", "sha256_file",
 ]
