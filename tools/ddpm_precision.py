@@ -60,11 +60,12 @@ def main() -> None:
     hands = HandPair(device=wdev)
     gen = torch.Generator(device=tdev).manual_seed(args.seed)
     x0 = torch.tensor(pose, device=tdev)
+    cloud = torch.tensor(pts, dtype=torch.float32, device=tdev)
     std = model.std.cpu().numpy().reshape(2, -1)  # per-dimension std of the training grasps (the normalization)
     rows = []
     for t0 in (int(t) for t in args.t0.split(",")):
         t_start = time.perf_counter()
-        x = model.denoise_from(x0, torch.tensor(pts, dtype=torch.float32, device=tdev), t0, generator=gen).cpu().numpy()
+        x = model.denoise_from(x0, cloud, t0, generator=gen).cpu().numpy()
         d = np.abs(x - pose).reshape(n, 2, -1)
         ab = float(model.alpha_bar[t0])
         sig = float(np.sqrt((1 - ab) / ab))
