@@ -245,11 +245,11 @@ def test_bench_train_times_the_training_loop():
 
     tool = Path(__file__).resolve().parents[1] / "tools" / "bench_train.py"
     out = subprocess.run([sys.executable, str(tool), "--device", "cpu", "--batch", "4,8", "--steps", "4", "--warmup", "1",
-                          "--objects", "2", "--points", "32"], capture_output=True, text=True, timeout=300)
+                          "--log-every", "1", "--objects", "2", "--points", "32"], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     res = json.loads(out.stdout.strip().splitlines()[-1])
     assert res["benchmark"] == "bench_train" and [r["batch"] for r in res["results"]] == [4, 8]
     assert all(r["steps_per_s"] > 0 and abs(r["grasps_per_s"] - r["batch"] * r["steps_per_s"]) < 1e-6 * r["grasps_per_s"]
                for r in res["results"])
-    bad = subprocess.run([sys.executable, str(tool), "--device", "cpu", "--steps", "3", "--warmup", "3"], capture_output=True, text=True, timeout=120)
+    bad = subprocess.run([sys.executable, str(tool), "--device", "cpu", "--steps", "12", "--warmup", "3"], capture_output=True, text=True, timeout=120)
     assert bad.returncode != 0 and "--warmup must be" in bad.stderr

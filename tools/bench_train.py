@@ -35,6 +35,7 @@ def main(argv=None) -> int:
     ap.add_argument("--data", default=None, help="dataset folder (shards) to train on instead of random grasps")
     ap.add_argument("--objects", type=int, default=15, help="random point clouds without --data (default 15)")
     ap.add_argument("--points", type=int, default=2048, help="points per cloud (TrainConfig.n_points)")
+    ap.add_argument("--log-every", type=int, default=None, help="TrainConfig.log_every: steps between loss read-backs (default 10)")
     ap.add_argument("--amp", action="store_true", help="bfloat16 autocast (CUDA), as tools/device_run.sh trains")
     args = ap.parse_args(argv)
 
@@ -47,8 +48,9 @@ def main(argv=None) -> int:
     batches = [int(b) for b in (args.batch or ("1024,4096,16384" if cuda else "64,256")).split(",")]
     steps = args.steps or (200 if cuda else 20)
     warmup = args.warmup if args.warmup is not None else (20 if cuda else 3)
-    if not 0 <= warmup < steps - 1:
-        raise SystemExit(f"--warmup must be in [0, steps - 1), got {warmup} with {steps} steps")
+    log_every = args.log_every or TrainConfig().log_every
+    if not 0 <= warmup < steps - log_every:
+        raise SystemExit(f"--warmup must be in [0, steps - {log_every}) (losses are read every {log_every} steps), got {warmup} with {steps} steps")
     if args.data:
         data = load_training_data(args.data, args.points)
         source = args.data
@@ -59,22 +61,25 @@ def main(argv=None) -> int:
         source = f"random: {args.objects} clouds x 400 grasps"
     results = []
     for b in batches:
-        stamps = []
+        stamps: list[tuple[int, float]] = []  # (step, time) at the end of each loss window (train reads losses back every log_every steps)
+        cfg = replace(TrainConfig(), steps=steps, batch=b, n_points=args.points, ckpt_every=10**9, amp=args.amp, test_fraction=0.0, log_every=log_every)
 
         def tick(step, loss):
-            if cuda:
-                torch.cuda.synchronize()
-            stamps.append(time.perf_counter())
+            if step % cfg.log_every == 0 or step == steps:
+                if cuda:
+                    torch.cuda.synchronize()
+                stamps.append((step, time.perf_counter()))
 
-        cfg = replace(TrainConfig(), steps=steps, batch=b, n_points=args.points, ckpt_every=10**9, amp=args.amp, test_fraction=0.0)
         with tempfile.TemporaryDirectory(prefix="bimanwarp-bench-train-") as tmp:
             train(None, tmp, cfg, device=device, resume=False, progress=tick, data=data)
-        dt = (stamps[-1] - stamps[warmup]) / (len(stamps) - 1 - warmup)
+        s0, t0 = next((s, t) for s, t in stamps if s >= warmup)
+        s1, t1 = stamps[-1]
+        dt = (t1 - t0) / (s1 - s0)
         results.append({"batch": b, "steps_per_s": 1.0 / dt, "grasps_per_s": b / dt, "ms_per_step": 1e3 * dt})
         print(f"batch {b}: {1.0 / dt:.1f} steps/s ({b / dt:.0f} grasps/s)", flush=True, file=sys.stderr)
     name = torch.cuda.get_device_name(device) if cuda else platform.processor() or platform.machine()
     print(json.dumps({"benchmark": "bench_train", "device": device, "device_name": name, "torch": torch.__version__,
-                      "amp": bool(args.amp and cuda), "data": source, "points": args.points, "steps": steps, "warmup": warmup,
+                      "amp": bool(args.amp and cuda), "data": source, "points": args.points, "steps": steps, "warmup": warmup, "log_every": log_every,
                       "results": results}))
     return 0
 

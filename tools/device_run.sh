@@ -13,7 +13,7 @@
 #   vsweep                     -> bench_validate: solver settings (VARIANTS, ';'-separated) on the same 2000 grasps, verdict
 #                                 agreement with the first, per-kernel profile (VPROF control steps)
 #   dataset                    -> #5: library:20 x 500 grasps, validated; resumable (rerun continues)
-#   dspar                      -> library:DS_OBJECTS (20) x 500 in DS_PROCS (6) processes on the one GPU, merged (+ DS_PREV,
+#   dspar                      -> library:DS_OBJECTS (20) x DS_GRASPS (500) in DS_PROCS (6) processes on the one GPU, merged (+ DS_PREV,
 #                                 an earlier archive: .devstage/ds_prev.tar.xz, carried); 3 processes ran 2.7x one
 #   pack                       -> the dataset as one archive under $OUT
 #   train                      -> #6: train the DDPM on the dataset for DDPM_MIN minutes, batch DDPM_BATCH (1024), up to
@@ -68,9 +68,10 @@ for what in "$@"; do
     q4)        timeout ${T_QUALITY:-150} $PY -m bimanwarp.cli synth --batch "${QUALITY_BATCH:-1024}" --oversample 4 --device cuda --validate --out "$work/demo_q4/demo_grasps.usdc" > "$out/quality_q4.log" 2>&1
                timeout ${T_VAL:-150} $PY -m bimanwarp.cli validate "$work/demo_q4/demo_grasps.npz" --device cuda --protocol strict > "$out/validate_strict_q4.log" 2>&1
                cp "$work"/demo_q4/demo_grasps.npz "$out/demo_grasps_q4.npz" 2>/dev/null ;;
-    vsweep)    v=(); IFS=';' read -ra vs <<< "${VARIANTS:-base;jacobian=dense;ccd_iterations=12}"
+    vsweep)    g=$work/demo/demo_grasps.npz; [ -f "$g" ] || g=$(ls $PWD/.devstage/run/demo_grasps.npz 2>/dev/null)
+               v=(); IFS=';' read -ra vs <<< "${VARIANTS:-base;jacobian=dense;ccd_iterations=12}"
                for x in "${vs[@]}"; do v+=(--variant "$x"); done
-               timeout ${T_BVAL:-240} $PY tools/bench_validate.py --grasps "$work/demo/demo_grasps.npz" --batch ${VSUB_BATCH:-2000} "${v[@]}" --profile ${VPROF:-2} 2> "$out/bench_validate_sweep.err" | tail -n 1 > "$out/bench_validate_sweep.json" ;;  # stdout also holds MuJoCo-Warp's overflow prints
+               timeout ${T_BVAL:-240} $PY tools/bench_validate.py --grasps "$g" --batch ${VSUB_BATCH:-2000} "${v[@]}" --profile ${VPROF:-2} 2> "$out/bench_validate_sweep.err" | tail -n 1 > "$out/bench_validate_sweep.json" ;;  # stdout also holds MuJoCo-Warp's overflow prints
     fc2)       timeout ${T_QUALITY:-150} $PY -m bimanwarp.cli synth --batch "${QUALITY_BATCH:-1024}" --device cuda --weight fc=2 --validate --out "$work/demo_$what/demo_grasps.usdc" > "$out/quality_$what.log" 2>&1
                timeout ${T_VAL:-150} $PY -m bimanwarp.cli validate "$work/demo_$what/demo_grasps.npz" --device cuda --protocol strict > "$out/validate_strict_$what.log" 2>&1 ;;
     validate)  g=$work/demo/demo_grasps.npz; [ -f "$g" ] || g=$(ls $PWD/.devstage/run/demo_grasps.npz 2>/dev/null)
@@ -103,7 +104,7 @@ PYEOF
 )
                for i in "${!lists[@]}"; do
                  [ -n "${lists[$i]}" ] || continue
-                 timeout ${T_DATA:-300} $PY -m bimanwarp.cli dataset --objects "library:${lists[$i]}" --grasps-per-object 500 --validate --device cuda --out "$work/ds_p$i" > "$out/dataset_p$i.log" 2>&1 &
+                 timeout ${T_DATA:-300} $PY -m bimanwarp.cli dataset --objects "library:${lists[$i]}" --grasps-per-object ${DS_GRASPS:-500} --validate --device cuda --out "$work/ds_p$i" > "$out/dataset_p$i.log" 2>&1 &
                done
                wait
                $PY -m bimanwarp.cli dataset merge "$work"/ds_p* --out "$work/ds" > "$out/dsmerge.log" 2>&1

@@ -43,6 +43,12 @@ class TrainConfig:
     #: Exponential moving average of the weights (decay per step, warmed up as
     #: min(ema, (1 + step) / (10 + step))); sampling uses the average. 0 = off.
     ema: float = 0.999
+    #: draw each batch element's object uniformly, then one of its grasps (objects with many
+    #: successful grasps do not crowd out the others); False: uniform over all grasps
+    balance_objects: bool = True
+    #: steps between host reads of the loss (``progress`` is called for each step of the window
+    #: then); the GPU runs ahead in between
+    log_every: int = 10
     model: ModelConfig = field(default_factory=ModelConfig)
 
 
@@ -129,7 +135,8 @@ def load_checkpoint(ckpt: str | Path, device: str = "cpu") -> tuple[GraspDiffusi
 
 def train(data_dir: str | Path, out_dir: str | Path, cfg: TrainConfig = TrainConfig(), device: str | None = None,
           resume: bool = True, progress=None, data: list[ObjectGrasps] | None = None, max_seconds: float | None = None) -> dict:
-    """Train (or resume) and return the final checkpoint dict. ``progress(step, loss)`` per step.
+    """Train (or resume) and return the final checkpoint dict. ``progress(step, loss)`` for every
+    step, called in groups every ``cfg.log_every`` steps (when the losses are read back).
 
     ``max_seconds``: a wall-clock budget for this call's steps; when it is spent the run stops
     after the current step and writes the checkpoint (a later call resumes from it).
@@ -146,6 +153,8 @@ def train(data_dir: str | Path, out_dir: str | Path, cfg: TrainConfig = TrainCon
         raise BimanwarpError("no training objects left after the split")
     poses = np.concatenate([d.poses for d in train_set]).astype(np.float32)
     obj_of = np.concatenate([np.full(len(d.poses), i) for i, d in enumerate(train_set)])
+    counts = np.array([len(d.poses) for d in train_set], dtype=np.int64)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
     x_dim = poses.shape[1]
 
     torch.manual_seed(cfg.seed)
@@ -173,7 +182,6 @@ def train(data_dir: str | Path, out_dir: str | Path, cfg: TrainConfig = TrainCon
     model.train()
     pts_t = torch.tensor(np.stack([d.points for d in train_set]), device=device)
     poses_t = torch.tensor(poses, device=device)
-    obj_t = torch.tensor(obj_of, device=device)
 
     def ema_state() -> dict | None:
         if ema is None:
@@ -193,12 +201,38 @@ def train(data_dir: str | Path, out_dir: str | Path, cfg: TrainConfig = TrainCon
         return ck
 
     use_amp = cfg.amp and device.startswith("cuda")
+    cuda = device.startswith("cuda")
+
+    def to_device(a: np.ndarray) -> torch.Tensor:
+        t = torch.from_numpy(a)
+        # pinned + non_blocking: the copy is queued behind the running step instead of waiting for it
+        return t.pin_memory().to(device, non_blocking=True) if cuda else t.to(device)
+
+    pending: list[torch.Tensor] = []  # this window's losses, still on the device
+
+    def flush() -> None:
+        """One host sync per ``log_every`` steps: the window's losses to ``losses`` and ``progress``."""
+        if not pending:
+            return
+        vals = torch.stack(pending).float().tolist()
+        first = step - len(vals) + 1
+        pending.clear()
+        for i, v in enumerate(vals):
+            losses.append(v)
+            if progress is not None:
+                progress(first + i, v)
+
     ck = None
     while step < cfg.steps:
-        idx = torch.as_tensor(rng.integers(0, len(poses), cfg.batch), device=device)
+        if cfg.balance_objects:
+            o = rng.integers(0, len(train_set), cfg.batch)
+            sel = starts[o] + (rng.random(cfg.batch) * counts[o]).astype(np.int64)
+        else:
+            sel = rng.integers(0, len(poses), cfg.batch)
+        # each object's cloud is encoded once per step (unique on the host: no device sync)
+        objs, which = np.unique(obj_of[sel], return_inverse=True)
         with torch.autocast("cuda", dtype=torch.bfloat16, enabled=use_amp):
-            objs, which = torch.unique(obj_t[idx], return_inverse=True)  # encode each object's cloud once
-            loss = model.loss(poses_t[idx], pts_t[objs], which)
+            loss = model.loss(poses_t[to_device(sel)], pts_t[to_device(objs)], to_device(which.astype(np.int64)))
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -206,15 +240,17 @@ def train(data_dir: str | Path, out_dir: str | Path, cfg: TrainConfig = TrainCon
         if ema is not None:
             with torch.no_grad():
                 torch._foreach_lerp_(ema, [p.detach() for p in model.parameters()], 1.0 - min(cfg.ema, (1 + step) / (10 + step)))
-        losses.append(float(loss.detach()))
-        if progress is not None:
-            progress(step, losses[-1])
+        pending.append(loss.detach())
         out_of_time = max_seconds is not None and time.perf_counter() - t_start >= max_seconds
+        if step % cfg.log_every == 0 or step == cfg.steps or out_of_time:
+            flush()
         if step % cfg.ckpt_every == 0 or step == cfg.steps or out_of_time:
+            flush()
             ck = checkpoint()
             plot_losses(losses, out / "loss.png")
         if out_of_time:
             break
+    flush()
     return ck if ck is not None else checkpoint()
 
 
