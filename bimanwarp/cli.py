@@ -332,6 +332,13 @@ def _validation_config(args):
     for k, v in over.items():
         if not np.isfinite(v) or v < 0 or (k == "density" and v == 0):
             raise BimanwarpError(f"--{k.replace('_', '-')} must be positive, got {v}")
+    ramp = getattr(args, "target_ramp", None)
+    if ramp is not None:
+        if not (np.isfinite(ramp) and ramp >= 0):
+            raise BimanwarpError(f"--target-ramp must be >= 0 s, got {ramp}")
+        over["target_ramp"] = float(ramp)
+    if getattr(args, "squeeze_rule", None):
+        over["squeeze_rule"] = args.squeeze_rule
     k = getattr(args, "random_rotations", None) or 0
     if k < 0:
         raise BimanwarpError(f"--random-rotations must be >= 0, got {k}")
@@ -622,6 +629,10 @@ def _add_validation_args(p) -> None:
                    help="paper: lift test mu 3, gravity along 6 axes; strict: mu 0.6, squeeze + 10 N/kg external force, < 5 cm and < 15 deg")
     p.add_argument("--friction", type=float, help="override the protocol's friction (default 3.0)")
     p.add_argument("--close-fingers", type=float, help="close the fingers by this many radians towards their contacts first (default 0: off)")
+    p.add_argument("--squeeze-rule", choices=("joint", "contact"),
+                   help="how --close-fingers / the strict squeeze closes: contact = contacts pushed 5 mm along their normals "
+                        "(strict default), joint = every near joint turns the full step (paper-protocol default)")
+    p.add_argument("--target-ramp", type=float, metavar="S", help="seconds over which the PD targets ramp to the closed pose (strict default 0.25; 0 = jump)")
     p.add_argument("--random-rotations", type=int, metavar="K", help="add K random load directions to the six axis-aligned trials")
 
 

@@ -236,6 +236,17 @@ class LiftProtocol:
     #: 0 = off (default): targets are the grasp's joint values.
     close_fingers: float = 0.0
     close_distance: float = 0.005  #: m
+    #: s over which the PD targets move linearly from the grasp's joint values to the closed
+    #: targets (``close_fingers``), as DexGraspBench interpolates its grasp -> squeeze controls;
+    #: 0 = they jump at t = 0. Counts within the run (the settle phase of the strict protocol).
+    target_ramp: float = 0.0
+    #: How ``close_fingers`` closes (:func:`bimanwarp.validate.closed_targets`): "joint" = every
+    #: joint near the object turns ``close_fingers`` rad toward it; "contact" = the damped
+    #: least-squares joint step that pushes every contact ``squeeze_depth`` m along its inward
+    #: normal (``squeeze_damping`` m^2; each joint's step at most ``close_fingers`` rad).
+    squeeze_rule: str = "joint"
+    squeeze_depth: float = 0.005
+    squeeze_damping: float = 1e-4
     #: MuJoCo-Warp solver settings.
     cone: str = "elliptic"  #: friction cone; elliptic is the faithful one for mu = 3
     impratio: float = 10.0  #: friction-to-normal impedance ratio: hard friction, no creep slip
@@ -361,12 +372,15 @@ class StrictProtocol(LiftProtocol):
 
     Per world (grasp x trial; every trial starts from the grasp pose, its own fresh world):
 
-    1. **Squeeze** (t = 0): the PD targets jump from the grasp's joint values to the squeeze
-       pose: every joint whose moved links come within ``close_distance`` (5 mm) of the
-       object has its target moved ``close_fingers`` (0.1 rad) in the direction that pushes
-       those links into the object (sign of d(clearance)/dq, central finite difference),
-       clipped to the joint limits (:func:`bimanwarp.validate.closed_targets`); other joints
-       keep their grasp value.
+    1. **Squeeze**: from t = 0 the PD targets move linearly, over ``target_ramp`` (0.25 s =
+       the whole settle phase), from the grasp's joint values to the squeeze pose of the
+       **contact rule** (:func:`bimanwarp.validate.contact_squeeze_targets`, DexGraspBench's
+       ``squeeze_qpos`` and its interpolated grasp -> squeeze controls): every hand collision
+       point within ``close_distance`` (5 mm) of the object is a contact, and the damped
+       least-squares joint step moves the contacts ``squeeze_depth`` (5 mm) along their inward
+       normals (each joint's step at most ``close_fingers`` = 0.1 rad, clipped to the limits).
+       ``squeeze_rule="joint", target_ramp=0`` is the earlier rule: every joint whose links are
+       within 5 mm turns 0.1 rad toward the object, the targets jumping at t = 0.
     2. **Settle**: ``settle`` s (0.25 s = 15 control steps) with no external force and no gravity.
     3. **Force**: a constant external force of ``force_per_kg`` N per kg of object mass (10 N/kg,
        about its weight) on the object's centre of mass, world (= initial object) frame, along
@@ -382,7 +396,13 @@ class StrictProtocol(LiftProtocol):
     threshold: float = 0.05  #: m, translation limit
     rotation_threshold: float = 0.2617993877991494  #: rad (15 deg)
     close_fingers: float = 0.1  #: rad: the squeeze (always on in this protocol)
-    close_distance: float = 0.005  #: m: joints whose links are this close to the object squeeze
+    close_distance: float = 0.005  #: m: contacts (collision points) this close to the object squeeze
+    #: Measured on the same 64 of the 1,024 ``--oversample 4`` demo-basin grasps (Warp CPU): joint
+    #: rule, jumping targets 22 pass (median over trials of the final motion 3.6 cm / 17.5 deg; on
+    #: 12 of them the squeeze alone moved the object 0.9-16 cm and 4-73 deg before any force);
+    #: joint rule ramped 29; contact rule jumping 40; contact rule ramped 47 (0.64 cm / 3.9 deg).
+    squeeze_rule: str = "contact"
+    target_ramp: float = 0.25  #: s: the squeeze ramps over the whole settle phase
     settle: float = 0.25  #: s of squeeze without external force before the force starts
     force_per_kg: float = 10.0  #: N per kg of object mass
 

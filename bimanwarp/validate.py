@@ -49,10 +49,13 @@ capsules/boxes, each hand's points against the other hand's primitives, and the 
 spheres against the non-adjacent links of their own hand (``HandPair.self_mask``).
 
 **Strict protocol** (:data:`~bimanwarp.config.STRICT_VALIDATION`, :class:`~bimanwarp.config.StrictProtocol`;
-after BODex / DexGraspBench): the same scene and drives, friction 0.6 and no gravity. At t = 0
-the PD targets jump to the squeeze pose (:func:`closed_targets` with 0.1 rad: every joint whose
-links are within 5 mm of the object turns its target 0.1 rad towards the object, clipped to its
-limits), 0.25 s (15 control steps) settle without external force, then a constant force of
+after BODex / DexGraspBench): the same scene and drives, friction 0.6 and no gravity. From
+t = 0 the PD targets ramp linearly over the 0.25 s (15 control steps) settle, without external
+force, to the squeeze pose of the contact rule (:func:`contact_squeeze_targets`: the damped
+least-squares joint step that pushes every hand collision point within 5 mm of the object 5 mm
+along its inward normal, at most 0.1 rad a joint; the ramp is a small kernel launched before
+each settle step, outside the captured CUDA graph, which reads the same target buffer), then a
+constant force of
 10 N per kg of object mass acts on the object's centre of mass along the trial's direction
 (-x, +x, -y, +y, -z, +z) for 2 s (120 steps). The force is Newton's per-body external wrench
 ``State.body_f`` (world frame, linear part first, about the centre of mass), which
@@ -320,10 +323,13 @@ def penetration_depths(obj, hands: HandPair, grasps, cfg: PenetrationCheck = DEF
 def closed_targets(checker: PenetrationChecker, pose: np.ndarray, lift: LiftProtocol) -> np.ndarray:
     """PD targets (B, 2, J) with the fingers closed toward their contacts (``LiftProtocol.close_fingers``).
 
-    Joint j of a hand whose moved links come within ``close_distance`` of the object gets its
-    target moved by ``close_fingers`` rad in the direction that decreases that clearance
-    (central finite difference of the clearance, step 1e-3 rad), clipped to the joint limits.
+    ``lift.squeeze_rule`` "joint": joint j of a hand whose moved links come within
+    ``close_distance`` of the object gets its target moved by ``close_fingers`` rad in the
+    direction that decreases that clearance (central finite difference of the clearance, step
+    1e-3 rad), clipped to the joint limits. "contact": :func:`contact_squeeze_targets`.
     """
+    if getattr(lift, "squeeze_rule", "joint") == "contact":
+        return contact_squeeze_targets(checker, pose, lift)
     hp = checker.hands
     J, D = hp.n_joints, hp.hand_dim
     q = pose.reshape(-1, 2, D)[:, :, 9:].astype(np.float64)
@@ -344,7 +350,103 @@ def closed_targets(checker: PenetrationChecker, pose: np.ndarray, lift: LiftProt
     return target
 
 
+def _matrix_xyzw(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices (..., 3, 3) of unit quaternions (..., 4), x y z w."""
+    x, y, z, w = np.moveaxis(q, -1, 0)
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+    ], -2)
+
+
+def _link_frames(checker: PenetrationChecker, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Link rotations (B, 2, NB, 3, 3) and origins (B, 2, NB, 3), object frame."""
+    st = checker.hands.forward(np.ascontiguousarray(pose, dtype=np.float32), points=())
+    tf = st.body_tf.numpy().astype(np.float64)  # (B, 2, NB, 7): p, quat x y z w
+    return _matrix_xyzw(tf[..., 3:]), tf[..., :3]
+
+
+def collision_point_positions(checker: PenetrationChecker, pose: np.ndarray) -> np.ndarray:
+    """(B, 2, P, 3) world positions (object frame) of the check's hand collision points."""
+    R, t = _link_frames(checker, pose)
+    body = checker.point_body.numpy()
+    local = checker.point_local.numpy().astype(np.float64)  # (2, P, 3)
+    return np.einsum("bhpij,hpj->bhpi", R[:, :, body], local) + t[:, :, body]
+
+
+def contact_squeeze_targets(checker: PenetrationChecker, pose: np.ndarray, lift: LiftProtocol, chunk: int = 1024) -> np.ndarray:
+    """PD targets (B, 2, J) of the squeeze pose by the contact rule (after DexGraspBench's
+    ``squeeze_qpos``: the contacts pushed along their normals into the object).
+
+    Per hand, the contacts are its collision points within ``close_distance`` of the object
+    (clearance = signed distance minus the point's radius); each should move ``squeeze_depth``
+    (m) along the inward surface normal and not sideways. The joint step is the damped
+    least-squares solution over all of them, dq = argmin sum_k |J_k dq + squeeze_depth n_k|^2 +
+    ``squeeze_damping`` |dq|^2 (n_k: outward normal; J_k: the point's 3 x J position Jacobian,
+    from central finite differences of the link frames, 1e-3 rad), each joint's step clipped
+    to ``close_fingers`` rad and the target to the joint limits. A hand with no contact keeps
+    its grasp values. The sums over contacts are taken per link through the contacts' first
+    and second moments (a point k on link b moves by dp_b + dR_b l_k), so the cost is that of
+    the links, not of the 1,400 points per hand.
+    """
+    hp = checker.hands
+    J, D = hp.n_joints, hp.hand_dim
+    pose = np.asarray(pose, dtype=np.float32).reshape(-1, 2 * D)
+    B = len(pose)
+    q = pose.reshape(B, 2, D)[:, :, 9:].astype(np.float64)
+    target = q.copy()
+    if lift.close_fingers <= 0 or B == 0:
+        return target
+    depth, lam, eps = float(lift.squeeze_depth), float(lift.squeeze_damping), 1e-3
+    body = checker.point_body.numpy()
+    local = checker.point_local.numpy().astype(np.float64)  # (2, P, 3)
+    radius = checker.point_radius.numpy().astype(np.float64)
+    for s in range(0, B, chunk):
+        p = pose[s : s + chunk]
+        n = len(p)
+        # the base pose and the 2J joint perturbations (both hands' joint j at once: hands are independent)
+        batch = np.repeat(p[:, None], 2 * J + 1, axis=1).reshape(n, 2 * J + 1, 2, D)
+        for j in range(J):
+            batch[:, 1 + 2 * j, :, 9 + j] += eps
+            batch[:, 2 + 2 * j, :, 9 + j] -= eps
+        R, t = _link_frames(checker, batch.reshape(-1, 2 * D))
+        NB = R.shape[-3]
+        R, t = R.reshape(n, 2 * J + 1, 2, NB, 3, 3), t.reshape(n, 2 * J + 1, 2, NB, 3)
+        dR = (R[:, 1::2] - R[:, 2::2]) / (2 * eps)  # (n, J, 2, NB, 3, 3)
+        dt = (t[:, 1::2] - t[:, 2::2]) / (2 * eps)  # (n, J, 2, NB, 3)
+        x0 = np.einsum("bhpij,hpj->bhpi", R[:, 0][:, :, body], local) + t[:, 0][:, :, body]  # (n, 2, P, 3)
+        dist, normal, _ = checker.obj.signed_distance(x0.reshape(-1, 3), device=checker.device)
+        P = x0.shape[2]
+        w = ((dist.reshape(n, 2, P) - radius) < lift.close_distance).astype(np.float64)  # (n, 2, P) contacts
+        nrm = normal.reshape(n, 2, P, 3).astype(np.float64)
+        onehot = np.zeros((P, NB))
+        onehot[np.arange(P), body] = 1.0
+        # per-link moments of the contacts: count, sum l, sum l l^T, sum n, sum n l^T
+        S0 = np.einsum("bhp,pk->bhk", w, onehot, optimize=True)
+        S1 = np.einsum("bhp,hpi,pk->bhki", w, local, onehot, optimize=True)
+        S2 = np.einsum("bhp,hpi,hpj,pk->bhkij", w, local, local, onehot, optimize=True)
+        N1 = np.einsum("bhp,bhpi,pk->bhki", w, nrm, onehot, optimize=True)
+        M = np.einsum("bhp,bhpi,hpj,pk->bhkij", w, nrm, local, onehot, optimize=True)
+        # A_jl = sum_k (dt_j + dR_j l_k) . (dt_l + dR_l l_k);  rhs_j = -depth sum_k (dt_j + dR_j l_k) . n_k
+        A = (np.einsum("bjhki,blhki,bhk->bhjl", dt, dt, S0, optimize=True)
+             + np.einsum("bjhki,blhkim,bhkm->bhjl", dt, dR, S1, optimize=True)
+             + np.einsum("blhki,bjhkim,bhkm->bhjl", dt, dR, S1, optimize=True)
+             + np.einsum("bjhkim,blhkin,bhkmn->bhjl", dR, dR, S2, optimize=True)) + lam * np.eye(J)
+        rhs = -depth * (np.einsum("bjhki,bhki->bhj", dt, N1, optimize=True) + np.einsum("bjhkim,bhkim->bhj", dR, M, optimize=True))
+        dq = np.linalg.solve(A, rhs[..., None])[..., 0]
+        dq = np.clip(dq, -lift.close_fingers, lift.close_fingers) * (S0.sum(axis=2) > 0)[..., None]
+        target[s : s + n] = np.clip(q[s : s + n] + dq, hp.joint_lower, hp.joint_upper)
+    return target
+
+
 # ----------------------------------------------------------------------------- lift test
+@wp.kernel
+def _lerp(a: wp.array(dtype=float), b: wp.array(dtype=float), alpha: float, out: wp.array(dtype=float)):
+    i = wp.tid()
+    out[i] = a[i] + alpha * (b[i] - a[i])
+
+
 def _tf(p, R) -> wp.transform:
     return wp.transform(wp.vec3(*np.asarray(p, dtype=np.float64)), wp.quat(*quat_xyzw_from_matrix(np.asarray(R))))
 
@@ -495,6 +597,15 @@ class LiftTest:
         m.joint_q.assign(q0.ravel())
         m.joint_qd.zero_()
         self.control.joint_target_q.assign(self._targets.ravel())
+        # target ramp (LiftProtocol.target_ramp): from the grasp's joint values (= q0 on the hand
+        # joints; the object's coordinates have no drive) to the targets just assigned
+        self._ramp = None
+        if targets is not None and self.lift.target_ramp > 0 and self.hands is not None:
+            start = self._targets.copy()
+            for h in range(2):
+                cols = self.hand_joint_coords[h]
+                start[:, cols] = q0[:, cols]
+            self._ramp = (wp.array(start.ravel(), dtype=float, device=self.device), wp.array(self._targets.ravel(), dtype=float, device=self.device))
         self.solver.notify_model_changed(self.newton.ModelFlags.JOINT_PROPERTIES)
 
     def _simulate_control_step(self) -> None:
@@ -555,7 +666,11 @@ class LiftTest:
         # place after it) is captured once as a graph and replayed; no host sync in the loop.
         use_graph = wp.get_device(self.device).is_cuda and self.lift.substeps % 2 == 0 and self._use_graph
         mid = None
+        ramp_steps = 0 if self._ramp is None else max(1, int(round(self.lift.target_ramp * self.lift.control_hz)))
         for i in range(settle + steps):
+            if i < ramp_steps:  # outside the captured graph, which reads the same target buffer
+                wp.launch(_lerp, dim=self.control.joint_target_q.shape[0], inputs=[self._ramp[0], self._ramp[1], (i + 1) / ramp_steps],
+                          outputs=[self.control.joint_target_q], device=self.device)
             if self._force is not None and i == settle:  # force phase: same buffers, graph unaffected
                 if settle > 0:
                     mid = self.state_0.body_q.numpy()[obj_idx]
@@ -728,7 +843,7 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
 
 __all__ = [
     "REASONS", "HandInertials", "LiftTest", "PenetrationChecker", "PenetrationDepths", "ValidationResult", "classify",
-    "closed_targets", "collision_points", "convex_decomposition", "hand_inertials", "penetration_depths", "trial_directions",
+    "closed_targets", "collision_point_positions", "collision_points", "contact_squeeze_targets", "convex_decomposition", "hand_inertials", "penetration_depths", "trial_directions",
     "validate",
 ]
 

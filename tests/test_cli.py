@@ -132,3 +132,21 @@ def test_synth_weight_overrides_reach_the_energy(tmp_path):
     weight_of = {"fc": "fc", "dis": "dis", "objpen": "pen", "selfpen": "spen", "bimpen": "bimpen", "joint": "joints", "vew": "vew"}
     total = sum(w[weight_of[k]] * np.asarray(v, dtype=np.float64) for k, v in g.terms.items())
     np.testing.assert_allclose(g.energy, total, rtol=1e-4)
+
+
+def test_squeeze_options_reach_the_protocol():
+    """--squeeze-rule / --target-ramp override the protocol's squeeze; a negative ramp is refused."""
+    import pytest
+
+    from bimanwarp.cli import _validation_config, build_parser
+    from bimanwarp.errors import BimanwarpError
+
+    def cfg(*extra):
+        return _validation_config(build_parser().parse_args(["validate", "g.npz", *extra])).lift
+
+    assert (cfg("--protocol", "strict").squeeze_rule, cfg("--protocol", "strict").target_ramp) == ("contact", 0.25)
+    assert (cfg().squeeze_rule, cfg().target_ramp) == ("joint", 0.0)
+    old = cfg("--protocol", "strict", "--squeeze-rule", "joint", "--target-ramp", "0")
+    assert (old.squeeze_rule, old.target_ramp, old.close_fingers) == ("joint", 0.0, 0.1)
+    with pytest.raises(BimanwarpError, match="--target-ramp"):
+        cfg("--target-ramp", "-1")

@@ -106,3 +106,86 @@ def test_deterministic(lift_box, box_grasps, box, hand_pair):
     np.testing.assert_array_equal(a["final_q"], b["final_q"])
     np.testing.assert_array_equal(a["settle_displacement"], b["settle_displacement"])
     assert np.all(a["displacement"][1, FREE] > 0)  # the force acted
+
+
+def test_contact_squeeze_pushes_contacts_along_their_normals(box, hand_pair, box_grasps):
+    """The contact rule: the contacts of the squeezing grasp move about squeeze_depth into the box, not sideways;
+    the hands 5 cm away have no contact and keep their grasp values."""
+    from dataclasses import replace
+
+    from bimanwarp.validate import collision_point_positions
+
+    lift = replace(CFG.lift, squeeze_rule="contact", close_fingers=0.2)
+    checker = PenetrationChecker(box, hand_pair)
+    tgt = closed_targets(checker, box_grasps.copy(), lift)
+    q = box_grasps.reshape(2, 2, -1)[:, :, 9:]
+    assert np.all(np.abs(tgt - q) <= lift.close_fingers + 1e-9)
+    np.testing.assert_array_equal(tgt[1], q[1])
+    lo, hi = hand_pair.joint_lower, hand_pair.joint_upper
+    assert np.all((tgt >= lo - 1e-9) & (tgt <= hi + 1e-9))
+    moved = box_grasps.copy().reshape(2, 2, -1)
+    moved[:, :, 9:] = tgt
+    x0 = collision_point_positions(checker, box_grasps)[0]
+    x1 = collision_point_positions(checker, moved.reshape(2, -1))[0]
+    d0, n0, _ = box.signed_distance(x0.reshape(-1, 3))
+    r = checker.point_radius.numpy()
+    near = (d0.reshape(2, -1) - r) < lift.close_distance
+    d1, _, _ = box.signed_distance(x1.reshape(-1, 3))
+    dn = (d1 - d0).reshape(2, -1)[near]  # clearance change of the contacts
+    assert near.sum() > 10 and -0.008 < dn.mean() < -0.002, (near.sum(), dn.mean())
+    step = (x1 - x0).reshape(-1, 3)[near.ravel()]
+    along = np.sum(step * n0.reshape(-1, 3)[near.ravel()], axis=1)
+    tangential = np.linalg.norm(step - along[:, None] * n0.reshape(-1, 3)[near.ravel()], axis=1)
+    assert np.median(tangential) < np.median(np.abs(along))  # mostly along the normal
+
+
+def test_target_ramp_moves_the_pd_targets_linearly(box, hand_pair, box_grasps):
+    """LiftProtocol.target_ramp: the PD targets go from the grasp's joint values to the squeeze targets in
+    round(target_ramp * 60) control steps, then stay there."""
+    from dataclasses import replace
+
+    from bimanwarp.config import ValidationConfig
+
+    lift = replace(CFG.lift, target_ramp=0.1)  # 6 control steps
+    lt = LiftTest(box, hand_pair, 2, ValidationConfig(lift=lift), device="cpu")
+    tgt = closed_targets(PenetrationChecker(box, hand_pair), box_grasps.copy(), lift)
+    q = box_grasps.reshape(2, 2, -1)[:, :, 9:]
+    cols = np.concatenate(lt.hand_joint_coords)
+
+    def targets_now():
+        return lt.control.joint_target_q.numpy().reshape(lt.n_worlds, -1)[:, cols].reshape(2, 6, 2, -1)
+
+    for n, frac in ((2, 2 / 6), (6, 1.0), (8, 1.0)):
+        lt.run(box_grasps, targets=tgt, steps=0, settle_steps=n)
+        now = targets_now()
+        np.testing.assert_allclose(now, np.broadcast_to((q + frac * (tgt - q))[:, None], now.shape), atol=1e-6)
+
+
+def test_contact_squeeze_per_link_moments_equal_the_sum_over_points(box, hand_pair, box_grasps):
+    """contact_squeeze_targets sums over contacts through per-link moments; the plain least squares over every
+    contact point (its Jacobian by finite differences of the point positions) gives the same step."""
+    from dataclasses import replace
+
+    from bimanwarp.validate import collision_point_positions, contact_squeeze_targets
+
+    lift = replace(CFG.lift, squeeze_rule="contact", close_fingers=10.0)  # no clipping of the step
+    checker = PenetrationChecker(box, hand_pair)
+    pose = box_grasps[:1].copy()
+    fast = contact_squeeze_targets(checker, pose, lift)
+    J, D, eps = hand_pair.n_joints, hand_pair.hand_dim, 1e-3
+    x0 = collision_point_positions(checker, pose)[0]
+    d, n, _ = box.signed_distance(x0.reshape(-1, 3))
+    P = x0.shape[1]
+    near = (d.reshape(2, P) - checker.point_radius.numpy()) < lift.close_distance
+    jac = np.zeros((2, P, 3, J))
+    for j in range(J):
+        a, b = pose.copy().reshape(1, 2, D), pose.copy().reshape(1, 2, D)
+        a[:, :, 9 + j] += eps
+        b[:, :, 9 + j] -= eps
+        jac[..., j] = (collision_point_positions(checker, a.reshape(1, -1))[0] - collision_point_positions(checker, b.reshape(1, -1))[0]) / (2 * eps)
+    q = pose.reshape(2, D)[:, 9:].astype(np.float64)
+    for h in range(2):
+        Jk = jac[h][near[h]].reshape(-1, J)
+        rhs = (-lift.squeeze_depth * n.reshape(2, P, 3)[h][near[h]]).reshape(-1)
+        dq = np.linalg.solve(Jk.T @ Jk + lift.squeeze_damping * np.eye(J), Jk.T @ rhs)
+        np.testing.assert_allclose(fast[0, h], np.clip(q[h] + dq, hand_pair.joint_lower, hand_pair.joint_upper), atol=1e-6)
