@@ -1,4 +1,4 @@
-"""Throughput of the lift test (full 6-trial paper protocol) + penetration check.
+"""Throughput of the lift test (full 6-trial paper protocol, or ``--protocol strict``) + penetration check.
 
 Prints one JSON line: per batch size, validated grasps/s and world-steps/s (worlds x physics
 steps per second of simulation), with the model build time apart (it is paid once per object
@@ -64,6 +64,9 @@ def main(argv=None) -> int:
     ap.add_argument("--synth-batch", type=int, default=None, help="grasps synthesized when --grasps is absent (default 64 CUDA, 2 CPU)")
     ap.add_argument("--synth-steps", type=int, default=None, help="MALA steps for them (default 2000 CUDA, 300 CPU)")
     ap.add_argument("--substeps", type=int, default=None, help="override LiftProtocol.substeps")
+    ap.add_argument("--protocol", choices=("paper", "strict"), default="paper", help="validation protocol (default: paper)")
+    ap.add_argument("--subset", type=int, default=None, metavar="N",
+                    help="with --grasps: N of its grasps drawn at random (numpy default_rng(0).choice, sorted) instead of all of them")
     ap.add_argument("--steps", type=int, default=None, help="control steps (default: the protocol's 120)")
     ap.add_argument("--close-fingers", type=float, default=None, help="override LiftProtocol.close_fingers (rad)")
     ap.add_argument("--variant", action="append", default=None, metavar="KEY=VALUE[,KEY=VALUE]",
@@ -79,7 +82,7 @@ def main(argv=None) -> int:
     cuda = wp.get_device(device).is_cuda
     batches = [int(b) for b in (args.batch or ("1000,8000" if cuda else "2")).split(",")]
 
-    from bimanwarp.config import DEFAULT_VALIDATION
+    from bimanwarp.config import DEFAULT_VALIDATION, STRICT_VALIDATION
     from bimanwarp.grasps import GraspSet
     from bimanwarp.hand import HandPair
     from bimanwarp.objects import ObjectModel
@@ -95,7 +98,7 @@ def main(argv=None) -> int:
         from bimanwarp.usd import load_scene_objects
 
         obj = load_scene_objects(demo_scene_path())[0]
-    cfg = DEFAULT_VALIDATION
+    cfg = STRICT_VALIDATION if args.protocol == "strict" else DEFAULT_VALIDATION
     lift_kw = {k: v for k, v in (("substeps", args.substeps), ("close_fingers", args.close_fingers)) if v is not None}
     if lift_kw:
         cfg = replace(cfg, lift=replace(cfg.lift, **lift_kw))
@@ -105,6 +108,10 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     if gs is not None:
         base = gs.pose
+        if args.subset is not None:
+            if not 1 <= args.subset <= len(base):
+                raise SystemExit(f"--subset must be in [1, {len(base)}], got {args.subset}")
+            base = base[np.sort(np.random.default_rng(0).choice(len(base), args.subset, replace=False))]
     else:
         from bimanwarp.optimize import synthesize
 
