@@ -834,6 +834,8 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
     ok_pen = pen.total <= cfg.penetration.max_total
     meta = {"device": hands.device, "seconds": time.perf_counter() - t0, "sim_seconds": t_sim,
             "object_mass_kg": float(cfg.lift.density * obj.volume), "density": cfg.lift.density, "friction": cfg.lift.friction}
+    if cfg.lift.close_fingers > 0:
+        meta.update(squeeze_rule=cfg.lift.squeeze_rule, close_fingers_rad=float(cfg.lift.close_fingers), target_ramp_s=float(cfg.lift.target_ramp))
     if getattr(cfg.lift, "force_per_kg", 0.0) > 0:
         meta.update(protocol="strict", force_n=float(cfg.lift.force_per_kg * meta["object_mass_kg"]),
                     settle_s=float(cfg.lift.settle), rotation_threshold_rad=float(rot_limit))

@@ -96,6 +96,7 @@ def test_palm_squeeze_outcome_is_reported(strict_result):
     assert r.reason[0] in ("ok", "slipped")
     assert r.held[0] == bool(np.all(r.trial_held[0]))
     assert r.meta["protocol"] == "strict" and r.rotation_threshold == CFG.lift.rotation_threshold
+    assert (r.meta["squeeze_rule"], r.meta["target_ramp_s"]) == ("contact", 0.25)
     assert len(r.summary()["trial_success_rate"]) == 6
 
 
