@@ -10,6 +10,9 @@
 #   vsub4                      -> bench_validate on the demo grasps with 4 physics substeps instead of 8 (speed vs outcome)
 #   vfast                      -> bench_validate with 20 / 10 solver (line-search) iterations instead of 50 / 25 (same 48 CPU verdicts)
 #   q4                         -> 1024 demo grasps with --oversample 4 (best 1024 of 4096 chains), both protocols
+#   strictq4                   -> strict protocol (current squeeze rule) on the 1,024 --oversample 4 demo grasps
+#                                 (.devstage/run/demo_grasps_q4.npz, carried; or q4's output) and, for comparison,
+#                                 the first squeeze rule (--squeeze-rule joint --target-ramp 0)
 #   vsweep                     -> bench_validate: solver settings (VARIANTS, ';'-separated) on the same 2000 grasps, verdict
 #                                 agreement with the first, per-kernel profile (VPROF control steps)
 #   dataset                    -> #5: library:20 x 500 grasps, validated; resumable (rerun continues)
@@ -68,6 +71,10 @@ for what in "$@"; do
     q4)        timeout ${T_QUALITY:-150} $PY -m bimanwarp.cli synth --batch "${QUALITY_BATCH:-1024}" --oversample 4 --device cuda --validate --out "$work/demo_q4/demo_grasps.usdc" > "$out/quality_q4.log" 2>&1
                timeout ${T_VAL:-150} $PY -m bimanwarp.cli validate "$work/demo_q4/demo_grasps.npz" --device cuda --protocol strict > "$out/validate_strict_q4.log" 2>&1
                cp "$work"/demo_q4/demo_grasps.npz "$out/demo_grasps_q4.npz" 2>/dev/null ;;
+    strictq4)  g=$work/demo_q4/demo_grasps.npz; [ -f "$g" ] || g=$PWD/.devstage/run/demo_grasps_q4.npz
+               cp "$g" "$work/q4_strict.npz" && cp "$g" "$work/q4_strict_old.npz"
+               timeout ${T_VAL0:-240} $PY -m bimanwarp.cli validate "$work/q4_strict.npz" --device cuda --protocol strict > "$out/validate_strict_q4_contact.log" 2>&1
+               timeout ${T_VAL:-150} $PY -m bimanwarp.cli validate "$work/q4_strict_old.npz" --device cuda --protocol strict --squeeze-rule joint --target-ramp 0 > "$out/validate_strict_q4_joint.log" 2>&1 ;;
     vsweep)    g=$work/demo/demo_grasps.npz; [ -f "$g" ] || g=$(ls $PWD/.devstage/run/demo_grasps.npz 2>/dev/null)
                v=(); IFS=';' read -ra vs <<< "${VARIANTS:-base;jacobian=dense;ccd_iterations=12}"
                for x in "${vs[@]}"; do v+=(--variant "$x"); done
