@@ -72,7 +72,7 @@ for what in "$@"; do
                timeout ${T_VAL:-150} $PY -m bimanwarp.cli validate "$work/demo_q4/demo_grasps.npz" --device cuda --protocol strict > "$out/validate_strict_q4.log" 2>&1
                cp "$work"/demo_q4/demo_grasps.npz "$out/demo_grasps_q4.npz" 2>/dev/null ;;
     strictq4)  g=$work/demo_q4/demo_grasps.npz; [ -f "$g" ] || g=$PWD/.devstage/run/demo_grasps_q4.npz
-               cp "$g" "$work/q4_strict.npz" && cp "$g" "$work/q4_strict_old.npz"
+               cp "$g" "$work/q4_strict.npz" && cp "$g" "$work/q4_strict_old.npz" && chmod u+w "$work"/q4_strict*.npz
                timeout ${T_VAL0:-240} $PY -m bimanwarp.cli validate "$work/q4_strict.npz" --device cuda --protocol strict > "$out/validate_strict_q4_contact.log" 2>&1
                timeout ${T_VAL:-150} $PY -m bimanwarp.cli validate "$work/q4_strict_old.npz" --device cuda --protocol strict --squeeze-rule joint --target-ramp 0 > "$out/validate_strict_q4_joint.log" 2>&1 ;;
     vsweep)    g=$work/demo/demo_grasps.npz; [ -f "$g" ] || g=$(ls $PWD/.devstage/run/demo_grasps.npz 2>/dev/null)
