@@ -328,15 +328,11 @@ def _validation_config(args):
 
     base = STRICT_VALIDATION if getattr(args, "protocol", "paper") == "strict" else DEFAULT_VALIDATION
     lift = base.lift
-    over = {k: v for k, v in (("density", args.density), ("friction", args.friction), ("close_fingers", args.close_fingers)) if v is not None}
+    over = {k: v for k, v in (("density", args.density), ("friction", args.friction), ("close_fingers", args.close_fingers),
+                              ("target_ramp", getattr(args, "target_ramp", None))) if v is not None}
     for k, v in over.items():
         if not np.isfinite(v) or v < 0 or (k == "density" and v == 0):
             raise BimanwarpError(f"--{k.replace('_', '-')} must be positive, got {v}")
-    ramp = getattr(args, "target_ramp", None)
-    if ramp is not None:
-        if not (np.isfinite(ramp) and ramp >= 0):
-            raise BimanwarpError(f"--target-ramp must be >= 0 s, got {ramp}")
-        over["target_ramp"] = float(ramp)
     if getattr(args, "squeeze_rule", None):
         over["squeeze_rule"] = args.squeeze_rule
     k = getattr(args, "random_rotations", None) or 0

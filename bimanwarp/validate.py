@@ -328,7 +328,7 @@ def closed_targets(checker: PenetrationChecker, pose: np.ndarray, lift: LiftProt
     direction that decreases that clearance (central finite difference of the clearance, step
     1e-3 rad), clipped to the joint limits. "contact": :func:`contact_squeeze_targets`.
     """
-    if getattr(lift, "squeeze_rule", "joint") == "contact":
+    if lift.squeeze_rule == "contact":
         return contact_squeeze_targets(checker, pose, lift)
     hp = checker.hands
     J, D = hp.n_joints, hp.hand_dim
@@ -350,29 +350,22 @@ def closed_targets(checker: PenetrationChecker, pose: np.ndarray, lift: LiftProt
     return target
 
 
-def _matrix_xyzw(q: np.ndarray) -> np.ndarray:
-    """Rotation matrices (..., 3, 3) of unit quaternions (..., 4), x y z w."""
-    x, y, z, w = np.moveaxis(q, -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)
-
-
 def _link_frames(checker: PenetrationChecker, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Link rotations (B, 2, NB, 3, 3) and origins (B, 2, NB, 3), object frame."""
     st = checker.hands.forward(np.ascontiguousarray(pose, dtype=np.float32), points=())
     tf = st.body_tf.numpy().astype(np.float64)  # (B, 2, NB, 7): p, quat x y z w
-    return _matrix_xyzw(tf[..., 3:]), tf[..., :3]
+    return quat_to_matrix(tf[..., [6, 3, 4, 5]]), tf[..., :3]
+
+
+def _points_on_links(R: np.ndarray, t: np.ndarray, body: np.ndarray, local: np.ndarray) -> np.ndarray:
+    """(B, 2, P, 3): points ``local`` (2, P, 3) of links ``body`` (P,) under link frames R, t."""
+    return np.einsum("bhpij,hpj->bhpi", R[:, :, body], local) + t[:, :, body]
 
 
 def collision_point_positions(checker: PenetrationChecker, pose: np.ndarray) -> np.ndarray:
     """(B, 2, P, 3) world positions (object frame) of the check's hand collision points."""
     R, t = _link_frames(checker, pose)
-    body = checker.point_body.numpy()
-    local = checker.point_local.numpy().astype(np.float64)  # (2, P, 3)
-    return np.einsum("bhpij,hpj->bhpi", R[:, :, body], local) + t[:, :, body]
+    return _points_on_links(R, t, checker.point_body.numpy(), checker.point_local.numpy().astype(np.float64))
 
 
 def contact_squeeze_targets(checker: PenetrationChecker, pose: np.ndarray, lift: LiftProtocol, chunk: int = 1024) -> np.ndarray:
@@ -415,7 +408,7 @@ def contact_squeeze_targets(checker: PenetrationChecker, pose: np.ndarray, lift:
         R, t = R.reshape(n, 2 * J + 1, 2, NB, 3, 3), t.reshape(n, 2 * J + 1, 2, NB, 3)
         dR = (R[:, 1::2] - R[:, 2::2]) / (2 * eps)  # (n, J, 2, NB, 3, 3)
         dt = (t[:, 1::2] - t[:, 2::2]) / (2 * eps)  # (n, J, 2, NB, 3)
-        x0 = np.einsum("bhpij,hpj->bhpi", R[:, 0][:, :, body], local) + t[:, 0][:, :, body]  # (n, 2, P, 3)
+        x0 = _points_on_links(R[:, 0], t[:, 0], body, local)  # (n, 2, P, 3)
         dist, normal, _ = checker.obj.signed_distance(x0.reshape(-1, 3), device=checker.device)
         P = x0.shape[2]
         w = ((dist.reshape(n, 2, P) - radius) < lift.close_distance).astype(np.float64)  # (n, 2, P) contacts

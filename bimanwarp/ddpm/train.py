@@ -242,15 +242,14 @@ def train(data_dir: str | Path, out_dir: str | Path, cfg: TrainConfig = TrainCon
                 torch._foreach_lerp_(ema, [p.detach() for p in model.parameters()], 1.0 - min(cfg.ema, (1 + step) / (10 + step)))
         pending.append(loss.detach())
         out_of_time = max_seconds is not None and time.perf_counter() - t_start >= max_seconds
-        if step % cfg.log_every == 0 or step == cfg.steps or out_of_time:
+        save = step % cfg.ckpt_every == 0 or step == cfg.steps or out_of_time
+        if save or step % cfg.log_every == 0:  # the loop ends only on a save step: nothing is left pending
             flush()
-        if step % cfg.ckpt_every == 0 or step == cfg.steps or out_of_time:
-            flush()
+        if save:
             ck = checkpoint()
             plot_losses(losses, out / "loss.png")
         if out_of_time:
             break
-    flush()
     return ck if ck is not None else checkpoint()
 
 
