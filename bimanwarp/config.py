@@ -5,7 +5,7 @@ Later stages (energy weights, MALA schedule, validation protocols) add their dat
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 #: Definition of an object's *diameter*, used everywhere (scaling, experiments): the largest
 #: distance between two points of the object, i.e. the largest distance between two vertices
@@ -453,3 +453,30 @@ class RenderConfig:
 LOOK = SceneLook()
 VIEW = ViewConfig()
 RENDER = RenderConfig()
+
+
+# ----------------------------------------------------------------------------- overrides (tools' --variant)
+def parse_overrides(text: str, *classes) -> tuple[dict, ...]:
+    """``"solver=cg,step_size=1e-3"`` -> one dict of field overrides per dataclass of ``classes``
+    (each KEY a field of one of them, its value coerced to the field's int/float/bool/str type);
+    ``"base"`` or ``""`` -> empty dicts. ValueError names the bad item and the fields allowed."""
+    kinds: dict[str, tuple[int, str]] = {}
+    for i, cls in enumerate(classes):
+        for f in fields(cls):
+            kinds.setdefault(f.name, (i, f.type if isinstance(f.type, str) else f.type.__name__))
+    out: tuple[dict, ...] = tuple({} for _ in classes)
+    if text.strip() in ("", "base"):
+        return out
+    for item in text.split(","):
+        key, _, val = (x.strip() for x in item.partition("="))
+        if key not in kinds or not val:
+            raise ValueError(f"{item!r} is not KEY=VALUE of a field of {'/'.join(c.__name__ for c in classes)} ({', '.join(sorted(kinds))})")
+        i, typ = kinds[key]
+        if typ == "bool" and val.lower() not in ("true", "false", "1", "0"):
+            raise ValueError(f"{item!r}: {key} takes true or false")
+        try:
+            out[i][key] = (int(val) if typ == "int" else float(val) if typ == "float"
+                           else val.lower() in ("true", "1") if typ == "bool" else val)
+        except ValueError:
+            raise ValueError(f"{item!r}: {key} takes a value of type {typ}") from None
+    return out

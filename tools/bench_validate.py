@@ -23,7 +23,7 @@ import json
 import platform
 import sys
 import time
-from dataclasses import asdict, fields, replace
+from dataclasses import asdict, replace
 
 import numpy as np
 import warp as wp
@@ -31,20 +31,12 @@ import warp as wp
 
 def parse_variant(text: str) -> dict:
     """``"solver=cg,tolerance=1e-6"`` -> ``{"solver": "cg", "tolerance": 1e-06}`` (``"base"`` -> ``{}``)."""
-    from bimanwarp.config import LiftProtocol
+    from bimanwarp.config import LiftProtocol, parse_overrides
 
-    if text.strip() in ("", "base"):
-        return {}
-    kinds = {f.name: f.type for f in fields(LiftProtocol)}
-    out = {}
-    for item in text.split(","):
-        key, _, val = item.partition("=")
-        key = key.strip()
-        if key not in kinds or not val:
-            raise SystemExit(f"--variant: {item!r} is not KEY=VALUE of a LiftProtocol field ({', '.join(sorted(kinds))})")
-        typ = kinds[key] if isinstance(kinds[key], str) else kinds[key].__name__
-        out[key] = int(val) if typ == "int" else float(val) if typ == "float" else val
-    return out
+    try:
+        return parse_overrides(text, LiftProtocol)[0]
+    except ValueError as e:
+        raise SystemExit(f"--variant: {e}") from None
 
 
 def kernel_profile(lift, n: int) -> dict[str, float]:

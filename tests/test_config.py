@@ -1,0 +1,22 @@
+"""The one config module: overrides parsed from the tools' KEY=VALUE text."""
+
+import pytest
+
+from bimanwarp.config import EnergyWeights, LiftProtocol, MalaConfig, parse_overrides
+
+
+def test_parse_overrides_types_and_classes():
+    lift, = parse_overrides("solver=cg,tolerance=1e-6,substeps=4", LiftProtocol)
+    assert lift == {"solver": "cg", "tolerance": 1e-6, "substeps": 4}
+    assert isinstance(lift["substeps"], int) and isinstance(lift["tolerance"], float)
+    mala, w = parse_overrides("step_size=2e-3,pen=1250,clamp_joints=false", MalaConfig, EnergyWeights)
+    assert mala == {"step_size": 2e-3, "clamp_joints": False} and w == {"pen": 1250.0}
+    assert parse_overrides("base", MalaConfig, EnergyWeights) == ({}, {})
+    assert parse_overrides(" ", LiftProtocol) == ({},)
+
+
+@pytest.mark.parametrize("text, words", [("nope=1", "is not KEY=VALUE"), ("substeps=", "is not KEY=VALUE"),
+                                         ("substeps=4.5", "of type int"), ("clamp_joints=maybe", "true or false")])
+def test_parse_overrides_errors_name_the_item(text, words):
+    with pytest.raises(ValueError, match=words):
+        parse_overrides(text, LiftProtocol, MalaConfig)

@@ -1,0 +1,95 @@
+#!/usr/bin/env python3
+"""Does the DDPM post-process repair a grasp that is *nearly* right? A study without the network.
+
+    python tools/postprocess_study.py --data ds/ --object basin_001 --n 24 --sigma 0,0.03,0.08 \\
+        --variant base --variant step_size=2e-3,temperature=1e-2 [--device cuda]
+
+The object's first ``--n`` successful dataset grasps (validated, so each holds) are perturbed by
+Gaussian noise of ``sigma`` times the per-dimension std of all successful grasps of ``--data``
+(the DDPM's normalization; sigma 0.028 / 0.079 / 0.30 are the schedule's sqrt((1 - a_t) / a_t) at
+t = 5 / 20 / 100, i.e. what q(x_t | x_0) adds), then post-processed by each ``--variant``
+(KEY=VALUE of :class:`~bimanwarp.config.MalaConfig` -- steps, step_size, temperature, ... -- or of
+:class:`~bimanwarp.config.EnergyWeights` -- fc, dis, pen, ...; ``base`` = the post-process of
+``bimanwarp sample``) and validated (paper protocol). Printed, one JSON line: per sigma the
+success of the perturbed grasps as they are, and per variant the success, held count and median
+penetration after the post-process, with the median distance it moved the root translations.
+A post-process that cannot bring back grasps perturbed by a few millimetres cannot rescue
+network samples either (README "BimanGrasp-DDPM").
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import replace
+
+import numpy as np
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", required=True, help="dataset folder (its successful grasps set the noise scale)")
+    ap.add_argument("--object", required=True, help="object whose successful grasps are perturbed")
+    ap.add_argument("--n", type=int, default=24, help="successful grasps to use")
+    ap.add_argument("--sigma", default="0,0.03,0.08", help="comma-separated noise levels (x per-dimension std)")
+    ap.add_argument("--variant", action="append", default=None, metavar="KEY=VALUE[,KEY=VALUE]")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--device", default=None, help="cpu or cuda (default: cuda if present)")
+    args = ap.parse_args()
+
+    import warp as wp
+
+    from bimanwarp.config import DEFAULT, EnergyWeights, MalaConfig, parse_overrides
+    from bimanwarp.dataset import iter_shards
+    from bimanwarp.ddpm.sample import POSTPROCESS, postprocess
+    from bimanwarp.device import quiet_warp, resolve_device
+    from bimanwarp.errors import BimanwarpError
+    from bimanwarp.hand import HandPair
+    from bimanwarp.validate import LiftTest, validate
+
+    try:
+        variants = [parse_overrides(v, MalaConfig, EnergyWeights) for v in (args.variant or ["base"])]
+        sigmas = [float(s) for s in args.sigma.split(",")]
+    except ValueError as e:
+        raise SystemExit(f"postprocess_study: {e}") from None
+    quiet_warp()
+    dev = resolve_device(args.device)
+    every = [np.asarray(s.grasps.pose)[np.asarray(s.validation.get("success", np.zeros(len(s.grasps.pose), bool)), bool)]
+             for s in iter_shards(args.data)]
+    std = np.concatenate(every).std(axis=0)
+    sh = next(iter_shards(args.data, [args.object]))
+    ok = np.asarray(sh.validation.get("success", np.zeros(len(sh.grasps.pose), bool)), bool)
+    if ok.sum() == 0:
+        raise BimanwarpError(f"{args.object}: no successful grasps in its shard")
+    pose0 = sh.grasps.pose[ok][: args.n].astype(np.float64)
+    n = len(pose0)
+    obj = sh.grasps.object_model()
+    hands = HandPair(device=dev)
+    lift = LiftTest(obj, hands, n, device=dev)
+    rng = np.random.default_rng(args.seed)
+    rows = []
+    for sigma in sigmas:
+        x = (pose0 + sigma * std * rng.standard_normal(pose0.shape)).astype(np.float32)
+        raw = validate(obj, x, hands, device=dev, lift_test=lift)
+        row = {"sigma": sigma, "noise_translation_mm": float(np.median(np.abs(x - pose0).reshape(n, 2, -1)[:, :, :3]) * 1e3),
+               "raw_success": int(raw.success.sum()), "raw_depth_mm": float(np.median(raw.penetration.total) * 1e3), "variants": []}
+        for mala_over, w_over in variants:
+            cfg = replace(POSTPROCESS, **mala_over)
+            ecfg = replace(DEFAULT.energy, weights=replace(DEFAULT.energy.weights, **w_over))
+            t0 = time.perf_counter()
+            pp = postprocess(obj, hands, wp.array(x, dtype=wp.float32, device=dev), cfg, seed=args.seed, energy_cfg=ecfg)
+            post_s = time.perf_counter() - t0
+            post = validate(obj, pp["pose"], hands, device=dev, lift_test=lift)
+            moved = np.linalg.norm((pp["pose"] - x).reshape(n, 2, -1)[:, :, :3], axis=2)
+            row["variants"].append({
+                "variant": {**mala_over, **w_over}, "success": int(post.success.sum()), "held": int(post.held.sum()),
+                "depth_mm": float(np.median(post.penetration.total) * 1e3),
+                "reasons": {r: int(c) for r, c in zip(*np.unique(post.reason, return_counts=True))},
+                "moved_mm": float(np.median(moved) * 1e3), "post_s": post_s})
+        rows.append(row)
+    print(json.dumps({"tool": "postprocess_study", "object": args.object, "grasps": n, "device": dev, "results": rows}))
+
+
+if __name__ == "__main__":
+    main()
