@@ -108,6 +108,10 @@ class MalaConfig:
     temp_decay: float = 0.95
     temp_period: int = 30
     mu: float = 0.98  #: RMSProp decay of the batch-mean squared gradient
+    #: RMSProp statistic per chain instead of the batch mean (the public code's): with the batch
+    #: mean, the chains with the largest gradients (a deep penetration, E_fc near an edge) set
+    #: every chain's step; per chain, each steps by its own gradient scale.
+    rmsprop_per_chain: bool = False
     noise: float = 0.1  #: Langevin noise factor: noise * sqrt(2 s T / sqrt(v))
     switch_prob: float = 0.5  #: contact switch probability min(switch_prob sqrt(T/T0), switch_max)
     switch_max: float = 0.9

@@ -67,9 +67,11 @@ class MalaOptimizer:
         self.new_contacts = dev_array(contacts, int, np.int32)
         self.buf = energy.allocate(B, requires_grad=True)
         self.ones = wp.ones(B, dtype=float, device=d)
-        self.mean_sq = wp.zeros(D, dtype=float, device=d)
-        self.ema = wp.zeros(D, dtype=float, device=d)
-        self.ema_hat = wp.zeros(D, dtype=float, device=d)
+        # RMSProp statistics: one row for the batch (the public code's) or one per chain
+        rows = B if cfg.rmsprop_per_chain else 1
+        self.mean_sq = wp.zeros((rows, D), dtype=float, device=d)
+        self.ema = wp.zeros((rows, D), dtype=float, device=d)
+        self.ema_hat = wp.zeros((rows, D), dtype=float, device=d)
         self.step_counter = wp.zeros(1, dtype=int, device=d)
         self.accepted = wp.zeros(1, dtype=int, device=d)
         self.nonfinite = wp.zeros(1, dtype=int, device=d)
@@ -104,8 +106,9 @@ class MalaOptimizer:
     def _step_body(self) -> None:
         c, d, B, hp = self.cfg, self.device, self.batch, self.energy.hands
         D = self.pose.shape[1]
-        wp.launch(K.batch_mean_square, dim=(B, D), inputs=[self.grad, 1.0 / B], outputs=[self.mean_sq], device=d)
-        wp.launch(K.rmsprop_update, dim=D, inputs=[self.mean_sq, c.mu, self.step_counter], outputs=[self.ema, self.ema_hat], device=d)
+        inv = 1.0 if c.rmsprop_per_chain else 1.0 / B
+        wp.launch(K.batch_mean_square, dim=(B, D), inputs=[self.grad, inv], outputs=[self.mean_sq], device=d)
+        wp.launch(K.rmsprop_update, dim=self.ema.shape, inputs=[self.mean_sq, c.mu, self.step_counter], outputs=[self.ema, self.ema_hat], device=d)
         wp.launch(K.langevin_proposal, dim=(B, D), inputs=[
             self.pose, self.grad, self.ema_hat, self.step_counter, self.seed, c.step_size, c.step_decay, c.step_period,
             c.temperature, c.temp_decay, c.temp_period, c.noise, hp.hand_dim, hp.joint_lower_wp, hp.joint_upper_wp,
@@ -155,6 +158,8 @@ class MalaOptimizer:
         self.new_pose, self.new_contacts = cut(self.pose, requires_grad=True), cut(self.contacts)
         self.pose, self.grad, self.contacts = cut(self.pose), cut(self.grad), cut(self.contacts)
         self.energy_cur, self.terms = cut(self.energy_cur), cut(self.terms)
+        if self.cfg.rmsprop_per_chain:
+            self.mean_sq, self.ema, self.ema_hat = cut(self.mean_sq), cut(self.ema), cut(self.ema_hat)
         self.buf = self.energy.allocate(B, requires_grad=True)
         self.ones = wp.ones(B, dtype=float, device=d)
         self.batch = B

@@ -13,27 +13,29 @@ def schedule(base: float, decay: float, period: int, step: int) -> float:
 
 
 @wp.kernel
-def batch_mean_square(grad: wp.array2d(dtype=float), inv_batch: float, out: wp.array(dtype=float)):
+def batch_mean_square(grad: wp.array2d(dtype=float), inv_batch: float, out: wp.array2d(dtype=float)):
+    """out[r, k] += g^2 inv_batch, r = 0 (one statistic for the batch: the public code's) or the
+    chain b (one per chain: ``out`` has a row per chain and ``inv_batch`` is 1)."""
     b, k = wp.tid()
     g = grad[b, k]
-    wp.atomic_add(out, k, g * g * inv_batch)
+    wp.atomic_add(out, wp.min(b, out.shape[0] - 1), k, g * g * inv_batch)
 
 
 @wp.kernel
-def rmsprop_update(mean_sq: wp.array(dtype=float), mu: float, step: wp.array(dtype=int), ema: wp.array(dtype=float), ema_hat: wp.array(dtype=float)):
-    """v = mu v + (1 - mu) mean_b(g^2); v_hat = v / (1 - mu^(k+1)) (bias-corrected)."""
-    k = wp.tid()
-    v = mu * ema[k] + (1.0 - mu) * mean_sq[k]
-    ema[k] = v
-    ema_hat[k] = v / (1.0 - wp.pow(mu, float(step[0] + 1)))
-    mean_sq[k] = 0.0
+def rmsprop_update(mean_sq: wp.array2d(dtype=float), mu: float, step: wp.array(dtype=int), ema: wp.array2d(dtype=float), ema_hat: wp.array2d(dtype=float)):
+    """v = mu v + (1 - mu) mean_b(g^2); v_hat = v / (1 - mu^(k+1)) (bias-corrected); per row."""
+    r, k = wp.tid()
+    v = mu * ema[r, k] + (1.0 - mu) * mean_sq[r, k]
+    ema[r, k] = v
+    ema_hat[r, k] = v / (1.0 - wp.pow(mu, float(step[0] + 1)))
+    mean_sq[r, k] = 0.0
 
 
 @wp.kernel
 def langevin_proposal(
     pose: wp.array2d(dtype=float),
     grad: wp.array2d(dtype=float),
-    ema_hat: wp.array(dtype=float),
+    ema_hat: wp.array2d(dtype=float),
     step: wp.array(dtype=int),
     seed: int,
     step_size: float,
@@ -49,12 +51,13 @@ def langevin_proposal(
     clamp: int,
     new_pose: wp.array2d(dtype=float),
 ):
-    """x' = x - s g / (sqrt(v) + eps) + noise sqrt(2 s T / (sqrt(v) + eps)) xi, joints clamped."""
+    """x' = x - s g / (sqrt(v) + eps) + noise sqrt(2 s T / (sqrt(v) + eps)) xi, joints clamped
+    (v: ``ema_hat`` row 0 for every chain, or the chain's own row)."""
     b, k = wp.tid()
     n = step[0]
     s = schedule(step_size, step_decay, step_period, n)
     T = schedule(temperature, temp_decay, temp_period, n)
-    pre = wp.sqrt(ema_hat[k]) + 1.0e-6
+    pre = wp.sqrt(ema_hat[wp.min(b, ema_hat.shape[0] - 1), k]) + 1.0e-6
     state = wp.rand_init(seed + n * 7919, b * pose.shape[1] + k)
     xi = wp.randn(state)
     x = pose[b, k] - s * grad[b, k] / pre + noise * wp.sqrt(2.0 * s * T / pre) * xi

@@ -67,6 +67,25 @@ def test_same_seed_same_result(hand_pair, demo_object):
     assert not np.array_equal(a.pose, c.pose)
 
 
+def test_rmsprop_per_chain_makes_chains_independent(hand_pair, demo_object):
+    """MalaConfig.rmsprop_per_chain: a chain steps by its own gradient scale, so chain 0 runs the
+    same path in a batch of 3 as alone; with the batch-mean statistic (default) the others change it."""
+    from dataclasses import replace
+
+    from bimanwarp.config import DEFAULT
+
+    pose, contacts = initialize(demo_object, hand_pair, 3, seed=2)
+    E = Energy(demo_object, hand_pair)
+
+    def chain0(n, per_chain):
+        opt = MalaOptimizer(E, pose[:n], contacts[:n], replace(DEFAULT.mala, rmsprop_per_chain=per_chain, switch_prob=0.0), seed=0)
+        opt.run(15)
+        return opt.result()["pose"][0]
+
+    np.testing.assert_allclose(chain0(3, True), chain0(1, True), rtol=0, atol=1e-6)
+    assert np.abs(chain0(3, False) - chain0(1, False)).max() > 1e-4
+
+
 def test_nan_grasp_does_not_poison_the_batch(hand_pair, demo_object):
     pose, contacts = initialize(demo_object, hand_pair, 4, seed=0)
     pose[0, 0] = np.nan  # a corrupt grasp: NaN everywhere downstream

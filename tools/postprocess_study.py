@@ -6,7 +6,7 @@
 
 The object's first ``--n`` successful dataset grasps (validated, so each holds) are perturbed by
 Gaussian noise of ``sigma`` times the per-dimension std of all successful grasps of ``--data``
-(the DDPM's normalization; sigma 0.028 / 0.079 / 0.30 are the schedule's sqrt((1 - a_t) / a_t) at
+(the DDPM's normalization; sigma 0.030 / 0.079 / 0.34 are the schedule's sqrt((1 - a_t) / a_t) at
 t = 5 / 20 / 100, i.e. what q(x_t | x_0) adds), then post-processed by each ``--variant``
 (KEY=VALUE of :class:`~bimanwarp.config.MalaConfig` -- steps, step_size, temperature, ... -- or of
 :class:`~bimanwarp.config.EnergyWeights` -- fc, dis, pen, ...; ``base`` = the post-process of
@@ -14,7 +14,8 @@ t = 5 / 20 / 100, i.e. what q(x_t | x_0) adds), then post-processed by each ``--
 success of the perturbed grasps as they are, and per variant the success, held count and median
 penetration after the post-process, with the median distance it moved the root translations.
 A post-process that cannot bring back grasps perturbed by a few millimetres cannot rescue
-network samples either (README "BimanGrasp-DDPM").
+network samples either (README "BimanGrasp-DDPM"). ``--ckpt`` adds a row of ``--n`` samples of
+that checkpoint for the object (``--sampler``), post-processed by the same variants.
 """
 
 from __future__ import annotations
@@ -32,8 +33,10 @@ def main() -> None:
     ap.add_argument("--data", required=True, help="dataset folder (its successful grasps set the noise scale)")
     ap.add_argument("--object", required=True, help="object whose successful grasps are perturbed")
     ap.add_argument("--n", type=int, default=24, help="successful grasps to use")
-    ap.add_argument("--sigma", default="0,0.03,0.08", help="comma-separated noise levels (x per-dimension std)")
+    ap.add_argument("--sigma", default="0,0.03,0.08", help="comma-separated noise levels (x per-dimension std); \"\" for none")
     ap.add_argument("--variant", action="append", default=None, metavar="KEY=VALUE[,KEY=VALUE]")
+    ap.add_argument("--ckpt", default=None, help="also post-process n samples of this DDPM checkpoint")
+    ap.add_argument("--sampler", default="ddpm", choices=("ddpm", "ddim"))
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--device", default=None, help="cpu or cuda (default: cuda if present)")
     args = ap.parse_args()
@@ -50,7 +53,7 @@ def main() -> None:
 
     try:
         variants = [parse_overrides(v, MalaConfig, EnergyWeights) for v in (args.variant or ["base"])]
-        sigmas = [float(s) for s in args.sigma.split(",")]
+        sigmas = [float(s) for s in args.sigma.split(",") if s.strip()]
     except ValueError as e:
         raise SystemExit(f"postprocess_study: {e}") from None
     quiet_warp()
@@ -68,12 +71,18 @@ def main() -> None:
     hands = HandPair(device=dev)
     lift = LiftTest(obj, hands, n, device=dev)
     rng = np.random.default_rng(args.seed)
+    sources = [({"sigma": sg}, (pose0 + sg * std * rng.standard_normal(pose0.shape)).astype(np.float32)) for sg in sigmas]
+    if args.ckpt:
+        from bimanwarp.ddpm.sample import sample_grasps
+
+        gs, _ = sample_grasps(obj, n, args.ckpt, device=dev, sampler=args.sampler, seed=args.seed, post=None, hands=hands)
+        sources.append(({"ddpm": args.sampler, "checkpoint_step": gs.meta["checkpoint_step"]}, gs.pose.astype(np.float32)))
     rows = []
-    for sigma in sigmas:
-        x = (pose0 + sigma * std * rng.standard_normal(pose0.shape)).astype(np.float32)
+    for label, x in sources:
         raw = validate(obj, x, hands, device=dev, lift_test=lift)
-        row = {"sigma": sigma, "noise_translation_mm": float(np.median(np.abs(x - pose0).reshape(n, 2, -1)[:, :, :3]) * 1e3),
-               "raw_success": int(raw.success.sum()), "raw_depth_mm": float(np.median(raw.penetration.total) * 1e3), "variants": []}
+        row = {**label, "raw_success": int(raw.success.sum()), "raw_depth_mm": float(np.median(raw.penetration.total) * 1e3), "variants": []}
+        if "sigma" in label:
+            row["noise_translation_mm"] = float(np.median(np.abs(x - pose0).reshape(n, 2, -1)[:, :, :3]) * 1e3)
         for mala_over, w_over in variants:
             cfg = replace(POSTPROCESS, **mala_over)
             ecfg = replace(DEFAULT.energy, weights=replace(DEFAULT.energy.weights, **w_over))
