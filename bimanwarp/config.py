@@ -110,7 +110,9 @@ class MalaConfig:
     mu: float = 0.98  #: RMSProp decay of the batch-mean squared gradient
     #: RMSProp statistic per chain instead of the batch mean (the public code's): with the batch
     #: mean, the chains with the largest gradients (a deep penetration, E_fc near an edge) set
-    #: every chain's step; per chain, each steps by its own gradient scale.
+    #: every chain's step; per chain, each steps by its own gradient scale. Off: it lowers the
+    #: final E_fc but not the failures (CPU, paper protocol: demo basin 75/96 against 63/96 over
+    #: two seeds, 8 library objects at 0.2 m 114/128 against 123/128; README "Grasp quality" 10).
     rmsprop_per_chain: bool = False
     noise: float = 0.1  #: Langevin noise factor: noise * sqrt(2 s T / sqrt(v))
     switch_prob: float = 0.5  #: contact switch probability min(switch_prob sqrt(T/T0), switch_max)
