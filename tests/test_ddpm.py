@@ -253,3 +253,34 @@ def test_bench_train_times_the_training_loop():
                for r in res["results"])
     bad = subprocess.run([sys.executable, str(tool), "--device", "cpu", "--steps", "12", "--warmup", "3"], capture_output=True, text=True, timeout=120)
     assert bad.returncode != 0 and "--warmup must be" in bad.stderr
+
+
+def test_postprocess_study_tool(tmp_path):
+    """tools/postprocess_study.py: one JSON line, a row per sigma with a result per variant; a bad
+    variant is refused before any work. (The grasps are 5-step ones marked successful by a stand-in
+    validator; the tool's own lift test decides their outcome.)"""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from bimanwarp import dataset as D
+
+    def all_ok(obj, grasps):
+        return {"success": np.ones(len(grasps), bool)}
+
+    all_ok.protocol = {"name": "all ok"}
+    D.run_dataset("library:basin_000", 2, tmp_path / "ds", steps=5, seed=0, device="cpu", validate_fn=all_ok)
+    tool = Path(__file__).resolve().parents[1] / "tools" / "postprocess_study.py"
+    args = [sys.executable, str(tool), "--data", str(tmp_path / "ds"), "--object", "basin_000", "--n", "1", "--device", "cpu"]
+    out = subprocess.run(args + ["--sigma", "0.05", "--variant", "base", "--variant", "steps=3,pen=200"],
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    assert res["tool"] == "postprocess_study" and res["grasps"] == 1 and [r["sigma"] for r in res["results"]] == [0.05]
+    r, = res["results"]
+    assert r["noise_translation_mm"] > 0 and 0 <= r["raw_success"] <= 1
+    assert [v["variant"] for v in r["variants"]] == [{}, {"steps": 3, "pen": 200.0}]
+    assert all(0 <= v["success"] <= v["held"] <= 1 and sum(v["reasons"].values()) == 1 and v["moved_mm"] >= 0 for v in r["variants"])
+    bad = subprocess.run(args + ["--variant", "nope=1"], capture_output=True, text=True, timeout=120)
+    assert bad.returncode != 0 and "is not KEY=VALUE" in bad.stderr
