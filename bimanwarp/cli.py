@@ -217,19 +217,18 @@ def _weight_overrides(items) -> dict:
     an unknown name, a malformed item or a negative / non-finite value."""
     from dataclasses import fields
 
-    from .config import EnergyWeights
+    from .config import EnergyWeights, parse_overrides
 
-    names = [f.name for f in fields(EnergyWeights)]
     out = {}
     for item in items:
-        name, eq, value = item.partition("=")
         try:
-            v = float(value) if eq else None
+            one = parse_overrides(item, EnergyWeights)[0]
         except ValueError:
-            v = None
-        if name.strip() not in names or v is None or not (np.isfinite(v) and v >= 0):
-            raise BimanwarpError(f"--weight takes NAME=VALUE with NAME one of {', '.join(names)} and VALUE >= 0, got {item!r}")
-        out[name.strip()] = v
+            one = {}
+        if not one or not all(np.isfinite(v) and v >= 0 for v in one.values()):
+            names = ", ".join(f.name for f in fields(EnergyWeights))
+            raise BimanwarpError(f"--weight takes NAME=VALUE with NAME one of {names} and VALUE >= 0, got {item!r}")
+        out.update(one)
     return out
 
 
