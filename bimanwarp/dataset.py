@@ -131,6 +131,12 @@ class Shard:
     def name(self) -> str:
         return self.grasps.object_name
 
+    @property
+    def success(self) -> np.ndarray:
+        """(G,) bool: the validator's success per grasp; all False for a shard made without validation."""
+        ok = self.validation.get("success")
+        return np.zeros(len(self.grasps.pose), bool) if ok is None else np.asarray(ok, bool)
+
 
 def shard_arrays(grasps, clean: np.ndarray, validation: dict[str, np.ndarray], diameter: float, content_hash: str,
                  cfg_hash: str, source: str) -> dict[str, np.ndarray]:

@@ -80,6 +80,7 @@ def test_shards_and_manifest(reference):
     sh = D.load_shard(reference / rec["shard"])
     assert sh.name == "tub_000" and len(sh.grasps) == N and sh.config_hash == rec["config_hash"]
     assert sh.diameter == pytest.approx(0.3, rel=1e-6) and sh.clean.shape == (N,) and sh.validation == {}
+    assert sh.success.dtype == bool and sh.success.shape == (N,) and not sh.success.any()  # unvalidated: no success
     assert sh.grasps.meta["dataset"]["object_seed"] == D.object_seed(SEED, "tub_000") == rec["seed"]
     from bimanwarp.grasps import GraspSet
 
@@ -195,6 +196,7 @@ def test_exception_mid_run_then_config_change(tmp_path, reference):
     sh = D.load_shard(out / "shards" / "basin_000.npz")
     assert set(sh.validation) == {"success", "lift_height", "reason", "displacement"} and sh.validation["success"].dtype == bool
     assert sh.validation["reason"].tolist() == ["ok", "slipped"] and sh.validation["displacement"].shape == (N, 6)
+    assert sh.success.tolist() == [True, False]
     from pxr import Usd
 
     path, = D.export_usd(out, ["basin_000"])

@@ -50,7 +50,7 @@ def main() -> None:
     model, ck = load_checkpoint(args.ckpt, tdev)
     sh = next(iter_shards(args.data, [args.object]))
     g = sh.grasps
-    ok = np.asarray(sh.validation.get("success", np.zeros(len(g.pose), bool)), bool)
+    ok = sh.success
     if ok.sum() == 0:
         raise BimanwarpError(f"{args.object}: no successful grasps in its shard")
     pose = g.pose[ok][: args.n].astype(np.float32)

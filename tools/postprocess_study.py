@@ -58,11 +58,12 @@ def main() -> None:
         raise SystemExit(f"postprocess_study: {e}") from None
     quiet_warp()
     dev = resolve_device(args.device)
-    every = [np.asarray(s.grasps.pose)[np.asarray(s.validation.get("success", np.zeros(len(s.grasps.pose), bool)), bool)]
-             for s in iter_shards(args.data)]
-    std = np.concatenate(every).std(axis=0)
-    sh = next(iter_shards(args.data, [args.object]))
-    ok = np.asarray(sh.validation.get("success", np.zeros(len(sh.grasps.pose), bool)), bool)
+    shards = {s.name: s for s in iter_shards(args.data)}
+    if args.object not in shards:
+        raise BimanwarpError(f"{args.data}: no finished object {args.object!r} in the manifest")
+    std = np.concatenate([s.grasps.pose[s.success] for s in shards.values()]).std(axis=0)
+    sh = shards[args.object]
+    ok = sh.success
     if ok.sum() == 0:
         raise BimanwarpError(f"{args.object}: no successful grasps in its shard")
     pose0 = sh.grasps.pose[ok][: args.n].astype(np.float64)
