@@ -328,6 +328,8 @@ def closed_targets(checker: PenetrationChecker, pose: np.ndarray, lift: LiftProt
     direction that decreases that clearance (central finite difference of the clearance, step
     1e-3 rad), clipped to the joint limits. "contact": :func:`contact_squeeze_targets`.
     """
+    if lift.squeeze_rule not in ("joint", "contact"):
+        raise BimanwarpError(f"LiftProtocol.squeeze_rule must be 'joint' or 'contact', got {lift.squeeze_rule!r}")
     if lift.squeeze_rule == "contact":
         return contact_squeeze_targets(checker, pose, lift)
     hp = checker.hands

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from bimanwarp.config import DEFAULT_VALIDATION, STRICT_VALIDATION, TRIAL_DIRECTIONS
+from bimanwarp.errors import BimanwarpError
 from bimanwarp.validate import LiftTest, PenetrationChecker, closed_targets, validate
 
 CFG = STRICT_VALIDATION
@@ -119,6 +120,8 @@ def test_contact_squeeze_pushes_contacts_along_their_normals(box, hand_pair, box
     lift = replace(CFG.lift, squeeze_rule="contact", close_fingers=0.2)
     checker = PenetrationChecker(box, hand_pair)
     tgt = closed_targets(checker, box_grasps.copy(), lift)
+    with pytest.raises(BimanwarpError, match="squeeze_rule must be"):
+        closed_targets(checker, box_grasps.copy(), replace(lift, squeeze_rule="contacts"))
     q = box_grasps.reshape(2, 2, -1)[:, :, 9:]
     assert np.all(np.abs(tgt - q) <= lift.close_fingers + 1e-9)
     np.testing.assert_array_equal(tgt[1], q[1])
