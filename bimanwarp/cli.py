@@ -261,7 +261,7 @@ def cmd_train_ddpm(args) -> int:
 
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-    from .ddpm.train import TrainConfig, load_training_data, split_objects, train
+    from .ddpm.train import TrainConfig, load_training_data, parse_widths, split_objects, train
 
     con = _console()
     cfg = TrainConfig()
@@ -269,6 +269,8 @@ def cmd_train_ddpm(args) -> int:
                                           ("ckpt_every", args.ckpt_every), ("seed", args.seed)) if v is not None}, amp=args.amp)
     if cfg.steps < 1 or cfg.batch < 1:
         raise BimanwarpError("--steps and --batch must be at least 1")
+    if args.widths is not None:
+        cfg = replace(cfg, model=replace(cfg.model, widths=parse_widths(args.widths)))
     if args.max_minutes is not None and not args.max_minutes > 0:
         raise BimanwarpError(f"--max-minutes must be positive, got {args.max_minutes}")
     device = args.device or ("cuda" if __import__("torch").cuda.is_available() else "cpu")
@@ -737,6 +739,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ckpt-every", type=int)
     p.add_argument("--seed", type=int)
     p.add_argument("--amp", action="store_true", help="bfloat16 autocast on CUDA")
+    p.add_argument("--widths", help="denoiser block widths, comma-separated (default: ModelConfig.widths, 512,256,128); "
+                   "a resumed run must use the checkpoint's")
     p.add_argument("--max-minutes", type=float, help="stop after this much training time, checkpoint written (rerun resumes)")
     p.add_argument("--no-resume", action="store_true")
     p.add_argument("--device", help="torch device (default: cuda if available)")

@@ -209,6 +209,14 @@ def test_cli_train_and_sample(tmp_path, hand_pair):
         np.savez(tmp_path / "ds" / "shards" / "basin.npz", **{k: z[k] for k in z.files}, success=np.ones(len(g), bool))
     assert main(["train-ddpm", "--data", str(tmp_path / "ds"), "--out", str(tmp_path / "ck"), "--steps", "4", "--batch", "4",
                  "--points", "128", "--ckpt-every", "2", "--device", "cpu"]) == 0
+    # --widths: another denoiser; resuming a checkpoint of another size is refused with the difference named
+    wide = ["train-ddpm", "--data", str(tmp_path / "ds"), "--out", str(tmp_path / "ckw"), "--steps", "2", "--batch", "4", "--points", "128",
+            "--device", "cpu", "--widths", "96,96,96"]
+    assert main(wide) == 0
+    assert load_checkpoint(tmp_path / "ckw")[1]["model_config"]["widths"] == (96, 96, 96)
+    assert main(wide[:-1] + ["64,32"]) == 2 and main(wide[:-1] + ["96,x"]) == 2
+    with pytest.raises(BimanwarpError, match=r"another model \(widths \(96, 96, 96\) \(asked: \(512, 256, 128\)\)"):
+        train(tmp_path / "ds", tmp_path / "ckw", TrainConfig(steps=3, batch=4, n_points=128), device="cpu")
     out = tmp_path / "s.usda"
     assert main(["sample", "--ckpt", str(tmp_path / "ck"), "--n", "3", "--sampler", "ddim", "--ddim-steps", "5",
                  "--post-steps", "3", "--device", "cpu", "--out", str(out)]) == 0
@@ -249,10 +257,17 @@ def test_bench_train_times_the_training_loop():
     assert out.returncode == 0, out.stderr[-2000:]
     res = json.loads(out.stdout.strip().splitlines()[-1])
     assert res["benchmark"] == "bench_train" and [r["batch"] for r in res["results"]] == [4, 8]
+    assert all(r["widths"] == [512, 256, 128] for r in res["results"])  # the default denoiser
     assert all(r["steps_per_s"] > 0 and abs(r["grasps_per_s"] - r["batch"] * r["steps_per_s"]) < 1e-6 * r["grasps_per_s"]
                for r in res["results"])
     bad = subprocess.run([sys.executable, str(tool), "--device", "cpu", "--steps", "12", "--warmup", "3"], capture_output=True, text=True, timeout=120)
     assert bad.returncode != 0 and "--warmup must be" in bad.stderr
+    two = subprocess.run([sys.executable, str(tool), "--device", "cpu", "--batch", "4", "--steps", "3", "--warmup", "1", "--log-every", "1",
+                          "--objects", "2", "--points", "32", "--widths", "32,16;48,48"], capture_output=True, text=True, timeout=300)
+    assert two.returncode == 0, two.stderr[-2000:]
+    assert [r["widths"] for r in json.loads(two.stdout.strip().splitlines()[-1])["results"]] == [[32, 16], [48, 48]]
+    bad = subprocess.run([sys.executable, str(tool), "--device", "cpu", "--widths", "32,-1"], capture_output=True, text=True, timeout=120)
+    assert bad.returncode != 0 and "widths must be positive" in bad.stderr
 
 
 def test_postprocess_study_tool(tmp_path):

@@ -4,6 +4,7 @@
     python tools/bench_train.py                          # CUDA if present: batches 1024,4096,16384
     python tools/bench_train.py --device cpu --batch 64,256 --steps 20
     python tools/bench_train.py --data ds/ --amp         # a real dataset instead of random grasps
+    python tools/bench_train.py --widths "512,256,128;1024,1024,1024"   # denoiser sizes, each at every batch
 
 Runs the real training loop (``train``, a fresh checkpoint folder per batch size, checkpoints
 and the loss plot only at the end) for ``--steps`` steps and times the steps after the first
@@ -37,11 +38,13 @@ def main(argv=None) -> int:
     ap.add_argument("--points", type=int, default=2048, help="points per cloud (TrainConfig.n_points)")
     ap.add_argument("--log-every", type=int, default=None, help="TrainConfig.log_every: steps between loss read-backs (default 10)")
     ap.add_argument("--amp", action="store_true", help="bfloat16 autocast (CUDA), as tools/device_run.sh trains")
+    ap.add_argument("--widths", default=None, help="';'-separated denoiser widths to time, each comma-separated (default: ModelConfig's)")
     args = ap.parse_args(argv)
 
     import torch
 
-    from bimanwarp.ddpm.train import ObjectGrasps, TrainConfig, load_training_data, train
+    from bimanwarp.errors import BimanwarpError
+    from bimanwarp.ddpm.train import ModelConfig, ObjectGrasps, TrainConfig, load_training_data, parse_widths, train
 
     device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
     cuda = device.startswith("cuda")
@@ -59,10 +62,15 @@ def main(argv=None) -> int:
         data = [ObjectGrasps(f"random_{i:03d}", rng.normal(0, 0.1, (args.points, 3)).astype(np.float32),
                              rng.normal(0, 1, (400, 62)).astype(np.float32), "random") for i in range(args.objects)]
         source = f"random: {args.objects} clouds x 400 grasps"
+    try:
+        widths = [parse_widths(w) for w in args.widths.split(";")] if args.widths else [ModelConfig().widths]
+    except BimanwarpError as e:
+        raise SystemExit(f"bench_train: {e}") from None
     results = []
-    for b in batches:
+    for w, b in ((w, b) for w in widths for b in batches):
         stamps: list[tuple[int, float]] = []  # (step, time) at the end of each loss window (train reads losses back every log_every steps)
-        cfg = replace(TrainConfig(), steps=steps, batch=b, n_points=args.points, ckpt_every=10**9, amp=args.amp, test_fraction=0.0, log_every=log_every)
+        cfg = replace(TrainConfig(), steps=steps, batch=b, n_points=args.points, ckpt_every=10**9, amp=args.amp, test_fraction=0.0, log_every=log_every,
+                      model=replace(TrainConfig().model, widths=w))
 
         def tick(step, loss):
             if step % cfg.log_every == 0 or step == steps:
@@ -75,8 +83,8 @@ def main(argv=None) -> int:
         s0, t0 = next((s, t) for s, t in stamps if s >= warmup)
         s1, t1 = stamps[-1]
         dt = (t1 - t0) / (s1 - s0)
-        results.append({"batch": b, "steps_per_s": 1.0 / dt, "grasps_per_s": b / dt, "ms_per_step": 1e3 * dt})
-        print(f"batch {b}: {1.0 / dt:.1f} steps/s ({b / dt:.0f} grasps/s)", flush=True, file=sys.stderr)
+        results.append({"widths": list(w), "batch": b, "steps_per_s": 1.0 / dt, "grasps_per_s": b / dt, "ms_per_step": 1e3 * dt})
+        print(f"widths {w} batch {b}: {1.0 / dt:.1f} steps/s ({b / dt:.0f} grasps/s)", flush=True, file=sys.stderr)
     name = torch.cuda.get_device_name(device) if cuda else platform.processor() or platform.machine()
     print(json.dumps({"benchmark": "bench_train", "device": device, "device_name": name, "torch": torch.__version__,
                       "amp": bool(args.amp and cuda), "data": source, "points": args.points, "steps": steps, "warmup": warmup, "log_every": log_every,

@@ -30,6 +30,17 @@ class ModelConfig:
         return GraspDiffusion(x_dim, Schedule(self.T, self.beta_start, self.beta_end), self.feature_dim, tuple(self.widths), tuple(self.point_widths))
 
 
+def parse_widths(text: str) -> tuple[int, ...]:
+    """``"1024,1024,1024"`` -> (1024, 1024, 1024): the denoiser's block widths (``ModelConfig.widths``)."""
+    try:
+        w = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        w = ()
+    if not w or min(w) < 1:
+        raise BimanwarpError(f"widths must be positive integers, comma-separated (e.g. 512,256,128), got {text!r}")
+    return w
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     steps: int = 20000
@@ -169,6 +180,11 @@ def train(data_dir: str | Path, out_dir: str | Path, cfg: TrainConfig = TrainCon
         _, ck = load_checkpoint(last, device)
         if ck["train_objects"] != train_names or ck["x_dim"] != x_dim:
             raise BimanwarpError(f"{last}: checkpoint was trained on other data; use another --out or --no-resume")
+        mine = asdict(cfg.model)
+        theirs = {k: tuple(v) if isinstance(v, list) else v for k, v in ck["model_config"].items()}
+        if theirs != mine:
+            diff = ", ".join(f"{k} {theirs.get(k)} (asked: {v})" for k, v in mine.items() if theirs.get(k) != v)
+            raise BimanwarpError(f"{last}: checkpoint has another model ({diff}); pass the same model settings, another --out or --no-resume")
         if "optim" not in ck:
             raise BimanwarpError(f"{last}: a weights-only checkpoint (for sampling); training cannot resume from it, use --no-resume")
         model.load_state_dict(ck["model"])
