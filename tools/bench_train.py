@@ -43,8 +43,8 @@ def main(argv=None) -> int:
 
     import torch
 
-    from bimanwarp.errors import BimanwarpError
     from bimanwarp.ddpm.train import ModelConfig, ObjectGrasps, TrainConfig, load_training_data, parse_widths, train
+    from bimanwarp.errors import BimanwarpError
 
     device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
     cuda = device.startswith("cuda")
