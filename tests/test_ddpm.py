@@ -214,6 +214,8 @@ def test_cli_train_and_sample(tmp_path, hand_pair):
             "--device", "cpu", "--widths", "96,96,96"]
     assert main(wide) == 0
     assert load_checkpoint(tmp_path / "ckw")[1]["model_config"]["widths"] == (96, 96, 96)
+    assert main(["sample", "--ckpt", str(tmp_path / "ckw"), "--n", "2", "--sampler", "ddim", "--ddim-steps", "2", "--post-steps", "0",
+                 "--device", "cpu", "--out", str(tmp_path / "w.usda")]) == 0  # sampling builds the recorded model
     assert main(wide[:-1] + ["64,32"]) == 2 and main(wide[:-1] + ["96,x"]) == 2
     with pytest.raises(BimanwarpError, match=r"another model \(widths \(96, 96, 96\) \(asked: \(512, 256, 128\)\)"):
         train(tmp_path / "ds", tmp_path / "ckw", TrainConfig(steps=3, batch=4, n_points=128), device="cpu")
