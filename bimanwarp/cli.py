@@ -622,11 +622,13 @@ def _add_weight_arg(p) -> None:
 
 
 def _add_validation_args(p) -> None:
+    from .config import SQUEEZE_RULES
+
     p.add_argument("--protocol", choices=("paper", "strict"), default="paper",
                    help="paper: lift test mu 3, gravity along 6 axes; strict: mu 0.6, squeeze + 10 N/kg external force, < 5 cm and < 15 deg")
     p.add_argument("--friction", type=float, help="override the protocol's friction (default 3.0)")
     p.add_argument("--close-fingers", type=float, help="close the fingers by this many radians towards their contacts first (default 0: off)")
-    p.add_argument("--squeeze-rule", choices=("joint", "contact"),
+    p.add_argument("--squeeze-rule", choices=SQUEEZE_RULES,
                    help="how --close-fingers / the strict squeeze closes: contact = contacts pushed 5 mm along their normals "
                         "(strict default), joint = every near joint turns the full step (paper-protocol default)")
     p.add_argument("--target-ramp", type=float, metavar="S", help="seconds over which the PD targets ramp to the closed pose (strict default 0.25; 0 = jump)")

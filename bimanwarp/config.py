@@ -158,6 +158,7 @@ class MalaConfig:
 
 
 SELECT_BY = ("energy", "fc")  #: the choices of ``MalaConfig.select_by``
+SQUEEZE_RULES = ("joint", "contact")  #: the choices of ``LiftProtocol.squeeze_rule``
 
 
 @dataclass(frozen=True)
@@ -246,7 +247,8 @@ class LiftProtocol:
     #: targets (``close_fingers``), as DexGraspBench interpolates its grasp -> squeeze controls;
     #: 0 = they jump at t = 0. Counts within the run (the settle phase of the strict protocol).
     target_ramp: float = 0.0
-    #: How ``close_fingers`` closes (:func:`bimanwarp.validate.closed_targets`): "joint" = every
+    #: How ``close_fingers`` closes (:func:`bimanwarp.validate.closed_targets`; one of
+    #: ``SQUEEZE_RULES``): "joint" = every
     #: joint near the object turns ``close_fingers`` rad toward it; "contact" = the damped
     #: least-squares joint step that pushes every contact ``squeeze_depth`` m along its inward
     #: normal (``squeeze_damping`` m^2; each joint's step at most ``close_fingers`` rad).

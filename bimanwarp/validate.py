@@ -82,7 +82,7 @@ import numpy as np
 import warp as wp
 
 from .assets import MIRROR, HandSpec
-from .config import DEFAULT_VALIDATION, DecompositionConfig, LiftProtocol, PenetrationCheck, ValidationConfig
+from .config import DEFAULT_VALIDATION, SQUEEZE_RULES, DecompositionConfig, LiftProtocol, PenetrationCheck, ValidationConfig
 from .device import resolve_device
 from .errors import BimanwarpError
 from .hand import HandPair, fk_numpy, matrix_from_rot6d, quat_to_matrix
@@ -328,8 +328,8 @@ def closed_targets(checker: PenetrationChecker, pose: np.ndarray, lift: LiftProt
     direction that decreases that clearance (central finite difference of the clearance, step
     1e-3 rad), clipped to the joint limits. "contact": :func:`contact_squeeze_targets`.
     """
-    if lift.squeeze_rule not in ("joint", "contact"):
-        raise BimanwarpError(f"LiftProtocol.squeeze_rule must be 'joint' or 'contact', got {lift.squeeze_rule!r}")
+    if lift.squeeze_rule not in SQUEEZE_RULES:
+        raise BimanwarpError(f"LiftProtocol.squeeze_rule must be one of {', '.join(SQUEEZE_RULES)}, got {lift.squeeze_rule!r}")
     if lift.squeeze_rule == "contact":
         return contact_squeeze_targets(checker, pose, lift)
     hp = checker.hands
