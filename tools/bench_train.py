@@ -17,6 +17,7 @@ overhead: if steps/s hardly falls as the batch grows, a larger batch is nearly f
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import platform
 import sys
@@ -43,7 +44,7 @@ def main(argv=None) -> int:
 
     import torch
 
-    from bimanwarp.ddpm.train import ModelConfig, ObjectGrasps, TrainConfig, load_training_data, parse_widths, train
+    from bimanwarp.ddpm.train import ObjectGrasps, TrainConfig, load_training_data, parse_widths, train
     from bimanwarp.errors import BimanwarpError
 
     device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
@@ -51,7 +52,8 @@ def main(argv=None) -> int:
     batches = [int(b) for b in (args.batch or ("1024,4096,16384" if cuda else "64,256")).split(",")]
     steps = args.steps or (200 if cuda else 20)
     warmup = args.warmup if args.warmup is not None else (20 if cuda else 3)
-    log_every = args.log_every or TrainConfig().log_every
+    base = TrainConfig()
+    log_every = args.log_every or base.log_every
     if not 0 <= warmup < steps - log_every:
         raise SystemExit(f"--warmup must be in [0, steps - {log_every}) (losses are read every {log_every} steps), got {warmup} with {steps} steps")
     if args.data:
@@ -63,14 +65,14 @@ def main(argv=None) -> int:
                              rng.normal(0, 1, (400, 62)).astype(np.float32), "random") for i in range(args.objects)]
         source = f"random: {args.objects} clouds x 400 grasps"
     try:
-        widths = [parse_widths(w) for w in args.widths.split(";")] if args.widths else [ModelConfig().widths]
+        widths = [parse_widths(w) for w in args.widths.split(";")] if args.widths else [base.model.widths]
     except BimanwarpError as e:
         raise SystemExit(f"bench_train: {e}") from None
     results = []
-    for w, b in ((w, b) for w in widths for b in batches):
+    for w, b in itertools.product(widths, batches):
         stamps: list[tuple[int, float]] = []  # (step, time) at the end of each loss window (train reads losses back every log_every steps)
-        cfg = replace(TrainConfig(), steps=steps, batch=b, n_points=args.points, ckpt_every=10**9, amp=args.amp, test_fraction=0.0, log_every=log_every,
-                      model=replace(TrainConfig().model, widths=w))
+        cfg = replace(base, steps=steps, batch=b, n_points=args.points, ckpt_every=10**9, amp=args.amp, test_fraction=0.0, log_every=log_every,
+                      model=replace(base.model, widths=w))
 
         def tick(step, loss):
             if step % cfg.log_every == 0 or step == steps:
