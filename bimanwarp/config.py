@@ -262,7 +262,7 @@ class LiftProtocol:
     ls_iterations: int = 25
     integrator: str = "implicitfast"
     solver: str = "newton"  #: constraint solver: "newton" or "cg"
-    tolerance: float = 1e-8  #: solver early-termination tolerance (MuJoCo's default)
+    tolerance: float = 1e-8  #: solver early-termination tolerance (MuJoCo's default; MuJoCo-Warp floors it at 1e-6 in float32)
     ls_tolerance: float = 0.01  #: line-search tolerance (MuJoCo's default)
     ccd_iterations: int = 35  #: GJK/EPA iterations of convex collision (MuJoCo's default)
     jacobian: str = "auto"  #: constraint Jacobian: "dense", "sparse" or "auto" (MuJoCo's default; sparse here)

@@ -65,6 +65,14 @@ copied into both state buffers at the start of the force phase (no host sync in 
 captured CUDA graph reads the same buffers). Success of a trial: displacement < 5 cm and turn
 < 15 deg from the pose at t = 0, relative to the fixed hands.
 
+**Capacities**: contacts and constraint rows beyond ``LiftProtocol.nconmax`` / ``njmax`` per
+world are dropped by MuJoCo-Warp without an error (it only prints). :meth:`LiftTest.run` reads
+the solver's per-world overflow bits (``["overflow"]``, :data:`CAPACITY_OVERFLOW`) and
+:func:`validate` rebuilds that chunk's model with both doubled (at most
+:data:`MAX_CAPACITY_REBUILDS` times; ``meta["capacity_rebuilds"]``) or raises, so no verdict
+comes from a world that lost contacts. (MuJoCo-Warp raises njmax to its own minimum, 264 for
+these hands, and floors the solver tolerance at 1e-6 in float32.)
+
 **Result** (:class:`ValidationResult`): per grasp success, displacement per trial, penetration
 depths and a failure reason (``penetration`` / ``no contact`` / ``slipped``), with ``summary()``.
 """
@@ -74,7 +82,7 @@ from __future__ import annotations
 import hashlib
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 from pathlib import Path
 
@@ -90,6 +98,12 @@ from .hand import collision_points as hand_collision_points
 from .kernels import penetration_check as kpen
 
 REASONS = ("ok", "penetration", "no contact", "slipped")
+#: MuJoCo-Warp's ``OverflowType`` bits for dropped contacts or constraint rows (NEFC | NJMAX_NNZ |
+#: BROADPHASE | NARROWPHASE | CCD; a test checks the value against mujoco_warp): a world that sets
+#: one ran with contacts missing, so its verdict is not trusted
+CAPACITY_OVERFLOW = 0b11111
+#: capacity doublings (nconmax and njmax per world) :func:`validate` tries before it gives up
+MAX_CAPACITY_REBUILDS = 2
 
 
 # ----------------------------------------------------------------------------- small helpers
@@ -493,6 +507,10 @@ class LiftTest:
             solver=lift.solver, tolerance=lift.tolerance, ls_tolerance=lift.ls_tolerance, ccd_iterations=lift.ccd_iterations,
             jacobian=lift.jacobian,
         )
+        # contacts or constraint rows beyond the capacities are dropped silently by the solver;
+        # run() reads its per-world overflow bits instead and validate() rebuilds bigger, so the
+        # solver's own per-substep warning print is muted for these bits only
+        self.solver.mjw_model.opt.warn_overflow = int(self.solver.mjw_model.opt.warn_overflow) & ~CAPACITY_OVERFLOW
         self.state_0, self.state_1 = m.state(), m.state()
         self.control = m.control()
         # strict protocol: per-world external force on the object (State.body_f -> xfrc_applied)
@@ -642,6 +660,7 @@ class LiftTest:
         for st in (self.state_0, self.state_1):  # no external force before the force phase
             st.body_f.zero_()
         self.solver.reset(self.state_0)
+        self.solver.mjw_data.overflow.zero_()  # bits accumulate over steps until cleared
         self.newton.eval_fk(m, m.joint_q, m.joint_qd, self.state_0)
         obj_idx = np.arange(self.n_worlds) * self.template_bodies + self.object_body
         if record is not None:
@@ -701,9 +720,10 @@ class LiftTest:
             return disp[: B * T].reshape(B, T), rot[: B * T].reshape(B, T)
 
         disp, rot = moved(final)
+        overflow = self.solver.mjw_data.overflow.numpy()[: B * T].reshape(B, T) & CAPACITY_OVERFLOW
         out = {
             "displacement": disp, "rotation": rot,
-            "final_q": final[: B * T].reshape(B, T, 7), "seconds": seconds, "steps": steps,
+            "final_q": final[: B * T].reshape(B, T, 7), "seconds": seconds, "steps": steps, "overflow": overflow,
         }
         if self._force is not None:
             out["settle_steps"] = settle
@@ -810,7 +830,7 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
     T = len(cfg.lift.directions)
     disp, rot = np.zeros((B, T)), np.zeros((B, T))
     chunk = lift_test.n_grasps if lift_test is not None else max(1, min(B, cfg.lift.max_worlds // T))
-    t_sim = 0.0
+    t_sim, rebuilds = 0.0, 0
     t0 = time.perf_counter()
     for s in range(0, B, chunk):
         part = pose[s : s + chunk]
@@ -818,6 +838,17 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
             lift_test = LiftTest(obj, hands, len(part), cfg, device=hands.device)
         targets = closed_targets(checker, part, cfg.lift) if cfg.lift.close_fingers > 0 else None
         r = lift_test.run(part, targets=targets)
+        while r["overflow"].any():  # dropped contacts or rows: the verdicts would be wrong
+            lt = lift_test.lift
+            if rebuilds == MAX_CAPACITY_REBUILDS:
+                raise BimanwarpError(
+                    f"validate: MuJoCo-Warp's contact/constraint buffers overflowed (OverflowType bits {int(np.bitwise_or.reduce(r['overflow'].ravel()))}) "
+                    f"in {int((r['overflow'] != 0).any(axis=1).sum())} of {len(part)} grasps even at nconmax {lt.nconmax} / njmax {lt.njmax} per world; "
+                    "raise LiftProtocol.nconmax / njmax")
+            rebuilds += 1
+            bigger = replace(cfg, lift=replace(lt, nconmax=2 * lt.nconmax, njmax=2 * lt.njmax))
+            lift_test = LiftTest(obj, hands, len(part), bigger, device=hands.device)
+            r = lift_test.run(part, targets=targets)
         disp[s : s + len(part)], rot[s : s + len(part)] = r["displacement"], r["rotation"]
         t_sim += r["seconds"]
         if callback is not None:
@@ -829,6 +860,8 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
     ok_pen = pen.total <= cfg.penetration.max_total
     meta = {"device": hands.device, "seconds": time.perf_counter() - t0, "sim_seconds": t_sim,
             "object_mass_kg": float(cfg.lift.density * obj.volume), "density": cfg.lift.density, "friction": cfg.lift.friction}
+    if rebuilds:
+        meta.update(capacity_rebuilds=rebuilds, nconmax=int(lift_test.lift.nconmax), njmax=int(lift_test.lift.njmax))
     if cfg.lift.close_fingers > 0:
         meta.update(squeeze_rule=cfg.lift.squeeze_rule, close_fingers_rad=float(cfg.lift.close_fingers), target_ramp_s=float(cfg.lift.target_ramp))
     if getattr(cfg.lift, "force_per_kg", 0.0) > 0:

@@ -192,3 +192,44 @@ def test_record_gives_every_body_of_the_recorded_grasp(lift_box, box_grasps, han
     t, _, _ = hand_pair.split_pose(box_grasps[1:2])
     np.testing.assert_allclose(tr[:, 0, :, 0, :3], np.broadcast_to(t[0, 0], (3, 6, 3)), atol=1e-6)  # right palm fixed
     np.testing.assert_allclose(tr[-1, 0, :, -1], r["final_q"][1], atol=0)
+
+
+# ----------------------------------------------------------------------------- solver capacities
+def test_capacity_bits_are_mujoco_warps():
+    from mujoco_warp import OverflowType as O
+
+    from bimanwarp.validate import CAPACITY_OVERFLOW
+
+    assert CAPACITY_OVERFLOW == int(O.NEFC | O.NJMAX_NNZ | O.BROADPHASE | O.NARROWPHASE | O.CCD)
+    assert not CAPACITY_OVERFLOW & int(O.ITERATIONS | O.LS_ITERATIONS)  # an iteration limit drops nothing
+
+
+def _inject_overflow(monkeypatch, below_nconmax):
+    """LiftTest.run reports a narrowphase overflow in grasp 0's third trial while nconmax < ``below_nconmax``."""
+    orig = LiftTest.run
+
+    def run(self, *a, **k):
+        r = orig(self, *a, **k)
+        if self.lift.nconmax < below_nconmax:
+            r["overflow"][0, 2] |= 8
+        return r
+
+    monkeypatch.setattr(LiftTest, "run", run)
+
+
+def test_overflow_rebuilds_with_doubled_capacity(box, hand_pair, box_grasps, lift_box, monkeypatch):
+    from bimanwarp.errors import BimanwarpError
+
+    assert lift_box.run(box_grasps, steps=3)["overflow"].shape == (2, 6)
+    assert not lift_box.run(box_grasps, steps=3)["overflow"].any()
+    short = replace(CFG, lift=replace(CFG.lift, duration=4 / CFG.lift.control_hz))  # 4 control steps
+    clean = validate(box, box_grasps, hand_pair, short, device="cpu")
+    assert "capacity_rebuilds" not in clean.meta
+    _inject_overflow(monkeypatch, below_nconmax=2 * CFG.lift.nconmax)  # gone after one doubling
+    r = validate(box, box_grasps, hand_pair, short, device="cpu")
+    assert r.meta["capacity_rebuilds"] == 1
+    assert (r.meta["nconmax"], r.meta["njmax"]) == (2 * CFG.lift.nconmax, 2 * CFG.lift.njmax)
+    np.testing.assert_allclose(r.displacement, clean.displacement, atol=1e-6)  # bigger buffers, same physics
+    _inject_overflow(monkeypatch, below_nconmax=10**9)  # never goes away: one clear error
+    with pytest.raises(BimanwarpError, match="overflowed .* in 1 of 2 grasps even at nconmax 512 / njmax 1280"):
+        validate(box, box_grasps, hand_pair, short, device="cpu")
