@@ -140,7 +140,7 @@ def main(argv=None) -> int:
                 "grasps_per_s_incl_build": B / (total_s + build_s),
                 "world_steps_per_s": world_steps / sim_s, "validate_s": total_s, "sim_s": sim_s, "build_s": build_s,
                 "warmup_s": warm_s, "success_rate": res.success_rate, "held_rate": float(np.mean(res.held)),
-                "failures": res.summary()["failures"],
+                "failures": res.summary()["failures"], "capacity_rebuilds": res.meta.get("capacity_rebuilds", 0),
             }
             if vi == 0:
                 first[B] = res
