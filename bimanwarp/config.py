@@ -266,10 +266,11 @@ class LiftProtocol:
     ls_tolerance: float = 0.01  #: line-search tolerance (MuJoCo's default)
     ccd_iterations: int = 35  #: GJK/EPA iterations of convex collision (MuJoCo's default)
     jacobian: str = "auto"  #: constraint Jacobian: "dense", "sparse" or "auto" (MuJoCo's default; sparse here)
-    #: Contact and constraint capacities **per world** (Newton 1.8 semantics). Measured on the
-    #: demo basin (17 convex pieces) with synthesized grasps: <= 42 constraint rows per world;
-    #: MuJoCo-Warp raises nconmax to its own minimum (74-90 here) on its own. njmax costs CPU
-    #: time (1024 ran 2x slower than 256), so it is not oversized.
+    #: Contact and constraint capacities **per world** (Newton 1.8 semantics; the contact pool,
+    #: nconmax x worlds, is shared). Measured on the demo basin (16 convex pieces), 16 synthesized
+    #: grasps: ~50 broadphase pairs and up to 54 constraint rows per world. njmax costs CPU time
+    #: (1024 ran 2x slower than 256), so it is not oversized; an overflow makes validate()
+    #: rebuild with both doubled (validate.CAPACITY_OVERFLOW), never a silent verdict.
     nconmax: int = 128
     njmax: int = 320
     #: Worlds per Newton model (= 6 x grasps per chunk); bigger batches run in chunks.

@@ -102,6 +102,11 @@ REASONS = ("ok", "penetration", "no contact", "slipped")
 #: BROADPHASE | NARROWPHASE | CCD; a test checks the value against mujoco_warp): a world that sets
 #: one ran with contacts missing, so its verdict is not trusted
 CAPACITY_OVERFLOW = 0b11111
+#: Where the model's template puts the hands (m, +x right hand, -x left) until :meth:`LiftTest.run`
+#: sets each world's grasp pose: away from the object and each other. MuJoCo-Warp sizes its
+#: buffers to at least the template's own contacts, and with both hands at the origin, inside the
+#: object, those were 90 contacts = 264 constraint rows, 6x what a grasp needs.
+TEMPLATE_PARK_X = 2.0
 #: capacity doublings (nconmax and njmax per world) :func:`validate` tries before it gives up
 MAX_CAPACITY_REBUILDS = 2
 
@@ -456,6 +461,12 @@ def _lerp(a: wp.array(dtype=float), b: wp.array(dtype=float), alpha: float, out:
     out[i] = a[i] + alpha * (b[i] - a[i])
 
 
+@wp.kernel
+def _or_into(bits: wp.array(dtype=int), acc: wp.array(dtype=int)):
+    i = wp.tid()
+    acc[i] = acc[i] | bits[i]
+
+
 def _tf(p, R) -> wp.transform:
     return wp.transform(wp.vec3(*np.asarray(p, dtype=np.float64)), wp.quat(*quat_xyzw_from_matrix(np.asarray(R))))
 
@@ -488,7 +499,7 @@ class LiftTest:
         if hands is not None:
             inert = hand_inertials(hands.spec)
             for h, (model, group) in enumerate(zip(hands.hands, (-2, -3))):
-                self._add_hand(tb, model.spec, inert if h == 0 else inert.mirrored(), group, model.side)
+                self._add_hand(tb, model.spec, inert if h == 0 else inert.mirrored(), group, model.side, park_x=(1 - 2 * h) * TEMPLATE_PARK_X)
         self._add_object(tb)
         self.template_joints = tb.joint_count
         self.template_coords = tb.joint_coord_count
@@ -511,6 +522,7 @@ class LiftTest:
         # run() reads its per-world overflow bits instead and validate() rebuilds bigger, so the
         # solver's own per-substep warning print is muted for these bits only
         self.solver.mjw_model.opt.warn_overflow = int(self.solver.mjw_model.opt.warn_overflow) & ~CAPACITY_OVERFLOW
+        self._overflow = wp.zeros(self.n_worlds, dtype=int, device=self.device)  # OR of every substep's bits
         self.state_0, self.state_1 = m.state(), m.state()
         self.control = m.control()
         # strict protocol: per-world external force on the object (State.body_f -> xfrc_applied)
@@ -530,11 +542,12 @@ class LiftTest:
     def _shape_cfg(self, group: int):
         return self.newton.ModelBuilder.ShapeConfig(mu=self.lift.friction, density=0.0, collision_group=group, margin=0.0, gap=0.0)
 
-    def _add_hand(self, tb, spec: HandSpec, inert: HandInertials, group: int, label: str) -> None:
+    def _add_hand(self, tb, spec: HandSpec, inert: HandInertials, group: int, label: str, park_x: float = 0.0) -> None:
         newton, lift = self.newton, self.lift
         R, t = fk_numpy(spec, np.zeros(spec.n_joints))
+        park = np.array([park_x, 0.0, 0.0])  # the template's root pose; run() sets every world's own
         links = [
-            tb.add_link(xform=_tf(t[k], R[k]), mass=float(inert.mass[k]), com=wp.vec3(*inert.com[k]),
+            tb.add_link(xform=_tf(t[k] + park, R[k]), mass=float(inert.mass[k]), com=wp.vec3(*inert.com[k]),
                         inertia=wp.mat33(*inert.inertia[k].ravel()), lock_inertia=True, label=f"{label}/{spec.body_names[k]}")
             for k in range(spec.n_bodies)
         ]
@@ -544,7 +557,7 @@ class LiftTest:
             p = int(spec.body_parent[k])
             if p < 0:
                 self.root_joints.append(tb.joint_count)
-                joints.append(tb.add_joint_fixed(-1, links[k], label=f"{label}/root"))
+                joints.append(tb.add_joint_fixed(-1, links[k], parent_xform=_tf(park, np.eye(3)), label=f"{label}/root"))
                 continue
             j = int(spec.body_joint[k])
             a = spec.joint_pos[k]
@@ -625,6 +638,8 @@ class LiftTest:
         dt = self.lift.dt
         for _ in range(self.lift.substeps):
             self.solver.step(self.state_0, self.state_1, self.control, None, dt)
+            # the solver clears its overflow bits before every step: keep them for the whole run
+            wp.launch(_or_into, dim=self.n_worlds, inputs=[self.solver.mjw_data.overflow], outputs=[self._overflow], device=self.device)
             self.state_0, self.state_1 = self.state_1, self.state_0
 
     def run(self, grasps=None, targets: np.ndarray | None = None, steps: int | None = None, record=None,
@@ -660,7 +675,7 @@ class LiftTest:
         for st in (self.state_0, self.state_1):  # no external force before the force phase
             st.body_f.zero_()
         self.solver.reset(self.state_0)
-        self.solver.mjw_data.overflow.zero_()  # bits accumulate over steps until cleared
+        self._overflow.zero_()
         self.newton.eval_fk(m, m.joint_q, m.joint_qd, self.state_0)
         obj_idx = np.arange(self.n_worlds) * self.template_bodies + self.object_body
         if record is not None:
@@ -720,7 +735,7 @@ class LiftTest:
             return disp[: B * T].reshape(B, T), rot[: B * T].reshape(B, T)
 
         disp, rot = moved(final)
-        overflow = self.solver.mjw_data.overflow.numpy()[: B * T].reshape(B, T) & CAPACITY_OVERFLOW
+        overflow = self._overflow.numpy()[: B * T].reshape(B, T) & CAPACITY_OVERFLOW
         out = {
             "displacement": disp, "rotation": rot,
             "final_q": final[: B * T].reshape(B, T, 7), "seconds": seconds, "steps": steps, "overflow": overflow,

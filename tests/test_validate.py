@@ -204,32 +204,19 @@ def test_capacity_bits_are_mujoco_warps():
     assert not CAPACITY_OVERFLOW & int(O.ITERATIONS | O.LS_ITERATIONS)  # an iteration limit drops nothing
 
 
-def _inject_overflow(monkeypatch, below_nconmax):
-    """LiftTest.run reports a narrowphase overflow in grasp 0's third trial while nconmax < ``below_nconmax``."""
-    orig = LiftTest.run
-
-    def run(self, *a, **k):
-        r = orig(self, *a, **k)
-        if self.lift.nconmax < below_nconmax:
-            r["overflow"][0, 2] |= 8
-        return r
-
-    monkeypatch.setattr(LiftTest, "run", run)
-
-
-def test_overflow_rebuilds_with_doubled_capacity(box, hand_pair, box_grasps, lift_box, monkeypatch):
+def test_overflow_rebuilds_with_doubled_capacity(box, hand_pair, box_grasps, lift_box):
+    """Real overflows: the squeeze grasp needs 36 contacts and up to 38 constraint rows per world."""
     from bimanwarp.errors import BimanwarpError
 
-    assert lift_box.run(box_grasps, steps=3)["overflow"].shape == (2, 6)
-    assert not lift_box.run(box_grasps, steps=3)["overflow"].any()
+    r = lift_box.run(box_grasps, steps=3)
+    assert r["overflow"].shape == (2, 6) and not r["overflow"].any()
     short = replace(CFG, lift=replace(CFG.lift, duration=4 / CFG.lift.control_hz))  # 4 control steps
     clean = validate(box, box_grasps, hand_pair, short, device="cpu")
     assert "capacity_rebuilds" not in clean.meta
-    _inject_overflow(monkeypatch, below_nconmax=2 * CFG.lift.nconmax)  # gone after one doubling
-    r = validate(box, box_grasps, hand_pair, short, device="cpu")
-    assert r.meta["capacity_rebuilds"] == 1
-    assert (r.meta["nconmax"], r.meta["njmax"]) == (2 * CFG.lift.nconmax, 2 * CFG.lift.njmax)
-    np.testing.assert_allclose(r.displacement, clean.displacement, atol=1e-6)  # bigger buffers, same physics
-    _inject_overflow(monkeypatch, below_nconmax=10**9)  # never goes away: one clear error
-    with pytest.raises(BimanwarpError, match="overflowed .* in 1 of 2 grasps even at nconmax 512 / njmax 1280"):
-        validate(box, box_grasps, hand_pair, short, device="cpu")
+    small = replace(short, lift=replace(short.lift, nconmax=8, njmax=40))  # contacts and rows dropped
+    r = validate(box, box_grasps, hand_pair, small, device="cpu")
+    assert (r.meta["capacity_rebuilds"], r.meta["nconmax"], r.meta["njmax"]) == (1, 16, 80)
+    np.testing.assert_allclose(r.displacement, clean.displacement, atol=1e-6)  # the rebuilt model's physics
+    tiny = replace(short, lift=replace(short.lift, nconmax=1, njmax=4))  # still too small after two doublings
+    with pytest.raises(BimanwarpError, match="overflowed .* in 2 of 2 grasps even at nconmax 4 / njmax 16"):
+        validate(box, box_grasps, hand_pair, tiny, device="cpu")
