@@ -799,8 +799,10 @@ class ValidationResult:
     def __str__(self) -> str:
         s = self.summary()
         f = s["failures"]
+        grown = (f"; solver buffers grown to nconmax {s['nconmax']} / njmax {s['njmax']} per world after an overflow"
+                 if s.get("capacity_rebuilds") else "")
         return (f"{s['success']}/{s['grasps']} grasps valid ({100 * s['success_rate']:.2f} %); failures: "
-                f"penetration {f['penetration']}, no contact {f['no contact']}, slipped {f['slipped']}")
+                f"penetration {f['penetration']}, no contact {f['no contact']}, slipped {f['slipped']}{grown}")
 
     def as_arrays(self) -> dict[str, np.ndarray]:
         """Flat arrays for ``.npz`` / USD attributes (keys ``valid_*``)."""

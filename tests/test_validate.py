@@ -216,6 +216,8 @@ def test_overflow_rebuilds_with_doubled_capacity(box, hand_pair, box_grasps, lif
     small = replace(short, lift=replace(short.lift, nconmax=8, njmax=40))  # contacts and rows dropped
     r = validate(box, box_grasps, hand_pair, small, device="cpu")
     assert (r.meta["capacity_rebuilds"], r.meta["nconmax"], r.meta["njmax"]) == (1, 16, 80)
+    assert str(r).endswith("solver buffers grown to nconmax 16 / njmax 80 per world after an overflow")
+    assert "grown" not in str(clean)
     np.testing.assert_allclose(r.displacement, clean.displacement, atol=1e-6)  # the rebuilt model's physics
     tiny = replace(short, lift=replace(short.lift, nconmax=1, njmax=4))  # still too small after two doublings
     with pytest.raises(BimanwarpError, match="overflowed .* in 2 of 2 grasps even at nconmax 4 / njmax 16"):
