@@ -265,10 +265,12 @@ def cmd_train_ddpm(args) -> int:
 
     con = _console()
     cfg = TrainConfig()
-    cfg = replace(cfg, **{k: v for k, v in (("steps", args.steps), ("batch", args.batch), ("lr", args.lr), ("n_points", args.points),
+    cfg = replace(cfg, **{k: v for k, v in (("steps", args.steps), ("batch", args.batch), ("lr", args.lr), ("lr_final", args.lr_final), ("n_points", args.points),
                                           ("ckpt_every", args.ckpt_every), ("seed", args.seed)) if v is not None}, amp=args.amp)
     if cfg.steps < 1 or cfg.batch < 1:
         raise BimanwarpError("--steps and --batch must be at least 1")
+    if cfg.lr_final is not None and not 0 <= cfg.lr_final <= cfg.lr:
+        raise BimanwarpError(f"--lr-final must be in [0, --lr = {cfg.lr}], got {cfg.lr_final}")
     if args.widths is not None:
         cfg = replace(cfg, model=replace(cfg.model, widths=parse_widths(args.widths)))
     if args.max_minutes is not None and not args.max_minutes > 0:
@@ -737,6 +739,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int)
     p.add_argument("--batch", type=int)
     p.add_argument("--lr", type=float)
+    p.add_argument("--lr-final", type=float, help="cosine-decay the learning rate from --lr to this at --steps (default: constant)")
     p.add_argument("--points", type=int, help="object surface points per cloud (default 2048)")
     p.add_argument("--ckpt-every", type=int)
     p.add_argument("--seed", type=int)

@@ -1,5 +1,7 @@
 """BimanGrasp-DDPM: shapes, schedule, overfitting a toy set, checkpoints, post-process, errors."""
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -147,6 +149,20 @@ def test_time_budget_stops_with_a_checkpoint_and_resumes_exactly(tmp_path):
         torch.testing.assert_close(resumed["model"][k], v, rtol=0, atol=0)
 
 
+def test_cosine_learning_rate_follows_the_step_and_resumes_exactly(tmp_path):
+    data = toy_data()
+    cfg = TrainConfig(steps=12, batch=16, lr=1e-3, lr_final=1e-5, n_points=64, test_fraction=0.0, ckpt_every=100, model=TINY)
+    full = train(None, tmp_path / "a", cfg, device="cpu", resume=False, data=data)
+    last = 1e-5 + 0.5 * (1e-3 - 1e-5) * (1 + math.cos(math.pi * 11 / 12))  # the rate of the 12th step
+    assert full["optim"]["param_groups"][0]["lr"] == pytest.approx(last, rel=1e-12)
+    train(None, tmp_path / "b", cfg, device="cpu", resume=False, data=data, max_seconds=0.0)  # one step, then resumed
+    resumed = train(None, tmp_path / "b", cfg, device="cpu", resume=True, data=data)
+    for k, v in full["model"].items():
+        torch.testing.assert_close(resumed["model"][k], v, rtol=0, atol=0)
+    const = train(None, tmp_path / "c", TrainConfig(**{**cfg.__dict__, "lr_final": None, "steps": 2}), device="cpu", resume=False, data=data)
+    assert const["optim"]["param_groups"][0]["lr"] == 1e-3
+
+
 def test_bad_checkpoints(tmp_path):
     with pytest.raises(BimanwarpError, match="no checkpoint"):
         load_checkpoint(tmp_path / "missing")
@@ -217,6 +233,9 @@ def test_cli_train_and_sample(tmp_path, hand_pair):
     assert main(["sample", "--ckpt", str(tmp_path / "ckw"), "--n", "2", "--sampler", "ddim", "--ddim-steps", "2", "--post-steps", "0",
                  "--device", "cpu", "--out", str(tmp_path / "w.usda")]) == 0  # sampling builds the recorded model
     assert main(wide[:-1] + ["64,32"]) == 2 and main(wide[:-1] + ["96,x"]) == 2
+    assert main(wide + ["--no-resume", "--lr-final", "1e-3"]) == 2  # above --lr (2e-4): refused before training
+    assert main(wide + ["--no-resume", "--lr", "1e-3", "--lr-final", "1e-5"]) == 0
+    assert load_checkpoint(tmp_path / "ckw")[1]["train_config"]["lr_final"] == 1e-5
     with pytest.raises(BimanwarpError, match=r"another model \(widths \(96, 96, 96\) \(asked: \(512, 256, 128\)\)"):
         train(tmp_path / "ds", tmp_path / "ckw", TrainConfig(steps=3, batch=4, n_points=128), device="cpu")
     out = tmp_path / "s.usda"

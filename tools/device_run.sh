@@ -20,7 +20,7 @@
 #                                 an earlier archive: .devstage/ds_prev.tar.xz, carried); 3 processes ran 2.7x one
 #   pack                       -> the dataset as one archive under $OUT
 #   train                      -> #6: train the DDPM on the dataset for DDPM_MIN minutes, batch DDPM_BATCH (1024), up to
-#                                 DDPM_STEPS (20000) steps in all (resumes: repeat to train on); DDPM_WIDTHS, DDPM_LR
+#                                 DDPM_STEPS (20000) steps in all (resumes: repeat to train on); DDPM_WIDTHS, DDPM_LR, DDPM_LR_FINAL (cosine decay to it at DDPM_STEPS)
 #                                 (the train-ddpm defaults unless set)
 #   ddpm                       -> #6: denoising test, then held-out (100-step and DDPM_REFINE post-process) and seen objects
 #   sample                     -> #6: bench_sample (trained checkpoint if ddpm ran, else untrained timing)
@@ -120,7 +120,7 @@ PYEOF
                cp "$work/ds/manifest.json" "$out/manifest.json" ;;
     pack)      (cd "$work" && tar -cf - ds | xz -T0 -6 > "$out/dataset.tar.xz") ; ls -la "$out/dataset.tar.xz" ;;
     train)     # resumes from $work/ckpt: run again (next call, machine still warm) to train on
-               timeout ${T_TRAIN:-$(( ${DDPM_MIN:-3} * 60 + 60 ))} $PY -m bimanwarp.cli train-ddpm --data "$work/ds" --out "$work/ckpt" --steps ${DDPM_STEPS:-20000} --batch ${DDPM_BATCH:-1024} ${DDPM_LR:+--lr $DDPM_LR} ${DDPM_WIDTHS:+--widths $DDPM_WIDTHS} --amp --max-minutes ${DDPM_MIN:-3} > "$out/train.log" 2>&1
+               timeout ${T_TRAIN:-$(( ${DDPM_MIN:-3} * 60 + 60 ))} $PY -m bimanwarp.cli train-ddpm --data "$work/ds" --out "$work/ckpt" --steps ${DDPM_STEPS:-20000} --batch ${DDPM_BATCH:-1024} ${DDPM_LR:+--lr $DDPM_LR} ${DDPM_LR_FINAL:+--lr-final $DDPM_LR_FINAL} ${DDPM_WIDTHS:+--widths $DDPM_WIDTHS} --amp --max-minutes ${DDPM_MIN:-3} > "$out/train.log" 2>&1
                cp "$work"/ckpt/*.png "$out/" 2>/dev/null
                # the weight average only (no optimizer state, no raw weights: 12 MB, under the tool's 16 MB a file); sampling reads it as a checkpoint
                $PY -c "import torch,sys; ck=torch.load(sys.argv[1], weights_only=False); ck.pop('optim'); e=ck.pop('ema', None); ck['model']=e if e is not None else ck['model']; torch.save(ck, sys.argv[2])" "$work/ckpt/last.pt" "$out/model.pt" ;;

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import math
 import os
 import time
 from dataclasses import asdict, dataclass, field
@@ -46,6 +47,9 @@ class TrainConfig:
     steps: int = 20000
     batch: int = 256
     lr: float = 2e-4
+    #: cosine decay of the learning rate from ``lr`` at step 0 to ``lr_final`` at ``steps``
+    #: (None: ``lr`` throughout); set ``steps`` to the run's real length when using it
+    lr_final: float | None = None
     n_points: int = 2048  #: object surface points per cloud
     test_fraction: float = 0.25  #: objects held out (paper: 75 % / 25 %)
     ckpt_every: int = 1000
@@ -251,6 +255,10 @@ def train(data_dir: str | Path, out_dir: str | Path, cfg: TrainConfig = TrainCon
             loss = model.loss(poses_t[to_device(sel)], pts_t[to_device(objs)], to_device(which.astype(np.int64)))
         opt.zero_grad(set_to_none=True)
         loss.backward()
+        if cfg.lr_final is not None:
+            lr_t = cfg.lr_final + 0.5 * (cfg.lr - cfg.lr_final) * (1.0 + math.cos(math.pi * min(step, cfg.steps) / cfg.steps))
+            for g in opt.param_groups:
+                g["lr"] = lr_t
         opt.step()
         step += 1
         if ema is not None:
