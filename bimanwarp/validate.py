@@ -70,8 +70,9 @@ world are dropped by MuJoCo-Warp without an error (it only prints). :meth:`LiftT
 the solver's per-world overflow bits (``["overflow"]``, :data:`CAPACITY_OVERFLOW`) and
 :func:`validate` rebuilds that chunk's model with both doubled (at most
 :data:`MAX_CAPACITY_REBUILDS` times; ``meta["capacity_rebuilds"]``) or raises, so no verdict
-comes from a world that lost contacts. (MuJoCo-Warp raises njmax to its own minimum, 264 for
-these hands, and floors the solver tolerance at 1e-6 in float32.)
+comes from a world that lost contacts. MuJoCo-Warp sizes its buffers to at least the
+template world's own contacts, so the template parks the hands away from the object
+(:data:`TEMPLATE_PARK_X`). (It also floors the solver tolerance at 1e-6 in float32.)
 
 **Result** (:class:`ValidationResult`): per grasp success, displacement per trial, penetration
 depths and a failure reason (``penetration`` / ``no contact`` / ``slipped``), with ``summary()``.
