@@ -750,6 +750,25 @@ class LiftTest:
         return out
 
 
+def _run_with_capacity(lift_test: LiftTest, part, targets, rebuilds: int = 0, **run_kw) -> tuple[dict, LiftTest, int]:
+    """``lift_test.run``, rebuilt with nconmax and njmax doubled while the solver reports dropped
+    contacts or rows (:data:`CAPACITY_OVERFLOW`), at most :data:`MAX_CAPACITY_REBUILDS` doublings
+    counted in ``rebuilds`` over the caller's runs. Returns (result, the LiftTest that made it, rebuilds)."""
+    r = lift_test.run(part, targets=targets, **run_kw)
+    while r["overflow"].any():  # dropped contacts or rows: the verdicts would be wrong
+        lt = lift_test.lift
+        if rebuilds == MAX_CAPACITY_REBUILDS:
+            raise BimanwarpError(
+                f"lift test: MuJoCo-Warp's contact/constraint buffers overflowed (OverflowType bits {int(np.bitwise_or.reduce(r['overflow'].ravel()))}) "
+                f"in {int((r['overflow'] != 0).any(axis=1).sum())} of {len(r['overflow'])} grasps even at nconmax {lt.nconmax} / njmax {lt.njmax} per world; "
+                "raise LiftProtocol.nconmax / njmax")
+        rebuilds += 1
+        bigger = replace(lift_test.cfg, lift=replace(lt, nconmax=2 * lt.nconmax, njmax=2 * lt.njmax))
+        lift_test = LiftTest(lift_test.obj, lift_test.hands, lift_test.n_grasps, bigger, device=lift_test.device, parts=lift_test.parts)
+        r = lift_test.run(part, targets=targets, **run_kw)
+    return r, lift_test, rebuilds
+
+
 # ----------------------------------------------------------------------------- results
 @dataclass
 class ValidationResult:
@@ -855,18 +874,7 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
         if lift_test is None or lift_test.n_grasps < len(part):
             lift_test = LiftTest(obj, hands, len(part), cfg, device=hands.device)
         targets = closed_targets(checker, part, cfg.lift) if cfg.lift.close_fingers > 0 else None
-        r = lift_test.run(part, targets=targets)
-        while r["overflow"].any():  # dropped contacts or rows: the verdicts would be wrong
-            lt = lift_test.lift
-            if rebuilds == MAX_CAPACITY_REBUILDS:
-                raise BimanwarpError(
-                    f"validate: MuJoCo-Warp's contact/constraint buffers overflowed (OverflowType bits {int(np.bitwise_or.reduce(r['overflow'].ravel()))}) "
-                    f"in {int((r['overflow'] != 0).any(axis=1).sum())} of {len(part)} grasps even at nconmax {lt.nconmax} / njmax {lt.njmax} per world; "
-                    "raise LiftProtocol.nconmax / njmax")
-            rebuilds += 1
-            bigger = replace(cfg, lift=replace(lt, nconmax=2 * lt.nconmax, njmax=2 * lt.njmax))
-            lift_test = LiftTest(obj, hands, len(part), bigger, device=hands.device)
-            r = lift_test.run(part, targets=targets)
+        r, lift_test, rebuilds = _run_with_capacity(lift_test, part, targets, rebuilds)
         disp[s : s + len(part)], rot[s : s + len(part)] = r["displacement"], r["rotation"]
         t_sim += r["seconds"]
         if callback is not None:
@@ -913,7 +921,7 @@ def record_grasp(obj, grasps, index: int, cfg: ValidationConfig = DEFAULT_VALIDA
     part = pose[int(index) : int(index) + 1]
     lift = LiftTest(obj, hands, 1, cfg, device=device if device is not None else hands.device)
     targets = closed_targets(PenetrationChecker(obj, hands, cfg.penetration), part, cfg.lift) if cfg.lift.close_fingers > 0 else None
-    r = lift.run(part, targets=targets, steps=steps, record=[0])
+    r, _, _ = _run_with_capacity(lift, part, targets, steps=steps, record=[0])
     return r["trajectory"][:, 0], r["body_labels"]
 
 

@@ -219,6 +219,11 @@ def test_overflow_rebuilds_with_doubled_capacity(box, hand_pair, box_grasps, lif
     assert str(r).endswith("solver buffers grown to nconmax 16 / njmax 80 per world after an overflow")
     assert "grown" not in str(clean)
     np.testing.assert_allclose(r.displacement, clean.displacement, atol=1e-6)  # the rebuilt model's physics
+    from bimanwarp.validate import record_grasp  # the recorder runs through the same check
+
+    a, _ = record_grasp(box, box_grasps, 0, short, hands=hand_pair, device="cpu")
+    b, _ = record_grasp(box, box_grasps, 0, small, hands=hand_pair, device="cpu")
+    np.testing.assert_allclose(b, a, atol=1e-6)
     tiny = replace(short, lift=replace(short.lift, nconmax=1, njmax=4))  # still too small after two doublings
     with pytest.raises(BimanwarpError, match="overflowed .* in 2 of 2 grasps even at nconmax 4 / njmax 16"):
         validate(box, box_grasps, hand_pair, tiny, device="cpu")
