@@ -269,8 +269,6 @@ def cmd_train_ddpm(args) -> int:
                                           ("ckpt_every", args.ckpt_every), ("seed", args.seed)) if v is not None}, amp=args.amp)
     if cfg.steps < 1 or cfg.batch < 1:
         raise BimanwarpError("--steps and --batch must be at least 1")
-    if cfg.lr_final is not None and not 0 <= cfg.lr_final <= cfg.lr:
-        raise BimanwarpError(f"--lr-final must be in [0, --lr = {cfg.lr}], got {cfg.lr_final}")
     if args.widths is not None:
         cfg = replace(cfg, model=replace(cfg.model, widths=parse_widths(args.widths)))
     if args.max_minutes is not None and not args.max_minutes > 0:

@@ -161,6 +161,8 @@ def test_cosine_learning_rate_follows_the_step_and_resumes_exactly(tmp_path):
         torch.testing.assert_close(resumed["model"][k], v, rtol=0, atol=0)
     const = train(None, tmp_path / "c", TrainConfig(**{**cfg.__dict__, "lr_final": None, "steps": 2}), device="cpu", resume=False, data=data)
     assert const["optim"]["param_groups"][0]["lr"] == 1e-3
+    with pytest.raises(BimanwarpError, match="--lr-final must be in"):  # the API checks it, not only the CLI
+        train(None, tmp_path / "d", TrainConfig(**{**cfg.__dict__, "lr_final": -1e-5}), device="cpu", resume=False, data=data)
 
 
 def test_bad_checkpoints(tmp_path):

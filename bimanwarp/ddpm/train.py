@@ -157,6 +157,8 @@ def train(data_dir: str | Path, out_dir: str | Path, cfg: TrainConfig = TrainCon
     after the current step and writes the checkpoint (a later call resumes from it).
     """
     t_start = time.perf_counter()
+    if cfg.lr_final is not None and not 0 <= cfg.lr_final <= cfg.lr:
+        raise BimanwarpError(f"--lr-final must be in [0, --lr = {cfg.lr}], got {cfg.lr_final}")
     device = device or ("cuda" if torch.cuda.is_available() else "cpu")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -256,7 +258,7 @@ def train(data_dir: str | Path, out_dir: str | Path, cfg: TrainConfig = TrainCon
         opt.zero_grad(set_to_none=True)
         loss.backward()
         if cfg.lr_final is not None:
-            lr_t = cfg.lr_final + 0.5 * (cfg.lr - cfg.lr_final) * (1.0 + math.cos(math.pi * min(step, cfg.steps) / cfg.steps))
+            lr_t = cfg.lr_final + 0.5 * (cfg.lr - cfg.lr_final) * (1.0 + math.cos(math.pi * step / cfg.steps))  # step < steps here
             for g in opt.param_groups:
                 g["lr"] = lr_t
         opt.step()
