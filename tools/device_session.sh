@@ -1,0 +1,58 @@
+#!/usr/bin/env bash
+# One GPU session's work in five back-to-back calls of the device tool (the machine is given back
+# 30 s after a call ends). Prepare on the CPU machine first: tools/device_stage.sh. Then:
+#   call 1  carry [".devstage/site.part00"]                               tools/device_session.sh call1
+#   call 2  carry [".devstage/site.part01", ".whl"]                       tools/device_session.sh call2
+#   call 3  carry [".whl2", ".devstage/warp-clang.so.xz", ".devstage/cache"]
+#                                                                          tools/device_session.sh call3
+#           unpack + install; then side by side on the one GPU: the dataset (library:DS_OBJECTS x DS_GRASPS,
+#           DS_PROCS processes, merged, packed into OUT/ds/dataset.tar.xz), 1,024 demo grasps (OUT/q), and
+#           `experiment baselines` then `density` (library:EXP_OBJECTS x EXP_GRASPS at 0.2 m, OUT/exp*)
+#   call 4  no carry                                                       tools/device_session.sh call4
+#           the dataset's remaining objects (resumes), then train-ddpm (batch 1,024, cosine 1e-3 -> 1e-5 over
+#           NSTEPS, the minutes left) beside the rest of baselines/density (they resume)
+#   call 5  no carry                                                       tools/device_session.sh call5
+#           experiment ddpm (held-out objects: default post-process and 4x oversampling by E_fc; DDPM_SEEN
+#           training objects), then the validation sweep (base / dense Jacobian / smaller buffers) alone on the GPU
+# Every call stays under the tool's 10 min; results come back under $OUT (each part a logs.tgz, <= 8 files).
+set -u
+step=${1:?usage: tools/device_session.sh call1|call2|call3|call4|call5}
+t0=$(date +%s)
+: "${OUT:=out}"; O=$OUT; mkdir -p "$O"
+export PYTHONPATH=/root/site:/root/site2:$PWD WORK=/tmp/bw BIMANWARP_CACHE=/tmp/bw/cache
+DS=(DS_OBJECTS=${DS_OBJECTS:-100} DS_GRASPS=${DS_GRASPS:-128} DS_PROCS=${DS_PROCS:-8})
+EX=(EXP_OBJECTS=${EXP_OBJECTS:-8} EXP_GRASPS=${EXP_GRASPS:-128})
+left() { echo $(( $1 - ($(date +%s) - t0) )); }
+case $step in
+  call1) mkdir -p /root/stage && cp .devstage/site.part00 /root/stage/ && ls -la /root/stage ;;
+  call2) cp .devstage/site.part01 .whl/*.whl /root/stage/ && ls -la /root/stage ;;
+  call3)
+    cp .whl2/*.whl /root/stage/
+    mkdir -p /root/site && cat /root/stage/site.part* | xz -dc | tar -x -C /root/site
+    xz -dc .devstage/warp-clang.so.xz > /root/site/warp/bin/warp-clang.so
+    python3 -m pip install -q --no-index --no-deps --target /root/site2 /root/stage/*.whl 2>&1 | tail -2
+    mkdir -p "$BIMANWARP_CACHE" && cp -r .devstage/cache/. "$BIMANWARP_CACHE"/
+    for d in kernels usd_assets; do [ -e bimanwarp/$d ] || ln -s ../$d bimanwarp/$d; done
+    echo "setup $(left 0 | tr -d -) s"
+    ( env OUT=$O/q T_QUALITY=200 tools/device_run.sh quality > $O/q.txt 2>&1 ) &
+    ( env OUT=$O/exp T_EXP=330 "${EX[@]}" tools/device_run.sh baselines > $O/exp1.txt 2>&1
+      l=$(left 545); [ "$l" -gt 30 ] && env OUT=$O/exp2 T_EXP=$l "${EX[@]}" tools/device_run.sh density > $O/exp2.txt 2>&1 ) &
+    env OUT=$O/ds T_DATA=$(left 520) "${DS[@]}" tools/device_run.sh dspar pack > $O/ds.txt 2>&1
+    wait ;;
+  call4)
+    n=$(python3 -c "import json;print(len(json.load(open('/tmp/bw/ds/manifest.json'))['objects']))" 2>/dev/null || echo 0)
+    echo "dataset objects before: $n"
+    [ "$n" -lt "${DS_OBJECTS:-100}" ] && env OUT=$O/ds T_DATA=${T_DS4:-150} "${DS[@]}" tools/device_run.sh dspar pack > $O/ds.txt 2>&1
+    ( env OUT=$O/exp T_EXP=$(left 540) "${EX[@]}" tools/device_run.sh baselines density > $O/exp.txt 2>&1 ) &
+    m=$(python3 -c "print(round(($(left 480)) / 60 - 1.2, 2))"); echo "train minutes: $m"
+    env OUT=$O/t DDPM_MIN=$m DDPM_STEPS=${NSTEPS:-13000} DDPM_BATCH=1024 DDPM_LR=1e-3 DDPM_LR_FINAL=1e-5 \
+      T_TRAIN=$(python3 -c "print(int($m * 60 + 60))") tools/device_run.sh train > $O/t.txt 2>&1
+    wait ;;
+  call5)
+    env OUT=$O/d T_DDPM=${T_DDPM:-110} DDPM_EVAL_GRASPS=${DDPM_EVAL_GRASPS:-32} DDPM_REFINE=" " DDPM_OVERSAMPLE=4 \
+      DDPM_SEEN=${DDPM_SEEN:-5} tools/device_run.sh ddpm > $O/d.txt 2>&1
+    l=$(left 560); [ "$l" -gt 60 ] && env OUT=$O/v VSUB_BATCH=1000 T_BVAL=$l VPROF=2 tools/device_run.sh vsweep > $O/v.txt 2>&1 ;;
+  *) echo "unknown step $step" >&2; exit 2 ;;
+esac
+echo "$step: $(left 0 | tr -d -) s"
+tail -n 40 "$O"/*.txt 2>/dev/null
