@@ -188,7 +188,7 @@ def test_postprocess_lowers_penetration(hand_pair):
     import warp as wp
 
     from bimanwarp.assets import demo_scene_path
-    from bimanwarp.ddpm.sample import POSTPROCESS, postprocess
+    from bimanwarp.ddpm.sample import POSTPROCESS, EnergyGuide, postprocess
     from bimanwarp.energy import Energy
     from bimanwarp.optimize import synthesize
     from bimanwarp.usd import load_scene_objects
@@ -206,6 +206,14 @@ def test_postprocess_lowers_penetration(hand_pair):
     r = postprocess(obj, hand_pair, wp.array(pose, dtype=float, device="cpu"), POSTPROCESS)
     after = E.terms(r["pose"], r["contacts"])["objpen"]
     assert after.mean() < 0.5 * before.mean()
+    # the same energy steps as guidance of the reverse chain (EnergyGuide): on the clean-grasp estimate
+    guide = EnergyGuide(obj, hand_pair, t_max=50, every=10, steps=40)
+    assert [t for t in range(60) if guide.applies(t)] == [0, 10, 20, 30, 40, 50]
+    guided = guide(10, torch.tensor(pose)).numpy()
+    assert guided.shape == pose.shape and guide.calls == 1
+    assert E.terms(guided, g.contacts)["objpen"].mean() < 0.5 * before.mean()
+    with pytest.raises(BimanwarpError, match="guidance"):
+        EnergyGuide(obj, hand_pair, every=0)
     # it repairs without walking away: hands move by millimetres, not centimetres
     moved = np.linalg.norm(r["pose"][:, [0, 1, 2, 31, 32, 33]].reshape(-1, 2, 3) - pose[:, [0, 1, 2, 31, 32, 33]].reshape(-1, 2, 3), axis=2)
     assert np.median(moved) < 0.02
@@ -322,3 +330,36 @@ def test_postprocess_study_tool(tmp_path):
     assert all(0 <= v["success"] <= v["held"] <= 1 and sum(v["reasons"].values()) == 1 and v["moved_mm"] >= 0 for v in r["variants"])
     bad = subprocess.run(args + ["--variant", "nope=1"], capture_output=True, text=True, timeout=120)
     assert bad.returncode != 0 and "is not KEY=VALUE" in bad.stderr
+
+
+class _ConstGuide:
+    """Replaces the clean-grasp estimate with a fixed grasp at the steps it applies to."""
+
+    def __init__(self, x, when):
+        self.x, self.when, self.ts = x, when, []
+
+    def applies(self, t):
+        return self.when(t)
+
+    def __call__(self, t, x0):
+        assert x0.shape == self.x.shape
+        self.ts.append(t)
+        return self.x.clone()
+
+
+@pytest.mark.parametrize("sampler", ["ddpm", "ddim"])
+def test_guide_hook_sets_the_clean_estimate(sampler):
+    """A guide that always answers c makes every chain end at c; one that never applies changes nothing."""
+    torch.manual_seed(0)
+    m = TINY.build()
+    m.set_normalization(np.full(62, 0.3), np.full(62, 2.0))
+    pts = torch.randn(64, 3) * 0.1
+    c = torch.linspace(-1, 1, 62).repeat(5, 1)
+    g = _ConstGuide(c, lambda t: True)
+    x = m.sample(pts, 5, sampler=sampler, steps=10, generator=torch.Generator().manual_seed(0), guide=g)
+    assert torch.allclose(x, c, atol=1e-4), float((x - c).abs().max())
+    assert g.ts[-1] == 0 and len(g.ts) == (TINY.T if sampler == "ddpm" else 10)
+    plain = m.sample(pts, 5, sampler=sampler, steps=10, generator=torch.Generator().manual_seed(0))
+    never = _ConstGuide(c, lambda t: False)
+    assert torch.equal(m.sample(pts, 5, sampler=sampler, steps=10, generator=torch.Generator().manual_seed(0), guide=never), plain)
+    assert never.ts == []

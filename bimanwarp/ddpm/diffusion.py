@@ -75,9 +75,15 @@ class GraspDiffusion(nn.Module):
 
     # -- sampling
     @torch.no_grad()
-    def sample(self, points: torch.Tensor, n: int, sampler: str = "ddpm", steps: int | None = None, generator: torch.Generator | None = None) -> torch.Tensor:
+    def sample(self, points: torch.Tensor, n: int, sampler: str = "ddpm", steps: int | None = None, generator: torch.Generator | None = None,
+               guide=None) -> torch.Tensor:
         """n grasp vectors for one object (points (1, N, 3) or (N, 3)). ``sampler``: "ddpm" runs the
-        full T-step ancestral chain; "ddim" the deterministic DDIM (eta = 0) on ``steps`` timesteps."""
+        full T-step ancestral chain; "ddim" the deterministic DDIM (eta = 0) on ``steps`` timesteps.
+
+        ``guide``: an object with ``applies(t) -> bool`` and ``__call__(t, x0) -> x0'`` (grasps in
+        physical units, (n, x_dim)): at the steps it applies to, the model's estimate of the clean
+        grasp is replaced by the guide's (e.g. a few energy steps on it) and the step continues
+        with the noise prediction consistent with that estimate."""
         if points.dim() == 2:
             points = points[None]
         dev = points.device
@@ -85,7 +91,7 @@ class GraspDiffusion(nn.Module):
         z = torch.randn(n, self.x_dim, device=dev, generator=generator)
         T = self.schedule.T
         if sampler == "ddpm":
-            z = self._ancestral(z, feat, T - 1, generator)
+            z = self._ancestral(z, feat, T - 1, generator, guide)
         elif sampler == "ddim":
             ts = np.linspace(T - 1, 0, steps or 50).round().astype(int)
             for i, t in enumerate(ts):
@@ -93,19 +99,29 @@ class GraspDiffusion(nn.Module):
                 eps = self.denoiser(z, tt, feat)
                 ab = self.alpha_bar[t]
                 z0 = (z - (1 - ab).sqrt() * eps) / ab.sqrt()
+                if guide is not None and guide.applies(int(t)):
+                    z0, eps = self._guided(guide, int(t), z, z0)
                 ab_prev = self.alpha_bar[ts[i + 1]] if i + 1 < len(ts) else torch.tensor(1.0, device=dev)
                 z = ab_prev.sqrt() * z0 + (1 - ab_prev).sqrt() * eps
         else:
             raise ValueError(f"unknown sampler {sampler!r} (ddpm or ddim)")
         return self.denormalize(z)
 
-    def _ancestral(self, z: torch.Tensor, feat: torch.Tensor, t_start: int, generator: torch.Generator | None) -> torch.Tensor:
+    def _guided(self, guide, t: int, z: torch.Tensor, z0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The guide's clean-grasp estimate (normalized) and the noise prediction consistent with it."""
+        ab = self.alpha_bar[t]
+        z0 = self.normalize(guide(t, self.denormalize(z0)).to(z.dtype))
+        return z0, (z - ab.sqrt() * z0) / (1 - ab).sqrt()
+
+    def _ancestral(self, z: torch.Tensor, feat: torch.Tensor, t_start: int, generator: torch.Generator | None, guide=None) -> torch.Tensor:
         """The DDPM reverse chain from step ``t_start`` down to 0 (normalized units)."""
         n, dev = z.shape[0], z.device
         for t in range(t_start, -1, -1):
             tt = torch.full((n,), t, device=dev, dtype=torch.long)
             eps = self.denoiser(z, tt, feat)
             beta, ab = self.betas[t], self.alpha_bar[t]
+            if guide is not None and guide.applies(t):
+                _, eps = self._guided(guide, t, z, (z - (1 - ab).sqrt() * eps) / ab.sqrt())
             mean = (z - beta / (1 - ab).sqrt() * eps) / (1 - beta).sqrt()
             if t > 0:
                 var = beta * (1 - self.alpha_bar[t - 1]) / (1 - ab)  # posterior variance

@@ -51,16 +51,51 @@ def postprocess(obj, hands, pose: wp.array, cfg: MalaConfig = POSTPROCESS, seed:
     return opt.result()
 
 
+class EnergyGuide:
+    """Energy guidance of the reverse chain (``GraspDiffusion.sample(guide=...)``): at every
+    ``every``-th step from ``t_max`` down to 0, ``steps`` post-process MALA steps (contacts: the
+    nearest candidates) on the model's estimate of the clean grasp, so that the rest of the chain
+    denoises from a grasp the energy has already pushed out of the object."""
+
+    def __init__(self, obj, hands, t_max: int = 200, every: int = 20, steps: int = 10, cfg: MalaConfig = POSTPROCESS,
+                 energy_cfg=DEFAULT.energy, seed: int = 0):
+        from ..energy import Energy
+
+        if t_max < 0 or every < 1 or steps < 1:
+            raise BimanwarpError(f"guidance needs t_max >= 0, every >= 1, steps >= 1; got {t_max}, {every}, {steps}")
+        self.obj, self.hands, self.energy_cfg, self.seed = obj, hands, energy_cfg, int(seed)
+        self.t_max, self.every, self.steps = int(t_max), int(every), int(steps)
+        self.cfg = replace(cfg, steps=self.steps)
+        self.energy = Energy(obj, hands, energy_cfg, seed=seed)
+        self.calls = 0
+
+    def applies(self, t: int) -> bool:
+        return t <= self.t_max and t % self.every == 0
+
+    def __call__(self, t: int, x: torch.Tensor) -> torch.Tensor:
+        from ..optimize import MalaOptimizer
+
+        pose = wp.from_torch(x.float().contiguous(), dtype=wp.float32)
+        if str(pose.device) != str(self.hands.device):
+            pose = wp.clone(pose, device=self.hands.device)
+        contacts = nearest_contacts(self.obj, self.hands, pose, energy_cfg=self.energy_cfg)
+        opt = MalaOptimizer(self.energy, pose, contacts, self.cfg, seed=self.seed + 7919 * (t + 1))
+        opt.run(self.steps)
+        self.calls += 1
+        return wp.to_torch(opt.pose).to(x.device).clone()
+
+
 def sample_grasps(obj, n: int, ckpt, device: str | None = None, sampler: str = "ddpm", ddim_steps: int = 50, seed: int = 0,
                   post: MalaConfig | None = POSTPROCESS, hands=None, energy_cfg=DEFAULT.energy, oversample: float = 1.0,
-                  select_by: str = DEFAULT.mala.select_by):
+                  select_by: str = DEFAULT.mala.select_by, guide: dict | None = None):
     """``n`` grasps of ``obj`` from a trained checkpoint (+ post-process unless ``post`` is None).
 
     Returns (GraspSet, timings dict). ``sampler``: "ddpm" = the full T-step ancestral chain,
     "ddim" = deterministic DDIM on ``ddim_steps`` timesteps. ``oversample`` K > 1: ceil(K n)
     samples are drawn and post-processed, and the n best by ``select_by`` (as synthesis's
     oversampling cut, :func:`bimanwarp.optimize.selection_order`) are returned;
-    ``meta["selection"]`` records it.
+    ``meta["selection"]`` records it. ``guide``: keyword arguments of :class:`EnergyGuide`
+    (``t_max``, ``every``, ``steps``): energy guidance of the reverse chain; ``meta["guide"]``.
     """
     from ..config import SELECT_BY
     from ..device import resolve_device
@@ -83,7 +118,8 @@ def sample_grasps(obj, n: int, ckpt, device: str | None = None, sampler: str = "
     pts, _ = obj.surface_points(ck["train_config"]["n_points"], seed=seed)
     g = torch.Generator(device=tdev).manual_seed(seed)
     t0 = time.perf_counter()
-    x = model.sample(torch.tensor(pts, dtype=torch.float32, device=tdev), n, sampler=sampler, steps=ddim_steps, generator=g)
+    guider = None if guide is None else EnergyGuide(obj, hands, energy_cfg=energy_cfg, seed=seed, **guide)
+    x = model.sample(torch.tensor(pts, dtype=torch.float32, device=tdev), n, sampler=sampler, steps=ddim_steps, generator=g, guide=guider)
     if tdev != "cpu":
         torch.cuda.synchronize(tdev)
     t_sample = time.perf_counter() - t0
@@ -114,5 +150,7 @@ def sample_grasps(obj, n: int, ckpt, device: str | None = None, sampler: str = "
             "dropped_nonfinite": int((~finite).sum())}
     if selection is not None:
         meta["selection"] = selection
+    if guider is not None:
+        meta["guide"] = {"t_max": guider.t_max, "every": guider.every, "steps": guider.steps, "calls": guider.calls}
     gs = GraspSet.from_object(obj, pose_np[keep], np.asarray(contacts)[keep], np.asarray(energy)[keep], {k: np.asarray(v)[keep] for k, v in terms.items()}, meta)
     return gs, {"sample_s": t_sample, "postprocess_s": t_post, "grasps_per_s": n_out / (t_sample + t_post)}
