@@ -245,6 +245,9 @@ def _add_post_args(p) -> None:
     p.add_argument("--post-steps", type=int, default=POSTPROCESS.steps, help=f"energy post-process steps (default {POSTPROCESS.steps}; 0: none)")
     p.add_argument("--post-temperature", type=float, default=POSTPROCESS.temperature,
                    help=f"its starting MALA temperature (default {POSTPROCESS.temperature:g}; decays as in synthesis)")
+    p.add_argument("--guide", metavar="T_MAX,EVERY,STEPS",
+                   help="energy guidance of the reverse chain: at every EVERY-th step from T_MAX down, STEPS post-process MALA steps "
+                        "on the model's clean-grasp estimate (e.g. 200,20,10; default: none)")
 
 
 def _post_config(args):
@@ -254,6 +257,19 @@ def _post_config(args):
     if args.post_steps < 0 or not args.post_temperature > 0:
         raise BimanwarpError(f"--post-steps must be >= 0 and --post-temperature > 0, got {args.post_steps} and {args.post_temperature}")
     return None if args.post_steps == 0 else replace(POSTPROCESS, steps=args.post_steps, temperature=args.post_temperature)
+
+
+def _guide_config(args) -> dict | None:
+    """``sample`` / ``experiment ddpm``: --guide T_MAX,EVERY,STEPS as EnergyGuide keywords (None: no guidance)."""
+    if not getattr(args, "guide", None):
+        return None
+    try:
+        t_max, every, steps = (int(x) for x in args.guide.split(","))
+    except ValueError:
+        raise BimanwarpError(f"--guide must be three integers T_MAX,EVERY,STEPS (e.g. 200,20,10), got {args.guide!r}") from None
+    if t_max < 0 or every < 1 or steps < 1:
+        raise BimanwarpError(f"--guide needs T_MAX >= 0, EVERY >= 1 and STEPS >= 1, got {args.guide!r}")
+    return {"t_max": t_max, "every": every, "steps": steps}
 
 
 def cmd_train_ddpm(args) -> int:
@@ -306,7 +322,7 @@ def cmd_sample(args) -> int:
 
     post = _post_config(args)
     grasps, t = sample_grasps(obj, args.n, args.ckpt, device=device, sampler=args.sampler, ddim_steps=args.ddim_steps, seed=args.seed, post=post,
-                              **_sample_selection(args))
+                              guide=_guide_config(args), **_sample_selection(args))
     ok = clean_mask(grasps.terms)
     sel = grasps.meta.get("selection")
     con.print(f"{len(grasps)} grasps of {obj.name}" + (f" (best {sel['kept']} of {sel['candidates']} samples by {sel['by']})" if sel else "") +
@@ -498,7 +514,7 @@ def cmd_experiment(args) -> int:
 
             objects = load_checkpoint(args.ckpt, "cpu")[1]["train_objects"][: args.train_objects]
         table = run_ddpm_eval(args.ckpt, args.data, args.grasps_per_object, device=args.device, out_dir=args.out, seed=args.seed,
-                              objects=objects, post=_post_config(args), **_sample_selection(args))
+                              objects=objects, post=_post_config(args), guide=_guide_config(args), **_sample_selection(args))
         con.print(table, markup=False, highlight=False)
         con.print(f"wrote {args.out}/ddpm.csv and {args.out}/ddpm.png")
         return 0

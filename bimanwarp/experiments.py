@@ -459,14 +459,15 @@ PAPER_DDPM_DIVERSITY = (3.72, 0.49)
 
 def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_dir="experiments", sampler: str = "ddpm",
                   ddim_steps: int = 50, densities=(2500.0,), seed: int = 0, vcfg=None, hands=None, objects: list[str] | None = None,
-                  oversample: float = 1.0, select_by: str = DEFAULT.mala.select_by, post="default") -> str:
+                  oversample: float = 1.0, select_by: str = DEFAULT.mala.select_by, post="default", guide: dict | None = None) -> str:
     """Success rate, diversity and sampling speed of a trained DDPM on its held-out objects.
 
     The test objects are the checkpoint's ``test_objects`` (its object-level split); their meshes
     come from the dataset shards in ``data_dir``. Each gets ``grasps_per_object`` samples plus the
     100-step post-process, validated at each density (``oversample`` K > 1: the best of K x as
     many by ``select_by``, :func:`bimanwarp.ddpm.sample.sample_grasps`). ``post``: the post-process's
-    MalaConfig ("default": :data:`~bimanwarp.ddpm.sample.POSTPROCESS`; None: none). Writes ``ddpm.csv``/``ddpm.png``.
+    MalaConfig ("default": :data:`~bimanwarp.ddpm.sample.POSTPROCESS`; None: none); ``guide``: energy guidance of the
+    reverse chain (:class:`~bimanwarp.ddpm.sample.EnergyGuide` keywords). Writes ``ddpm.csv``/``ddpm.png``.
     """
     from .config import DEFAULT_VALIDATION
     from .dataset import iter_shards
@@ -490,7 +491,7 @@ def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_
             mala.append((float(g0.object_density), np.asarray(sh.validation["success"], bool)))
         obj = g0.object_model()
         gs, t = sample_grasps(obj, grasps_per_object, ckpt, device=device, sampler=sampler, ddim_steps=ddim_steps, seed=seed, hands=hands,
-                              oversample=oversample, select_by=select_by, post=post)
+                              oversample=oversample, select_by=select_by, post=post, guide=guide)
         objs.append(obj)
         sets.append(gs)
         speed.append(t["grasps_per_s"])
@@ -500,6 +501,8 @@ def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_
         t = _tally(_validate_sets(sets, objs, hands, device, vbase, density=rho))
         label = f"ddpm ({sampler})" + (f", best of {oversample:g}x by {select_by}" if oversample > 1 else "")
         label += ", no post-process" if post is None else f", post-process {post.steps} steps at T {post.temperature:g}"
+        if guide is not None:
+            label += f", guided (t <= {guide['t_max']}, every {guide['every']}, {guide['steps']} steps)"
         row = _base_row("ddpm", label, float("nan"), float(rho), vbase.lift.friction, objs, t, PAPER_DDPM.get(float(rho)))
         # MALA reference: the dataset's validated grasps of the same objects, where made at this density
         ref = [ok for d, ok in mala if abs(d - rho) < 1e-6 * rho]

@@ -272,6 +272,11 @@ def test_cli_train_and_sample(tmp_path, hand_pair):
     assert main(common + ["--n", "2", "--post-temperature", "0", "--out", str(out)]) == 2
     assert main(common + ["--n", "2", "--post-temperature", "0.05", "--out", str(out)]) == 0
     assert GraspSet.load_npz(out.with_suffix(".npz")).meta["post_temperature"] == 0.05
+    # --guide T_MAX,EVERY,STEPS: DDIM's timesteps 999, 749, 500, 250, 0 -> the guide runs at 250 and 0 (every 250, t <= 300)
+    assert main(common[:5] + ["--ddim-steps", "5"] + common[7:] + ["--n", "2", "--guide", "300,250,2", "--out", str(out)]) == 0
+    assert GraspSet.load_npz(out.with_suffix(".npz")).meta["guide"] == {"t_max": 300, "every": 250, "steps": 2, "calls": 2}
+    for bad in ("200,20", "200,0,10", "a,b,c"):
+        assert main(common + ["--n", "2", "--guide", bad, "--out", str(out)]) == 2
     assert main(["sample", "--ckpt", str(tmp_path / "nope"), "--device", "cpu", "--out", str(out)]) == 2
 
 
