@@ -23,7 +23,7 @@
 #                                 DDPM_STEPS (20000) steps in all (resumes: repeat to train on); DDPM_WIDTHS, DDPM_LR, DDPM_LR_FINAL (cosine decay to it at DDPM_STEPS)
 #                                 (the train-ddpm defaults unless set)
 #   ddpm                       -> #6: denoising test, then held-out (100-step and DDPM_REFINE post-process; DDPM_OVERSAMPLE K:
-#                                 also K x the samples, best by E_fc) and seen objects
+#                                 also K x the samples, best by E_fc; DDPM_GUIDE T_MAX,EVERY,STEPS: also energy-guided) and seen objects
 #   sample                     -> #6: bench_sample (trained checkpoint if ddpm ran, else untrained timing)
 #   btrain                     -> #6: bench_train (training steps/s at batch 1024 / 4096 / 16384, bf16, for the default and the
 #                                 1024-wide denoiser: BTRAIN_WIDTHS): is a bigger batch or a wider model free?
@@ -119,6 +119,8 @@ PYEOF
                [ -n "$rs" ] && timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --ckpt "$work/ckpt" --data "$work/ds" --post-steps $rs --post-temperature $rt --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp_refine" > "$out/exp_ddpm_refine.log" 2>&1
                # the held-out objects again with DDPM_OVERSAMPLE x the samples, the best by E_fc kept (README, DDPM: 25 -> 40 % on a fitted object)
                [ -n "${DDPM_OVERSAMPLE:-}" ] && timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --ckpt "$work/ckpt" --data "$work/ds" --oversample $DDPM_OVERSAMPLE --select-by fc --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp_over" > "$out/exp_ddpm_over.log" 2>&1
+               # the held-out objects with energy guidance of the reverse chain (DDPM_GUIDE "T_MAX,EVERY,STEPS", e.g. 200,20,10; README, DDPM)
+               [ -n "${DDPM_GUIDE:-}" ] && timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --ckpt "$work/ckpt" --data "$work/ds" --guide $DDPM_GUIDE --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp_guide" > "$out/exp_ddpm_guide.log" 2>&1
                # the default post-process on DDPM_SEEN (5) training objects: does the model reproduce what it was trained on?
                [ "${DDPM_SEEN:-5}" -gt 0 ] && timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --ckpt "$work/ckpt" --data "$work/ds" --train-objects ${DDPM_SEEN:-5} --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp_seen" > "$out/exp_ddpm_seen.log" 2>&1 ;;
     btrain)    timeout ${T_BTRAIN:-150} $PY tools/bench_train.py --amp --batch ${BTRAIN_BATCHES:-1024,4096,16384} --widths "${BTRAIN_WIDTHS:-512,256,128;1024,1024,1024}" > "$out/bench_train.json" 2> "$out/bench_train.err" ;;
