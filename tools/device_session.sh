@@ -12,8 +12,8 @@
 #           the dataset's remaining objects (resumes), then train-ddpm (batch 1,024, cosine 1e-3 -> 1e-5 over
 #           NSTEPS, the minutes left) beside the rest of baselines/density (they resume)
 #   call 5  no carry                                                       tools/device_session.sh call5
-#           experiment ddpm (held-out objects: default post-process and 4x oversampling by E_fc; DDPM_SEEN
-#           training objects; DDPM_GUIDE: also guided), then, if time is left, the validation sweep (base / dense
+#           experiment ddpm (held-out objects: default post-process and 4x oversampling by E_fc; optional:
+#           DDPM_SEEN training objects, DDPM_GUIDE guided), then, if time is left, the validation sweep (base / dense
 #           Jacobian / smaller buffers) alone on the GPU
 # Every call stays under the tool's 10 min; results come back under $OUT (each part a logs.tgz, <= 8 files).
 set -u
@@ -51,9 +51,10 @@ case $step in
     wait ;;
   call5)
     # 25 held-out objects x 32 samples: ~6 s an object (sampling, post-process, a small lift test); each piece has
-    # T_DDPM s, so the four pieces (denoising test, held-out, 4x oversampled, DDPM_SEEN training objects) end by ~480 s
-    env OUT=$O/d T_DDPM=${T_DDPM:-150} DDPM_EVAL_GRASPS=${DDPM_EVAL_GRASPS:-32} DDPM_REFINE=" " DDPM_OVERSAMPLE=4 \
-      DDPM_SEEN=${DDPM_SEEN:-3} DDPM_GUIDE=${DDPM_GUIDE:-} tools/device_run.sh ddpm > $O/d.txt 2>&1
+    # T_DDPM s, so the three pieces (denoising test, held-out, 4x oversampled) end by 510 s at worst; DDPM_SEEN
+    # training objects and DDPM_GUIDE add a piece each (then lower T_DDPM: the call has 600 s)
+    env OUT=$O/d T_DDPM=${T_DDPM:-170} DDPM_EVAL_GRASPS=${DDPM_EVAL_GRASPS:-32} DDPM_REFINE=" " DDPM_OVERSAMPLE=4 \
+      DDPM_SEEN=${DDPM_SEEN:-0} DDPM_GUIDE=${DDPM_GUIDE:-} tools/device_run.sh ddpm > $O/d.txt 2>&1
     l=$(left 560); [ "$l" -gt 90 ] && env OUT=$O/v VSUB_BATCH=1000 T_BVAL=$l VPROF=2 tools/device_run.sh vsweep > $O/v.txt 2>&1 ;;
   *) echo "unknown step $step" >&2; exit 2 ;;
 esac
