@@ -15,7 +15,8 @@
 #           experiment ddpm (held-out objects: default post-process and 4x oversampling by E_fc; optional:
 #           DDPM_SEEN training objects, DDPM_GUIDE guided), then, if time is left, the validation sweep (base / dense
 #           Jacobian / smaller buffers) alone on the GPU
-# Every call stays under the tool's 10 min; results come back under $OUT (each part a logs.tgz, <= 8 files).
+# Every call stays under the tool's 10 min; results come back under $OUT: each part's logs.tgz (+ dataset archive, demo npz,
+# model.pt) and one session.txt, at most 7 files a call (the tool brings back 8).
 set -u
 step=${1:?usage: tools/device_session.sh call1|call2|call3|call4|call5}
 t0=$(date +%s)
@@ -35,28 +36,28 @@ case $step in
     mkdir -p "$BIMANWARP_CACHE" && cp -r .devstage/cache/. "$BIMANWARP_CACHE"/
     for d in kernels usd_assets; do [ -e bimanwarp/$d ] || ln -s ../$d bimanwarp/$d; done
     echo "setup $(left 0 | tr -d -) s"
-    ( env OUT=$O/q T_QUALITY=200 tools/device_run.sh quality > $O/q.txt 2>&1 ) &
-    ( env OUT=$O/exp T_EXP=330 "${EX[@]}" tools/device_run.sh baselines > $O/exp1.txt 2>&1
-      l=$(left 545); [ "$l" -gt 30 ] && env OUT=$O/exp2 T_EXP=$l "${EX[@]}" tools/device_run.sh density > $O/exp2.txt 2>&1 ) &
-    env OUT=$O/ds T_DATA=$(left 520) "${DS[@]}" tools/device_run.sh dspar pack > $O/ds.txt 2>&1
+    ( env OUT=$O/q T_QUALITY=200 tools/device_run.sh quality >> $O/session.txt 2>&1 ) &
+    ( env OUT=$O/exp T_EXP=330 "${EX[@]}" tools/device_run.sh baselines >> $O/session.txt 2>&1
+      l=$(left 545); [ "$l" -gt 30 ] && env OUT=$O/exp2 T_EXP=$l "${EX[@]}" tools/device_run.sh density >> $O/session.txt 2>&1 ) &
+    env OUT=$O/ds T_DATA=$(left 520) "${DS[@]}" tools/device_run.sh dspar pack >> $O/session.txt 2>&1
     wait ;;
   call4)
     n=$(python3 -c "import json;print(len(json.load(open('/tmp/bw/ds/manifest.json'))['objects']))" 2>/dev/null || echo 0)
     echo "dataset objects before: $n"
-    [ "$n" -lt "${DS_OBJECTS:-100}" ] && env OUT=$O/ds T_DATA=${T_DS4:-150} "${DS[@]}" tools/device_run.sh dspar pack > $O/ds.txt 2>&1
-    ( env OUT=$O/exp T_EXP=$(left 540) "${EX[@]}" tools/device_run.sh baselines density > $O/exp.txt 2>&1 ) &
+    [ "$n" -lt "${DS_OBJECTS:-100}" ] && env OUT=$O/ds T_DATA=${T_DS4:-150} "${DS[@]}" tools/device_run.sh dspar pack >> $O/session.txt 2>&1
+    ( env OUT=$O/exp T_EXP=$(left 540) "${EX[@]}" tools/device_run.sh baselines density >> $O/session.txt 2>&1 ) &
     m=$(python3 -c "print(round(($(left 480)) / 60 - 1.2, 2))"); echo "train minutes: $m"
     env OUT=$O/t DDPM_MIN=$m DDPM_STEPS=${NSTEPS:-13000} DDPM_BATCH=1024 DDPM_LR=1e-3 DDPM_LR_FINAL=1e-5 \
-      T_TRAIN=$(python3 -c "print(int($m * 60 + 60))") tools/device_run.sh train > $O/t.txt 2>&1
+      T_TRAIN=$(python3 -c "print(int($m * 60 + 60))") tools/device_run.sh train >> $O/session.txt 2>&1
     wait ;;
   call5)
     # 25 held-out objects x 32 samples: ~6 s an object (sampling, post-process, a small lift test); each piece has
     # T_DDPM s, so the three pieces (denoising test, held-out, 4x oversampled) end by 510 s at worst; DDPM_SEEN
     # training objects and DDPM_GUIDE add a piece each (then lower T_DDPM: the call has 600 s)
     env OUT=$O/d T_DDPM=${T_DDPM:-170} DDPM_EVAL_GRASPS=${DDPM_EVAL_GRASPS:-32} DDPM_REFINE=" " DDPM_OVERSAMPLE=4 \
-      DDPM_SEEN=${DDPM_SEEN:-0} DDPM_GUIDE=${DDPM_GUIDE:-} tools/device_run.sh ddpm > $O/d.txt 2>&1
-    l=$(left 560); [ "$l" -gt 90 ] && env OUT=$O/v VSUB_BATCH=1000 T_BVAL=$l VPROF=2 tools/device_run.sh vsweep > $O/v.txt 2>&1 ;;
+      DDPM_SEEN=${DDPM_SEEN:-0} DDPM_GUIDE=${DDPM_GUIDE:-} tools/device_run.sh ddpm >> $O/session.txt 2>&1
+    l=$(left 560); [ "$l" -gt 90 ] && env OUT=$O/v VSUB_BATCH=1000 T_BVAL=$l VPROF=2 tools/device_run.sh vsweep >> $O/session.txt 2>&1 ;;
   *) echo "unknown step $step" >&2; exit 2 ;;
 esac
 echo "$step: $(left 0 | tr -d -) s"
-tail -n 40 "$O"/*.txt 2>/dev/null
+tail -n 60 "$O"/session.txt 2>/dev/null
