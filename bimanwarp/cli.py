@@ -260,15 +260,14 @@ def _post_config(args):
 
 
 def _guide_config(args) -> dict | None:
-    """``sample`` / ``experiment ddpm``: --guide T_MAX,EVERY,STEPS as EnergyGuide keywords (None: no guidance)."""
+    """``sample`` / ``experiment ddpm``: --guide T_MAX,EVERY,STEPS as EnergyGuide keywords (None: no guidance;
+    EnergyGuide checks the ranges)."""
     if not getattr(args, "guide", None):
         return None
     try:
         t_max, every, steps = (int(x) for x in args.guide.split(","))
     except ValueError:
         raise BimanwarpError(f"--guide must be three integers T_MAX,EVERY,STEPS (e.g. 200,20,10), got {args.guide!r}") from None
-    if t_max < 0 or every < 1 or steps < 1:
-        raise BimanwarpError(f"--guide needs T_MAX >= 0, EVERY >= 1 and STEPS >= 1, got {args.guide!r}")
     return {"t_max": t_max, "every": every, "steps": steps}
 
 

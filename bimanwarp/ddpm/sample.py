@@ -40,15 +40,24 @@ def nearest_contacts(obj, hands, pose: wp.array, n_per_hand: int = 4, energy_cfg
     return wp.from_torch(idx.contiguous())
 
 
-def postprocess(obj, hands, pose: wp.array, cfg: MalaConfig = POSTPROCESS, seed: int = 0, energy_cfg=DEFAULT.energy):
-    """Contacts from the nearest candidates, then ``cfg.steps`` low-temperature MALA steps."""
-    from ..energy import Energy
+def _repair(energy, pose: wp.array, cfg: MalaConfig, seed: int):
+    """Contacts from the nearest candidates, then ``cfg.steps`` MALA steps of ``energy``; the optimizer."""
     from ..optimize import MalaOptimizer
 
-    contacts = nearest_contacts(obj, hands, pose, energy_cfg=energy_cfg)
-    opt = MalaOptimizer(Energy(obj, hands, energy_cfg, seed=seed), pose, contacts, cfg, seed=seed)
+    contacts = nearest_contacts(energy.obj, energy.hands, pose, energy_cfg=energy.cfg)
+    opt = MalaOptimizer(energy, pose, contacts, cfg, seed=seed)
     opt.run(cfg.steps)
-    return opt.result()
+    return opt
+
+
+def postprocess(obj, hands, pose: wp.array, cfg: MalaConfig = POSTPROCESS, seed: int = 0, energy_cfg=DEFAULT.energy, energy=None):
+    """Contacts from the nearest candidates, then ``cfg.steps`` low-temperature MALA steps
+    (``energy``: an :class:`~bimanwarp.energy.Energy` of ``obj`` built with ``energy_cfg`` and ``seed``, reused)."""
+    from ..energy import Energy
+
+    if energy is None:
+        energy = Energy(obj, hands, energy_cfg, seed=seed)
+    return _repair(energy, pose, cfg, seed).result()
 
 
 class EnergyGuide:
@@ -63,7 +72,7 @@ class EnergyGuide:
 
         if t_max < 0 or every < 1 or steps < 1:
             raise BimanwarpError(f"guidance needs t_max >= 0, every >= 1, steps >= 1; got {t_max}, {every}, {steps}")
-        self.obj, self.hands, self.energy_cfg, self.seed = obj, hands, energy_cfg, int(seed)
+        self.hands, self.seed = hands, int(seed)
         self.t_max, self.every, self.steps = int(t_max), int(every), int(steps)
         self.cfg = replace(cfg, steps=self.steps)
         self.energy = Energy(obj, hands, energy_cfg, seed=seed)
@@ -73,14 +82,10 @@ class EnergyGuide:
         return t <= self.t_max and t % self.every == 0
 
     def __call__(self, t: int, x: torch.Tensor) -> torch.Tensor:
-        from ..optimize import MalaOptimizer
-
         pose = wp.from_torch(x.float().contiguous(), dtype=wp.float32)
         if str(pose.device) != str(self.hands.device):
             pose = wp.clone(pose, device=self.hands.device)
-        contacts = nearest_contacts(self.obj, self.hands, pose, energy_cfg=self.energy_cfg)
-        opt = MalaOptimizer(self.energy, pose, contacts, self.cfg, seed=self.seed + 7919 * (t + 1))
-        opt.run(self.steps)
+        opt = _repair(self.energy, pose, self.cfg, self.seed + 7919 * (t + 1))
         self.calls += 1
         return wp.to_torch(opt.pose).to(x.device).clone()
 
@@ -128,7 +133,7 @@ def sample_grasps(obj, n: int, ckpt, device: str | None = None, sampler: str = "
         pose = wp.clone(pose, device=wdev)
     t1 = time.perf_counter()
     if post is not None:
-        r = postprocess(obj, hands, pose, post, seed=seed, energy_cfg=energy_cfg)
+        r = postprocess(obj, hands, pose, post, seed=seed, energy_cfg=energy_cfg, energy=None if guider is None else guider.energy)
         pose_np, contacts, energy, terms = r["pose"], r["contacts"], r["energy"], r["terms"]
     else:
         contacts = nearest_contacts(obj, hands, pose, energy_cfg=energy_cfg).numpy()
