@@ -281,7 +281,7 @@ def cmd_train_ddpm(args) -> int:
     con = _console()
     cfg = TrainConfig()
     cfg = replace(cfg, **{k: v for k, v in (("steps", args.steps), ("batch", args.batch), ("lr", args.lr), ("lr_final", args.lr_final), ("n_points", args.points),
-                                          ("ckpt_every", args.ckpt_every), ("seed", args.seed)) if v is not None}, amp=args.amp)
+                                          ("ckpt_every", args.ckpt_every), ("seed", args.seed), ("augment", args.augment)) if v is not None}, amp=args.amp)
     if cfg.steps < 1 or cfg.batch < 1:
         raise BimanwarpError("--steps and --batch must be at least 1")
     if args.widths is not None:
@@ -757,6 +757,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ckpt-every", type=int)
     p.add_argument("--seed", type=int)
     p.add_argument("--amp", action="store_true", help="bfloat16 autocast on CUDA")
+    p.add_argument("--augment", choices=("none", "z", "so3"), help="turn each object drawn, with its grasps, by a random rotation "
+                   "about z or in SO(3) every step (default none)")
     p.add_argument("--widths", help="denoiser block widths, comma-separated (default: ModelConfig.widths, 512,256,128); "
                    "a resumed run must use the checkpoint's")
     p.add_argument("--max-minutes", type=float, help="stop after this much training time, checkpoint written (rerun resumes)")

@@ -9,7 +9,8 @@ import torch
 from bimanwarp.ddpm.denoiser import Denoiser
 from bimanwarp.ddpm.diffusion import Schedule
 from bimanwarp.ddpm.pointnet import PointNet
-from bimanwarp.ddpm.train import ModelConfig, ObjectGrasps, TrainConfig, load_checkpoint, split_objects, train
+from bimanwarp.ddpm.train import (ModelConfig, ObjectGrasps, TrainConfig, augment_rotations, load_checkpoint, rotate_grasps, split_objects,
+                                  train)
 from bimanwarp.errors import BimanwarpError
 
 TINY = ModelConfig(feature_dim=64, widths=(128, 64), point_widths=(32, 64), T=100, beta_start=1e-3, beta_end=0.2)
@@ -107,6 +108,42 @@ def test_tiny_model_overfits_and_samples_near_training_grasps(tmp_path):
         assert float(err.median()) < 0.5 * noise, (t0, float(err.median()), noise)
     with pytest.raises(ValueError, match="t0"):
         model.denoise_from(x0, torch.tensor(data[0].points), TINY.T)
+
+
+@pytest.mark.parametrize("kind", ["z", "so3"])
+def test_rotation_augmentation_turns_the_posed_hands_with_the_object(hand_pair, kind):
+    """A grasp turned by rotate_grasps poses both hands exactly where the turned hands of the original are."""
+    rng = np.random.default_rng(3)
+    pose = hand_pair.random_pose(5, seed=2, spread=0.2)
+    R = augment_rotations(5, kind, rng)
+    assert np.allclose(R @ R.transpose(0, 2, 1), np.eye(3), atol=1e-6) and np.allclose(np.linalg.det(R), 1.0, atol=1e-6)
+    if kind == "z":
+        assert np.allclose(R[:, 2], [0, 0, 1]) and np.allclose(R[:, :, 2], [0, 0, 1])
+    turned = rotate_grasps(torch.tensor(pose), torch.tensor(R)).numpy()
+    a = hand_pair.forward(pose).surface_points.numpy()  # (B, 2, P, 3)
+    b = hand_pair.forward(turned).surface_points.numpy()
+    assert np.abs(b - np.einsum("bij,bhpj->bhpi", R, a)).max() < 2e-5
+    assert np.array_equal(turned[:, 9:31], pose[:, 9:31]) and np.array_equal(turned[:, 40:], pose[:, 40:])  # joints untouched
+    with pytest.raises(BimanwarpError, match="augment"):
+        augment_rotations(2, "x", rng)
+
+
+def test_training_with_augmentation_runs_and_normalizes_the_turned_grasps(tmp_path):
+    data = toy_data()
+    cfg = TrainConfig(steps=30, batch=16, n_points=64, test_fraction=0.0, ckpt_every=30, model=TINY, augment="z")
+    ck = train(None, tmp_path / "ck", cfg, device="cpu", resume=False, data=data)
+    assert ck["train_config"]["augment"] == "z" and np.all(np.isfinite(ck["losses"]))
+    model, _ = load_checkpoint(tmp_path / "ck")
+    poses = np.concatenate([d.poses for d in data])
+    train(None, tmp_path / "ck0", TrainConfig(steps=1, batch=16, n_points=64, test_fraction=0.0, model=TINY), device="cpu", resume=False, data=data)
+    m0, _ = load_checkpoint(tmp_path / "ck0")
+    # turned about z, the x/y translations spread over both axes: their std is the pooled one, joints keep theirs
+    s_aug, s0 = dict(model.named_buffers())["std"].numpy(), dict(m0.named_buffers())["std"].numpy()
+    assert np.allclose(s_aug[9:31], s0[9:31], rtol=0.05) and np.allclose(s_aug[2], s0[2], rtol=0.05)
+    pooled = np.sqrt(0.5 * np.mean(poses[:, 0] ** 2 + poses[:, 1] ** 2))  # x' = x cos a - y sin a, a uniform
+    assert abs(s_aug[0] - pooled) < 0.1 * pooled, (s_aug[0], pooled)
+    with pytest.raises(BimanwarpError, match="augment"):
+        train(None, tmp_path / "ck1", TrainConfig(steps=1, batch=4, n_points=64, test_fraction=0.0, model=TINY, augment="yaw"), device="cpu", resume=False, data=data)
 
 
 def test_checkpoint_resume_is_exact(tmp_path):

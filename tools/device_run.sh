@@ -20,9 +20,10 @@
 #                                 an earlier archive: .devstage/ds_prev.tar.xz, carried); 3 processes ran 2.7x one
 #   pack                       -> the dataset as one archive under $OUT
 #   train                      -> #6: train the DDPM on the dataset for DDPM_MIN minutes, batch DDPM_BATCH (1024), up to
-#                                 DDPM_STEPS (20000) steps in all (resumes: repeat to train on); DDPM_WIDTHS, DDPM_LR, DDPM_LR_FINAL (cosine decay to it at DDPM_STEPS)
+#                                 DDPM_STEPS (20000) steps in all (resumes: repeat to train on); DDPM_WIDTHS, DDPM_LR, DDPM_LR_FINAL (cosine decay to it at DDPM_STEPS),
+#                                 DDPM_AUGMENT (none/z/so3), DDPM_CKPT (folder, $work/ckpt), DDPM_MODEL_OUT=0 (no model.pt)
 #                                 (the train-ddpm defaults unless set)
-#   ddpm                       -> #6: denoising test, then held-out (100-step and DDPM_REFINE post-process; DDPM_OVERSAMPLE K:
+#   ddpm                       -> #6 (DDPM_CKPT): denoising test (DDPM_PREC=0: none), then held-out (DDPM_HELD=0: none) (100-step and DDPM_REFINE post-process; DDPM_OVERSAMPLE K:
 #                                 also K x the samples, best by E_fc; DDPM_GUIDE T_MAX,EVERY,STEPS: also energy-guided) and seen objects
 #   sample                     -> #6: bench_sample (trained checkpoint if ddpm ran, else untrained timing)
 #   btrain                     -> #6: bench_train (training steps/s at batch 1024 / 4096 / 16384, bf16, for the default and the
@@ -106,23 +107,25 @@ PYEOF
                $PY -m bimanwarp.cli dataset merge "$work"/ds_p* --out "$work/ds" > "$out/dsmerge.log" 2>&1
                cp "$work/ds/manifest.json" "$out/manifest.json" ;;
     pack)      (cd "$work" && tar -cf - ds | xz -T0 -6 > "$out/dataset.tar.xz") ; ls -la "$out/dataset.tar.xz" ;;
-    train)     # resumes from $work/ckpt: run again (next call, machine still warm) to train on
-               timeout ${T_TRAIN:-$(( ${DDPM_MIN:-3} * 60 + 60 ))} $PY -m bimanwarp.cli train-ddpm --data "$work/ds" --out "$work/ckpt" --steps ${DDPM_STEPS:-20000} --batch ${DDPM_BATCH:-1024} ${DDPM_LR:+--lr $DDPM_LR} ${DDPM_LR_FINAL:+--lr-final $DDPM_LR_FINAL} ${DDPM_WIDTHS:+--widths $DDPM_WIDTHS} --amp --max-minutes ${DDPM_MIN:-3} > "$out/train.log" 2>&1
-               cp "$work"/ckpt/*.png "$out/" 2>/dev/null
+    train)     # resumes from DDPM_CKPT ($work/ckpt): run again (next call, machine still warm) to train on
+               ck=${DDPM_CKPT:-$work/ckpt}
+               timeout ${T_TRAIN:-$(( ${DDPM_MIN:-3} * 60 + 60 ))} $PY -m bimanwarp.cli train-ddpm --data "$work/ds" --out "$ck" --steps ${DDPM_STEPS:-20000} --batch ${DDPM_BATCH:-1024} ${DDPM_LR:+--lr $DDPM_LR} ${DDPM_LR_FINAL:+--lr-final $DDPM_LR_FINAL} ${DDPM_WIDTHS:+--widths $DDPM_WIDTHS} ${DDPM_AUGMENT:+--augment $DDPM_AUGMENT} --amp --max-minutes ${DDPM_MIN:-3} > "$out/train.log" 2>&1
+               cp "$ck"/*.png "$out/" 2>/dev/null
                # the weight average only (no optimizer state, no raw weights: 12 MB, under the tool's 16 MB a file); sampling reads it as a checkpoint
-               $PY -c "import torch,sys; ck=torch.load(sys.argv[1], weights_only=False); ck.pop('optim'); e=ck.pop('ema', None); ck['model']=e if e is not None else ck['model']; torch.save(ck, sys.argv[2])" "$work/ckpt/last.pt" "$out/model.pt" ;;
-    ddpm)      # denoising test on a training object (tools/ddpm_precision.py), then the evaluations
-               timeout ${T_DDPM:-120} $PY tools/ddpm_precision.py --ckpt "$work/ckpt" --data "$work/ds" --object ${DDPM_PREC_OBJECT:-basin_001} --device cuda > "$out/ddpm_precision.json" 2> "$out/ddpm_precision.err"
-               timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --ckpt "$work/ckpt" --data "$work/ds" --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp" > "$out/exp_ddpm.log" 2>&1
+               [ "${DDPM_MODEL_OUT:-1}" = 1 ] && $PY -c "import torch,sys; ck=torch.load(sys.argv[1], weights_only=False); ck.pop('optim'); e=ck.pop('ema', None); ck['model']=e if e is not None else ck['model']; torch.save(ck, sys.argv[2])" "$ck/last.pt" "$out/model.pt" ;;
+    ddpm)      # denoising test on a training object (tools/ddpm_precision.py; DDPM_PREC=0: skipped), then the evaluations of DDPM_CKPT
+               ck=${DDPM_CKPT:-$work/ckpt}
+               [ "${DDPM_PREC:-1}" = 1 ] && timeout ${T_DDPM:-120} $PY tools/ddpm_precision.py --ckpt "$ck" --data "$work/ds" --object ${DDPM_PREC_OBJECT:-basin_001} --device cuda > "$out/ddpm_precision.json" 2> "$out/ddpm_precision.err"
+               [ "${DDPM_HELD:-1}" = 1 ] && timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --ckpt "$ck" --data "$work/ds" --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp" > "$out/exp_ddpm.log" 2>&1
                # the held-out objects with a longer, warmer post-process (DDPM_REFINE "steps temperature"; README, DDPM)
                read -r rs rt <<< "${DDPM_REFINE:-2000 0.39}"
-               [ -n "$rs" ] && timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --ckpt "$work/ckpt" --data "$work/ds" --post-steps $rs --post-temperature $rt --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp_refine" > "$out/exp_ddpm_refine.log" 2>&1
+               [ -n "$rs" ] && timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --ckpt "$ck" --data "$work/ds" --post-steps $rs --post-temperature $rt --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp_refine" > "$out/exp_ddpm_refine.log" 2>&1
                # the held-out objects again with DDPM_OVERSAMPLE x the samples, the best by E_fc kept (README, DDPM: 25 -> 40 % on a fitted object)
-               [ -n "${DDPM_OVERSAMPLE:-}" ] && timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --ckpt "$work/ckpt" --data "$work/ds" --oversample $DDPM_OVERSAMPLE --select-by fc --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp_over" > "$out/exp_ddpm_over.log" 2>&1
+               [ -n "${DDPM_OVERSAMPLE:-}" ] && timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --ckpt "$ck" --data "$work/ds" --oversample $DDPM_OVERSAMPLE --select-by fc --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp_over" > "$out/exp_ddpm_over.log" 2>&1
                # the held-out objects with energy guidance of the reverse chain (DDPM_GUIDE "T_MAX,EVERY,STEPS", e.g. 200,20,10; README, DDPM)
-               [ -n "${DDPM_GUIDE:-}" ] && timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --ckpt "$work/ckpt" --data "$work/ds" --guide $DDPM_GUIDE --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp_guide" > "$out/exp_ddpm_guide.log" 2>&1
+               [ -n "${DDPM_GUIDE:-}" ] && timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --ckpt "$ck" --data "$work/ds" --guide $DDPM_GUIDE --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp_guide" > "$out/exp_ddpm_guide.log" 2>&1
                # the default post-process on DDPM_SEEN (5) training objects: does the model reproduce what it was trained on?
-               [ "${DDPM_SEEN:-5}" -gt 0 ] && timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --ckpt "$work/ckpt" --data "$work/ds" --train-objects ${DDPM_SEEN:-5} --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp_seen" > "$out/exp_ddpm_seen.log" 2>&1 ;;
+               [ "${DDPM_SEEN:-5}" -gt 0 ] && timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --ckpt "$ck" --data "$work/ds" --train-objects ${DDPM_SEEN:-5} --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp_seen" > "$out/exp_ddpm_seen.log" 2>&1 ;;
     btrain)    timeout ${T_BTRAIN:-150} $PY tools/bench_train.py --amp --batch ${BTRAIN_BATCHES:-1024,4096,16384} --widths "${BTRAIN_WIDTHS:-512,256,128;1024,1024,1024}" > "$out/bench_train.json" 2> "$out/bench_train.err" ;;
     sample)    c=$work/ckpt; [ -f "$c/last.pt" ] && c="--ckpt $c" || c=""
                timeout ${T_SAMPLE:-150} $PY tools/bench_sample.py $c > "$out/bench_sample.json" 2> "$out/bench_sample.err" ;;

@@ -64,6 +64,11 @@ class TrainConfig:
     #: steps between host reads of the loss (``progress`` is called for each step of the window
     #: then); the GPU runs ahead in between
     log_every: int = 10
+    #: rotation augmentation: each step, every object drawn is turned, with its grasps, by a random
+    #: rotation about its z axis ("z") or in SO(3) ("so3"); "none" trains on the data as synthesized.
+    #: The energy does not depend on the object's orientation, so a turned grasp is as good; the model
+    #: has to read where the hands go from the points instead of recognizing one cloud.
+    augment: str = "none"
     model: ModelConfig = field(default_factory=ModelConfig)
 
 
@@ -73,6 +78,38 @@ class ObjectGrasps:
     points: np.ndarray  # (N, 3) surface points, object frame, metres
     poses: np.ndarray  # (G, 62) grasps used for training (successful ones)
     source: str
+
+
+AUGMENTS = ("none", "z", "so3")
+
+
+def augment_rotations(n: int, kind: str, rng: np.random.Generator) -> np.ndarray:
+    """(n, 3, 3) random rotations for :attr:`TrainConfig.augment` (identity for "none")."""
+    if kind == "none":
+        return np.broadcast_to(np.eye(3, dtype=np.float32), (n, 3, 3)).copy()
+    if kind == "z":
+        a = rng.uniform(0.0, 2.0 * np.pi, n)
+        c, s = np.cos(a), np.sin(a)
+        R = np.zeros((n, 3, 3))
+        R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1], R[:, 2, 2] = c, -s, s, c, 1.0
+        return R.astype(np.float32)
+    if kind == "so3":
+        from ..hand import random_rotations
+
+        return random_rotations(n, rng).astype(np.float32)
+    raise BimanwarpError(f"--augment must be one of {', '.join(AUGMENTS)}, got {kind!r}")
+
+
+def rotate_grasps(x: torch.Tensor, R: torch.Tensor) -> torch.Tensor:
+    """Grasps (B, 2 * (9 + J)) turned about the object frame's origin by R (B, 3, 3): each hand's
+    translation t -> R t and rotation columns a -> R a (its matrix R_h -> R R_h); joints unchanged."""
+    per = x.shape[1] // 2
+    parts = []
+    for h in range(2):
+        o = h * per
+        v = x[:, o:o + 9].reshape(-1, 3, 3)  # rows: t, first column, second column
+        parts += [(v @ R.transpose(1, 2)).reshape(-1, 9), x[:, o + 9:o + per]]
+    return torch.cat(parts, dim=1)
 
 
 def _successful(path: Path) -> tuple[object, np.ndarray, str]:
@@ -180,6 +217,14 @@ def train(data_dir: str | Path, out_dir: str | Path, cfg: TrainConfig = TrainCon
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr)
     ema = [p.detach().clone() for p in model.parameters()] if cfg.ema > 0 else None
     rng = np.random.default_rng(cfg.seed)
+    if cfg.augment not in AUGMENTS:
+        raise BimanwarpError(f"--augment must be one of {', '.join(AUGMENTS)}, got {cfg.augment!r}")
+    if cfg.augment != "none":  # normalize by the statistics of the turned grasps the model is trained on
+        k = max(1, 20000 // len(poses))
+        idx = np.repeat(np.arange(len(poses)), k)
+        Rs = torch.from_numpy(augment_rotations(len(idx), cfg.augment, np.random.default_rng(cfg.seed + 1)))
+        turned = rotate_grasps(torch.from_numpy(poses[idx]), Rs).numpy()
+        model.set_normalization(turned.mean(0), turned.std(0))
     step, losses = 0, []
     last = out / "last.pt"
     if resume and last.exists():
@@ -253,8 +298,12 @@ def train(data_dir: str | Path, out_dir: str | Path, cfg: TrainConfig = TrainCon
             sel = rng.integers(0, len(poses), cfg.batch)
         # each object's cloud is encoded once per step (unique on the host: no device sync)
         objs, which = np.unique(obj_of[sel], return_inverse=True)
+        x0, pts, which_t = poses_t[to_device(sel)], pts_t[to_device(objs)], to_device(which.astype(np.int64))
+        if cfg.augment != "none":  # one rotation per object drawn, shared by its grasps in the batch
+            R = to_device(augment_rotations(len(objs), cfg.augment, rng))
+            pts, x0 = pts @ R.transpose(1, 2), rotate_grasps(x0, R[which_t])
         with torch.autocast("cuda", dtype=torch.bfloat16, enabled=use_amp):
-            loss = model.loss(poses_t[to_device(sel)], pts_t[to_device(objs)], to_device(which.astype(np.int64)))
+            loss = model.loss(x0, pts, which_t)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         if cfg.lr_final is not None:
