@@ -1,6 +1,7 @@
 """BimanGrasp-DDPM: shapes, schedule, overfitting a toy set, checkpoints, post-process, errors."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -142,6 +143,8 @@ def test_training_with_augmentation_runs_and_normalizes_the_turned_grasps(tmp_pa
     assert np.allclose(s_aug[9:31], s0[9:31], rtol=0.05) and np.allclose(s_aug[2], s0[2], rtol=0.05)
     pooled = np.sqrt(0.5 * np.mean(poses[:, 0] ** 2 + poses[:, 1] ** 2))  # x' = x cos a - y sin a, a uniform
     assert abs(s_aug[0] - pooled) < 0.1 * pooled, (s_aug[0], pooled)
+    with pytest.raises(BimanwarpError, match="--augment z"):  # resuming it without the augmentation is refused
+        train(None, tmp_path / "ck", replace(cfg, steps=40, augment="none"), device="cpu", data=data)
     with pytest.raises(BimanwarpError, match="augment"):
         train(None, tmp_path / "ck1", TrainConfig(steps=1, batch=4, n_points=64, test_fraction=0.0, model=TINY, augment="yaw"), device="cpu", resume=False, data=data)
 

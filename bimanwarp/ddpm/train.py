@@ -236,6 +236,9 @@ def train(data_dir: str | Path, out_dir: str | Path, cfg: TrainConfig = TrainCon
         if theirs != mine:
             diff = ", ".join(f"{k} {theirs.get(k)} (asked: {v})" for k, v in mine.items() if theirs.get(k) != v)
             raise BimanwarpError(f"{last}: checkpoint has another model ({diff}); pass the same model settings, another --out or --no-resume")
+        if ck["train_config"].get("augment", "none") != cfg.augment:
+            raise BimanwarpError(f"{last}: checkpoint was trained with --augment {ck['train_config'].get('augment', 'none')} (asked: {cfg.augment}); "
+                                 "pass the same, another --out or --no-resume")
         if "optim" not in ck:
             raise BimanwarpError(f"{last}: a weights-only checkpoint (for sampling); training cannot resume from it, use --no-resume")
         model.load_state_dict(ck["model"])
