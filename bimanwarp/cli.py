@@ -651,7 +651,7 @@ def _add_validation_args(p) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .config import DEFAULT
+    from .config import AUGMENTS, DEFAULT
     ap = argparse.ArgumentParser(prog="bimanwarp", description="Bimanual Shadow Hand grasp synthesis on NVIDIA Warp.")
     sub = ap.add_subparsers(dest="command", required=True)
 
@@ -757,7 +757,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ckpt-every", type=int)
     p.add_argument("--seed", type=int)
     p.add_argument("--amp", action="store_true", help="bfloat16 autocast on CUDA")
-    p.add_argument("--augment", choices=("none", "z", "so3"), help="turn each object drawn, with its grasps, by a random rotation "
+    p.add_argument("--augment", choices=AUGMENTS, help="turn each object drawn, with its grasps, by a random rotation "
                    "about z or in SO(3) every step (default none)")
     p.add_argument("--widths", help="denoiser block widths, comma-separated (default: ModelConfig.widths, 512,256,128); "
                    "a resumed run must use the checkpoint's")

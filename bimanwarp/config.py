@@ -158,6 +158,7 @@ class MalaConfig:
 
 
 SELECT_BY = ("energy", "fc")  #: the choices of ``MalaConfig.select_by``
+AUGMENTS = ("none", "z", "so3")  #: the choices of ``ddpm.train.TrainConfig.augment``
 SQUEEZE_RULES = ("joint", "contact")  #: the choices of ``LiftProtocol.squeeze_rule``
 
 

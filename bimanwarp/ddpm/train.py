@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..config import AUGMENTS
 from ..errors import BimanwarpError
 from .diffusion import GraspDiffusion, Schedule
 
@@ -78,9 +79,6 @@ class ObjectGrasps:
     points: np.ndarray  # (N, 3) surface points, object frame, metres
     poses: np.ndarray  # (G, 62) grasps used for training (successful ones)
     source: str
-
-
-AUGMENTS = ("none", "z", "so3")
 
 
 def augment_rotations(n: int, kind: str, rng: np.random.Generator) -> np.ndarray:
@@ -217,9 +215,7 @@ def train(data_dir: str | Path, out_dir: str | Path, cfg: TrainConfig = TrainCon
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr)
     ema = [p.detach().clone() for p in model.parameters()] if cfg.ema > 0 else None
     rng = np.random.default_rng(cfg.seed)
-    if cfg.augment not in AUGMENTS:
-        raise BimanwarpError(f"--augment must be one of {', '.join(AUGMENTS)}, got {cfg.augment!r}")
-    if cfg.augment != "none":  # normalize by the statistics of the turned grasps the model is trained on
+    if cfg.augment != "none":  # normalize (augment_rotations refuses an unknown kind here, before any step) by the statistics of the turned grasps the model is trained on
         k = max(1, 20000 // len(poses))
         idx = np.repeat(np.arange(len(poses)), k)
         Rs = torch.from_numpy(augment_rotations(len(idx), cfg.augment, np.random.default_rng(cfg.seed + 1)))
