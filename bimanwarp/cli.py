@@ -619,7 +619,8 @@ def _add_select_arg(p, step: bool = False) -> None:
     from .config import DEFAULT, SELECT_BY
 
     p.add_argument("--select-by", choices=SELECT_BY,
-                   help=f"what the oversampling cut keeps: lowest total energy or lowest E_fc (default {DEFAULT.mala.select_by})")
+                   help="what the oversampling cut keeps: lowest total energy, lowest E_fc, or (check) those passing the validator's "
+                        f"penetration/contact check first, then lowest E_fc (default {DEFAULT.mala.select_by})")
     if step:
         p.add_argument("--select-step", type=int, metavar="N",
                        help="make the oversampling cut after step N (default: at the end of the run)")

@@ -153,11 +153,15 @@ class MalaConfig:
     #: 10 % cheaper at K = 2 but gained nothing measurable (item 5, 8).
     select_step: int | None = None
     #: What the cut keeps: "energy" -- the B of lowest total energy; "fc" -- the B of lowest
-    #: E_fc, the term that predicts the lift test best.
+    #: E_fc, the term that predicts the lift test best; "check" -- first the candidates that pass
+    #: the validator's geometric checks (:class:`PenetrationCheck`: penetration total <=
+    #: ``max_total``, clearance <= ``contact_distance``; no simulation), then by E_fc among them and
+    #: among the rest. Why "check": DDPM samples fail mostly by penetration, which E_fc does not rank
+    #: (README "BimanGrasp-DDPM").
     select_by: str = "fc"
 
 
-SELECT_BY = ("energy", "fc")  #: the choices of ``MalaConfig.select_by``
+SELECT_BY = ("energy", "fc", "check")  #: the choices of ``MalaConfig.select_by``
 AUGMENTS = ("none", "z", "so3")  #: the choices of ``ddpm.train.TrainConfig.augment``
 SQUEEZE_RULES = ("joint", "contact")  #: the choices of ``LiftProtocol.squeeze_rule``
 

@@ -211,13 +211,37 @@ def candidate_count(n: int, oversample: float) -> int:
     return n if oversample == 1.0 else int(np.ceil(n * oversample - 1e-9))
 
 
-def selection_order(energy: np.ndarray, terms: dict[str, np.ndarray], by: str = "energy") -> np.ndarray:
+def selection_order(energy: np.ndarray, terms: dict[str, np.ndarray], by: str = "energy", passed: np.ndarray | None = None) -> np.ndarray:
     """Chain indices, best first, for the oversampling cut (``MalaConfig.select_by``): "energy" by
-    total energy, "fc" by E_fc. Non-finite chains come last either way; ties keep the original order."""
+    total energy, "fc" by E_fc, "check" the chains with ``passed`` True (:func:`geometric_check`)
+    first, each group by E_fc. Non-finite chains come last either way; ties keep the original order."""
     bad = ~np.isfinite(energy)
     key = energy if by == "energy" else terms["fc"]
     bad = bad | ~np.isfinite(key)
-    return np.lexsort((np.where(bad, np.inf, key), bad))
+    if by != "check":
+        return np.lexsort((np.where(bad, np.inf, key), bad))
+    if passed is None or len(passed) != len(energy):
+        raise ValueError("selection_order(by='check') needs passed: one bool per chain")
+    return np.lexsort((np.where(bad, np.inf, key), ~np.asarray(passed, bool), bad))
+
+
+def geometric_check(obj, hands, pose: np.ndarray, cfg=None) -> np.ndarray:
+    """(B,) bool: the grasps that pass the validator's geometric checks -- penetration total <=
+    ``cfg.max_total`` and clearance <= ``cfg.contact_distance`` (``cfg``: a
+    :class:`~bimanwarp.config.PenetrationCheck`, default the paper protocol's) -- the same
+    :class:`~bimanwarp.validate.PenetrationChecker` that validation runs, no simulation. A
+    non-finite pose fails."""
+    from .config import DEFAULT_VALIDATION
+    from .validate import PenetrationChecker
+
+    cfg = cfg or DEFAULT_VALIDATION.penetration
+    pose = np.asarray(pose, np.float32)
+    ok = np.all(np.isfinite(pose), axis=1)
+    out = np.zeros(len(pose), bool)
+    if ok.any():
+        p = PenetrationChecker(obj, hands, cfg)(pose[ok])
+        out[ok] = (p.total <= cfg.max_total) & (p.clearance <= cfg.contact_distance)
+    return out
 
 
 def synthesize(obj, batch: int, steps: int | None = None, seed: int = 0, device: str | None = None, cfg=DEFAULT,
@@ -278,10 +302,13 @@ def synthesize(obj, batch: int, steps: int | None = None, seed: int = 0, device:
         e = opt.energy_cur.numpy()
         e = np.where(np.isfinite(e), e, np.inf)
         t = opt.terms.numpy()
-        order = selection_order(e, {n: t[:, i] for i, n in enumerate(ENERGY_TERMS)}, cfg.mala.select_by)[:batch]
+        passed = geometric_check(obj, hands, opt.pose.numpy()) if cfg.mala.select_by == "check" else None
+        order = selection_order(e, {n: t[:, i] for i, n in enumerate(ENERGY_TERMS)}, cfg.mala.select_by, passed)[:batch]
         opt.keep(np.sort(order))  # the kept chains in their original order
         selection = {"candidates": n_start, "kept": batch, "at_step": first, "by": cfg.mala.select_by,
                      "energy_cutoff": float(e[order].max()), "candidate_max_energy": float(e.max())}
+        if passed is not None:
+            selection.update(candidates_passed=int(passed.sum()), kept_passed=int(passed[order].sum()))
     opt.run(steps - opt.steps_done, on_stats, every=every)
     r = opt.result()
     st = opt.stats()

@@ -308,6 +308,16 @@ def test_cli_train_and_sample(tmp_path, hand_pair):
     np.testing.assert_allclose(best.pose, every.pose[order], rtol=1e-5, atol=1e-6)
     with np.load(out.with_suffix(".npz")) as z:
         assert z["valid_success"].shape == (2,) and z["valid_reason"].shape == (2,)
+    # --select-by check: those of the 4 that pass the validator's geometric check first, then by E_fc
+    from bimanwarp.optimize import geometric_check
+
+    assert main(common + ["--n", "2", "--oversample", "2", "--select-by", "check", "--out", str(out)]) == 0
+    chk = GraspSet.load_npz(out.with_suffix(".npz"))
+    passed = geometric_check(chk.object_model(), hand_pair, every.pose)
+    order = np.sort(selection_order(every.energy, every.terms, "check", passed)[:2])
+    np.testing.assert_allclose(chk.pose, every.pose[order], rtol=1e-5, atol=1e-6)
+    assert chk.meta["selection"] == {"candidates": 4, "kept": 2, "by": "check", "candidates_passed": int(passed.sum()),
+                                     "kept_passed": int(passed[order].sum())}
     assert main(common + ["--n", "2", "--oversample", "0.5", "--out", str(out)]) == 2
     assert main(common + ["--n", "2", "--post-temperature", "0", "--out", str(out)]) == 2
     assert main(common + ["--n", "2", "--post-temperature", "0.05", "--out", str(out)]) == 0

@@ -249,6 +249,11 @@ def test_selection_order_by_energy_and_by_force_closure():
     terms = {"fc": np.array([0.1, 0.9, 0.0, 0.2, np.inf])}
     assert selection_order(energy, terms, "energy").tolist() == [1, 4, 3, 0, 2]
     assert selection_order(energy, terms, "fc").tolist() == [0, 3, 1, 2, 4]
+    # "check": the chains that pass the geometric check first, each group by E_fc; non-finite still last
+    passed = np.array([False, True, True, False, True])
+    assert selection_order(energy, terms, "check", passed).tolist() == [1, 0, 3, 2, 4]
+    with pytest.raises(ValueError, match="needs passed"):
+        selection_order(energy, terms, "check")
 
 
 def test_oversample_select_by_fc_keeps_the_lowest_force_closure_chains(hand_pair, demo_object):
@@ -272,6 +277,15 @@ def test_oversample_select_by_fc_keeps_the_lowest_force_closure_chains(hand_pair
     np.testing.assert_allclose(g.pose, r["pose"][best], rtol=1e-6)
     # at this seed the criteria disagree, so the test tells them apart: by energy chains 0 and 2 would stay
     assert not np.array_equal(best, np.sort(np.argsort(r["energy"])[:2]))
+    # select_by="check": the candidates passing the validator's geometric check (at the cut, here the end) first, then E_fc
+    from bimanwarp.optimize import geometric_check
+
+    g = synthesize(demo_object, 2, steps=10, seed=4, device="cpu", hands=hand_pair, cfg=replace(cfg, mala=replace(cfg.mala, select_by="check")))
+    passed = geometric_check(demo_object, hand_pair, r["pose"])
+    keep = np.sort(selection_order(r["energy"], r["terms"], "check", passed)[:2])
+    np.testing.assert_allclose(g.pose, r["pose"][keep], rtol=1e-6)
+    sel = g.meta["selection"]
+    assert sel["by"] == "check" and sel["candidates_passed"] == int(passed.sum()) and sel["kept_passed"] == int(passed[keep].sum())
     with pytest.raises(BimanwarpError):
         synthesize(demo_object, 2, steps=2, device="cpu", hands=hand_pair, cfg=replace(cfg, mala=replace(cfg.mala, select_by="dis")))
     with pytest.raises(SystemExit):

@@ -101,6 +101,19 @@ def test_penetration_5mm_fails_and_half_mm_clear_passes(box, hand_pair):
     assert list(reason) == ["penetration", "ok"]
 
 
+def test_geometric_check_is_the_validators_penetration_and_contact_rule(box, hand_pair):
+    """optimize.geometric_check (the "check" oversampling cut): a 1 mm squeeze and 0.5 mm clear pass;
+    5 mm deep fails (penetration), 5 cm away fails (no contact), a NaN pose fails without an error."""
+    from bimanwarp.optimize import geometric_check
+
+    pose = np.concatenate([palms_on_box(hand_pair, g) for g in (-0.001, 0.0005, -0.005, 0.05, 0.0)])
+    pose[4, 0] = np.nan
+    assert geometric_check(box, hand_pair, pose).tolist() == [True, True, False, False, False]
+    pen = penetration_depths(box, hand_pair, pose[:4])
+    reason = classify(np.zeros(4, bool), pen, CFG)  # as if none held: the check's rejects are the validator's geometric reasons
+    assert list(reason) == ["slipped", "slipped", "penetration", "no contact"]
+
+
 def test_inter_hand_and_self_penetration(box, hand_pair):
     # the two palms 5 mm into each other, far from the box (left hand turned about x: palm
     # normal +y, fingers along -z, so that only the palms overlap)

@@ -107,7 +107,7 @@ def sample_grasps(obj, n: int, ckpt, device: str | None = None, sampler: str = "
     from ..energy import Energy
     from ..grasps import ENERGY_TERMS, GraspSet
     from ..hand import HandPair
-    from ..optimize import candidate_count, selection_order
+    from ..optimize import candidate_count, geometric_check, selection_order
 
     if n < 1:
         raise BimanwarpError(f"--n must be at least 1, got {n}")
@@ -146,9 +146,12 @@ def sample_grasps(obj, n: int, ckpt, device: str | None = None, sampler: str = "
     selection = None
     if n > n_out:
         energy = np.where(finite, energy, np.nan)  # a non-finite pose ranks last
-        order = selection_order(energy, {k: np.asarray(v) for k, v in terms.items()}, select_by)[:n_out]
+        passed = geometric_check(obj, hands, pose_np) if select_by == "check" else None
+        order = selection_order(energy, {k: np.asarray(v) for k, v in terms.items()}, select_by, passed)[:n_out]
         keep = finite & np.isin(np.arange(n), order)
         selection = {"candidates": n, "kept": int(keep.sum()), "by": select_by}
+        if passed is not None:
+            selection.update(candidates_passed=int(passed.sum()), kept_passed=int(passed[keep].sum()))
     meta = {"sampler": sampler, "ddim_steps": ddim_steps if sampler == "ddim" else None, "seed": seed, "device": wdev,
             "post_steps": post.steps if post is not None else 0, "post_temperature": post.temperature if post is not None else None,
             "post_step_size": post.step_size if post is not None else None, "checkpoint_step": ck["step"],
