@@ -233,10 +233,11 @@ def _weight_overrides(items) -> dict:
 
 
 def _sample_selection(args) -> dict:
-    """``sample`` / ``experiment ddpm``: --oversample (default 1: every sample kept) and --select-by."""
-    from .config import DEFAULT
+    """``sample`` / ``experiment ddpm``: --oversample (default 1: every sample kept) and --select-by
+    (default the post-process's, ``POSTPROCESS.select_by``)."""
+    from .ddpm.sample import POSTPROCESS
 
-    return {"oversample": 1.0 if args.oversample is None else args.oversample, "select_by": args.select_by or DEFAULT.mala.select_by}
+    return {"oversample": 1.0 if args.oversample is None else args.oversample, "select_by": args.select_by or POSTPROCESS.select_by}
 
 
 def _add_post_args(p) -> None:
@@ -615,12 +616,15 @@ def _add_object_args(p, pick: bool = True) -> None:
     p.add_argument("--density", type=float, help="override density (kg/m^3)")
 
 
-def _add_select_arg(p, step: bool = False) -> None:
+def _add_select_arg(p, step: bool = False, ddpm: bool = False) -> None:
     from .config import DEFAULT, SELECT_BY
 
+    if ddpm:
+        from .ddpm.sample import POSTPROCESS
+    default = POSTPROCESS.select_by if ddpm else DEFAULT.mala.select_by
     p.add_argument("--select-by", choices=SELECT_BY,
                    help="what the oversampling cut keeps: lowest total energy, lowest E_fc, or (check) those passing the validator's "
-                        f"penetration/contact check first, then lowest E_fc (default {DEFAULT.mala.select_by})")
+                        f"penetration/contact check first, then lowest E_fc (default {default})")
     if step:
         p.add_argument("--select-step", type=int, metavar="N",
                        help="make the oversampling cut after step N (default: at the end of the run)")
@@ -744,7 +748,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--oversample", type=float, metavar="K", help="ddpm: draw K x the samples, keep the best by --select-by (see sample)")
     p.add_argument("--train-objects", type=int, metavar="N", help="ddpm: evaluate the first N training objects instead of the held-out ones")
     _add_post_args(p)
-    _add_select_arg(p)
+    _add_select_arg(p, ddpm=True)
     p.set_defaults(func=cmd_experiment)
 
     p = sub.add_parser("train-ddpm", help="train BimanGrasp-DDPM on dataset shards (resumes from OUT/last.pt)")
@@ -779,7 +783,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="sampled.usda")
     p.add_argument("--layout", choices=("timeline", "grid"), default="timeline")
     p.add_argument("--oversample", type=float, metavar="K", help="draw and post-process K x n samples, keep the n best by --select-by")
-    _add_select_arg(p)
+    _add_select_arg(p, ddpm=True)
     p.add_argument("--validate", action="store_true", help="then run the Newton lift test + penetration check (as synth --validate)")
     _add_validation_args(p)
     p.set_defaults(func=cmd_sample)

@@ -459,13 +459,13 @@ PAPER_DDPM_DIVERSITY = (3.72, 0.49)
 
 def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_dir="experiments", sampler: str = "ddpm",
                   ddim_steps: int = 50, densities=(2500.0,), seed: int = 0, vcfg=None, hands=None, objects: list[str] | None = None,
-                  oversample: float = 1.0, select_by: str = DEFAULT.mala.select_by, post="default", guide: dict | None = None) -> str:
+                  oversample: float = 1.0, select_by: str | None = None, post="default", guide: dict | None = None) -> str:
     """Success rate, diversity and sampling speed of a trained DDPM on its held-out objects.
 
     The test objects are the checkpoint's ``test_objects`` (its object-level split); their meshes
     come from the dataset shards in ``data_dir``. Each gets ``grasps_per_object`` samples plus the
     100-step post-process, validated at each density (``oversample`` K > 1: the best of K x as
-    many by ``select_by``, :func:`bimanwarp.ddpm.sample.sample_grasps`). ``post``: the post-process's
+    many by ``select_by``, default ``POSTPROCESS.select_by``, :func:`bimanwarp.ddpm.sample.sample_grasps`). ``post``: the post-process's
     MalaConfig ("default": :data:`~bimanwarp.ddpm.sample.POSTPROCESS`; None: none); ``guide``: energy guidance of the
     reverse chain (:class:`~bimanwarp.ddpm.sample.EnergyGuide` keywords). Writes ``ddpm.csv``/``ddpm.png``.
     """
@@ -477,6 +477,7 @@ def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_
 
     if isinstance(post, str):
         post = POSTPROCESS
+    select_by = select_by or POSTPROCESS.select_by
     vbase = vcfg or DEFAULT_VALIDATION
     _, ck = load_checkpoint(ckpt, "cpu")
     names = list(objects) if objects is not None else list(ck["test_objects"])

@@ -24,7 +24,7 @@
 #                                 DDPM_AUGMENT (none/z/so3), DDPM_CKPT (folder, $work/ckpt), DDPM_MODEL_OUT=0 (no model.pt)
 #                                 (the train-ddpm defaults unless set)
 #   ddpm                       -> #6 (DDPM_CKPT): denoising test (DDPM_PREC=0: none), then held-out (DDPM_HELD=0: none) (100-step and DDPM_REFINE post-process; DDPM_OVERSAMPLE K:
-#                                 also K x the samples, best by E_fc; DDPM_GUIDE T_MAX,EVERY,STEPS: also energy-guided) and seen objects
+#                                 also K x the samples, best by DDPM_SELECT (check); DDPM_GUIDE T_MAX,EVERY,STEPS: also energy-guided) and seen objects
 #   sample                     -> #6: bench_sample (trained checkpoint if ddpm ran, else untrained timing)
 #   btrain                     -> #6: bench_train (training steps/s at batch 1024 / 4096 / 16384, bf16, for the default and the
 #                                 1024-wide denoiser: BTRAIN_WIDTHS): is a bigger batch or a wider model free?
@@ -120,8 +120,9 @@ PYEOF
                # the held-out objects with a longer, warmer post-process (DDPM_REFINE "steps temperature"; README, DDPM)
                read -r rs rt <<< "${DDPM_REFINE:-2000 0.39}"
                [ -n "$rs" ] && timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --ckpt "$ck" --data "$work/ds" --post-steps $rs --post-temperature $rt --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp_refine" > "$out/exp_ddpm_refine.log" 2>&1
-               # the held-out objects again with DDPM_OVERSAMPLE x the samples, the best by E_fc kept (README, DDPM: 25 -> 40 % on a fitted object)
-               [ -n "${DDPM_OVERSAMPLE:-}" ] && timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --ckpt "$ck" --data "$work/ds" --oversample $DDPM_OVERSAMPLE --select-by fc --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp_over" > "$out/exp_ddpm_over.log" 2>&1
+               # the held-out objects again with DDPM_OVERSAMPLE x the samples, DDPM_SELECT (check: those passing the validator's
+               # geometric check first, then E_fc; README, DDPM: 23.4 -> 50.0 % held out on the CPU model) kept
+               [ -n "${DDPM_OVERSAMPLE:-}" ] && timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --ckpt "$ck" --data "$work/ds" --oversample $DDPM_OVERSAMPLE --select-by ${DDPM_SELECT:-check} --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp_over" > "$out/exp_ddpm_over.log" 2>&1
                # the held-out objects with energy guidance of the reverse chain (DDPM_GUIDE "T_MAX,EVERY,STEPS", e.g. 200,20,10; README, DDPM)
                [ -n "${DDPM_GUIDE:-}" ] && timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --ckpt "$ck" --data "$work/ds" --guide $DDPM_GUIDE --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp_guide" > "$out/exp_ddpm_guide.log" 2>&1
                # the default post-process on DDPM_SEEN (5) training objects: does the model reproduce what it was trained on?

@@ -13,7 +13,7 @@
 #           NSTEPS, the minutes left), twice side by side: plain and with rotation augmentation (DDPM_AUGMENT2, z), beside the
 #           rest of baselines/density (they resume)
 #   call 5  no carry                                                       tools/device_session.sh call5
-#           experiment ddpm of both models side by side (held-out objects: default post-process and 4x oversampling by E_fc; optional:
+#           experiment ddpm of both models side by side (held-out objects: default post-process and 4x oversampling, geometric check then E_fc; optional:
 #           DDPM_SEEN training objects, DDPM_GUIDE guided), then, if time is left, the validation sweep (base / dense
 #           Jacobian / smaller buffers) alone on the GPU
 # Every call stays under the tool's 10 min; results come back under $OUT: each part's logs.tgz (+ dataset archive, demo npz,

@@ -20,7 +20,11 @@ from ..config import DEFAULT, MalaConfig
 from ..errors import BimanwarpError
 from .train import load_checkpoint
 
-POSTPROCESS = replace(DEFAULT.mala, steps=100, step_size=5e-4, temperature=1e-3, switch_prob=0.0)
+#: The post-process's MALA; ``select_by`` is the oversampling cut of :func:`sample_grasps` (``--oversample K``): "check",
+#: the candidates passing the validator's penetration/contact check first, then lowest E_fc -- samples of unseen objects
+#: fail by penetration, which E_fc does not rank (README "BimanGrasp-DDPM": 24.2 % held out by "fc", 44.5 % by "energy",
+#: 50.0 % by "check" at K = 4, against 23.4 % with every sample kept; CPU model, 8 held-out objects).
+POSTPROCESS = replace(DEFAULT.mala, steps=100, step_size=5e-4, temperature=1e-3, switch_prob=0.0, select_by="check")
 
 
 def nearest_contacts(obj, hands, pose: wp.array, n_per_hand: int = 4, energy_cfg=DEFAULT.energy) -> wp.array:
@@ -92,7 +96,7 @@ class EnergyGuide:
 
 def sample_grasps(obj, n: int, ckpt, device: str | None = None, sampler: str = "ddpm", ddim_steps: int = 50, seed: int = 0,
                   post: MalaConfig | None = POSTPROCESS, hands=None, energy_cfg=DEFAULT.energy, oversample: float = 1.0,
-                  select_by: str = DEFAULT.mala.select_by, guide: dict | None = None):
+                  select_by: str = POSTPROCESS.select_by, guide: dict | None = None):
     """``n`` grasps of ``obj`` from a trained checkpoint (+ post-process unless ``post`` is None).
 
     Returns (GraspSet, timings dict). ``sampler``: "ddpm" = the full T-step ancestral chain,
