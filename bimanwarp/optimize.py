@@ -239,8 +239,7 @@ def geometric_check(obj, hands, pose: np.ndarray, cfg=None) -> np.ndarray:
     ok = np.all(np.isfinite(pose), axis=1)
     out = np.zeros(len(pose), bool)
     if ok.any():
-        p = PenetrationChecker(obj, hands, cfg)(pose[ok])
-        out[ok] = (p.total <= cfg.max_total) & (p.clearance <= cfg.contact_distance)
+        out[ok] = PenetrationChecker(obj, hands, cfg)(pose[ok]).passes(cfg)
     return out
 
 

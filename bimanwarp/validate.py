@@ -273,6 +273,18 @@ class PenetrationDepths:
         """The checked quantity: hand-object + inter-hand + self."""
         return self.hand_object + self.inter_hand + self.self
 
+    def penetrating(self, cfg: PenetrationCheck) -> np.ndarray:
+        """(B,) bool: the penetration check fails (total > ``cfg.max_total``, or not finite)."""
+        return ~(self.total <= cfg.max_total)
+
+    def no_contact(self, cfg: PenetrationCheck) -> np.ndarray:
+        """(B,) bool: no hand within ``cfg.contact_distance`` of the object (or not finite)."""
+        return ~(self.clearance <= cfg.contact_distance)
+
+    def passes(self, cfg: PenetrationCheck) -> np.ndarray:
+        """(B,) bool: the geometric checks pass -- neither penetrating nor out of contact."""
+        return ~(self.penetrating(cfg) | self.no_contact(cfg))
+
 
 class PenetrationChecker:
     """Penetration depths for batches of grasps of one object (device arrays built once)."""
@@ -838,8 +850,8 @@ class ValidationResult:
 def classify(held: np.ndarray, pen: PenetrationDepths, cfg: ValidationConfig) -> np.ndarray:
     """Failure reason per grasp: penetration first, then no contact, then slipped."""
     reason = np.full(len(held), "ok", dtype=object)
-    bad_pen = pen.total > cfg.penetration.max_total
-    no_contact = pen.clearance > cfg.penetration.contact_distance
+    bad_pen = pen.penetrating(cfg.penetration)
+    no_contact = pen.no_contact(cfg.penetration)
     reason[~held] = "slipped"
     reason[~held & no_contact] = "no contact"
     reason[bad_pen] = "penetration"
@@ -883,7 +895,7 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
     held = np.all(disp < cfg.lift.threshold, axis=1)
     if rot_limit is not None:
         held &= np.all(rot < rot_limit, axis=1)
-    ok_pen = pen.total <= cfg.penetration.max_total
+    ok_pen = ~pen.penetrating(cfg.penetration)
     meta = {"device": hands.device, "seconds": time.perf_counter() - t0, "sim_seconds": t_sim,
             "object_mass_kg": float(cfg.lift.density * obj.volume), "density": cfg.lift.density, "friction": cfg.lift.friction}
     if rebuilds:

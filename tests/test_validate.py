@@ -112,6 +112,11 @@ def test_geometric_check_is_the_validators_penetration_and_contact_rule(box, han
     pen = penetration_depths(box, hand_pair, pose[:4])
     reason = classify(np.zeros(4, bool), pen, CFG)  # as if none held: the check's rejects are the validator's geometric reasons
     assert list(reason) == ["slipped", "slipped", "penetration", "no contact"]
+    assert pen.passes(CFG.penetration).tolist() == [True, True, False, False]
+    # a depth that came out non-finite is a penetration failure, never "ok"
+    pen.self[1] = np.nan
+    assert pen.penetrating(CFG.penetration).tolist() == [False, True, True, False]
+    assert classify(np.array([True, True, True, False]), pen, CFG).tolist() == ["ok", "penetration", "penetration", "no contact"]
 
 
 def test_inter_hand_and_self_penetration(box, hand_pair):
