@@ -514,7 +514,8 @@ def cmd_experiment(args) -> int:
 
             objects = load_checkpoint(args.ckpt, "cpu")[1]["train_objects"][: args.train_objects]
         table = run_ddpm_eval(args.ckpt, args.data, args.grasps_per_object, device=args.device, out_dir=args.out, seed=args.seed,
-                              objects=objects, post=_post_config(args), guide=_guide_config(args), **_sample_selection(args))
+                              objects=objects, post=_post_config(args), guide=_guide_config(args), max_minutes=args.max_minutes,
+                              **_sample_selection(args))
         con.print(table, markup=False, highlight=False)
         con.print(f"wrote {args.out}/ddpm.csv and {args.out}/ddpm.png")
         return 0
@@ -747,6 +748,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ckpt", help="ddpm: trained checkpoint (its held-out objects are evaluated)")
     p.add_argument("--oversample", type=float, metavar="K", help="ddpm: draw K x the samples, keep the best by --select-by (see sample)")
     p.add_argument("--train-objects", type=int, metavar="N", help="ddpm: evaluate the first N training objects instead of the held-out ones")
+    p.add_argument("--max-minutes", type=float, help="ddpm: start no further object once this budget would be passed; "
+                   "the table covers the objects done (and names those left out)")
     _add_post_args(p)
     _add_select_arg(p, ddpm=True)
     p.set_defaults(func=cmd_experiment)

@@ -459,7 +459,8 @@ PAPER_DDPM_DIVERSITY = (3.72, 0.49)
 
 def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_dir="experiments", sampler: str = "ddpm",
                   ddim_steps: int = 50, densities=(2500.0,), seed: int = 0, vcfg=None, hands=None, objects: list[str] | None = None,
-                  oversample: float = 1.0, select_by: str | None = None, post="default", guide: dict | None = None) -> str:
+                  oversample: float = 1.0, select_by: str | None = None, post="default", guide: dict | None = None,
+                  max_minutes: float | None = None) -> str:
     """Success rate, diversity and sampling speed of a trained DDPM on its held-out objects.
 
     The test objects are the checkpoint's ``test_objects`` (its object-level split); their meshes
@@ -468,7 +469,13 @@ def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_
     many by ``select_by``, default ``POSTPROCESS.select_by``, :func:`bimanwarp.ddpm.sample.sample_grasps`). ``post``: the post-process's
     MalaConfig ("default": :data:`~bimanwarp.ddpm.sample.POSTPROCESS`; None: none); ``guide``: energy guidance of the
     reverse chain (:class:`~bimanwarp.ddpm.sample.EnergyGuide` keywords). Writes ``ddpm.csv``/``ddpm.png``.
+
+    Objects go one at a time (sample, post-process, validate). ``max_minutes``: start no further
+    object once the next one would likely end past this budget (the mean time per object so far);
+    the table then covers the objects done, in order, and says how many were left out.
     """
+    import time
+
     from .config import DEFAULT_VALIDATION
     from .dataset import iter_shards
     from .ddpm.sample import POSTPROCESS, sample_grasps
@@ -486,7 +493,14 @@ def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_
     train_families = {n.split("_")[0] for n in ck["train_objects"]}
     _, device, hands = _setup([], None, device, hands)
     objs, sets, speed, mala = [], [], [], []
-    for sh in iter_shards(data_dir, names):
+    outcomes = {rho: [] for rho in densities}
+    t_start, left_out = time.monotonic(), []
+    for i, sh in enumerate(iter_shards(data_dir, names)):
+        if max_minutes is not None and objs:
+            spent = time.monotonic() - t_start
+            if spent + spent / len(objs) > 60.0 * max_minutes:
+                left_out = names[i:]
+                break
         g0 = sh.grasps
         if "success" in sh.validation:  # the dataset's own (MALA) grasps of this object, as validated there
             mala.append((float(g0.object_density), np.asarray(sh.validation["success"], bool)))
@@ -496,10 +510,17 @@ def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_
         objs.append(obj)
         sets.append(gs)
         speed.append(t["grasps_per_s"])
+        for rho in densities:
+            outcomes[rho] += _validate_sets([gs], [obj], hands, device, vbase, density=rho)
+    note = ""
+    if left_out:
+        note = (f"\n\ntime budget ({max_minutes:g} min) reached after {len(objs)} of {len(names)} objects; "
+                f"left out: {', '.join(left_out)}")
+    names = names[: len(objs)]
     rows = []
     h_mean, h_std = diversity(np.concatenate([s.pose for s in sets]))
     for rho in densities:
-        t = _tally(_validate_sets(sets, objs, hands, device, vbase, density=rho))
+        t = _tally(outcomes[rho])
         label = f"ddpm ({sampler})" + (f", best of {oversample:g}x by {select_by}" if oversample > 1 else "")
         label += ", no post-process" if post is None else f", post-process {post.steps} steps at T {post.temperature:g}"
         if guide is not None:
@@ -518,4 +539,4 @@ def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_
                                   "grasps_per_s", "seen_families"),
                            ("ρ (kg/m³)", "test objects", "grasps", "bimanwarp (%)", "failed: penetration / slipped / no contact",
                             "MALA, same objects (%)", "paper (%)", "H_mean", "H_std", "grasps/s", "families also in training"))
-    return table + f"\n\npaper diversity (DDPM): {PAPER_DDPM_DIVERSITY[0]} ± {PAPER_DDPM_DIVERSITY[1]}"
+    return table + f"\n\npaper diversity (DDPM): {PAPER_DDPM_DIVERSITY[0]} ± {PAPER_DDPM_DIVERSITY[1]}" + note

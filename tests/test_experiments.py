@@ -232,12 +232,19 @@ def test_ddpm_evaluation_on_held_out_objects(tmp_path, hands):
                     oversample=2, select_by="fc")
     row = _rows(tmp_path / "ddpm.csv")[0]
     assert row["method"] == "ddpm (ddpm), best of 2x by fc, post-process 100 steps at T 0.001" and int(float(row["grasps"])) == 2
+    # a time budget that the first object already spends: the table covers it alone and names the one left out
+    both = ck["test_objects"] + ck["train_objects"]
+    table = X.run_ddpm_eval(tmp_path / "ck", tmp_path / "ds", grasps_per_object=2, device="cpu", out_dir=tmp_path / "cut", vcfg=FAST,
+                            hands=hands, objects=both, max_minutes=1e-6)
+    row = _rows(tmp_path / "cut" / "ddpm.csv")[0]
+    assert int(float(row["objects"])) == 1 and int(float(row["grasps"])) == 2
+    assert f"after 1 of 2 objects; left out: {both[1]}" in table
     # the CLI on the training object (--train-objects) with other post-process settings
     from bimanwarp.cli import main
 
     assert main(["experiment", "ddpm", "--ckpt", str(tmp_path / "ck"), "--data", str(tmp_path / "ds"), "--train-objects", "1",
                  "--grasps-per-object", "1", "--post-steps", "2", "--post-temperature", "0.01", "--device", "cpu",
-                 "--out", str(tmp_path / "seen")]) == 0
+                 "--max-minutes", "30", "--out", str(tmp_path / "seen")]) == 0
     row = _rows(tmp_path / "seen" / "ddpm.csv")[0]
     assert row["method"] == "ddpm (ddpm), post-process 2 steps at T 0.01" and int(float(row["grasps"])) == 1
     assert row["seen_families"] == "1"
