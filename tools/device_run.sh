@@ -115,18 +115,20 @@ PYEOF
                [ "${DDPM_MODEL_OUT:-1}" = 1 ] && $PY -c "import torch,sys; ck=torch.load(sys.argv[1], weights_only=False); ck.pop('optim'); e=ck.pop('ema', None); ck['model']=e if e is not None else ck['model']; torch.save(ck, sys.argv[2])" "$ck/last.pt" "$out/model.pt" ;;
     ddpm)      # denoising test on a training object (tools/ddpm_precision.py; DDPM_PREC=0: skipped), then the evaluations of DDPM_CKPT
                ck=${DDPM_CKPT:-$work/ckpt}
+               # each evaluation stops starting objects ~30 s before its timeout (model load, the last object), so a cut one still reports
+               mm=$(python3 -c "print(round(max(${T_DDPM:-120} - 30, 20) / 60, 2))")
                [ "${DDPM_PREC:-1}" = 1 ] && timeout ${T_DDPM:-120} $PY tools/ddpm_precision.py --ckpt "$ck" --data "$work/ds" --object ${DDPM_PREC_OBJECT:-basin_001} --device cuda > "$out/ddpm_precision.json" 2> "$out/ddpm_precision.err"
-               [ "${DDPM_HELD:-1}" = 1 ] && timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --ckpt "$ck" --data "$work/ds" --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp" > "$out/exp_ddpm.log" 2>&1
+               [ "${DDPM_HELD:-1}" = 1 ] && timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --max-minutes $mm --ckpt "$ck" --data "$work/ds" --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp" > "$out/exp_ddpm.log" 2>&1
                # the held-out objects with a longer, warmer post-process (DDPM_REFINE "steps temperature"; README, DDPM)
                read -r rs rt <<< "${DDPM_REFINE:-2000 0.39}"
-               [ -n "$rs" ] && timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --ckpt "$ck" --data "$work/ds" --post-steps $rs --post-temperature $rt --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp_refine" > "$out/exp_ddpm_refine.log" 2>&1
+               [ -n "$rs" ] && timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --max-minutes $mm --ckpt "$ck" --data "$work/ds" --post-steps $rs --post-temperature $rt --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp_refine" > "$out/exp_ddpm_refine.log" 2>&1
                # the held-out objects again with DDPM_OVERSAMPLE x the samples, DDPM_SELECT (check: those passing the validator's
                # geometric check first, then E_fc; README, DDPM: 23.4 -> 50.0 % held out on the CPU model) kept
-               [ -n "${DDPM_OVERSAMPLE:-}" ] && timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --ckpt "$ck" --data "$work/ds" --oversample $DDPM_OVERSAMPLE --select-by ${DDPM_SELECT:-check} --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp_over" > "$out/exp_ddpm_over.log" 2>&1
+               [ -n "${DDPM_OVERSAMPLE:-}" ] && timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --max-minutes $mm --ckpt "$ck" --data "$work/ds" --oversample $DDPM_OVERSAMPLE --select-by ${DDPM_SELECT:-check} --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp_over" > "$out/exp_ddpm_over.log" 2>&1
                # the held-out objects with energy guidance of the reverse chain (DDPM_GUIDE "T_MAX,EVERY,STEPS", e.g. 200,20,10; README, DDPM)
-               [ -n "${DDPM_GUIDE:-}" ] && timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --ckpt "$ck" --data "$work/ds" --guide $DDPM_GUIDE --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp_guide" > "$out/exp_ddpm_guide.log" 2>&1
+               [ -n "${DDPM_GUIDE:-}" ] && timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --max-minutes $mm --ckpt "$ck" --data "$work/ds" --guide $DDPM_GUIDE --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp_guide" > "$out/exp_ddpm_guide.log" 2>&1
                # the default post-process on DDPM_SEEN (5) training objects: does the model reproduce what it was trained on?
-               [ "${DDPM_SEEN:-5}" -gt 0 ] && timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --ckpt "$ck" --data "$work/ds" --train-objects ${DDPM_SEEN:-5} --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp_seen" > "$out/exp_ddpm_seen.log" 2>&1 ;;
+               [ "${DDPM_SEEN:-5}" -gt 0 ] && timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --max-minutes $mm --ckpt "$ck" --data "$work/ds" --train-objects ${DDPM_SEEN:-5} --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp_seen" > "$out/exp_ddpm_seen.log" 2>&1 ;;
     btrain)    timeout ${T_BTRAIN:-150} $PY tools/bench_train.py --amp --batch ${BTRAIN_BATCHES:-1024,4096,16384} --widths "${BTRAIN_WIDTHS:-512,256,128;1024,1024,1024}" > "$out/bench_train.json" 2> "$out/bench_train.err" ;;
     sample)    c=$work/ckpt; [ -f "$c/last.pt" ] && c="--ckpt $c" || c=""
                timeout ${T_SAMPLE:-150} $PY tools/bench_sample.py $c > "$out/bench_sample.json" 2> "$out/bench_sample.err" ;;

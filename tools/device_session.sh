@@ -10,7 +10,8 @@
 #           `experiment baselines` then `density` (library:EXP_OBJECTS x EXP_GRASPS at 0.2 m, OUT/exp*)
 #   call 4  no carry                                                       tools/device_session.sh call4
 #           the dataset's remaining objects (resumes), then train-ddpm (batch 1,024, cosine 1e-3 -> 1e-5 over
-#           NSTEPS, the minutes left), twice side by side: plain and with rotation augmentation (DDPM_AUGMENT2, z), beside the
+#           NSTEPS, the minutes left), twice side by side: model A (defaults) and model B (DDPM_B, default the
+#           1,024-wide denoiser; "" = none), beside the
 #           rest of baselines/density (they resume)
 #   call 5  no carry                                                       tools/device_session.sh call5
 #           experiment ddpm of both models side by side (held-out objects: default post-process and 4x oversampling, geometric check then E_fc; optional:
@@ -49,17 +50,19 @@ case $step in
     ( env OUT=$O/exp T_EXP=$(left 540) "${EX[@]}" tools/device_run.sh baselines density >> $O/session.txt 2>&1 ) &
     m=$(python3 -c "print(round(($(left 480)) / 60 - 1.2, 2))"); echo "train minutes: $m"
     TR=(DDPM_MIN=$m DDPM_STEPS=${NSTEPS:-13000} DDPM_BATCH=1024 DDPM_LR=1e-3 DDPM_LR_FINAL=1e-5 T_TRAIN=$(python3 -c "print(int($m * 60 + 60))"))
-    # beside it, the same training with rotation augmentation (DDPM_AUGMENT2, "" = none): an A/B of the two on held-out objects
-    [ -n "${DDPM_AUGMENT2-z}" ] && ( env OUT=$O/t2 "${TR[@]}" DDPM_CKPT=/tmp/bw/ckpt_aug DDPM_AUGMENT=${DDPM_AUGMENT2-z} DDPM_MODEL_OUT=0 \
-      tools/device_run.sh train >> $O/session.txt 2>&1 ) &
+    # beside it, model B: the same training with DDPM_B's settings (default the 1,024-wide denoiser, which learned per step
+    # as the default does in ~2.7x the steps on the CPU, README "The chain works once the network fits"; "" = none):
+    # an A/B of the two on held-out objects in call 5
+    [ -n "${DDPM_B-DDPM_WIDTHS=1024,1024,1024}" ] && ( env OUT=$O/t2 "${TR[@]}" DDPM_CKPT=/tmp/bw/ckpt_b ${DDPM_B-DDPM_WIDTHS=1024,1024,1024} \
+      DDPM_MODEL_OUT=0 tools/device_run.sh train >> $O/session.txt 2>&1 ) &
     env OUT=$O/t "${TR[@]}" tools/device_run.sh train >> $O/session.txt 2>&1
     wait ;;
   call5)
     # 25 held-out objects x 32 samples: ~6 s an object (sampling, post-process, a small lift test). Both models (plain; the
-    # augmented one of call 4, if trained) side by side: held-out, then 4x oversampled, T_DDPM s a piece. DDPM_PREC=1 adds the
+    # model B of call 4, if trained) side by side: held-out, then 4x oversampled, T_DDPM s a piece. DDPM_PREC=1 adds the
     # denoising test, DDPM_SEEN training objects and DDPM_GUIDE a piece each (then lower T_DDPM: the call has 600 s)
     D=(T_DDPM=${T_DDPM:-150} DDPM_EVAL_GRASPS=${DDPM_EVAL_GRASPS:-32} DDPM_REFINE=" " DDPM_OVERSAMPLE=${DDPM_OVERSAMPLE-4} DDPM_PREC=${DDPM_PREC:-0} DDPM_SEEN=${DDPM_SEEN:-0})
-    [ -f /tmp/bw/ckpt_aug/last.pt ] && ( env OUT=$O/d2 "${D[@]}" DDPM_CKPT=/tmp/bw/ckpt_aug tools/device_run.sh ddpm >> $O/session.txt 2>&1 ) &
+    [ -f /tmp/bw/ckpt_b/last.pt ] && ( env OUT=$O/d2 "${D[@]}" DDPM_CKPT=/tmp/bw/ckpt_b tools/device_run.sh ddpm >> $O/session.txt 2>&1 ) &
     env OUT=$O/d "${D[@]}" DDPM_GUIDE=${DDPM_GUIDE:-} tools/device_run.sh ddpm >> $O/session.txt 2>&1
     wait
     l=$(left 560); [ "$l" -gt 90 ] && env OUT=$O/v VSUB_BATCH=1000 T_BVAL=$l VPROF=2 tools/device_run.sh vsweep >> $O/session.txt 2>&1 ;;
