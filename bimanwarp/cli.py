@@ -287,6 +287,10 @@ def cmd_train_ddpm(args) -> int:
         raise BimanwarpError("--steps and --batch must be at least 1")
     if args.widths is not None:
         cfg = replace(cfg, model=replace(cfg.model, widths=parse_widths(args.widths)))
+    cfg = replace(cfg, model=replace(cfg.model, kind=args.model, **{k: v for k, v in (("latent_dim", args.latent_dim), ("kl_weight", args.kl_weight))
+                                                                   if v is not None}))
+    if args.model != "cvae" and (args.latent_dim is not None or args.kl_weight is not None):
+        raise BimanwarpError("--latent-dim and --kl-weight are settings of --model cvae")
     if args.max_minutes is not None and not args.max_minutes > 0:
         raise BimanwarpError(f"--max-minutes must be positive, got {args.max_minutes}")
     device = args.device or ("cuda" if __import__("torch").cuda.is_available() else "cpu")
@@ -657,7 +661,7 @@ def _add_validation_args(p) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .config import AUGMENTS, DEFAULT
+    from .config import AUGMENTS, DEFAULT, MODEL_KINDS
     ap = argparse.ArgumentParser(prog="bimanwarp", description="Bimanual Shadow Hand grasp synthesis on NVIDIA Warp.")
     sub = ap.add_subparsers(dest="command", required=True)
 
@@ -769,6 +773,10 @@ def build_parser() -> argparse.ArgumentParser:
                    "about z or in SO(3) every step (default none)")
     p.add_argument("--widths", help="denoiser block widths, comma-separated (default: ModelConfig.widths, 512,256,128); "
                    "a resumed run must use the checkpoint's")
+    p.add_argument("--model", choices=MODEL_KINDS, default="ddpm", help="ddpm: BimanGrasp-DDPM (default); cvae: the paper's CVAE "
+                   "baseline (same encoder, data and split; sample / experiment ddpm read either checkpoint)")
+    p.add_argument("--latent-dim", type=int, help="cvae: latent dimensions (default 64)")
+    p.add_argument("--kl-weight", type=float, help="cvae: weight of the KL term (default 1)")
     p.add_argument("--max-minutes", type=float, help="stop after this much training time, checkpoint written (rerun resumes)")
     p.add_argument("--no-resume", action="store_true")
     p.add_argument("--device", help="torch device (default: cuda if available)")

@@ -163,6 +163,8 @@ class MalaConfig:
 
 SELECT_BY = ("energy", "fc", "check")  #: the choices of ``MalaConfig.select_by``
 AUGMENTS = ("none", "z", "so3")  #: the choices of ``ddpm.train.TrainConfig.augment``
+#: the choices of ``ddpm.train.ModelConfig.kind``: BimanGrasp-DDPM and the paper's CVAE baseline
+MODEL_KINDS = ("ddpm", "cvae")
 SQUEEZE_RULES = ("joint", "contact")  #: the choices of ``LiftProtocol.squeeze_rule``
 
 

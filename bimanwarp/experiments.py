@@ -455,6 +455,7 @@ __all__ = [
 # ----------------------------------------------------------------------------- DDPM evaluation
 PAPER_DDPM = {5000.0: 42.39, 2500.0: 54.06, 500.0: 69.87}  #: DDPM on 225 unseen objects
 PAPER_DDPM_DIVERSITY = (3.72, 0.49)
+PAPER_CVAE = {2500.0: 11.85}  #: the paper's CVAE baseline on the same unseen objects
 
 
 def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_dir="experiments", sampler: str = "ddpm",
@@ -473,6 +474,8 @@ def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_
     Objects go one at a time (sample, post-process, validate). ``max_minutes``: start no further
     object once the next one would likely end past this budget (the mean time per object so far);
     the table then covers the objects done, in order, and says how many were left out.
+    A CVAE checkpoint (``train-ddpm --model cvae``, the paper's baseline) is evaluated alike,
+    against the paper's 11.85 %.
     """
     import time
 
@@ -486,7 +489,9 @@ def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_
         post = POSTPROCESS
     select_by = select_by or POSTPROCESS.select_by
     vbase = vcfg or DEFAULT_VALIDATION
-    _, ck = load_checkpoint(ckpt, "cpu")
+    model, ck = load_checkpoint(ckpt, "cpu")
+    kind = model.kind
+    paper = PAPER_CVAE if kind == "cvae" else PAPER_DDPM
     names = list(objects) if objects is not None else list(ck["test_objects"])
     if not names:
         raise BimanwarpError(f"{ckpt}: the checkpoint holds no held-out objects (train with a test split, or pass objects)")
@@ -521,11 +526,11 @@ def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_
     h_mean, h_std = diversity(np.concatenate([s.pose for s in sets]))
     for rho in densities:
         t = _tally(outcomes[rho])
-        label = f"ddpm ({sampler})" + (f", best of {oversample:g}x by {select_by}" if oversample > 1 else "")
+        label = ("cvae" if kind == "cvae" else f"ddpm ({sampler})") + (f", best of {oversample:g}x by {select_by}" if oversample > 1 else "")
         label += ", no post-process" if post is None else f", post-process {post.steps} steps at T {post.temperature:g}"
         if guide is not None:
             label += f", guided (t <= {guide['t_max']}, every {guide['every']}, {guide['steps']} steps)"
-        row = _base_row("ddpm", label, float("nan"), float(rho), vbase.lift.friction, objs, t, PAPER_DDPM.get(float(rho)))
+        row = _base_row("ddpm", label, float("nan"), float(rho), vbase.lift.friction, objs, t, paper.get(float(rho)))
         # MALA reference: the dataset's validated grasps of the same objects, where made at this density
         ref = [ok for d, ok in mala if abs(d - rho) < 1e-6 * rho]
         mala_pct = 100.0 * float(np.concatenate(ref).mean()) if len(ref) == len(objs) else float("nan")
@@ -533,7 +538,7 @@ def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_
                    seen_families=int(sum(n.split("_")[0] in train_families for n in names)),
                    failures=f"{t['penetration']} / {t['slipped']} / {t['no_contact']}")
         rows.append(row)
-    _write(out_dir, "ddpm", rows, "density", f"DDPM on {len(objs)} held-out objects",
+    _write(out_dir, "ddpm", rows, "density", f"{kind.upper()} on {len(objs)} held-out objects",
            extra_columns=("H_mean", "H_std", "grasps_per_s", "mala_pct", "seen_families"))
     table = markdown_table(rows, ("density", "objects", "grasps", "success_rate_pct", "failures", "mala_pct", "paper_pct", "H_mean", "H_std",
                                   "grasps_per_s", "seen_families"),

@@ -418,3 +418,110 @@ def test_guide_hook_sets_the_clean_estimate(sampler):
     never = _ConstGuide(c, lambda t: False)
     assert torch.equal(m.sample(pts, 5, sampler=sampler, steps=10, generator=torch.Generator().manual_seed(0), guide=never), plain)
     assert never.ts == []
+
+
+# ----------------------------------------------------------------------------- the CVAE baseline
+TINY_CVAE = replace(TINY, kind="cvae", latent_dim=8)
+
+
+def test_cvae_shapes_and_negative_elbo():
+    from bimanwarp.ddpm.cvae import GraspCVAE
+
+    torch.manual_seed(0)
+    m = ModelConfig(kind="cvae").build()
+    assert isinstance(m, GraspCVAE) and m.kind == "cvae" and m.latent_dim == 64
+    pts = torch.randn(2, 300, 3) * 0.1
+    x = m.sample(pts[0], 3)
+    assert x.shape == (3, 62) and torch.isfinite(x).all()
+    assert m.reconstruct(torch.randn(5, 62), pts[0]).shape == (5, 62)
+    with pytest.raises(BimanwarpError, match="diffusion chain"):
+        m.sample(pts[0], 3, guide=object())
+    # the loss is the per-dimension negative ELBO: with the encoder's mean and variance fixed by hand it is
+    # (1/2 ||x_hat - x||^2 + KL) / x_dim, the KL of N(mu, sigma^2) against N(0, 1) in closed form
+    x0 = torch.randn(4, 62)
+    cond = m.cond(m.features(pts[:1].expand(4, -1, -1)))
+    mu, logvar = torch.full((4, 64), 0.3), torch.full((4, 64), math.log(0.25))
+    m.encode = lambda z0, c: (mu, logvar)
+    m.kl_weight = 1.0
+    torch.manual_seed(1)
+    lat = mu + 0.5 * torch.randn_like(mu)
+    rec = 0.5 * ((m.dec(lat, cond) - m.normalize(x0)) ** 2).sum(1)
+    kl = 64 * (math.log(1 / 0.5) + (0.25 + 0.09) / 2 - 0.5)
+    torch.manual_seed(1)
+    assert m.loss(x0, pts[:1].expand(4, -1, -1)).item() == pytest.approx(((rec + kl) / 62).mean().item(), rel=1e-5)
+    with pytest.raises(BimanwarpError, match="latent_dim"):
+        ModelConfig(kind="cvae", latent_dim=0).build()
+    with pytest.raises(BimanwarpError, match="unknown model kind"):
+        ModelConfig(kind="gan").build()
+
+
+def test_tiny_cvae_learns_each_objects_grasps(tmp_path):
+    """Trained on the toy set: the loss falls, the grasps come back through encoder and decoder, and
+    samples from the prior land near this object's grasps, not the other objects'."""
+    data = toy_data()
+    cfg = TrainConfig(steps=600, batch=64, lr=2e-3, n_points=64, test_fraction=0.0, ckpt_every=600, model=TINY_CVAE)
+    ck = train(None, tmp_path / "ck", cfg, device="cpu", resume=False, data=data)
+    L = ck["losses"]
+    assert np.mean(L[:20]) > 5 * np.mean(L[-50:]), (np.mean(L[:20]), np.mean(L[-50:]))
+    model, ck2 = load_checkpoint(tmp_path / "ck")
+    assert model.kind == "cvae" and ck2["model_config"]["kind"] == "cvae"
+    cloud, own = torch.tensor(data[0].points), data[0].poses
+    others = np.concatenate([d.poses for d in data[1:]])
+    spread = np.linalg.norm(own[:, None] - own[None], axis=2)[np.triu_indices(4, 1)].min()
+    back = model.reconstruct(torch.tensor(own), cloud).numpy()
+    assert np.linalg.norm(back - own, axis=1).max() < 0.25 * spread
+    torch.manual_seed(0)
+    x = model.sample(cloud, 32).numpy()
+    d_own = np.linalg.norm(x[:, None] - own[None], axis=2).min(1)
+    d_other = np.linalg.norm(x[:, None] - others[None], axis=2).min(1)
+    assert np.median(d_own) < 0.5 * np.median(d_other), (np.median(d_own), np.median(d_other))
+
+
+def test_cvae_checkpoint_resumes_exactly_and_refuses_another_kind(tmp_path):
+    data = toy_data()
+    cfg = TrainConfig(steps=20, batch=16, lr=1e-3, n_points=64, test_fraction=0.0, ckpt_every=10, model=TINY_CVAE)
+    full = train(None, tmp_path / "a", cfg, device="cpu", resume=False, data=data)
+    train(None, tmp_path / "b", TrainConfig(**{**cfg.__dict__, "steps": 10}), device="cpu", resume=False, data=data)
+    resumed = train(None, tmp_path / "b", cfg, device="cpu", resume=True, data=data)
+    assert resumed["step"] == 20
+    for k, v in full["model"].items():
+        torch.testing.assert_close(resumed["model"][k], v, rtol=0, atol=0)
+    with pytest.raises(BimanwarpError, match=r"another model \(kind cvae \(asked: ddpm\)"):
+        train(None, tmp_path / "b", TrainConfig(**{**cfg.__dict__, "model": replace(TINY_CVAE, kind="ddpm", latent_dim=64)}),
+              device="cpu", resume=True, data=data)
+
+
+def test_checkpoint_without_the_kind_field_is_a_ddpm(tmp_path):
+    """Checkpoints written before ModelConfig had kind / latent_dim / kl_weight load and resume as DDPM."""
+    data = toy_data()
+    cfg = TrainConfig(steps=4, batch=8, n_points=64, test_fraction=0.0, ckpt_every=4, model=TINY)
+    ck = train(None, tmp_path / "old", cfg, device="cpu", resume=False, data=data)
+    for k in ("kind", "latent_dim", "kl_weight"):
+        del ck["model_config"][k]
+    torch.save(ck, tmp_path / "old" / "last.pt")
+    model, _ = load_checkpoint(tmp_path / "old")
+    assert model.kind == "ddpm"
+    assert train(None, tmp_path / "old", TrainConfig(**{**cfg.__dict__, "steps": 6}), device="cpu", resume=True, data=data)["step"] == 6
+    ck["model_config"]["kind"] = "gan"
+    torch.save(ck, tmp_path / "gan.pt")
+    with pytest.raises(BimanwarpError, match="not one this version builds"):
+        load_checkpoint(tmp_path / "gan.pt")
+
+
+def test_cli_samples_the_cvae(tmp_path, capsys):
+    from bimanwarp.cli import main
+    from bimanwarp.grasps import GraspSet
+
+    data = toy_data(n_obj=1)
+    ck = train(None, tmp_path / "ck", TrainConfig(steps=2, batch=4, n_points=64, test_fraction=0.0, ckpt_every=2, model=TINY_CVAE),
+               device="cpu", resume=False, data=data)
+    assert ck["model_config"]["kind"] == "cvae"
+    out = tmp_path / "s.usda"
+    common = ["sample", "--ckpt", str(tmp_path / "ck"), "--n", "2", "--post-steps", "1", "--device", "cpu", "--out", str(out)]
+    assert main(common) == 0
+    s = GraspSet.load_npz(out.with_suffix(".npz"))
+    assert len(s) == 2 and s.meta["sampler"] == "cvae" and s.meta["ddim_steps"] is None
+    assert main(common + ["--guide", "300,250,2"]) == 2  # guidance needs a diffusion chain
+    capsys.readouterr()
+    assert main(["train-ddpm", "--data", str(tmp_path / "none"), "--out", str(tmp_path / "x"), "--kl-weight", "2"]) == 2
+    assert "settings of --model cvae" in "".join(capsys.readouterr())

@@ -239,6 +239,13 @@ def test_ddpm_evaluation_on_held_out_objects(tmp_path, hands):
     row = _rows(tmp_path / "cut" / "ddpm.csv")[0]
     assert int(float(row["objects"])) == 1 and int(float(row["grasps"])) == 2
     assert f"after 1 of 2 objects; left out: {both[1]}" in table
+    # the CVAE baseline's checkpoint, on the same split: its own label and the paper's 11.85 %
+    ckc = train(tmp_path / "ds", tmp_path / "ckc", TrainConfig(steps=3, batch=4, n_points=64, test_fraction=0.5, ckpt_every=3,
+                                                               model=replace(tiny, kind="cvae", latent_dim=4)), device="cpu")
+    assert ckc["test_objects"] == ck["test_objects"]
+    table = X.run_ddpm_eval(tmp_path / "ckc", tmp_path / "ds", grasps_per_object=1, device="cpu", out_dir=tmp_path / "cvae", vcfg=FAST, hands=hands)
+    row = _rows(tmp_path / "cvae" / "ddpm.csv")[0]
+    assert row["method"] == "cvae, post-process 100 steps at T 0.001" and float(row["paper_pct"]) == 11.85 and "11.85" in table
     # the CLI on the training object (--train-objects) with other post-process settings
     from bimanwarp.cli import main
 

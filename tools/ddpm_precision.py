@@ -48,6 +48,8 @@ def main() -> None:
     wdev = resolve_device(args.device)
     tdev = wdev if wdev.startswith("cuda") else "cpu"
     model, ck = load_checkpoint(args.ckpt, tdev)
+    if model.kind != "ddpm":
+        raise BimanwarpError(f"{args.ckpt}: a {model.kind} checkpoint; the denoising test runs a diffusion chain")
     sh = next(iter_shards(args.data, [args.object]))
     g = sh.grasps
     ok = sh.success

@@ -6,10 +6,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from torch import nn
 
+from .base import GraspModel
 from .denoiser import Denoiser
-from .pointnet import PointNet
 
 
 @dataclass(frozen=True)
@@ -27,33 +26,20 @@ class Schedule:
         return np.cumprod(1.0 - self.betas())
 
 
-class GraspDiffusion(nn.Module):
+class GraspDiffusion(GraspModel):
     """PointNet feature of the object + a denoiser over normalized grasp vectors."""
+
+    kind = "ddpm"
 
     def __init__(self, x_dim: int = 62, schedule: Schedule = Schedule(), feature_dim: int = 1024,
                  widths: tuple[int, ...] = (512, 256, 128), point_widths: tuple[int, ...] = (64, 128)):
-        super().__init__()
+        super().__init__(x_dim, feature_dim, point_widths)
         self.schedule = schedule
-        self.x_dim = x_dim
-        self.encoder = PointNet(feature_dim, point_widths)
         self.denoiser = Denoiser(x_dim, feature_dim, widths)
         betas = torch.tensor(schedule.betas(), dtype=torch.float32)
         ab = torch.tensor(schedule.alpha_bar(), dtype=torch.float32)
         self.register_buffer("betas", betas)
         self.register_buffer("alpha_bar", ab)
-        self.register_buffer("mean", torch.zeros(x_dim))
-        self.register_buffer("std", torch.ones(x_dim))
-
-    # -- normalization from dataset statistics
-    def set_normalization(self, mean: np.ndarray, std: np.ndarray) -> None:
-        self.mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
-        self.std.copy_(torch.as_tensor(np.maximum(std, 1e-4), dtype=torch.float32))
-
-    def normalize(self, x: torch.Tensor) -> torch.Tensor:
-        return (x - self.mean) / self.std
-
-    def denormalize(self, z: torch.Tensor) -> torch.Tensor:
-        return z * self.std + self.mean
 
     # -- training
     def loss(self, x0: torch.Tensor, points: torch.Tensor, obj: torch.Tensor | None = None) -> torch.Tensor:
@@ -62,9 +48,7 @@ class GraspDiffusion(nn.Module):
         ``points`` is (B, N, 3), one cloud per grasp; or, with ``obj`` (B,) given, (K, N, 3), one cloud per
         object and ``obj`` the cloud of each grasp: each cloud is then encoded once, not once per grasp
         (the encoder normalizes per cloud, so the loss and its gradient are the same)."""
-        feature = self.encoder(points)
-        if obj is not None:
-            feature = feature[obj]
+        feature = self.features(points, obj)
         z0 = self.normalize(x0)
         B = z0.shape[0]
         t = torch.randint(0, self.schedule.T, (B,), device=z0.device)

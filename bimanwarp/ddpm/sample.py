@@ -100,7 +100,8 @@ def sample_grasps(obj, n: int, ckpt, device: str | None = None, sampler: str = "
     """``n`` grasps of ``obj`` from a trained checkpoint (+ post-process unless ``post`` is None).
 
     Returns (GraspSet, timings dict). ``sampler``: "ddpm" = the full T-step ancestral chain,
-    "ddim" = deterministic DDIM on ``ddim_steps`` timesteps. ``oversample`` K > 1: ceil(K n)
+    "ddim" = deterministic DDIM on ``ddim_steps`` timesteps (a CVAE checkpoint decodes in one
+    pass: ``meta["sampler"]`` is then "cvae"). ``oversample`` K > 1: ceil(K n)
     samples are drawn and post-processed, and the n best by ``select_by`` (as synthesis's
     oversampling cut, :func:`bimanwarp.optimize.selection_order`) are returned;
     ``meta["selection"]`` records it. ``guide``: keyword arguments of :class:`EnergyGuide`
@@ -121,6 +122,10 @@ def sample_grasps(obj, n: int, ckpt, device: str | None = None, sampler: str = "
     wdev = resolve_device(device)
     tdev = wdev if wdev.startswith("cuda") else "cpu"  # torch and Warp name CUDA devices alike ("cuda:0")
     model, ck = load_checkpoint(ckpt, tdev)
+    if model.kind == "cvae":  # one decoder pass: no chain to choose or guide
+        if guide is not None:
+            raise BimanwarpError("energy guidance (--guide) steers a diffusion chain; this checkpoint is a CVAE")
+        sampler = "cvae"
     hands = hands or HandPair(device=wdev)
     if model.x_dim != hands.pose_dim:
         raise BimanwarpError(f"checkpoint predicts {model.x_dim}-D grasps, this hand pair needs {hands.pose_dim}")

@@ -12,8 +12,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..config import AUGMENTS
+from ..config import AUGMENTS, MODEL_KINDS
 from ..errors import BimanwarpError
+from .base import GraspModel
+from .cvae import GraspCVAE
 from .diffusion import GraspDiffusion, Schedule
 
 CKPT_FORMAT = "bimanwarp.ddpm/1"
@@ -22,14 +24,29 @@ CKPT_FORMAT = "bimanwarp.ddpm/1"
 @dataclass(frozen=True)
 class ModelConfig:
     feature_dim: int = 1024
+    #: denoiser block widths (ddpm); the CVAE's encoder blocks (its decoder's in reverse)
     widths: tuple[int, ...] = (512, 256, 128)
     point_widths: tuple[int, ...] = (64, 128)
     T: int = 1000  #: diffusion steps; beta linear in [beta_start, beta_end]
     beta_start: float = 1e-4
     beta_end: float = 0.02
+    #: one of MODEL_KINDS: "ddpm" (:class:`GraspDiffusion`) or "cvae" (the paper's CVAE baseline,
+    #: :class:`GraspCVAE`); a checkpoint made before the field existed is "ddpm"
+    kind: str = "ddpm"
+    latent_dim: int = 64  #: cvae: latent dimensions
+    kl_weight: float = 1.0  #: cvae: weight of the KL term of the negative ELBO
 
-    def build(self, x_dim: int = 62) -> GraspDiffusion:
+    def build(self, x_dim: int = 62) -> GraspModel:
+        if self.kind == "cvae":
+            return GraspCVAE(x_dim, self.feature_dim, tuple(self.widths), tuple(self.point_widths), self.latent_dim, self.kl_weight)
+        if self.kind != "ddpm":
+            raise BimanwarpError(f"unknown model kind {self.kind!r} (one of {', '.join(MODEL_KINDS)})")
         return GraspDiffusion(x_dim, Schedule(self.T, self.beta_start, self.beta_end), self.feature_dim, tuple(self.widths), tuple(self.point_widths))
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ModelConfig":
+        """From a checkpoint's ``model_config`` (lists back to tuples; fields it lacks take their defaults)."""
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
 
 
 def parse_widths(text: str) -> tuple[int, ...]:
@@ -158,7 +175,7 @@ def _atomic_save(obj, path: Path) -> None:
     os.replace(tmp, path)
 
 
-def load_checkpoint(ckpt: str | Path, device: str = "cpu") -> tuple[GraspDiffusion, dict]:
+def load_checkpoint(ckpt: str | Path, device: str = "cpu") -> tuple[GraspModel, dict]:
     """(model, checkpoint dict) from a checkpoint file or folder (its ``last.pt``)."""
     p = Path(ckpt)
     if p.is_dir():
@@ -171,8 +188,11 @@ def load_checkpoint(ckpt: str | Path, device: str = "cpu") -> tuple[GraspDiffusi
         raise BimanwarpError(f"{p}: not a readable checkpoint ({type(e).__name__}: {e})") from None
     if not isinstance(ck, dict) or ck.get("format") != CKPT_FORMAT:
         raise BimanwarpError(f"{p}: not a bimanwarp DDPM checkpoint (format {ck.get('format') if isinstance(ck, dict) else type(ck).__name__!r}, expected {CKPT_FORMAT!r})")
-    mc = ModelConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in ck["model_config"].items()})
-    model = mc.build(ck["x_dim"]).to(device)
+    try:
+        mc = ModelConfig.from_dict(ck["model_config"])
+        model = mc.build(ck["x_dim"]).to(device)
+    except (TypeError, BimanwarpError) as e:
+        raise BimanwarpError(f"{p}: checkpoint's model configuration is not one this version builds ({e})") from None
     try:
         model.load_state_dict(ck["model"])
     except RuntimeError as e:
@@ -228,7 +248,7 @@ def train(data_dir: str | Path, out_dir: str | Path, cfg: TrainConfig = TrainCon
         if ck["train_objects"] != train_names or ck["x_dim"] != x_dim:
             raise BimanwarpError(f"{last}: checkpoint was trained on other data; use another --out or --no-resume")
         mine = asdict(cfg.model)
-        theirs = {k: tuple(v) if isinstance(v, list) else v for k, v in ck["model_config"].items()}
+        theirs = asdict(ModelConfig.from_dict(ck["model_config"]))
         if theirs != mine:
             diff = ", ".join(f"{k} {theirs.get(k)} (asked: {v})" for k, v in mine.items() if theirs.get(k) != v)
             raise BimanwarpError(f"{last}: checkpoint has another model ({diff}); pass the same model settings, another --out or --no-resume")
@@ -341,7 +361,7 @@ def plot_losses(losses: list[float], png: Path) -> None:
         ax.plot(x[w - 1 :], np.convolve(losses, np.ones(w) / w, mode="valid"), lw=1.5, label=f"mean of {w}")
     ax.set_yscale("log")
     ax.set_xlabel("training step")
-    ax.set_ylabel("eps-loss")
+    ax.set_ylabel("loss (ddpm: eps-loss; cvae: negative ELBO)")
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
