@@ -109,7 +109,7 @@ PYEOF
     pack)      (cd "$work" && tar -cf - ds | xz -T0 -6 > "$out/dataset.tar.xz") ; ls -la "$out/dataset.tar.xz" ;;
     train)     # resumes from DDPM_CKPT ($work/ckpt): run again (next call, machine still warm) to train on
                ck=${DDPM_CKPT:-$work/ckpt}
-               timeout ${T_TRAIN:-$(( ${DDPM_MIN:-3} * 60 + 60 ))} $PY -m bimanwarp.cli train-ddpm --data "$work/ds" --out "$ck" --steps ${DDPM_STEPS:-20000} --batch ${DDPM_BATCH:-1024} ${DDPM_LR:+--lr $DDPM_LR} ${DDPM_LR_FINAL:+--lr-final $DDPM_LR_FINAL} ${DDPM_WIDTHS:+--widths $DDPM_WIDTHS} ${DDPM_AUGMENT:+--augment $DDPM_AUGMENT} --amp --max-minutes ${DDPM_MIN:-3} > "$out/train.log" 2>&1
+               timeout ${T_TRAIN:-$(( ${DDPM_MIN:-3} * 60 + 60 ))} $PY -m bimanwarp.cli train-ddpm --data "$work/ds" --out "$ck" --steps ${DDPM_STEPS:-20000} --batch ${DDPM_BATCH:-1024} ${DDPM_LR:+--lr $DDPM_LR} ${DDPM_LR_FINAL:+--lr-final $DDPM_LR_FINAL} ${DDPM_WIDTHS:+--widths $DDPM_WIDTHS} ${DDPM_AUGMENT:+--augment $DDPM_AUGMENT} ${DDPM_MODEL:+--model $DDPM_MODEL} --amp --max-minutes ${DDPM_MIN:-3} > "$out/train.log" 2>&1
                cp "$ck"/*.png "$out/" 2>/dev/null
                # the weight average only (no optimizer state, no raw weights: 12 MB, under the tool's 16 MB a file); sampling reads it as a checkpoint
                [ "${DDPM_MODEL_OUT:-1}" = 1 ] && $PY -c "import torch,sys; ck=torch.load(sys.argv[1], weights_only=False); ck.pop('optim'); e=ck.pop('ema', None); ck['model']=e if e is not None else ck['model']; torch.save(ck, sys.argv[2])" "$ck/last.pt" "$out/model.pt" ;;

@@ -11,14 +11,14 @@
 #   call 4  no carry                                                       tools/device_session.sh call4
 #           the dataset's remaining objects (resumes), then train-ddpm (batch 1,024, cosine 1e-3 -> 1e-5 over
 #           NSTEPS, the minutes left), twice side by side: model A (defaults) and model B (DDPM_B, default the
-#           1,024-wide denoiser; "" = none), beside the
+#           1,024-wide denoiser; "" = none), and model C, the CVAE baseline (DDPM_C), beside the
 #           rest of baselines/density (they resume)
 #   call 5  no carry                                                       tools/device_session.sh call5
 #           experiment ddpm of both models side by side (held-out objects: default post-process and 4x oversampling, geometric check then E_fc; optional:
 #           DDPM_SEEN training objects, DDPM_GUIDE guided), then, if time is left, the validation sweep (base / dense
 #           Jacobian / smaller buffers) alone on the GPU
 # Every call stays under the tool's 10 min; results come back under $OUT: each part's logs.tgz (+ dataset archive, demo npz,
-# model.pt) and one session.txt, at most 7 files a call (the tool brings back 8).
+# model.pt) and one session.txt, at most 8 files a call (the most the tool brings back).
 set -u
 step=${1:?usage: tools/device_session.sh call1|call2|call3|call4|call5}
 t0=$(date +%s)
@@ -55,14 +55,18 @@ case $step in
     # an A/B of the two on held-out objects in call 5
     [ -n "${DDPM_B-DDPM_WIDTHS=1024,1024,1024}" ] && ( env OUT=$O/t2 "${TR[@]}" DDPM_CKPT=/tmp/bw/ckpt_b ${DDPM_B-DDPM_WIDTHS=1024,1024,1024} \
       DDPM_MODEL_OUT=0 tools/device_run.sh train >> $O/session.txt 2>&1 ) &
+    # and model C, the paper's CVAE baseline (DDPM_C, default DDPM_MODEL=cvae; "" = none) on the same data and split
+    [ -n "${DDPM_C-DDPM_MODEL=cvae}" ] && ( env OUT=$O/t3 "${TR[@]}" DDPM_CKPT=/tmp/bw/ckpt_c ${DDPM_C-DDPM_MODEL=cvae} \
+      DDPM_MODEL_OUT=0 tools/device_run.sh train >> $O/session.txt 2>&1 ) &
     env OUT=$O/t "${TR[@]}" tools/device_run.sh train >> $O/session.txt 2>&1
     wait ;;
   call5)
     # 25 held-out objects x 32 samples: ~6 s an object (sampling, post-process, a small lift test). Both models (plain; the
-    # model B of call 4, if trained) side by side: held-out, then 4x oversampled, T_DDPM s a piece. DDPM_PREC=1 adds the
+    # model B and the CVAE C of call 4, if trained) side by side: held-out, then 4x oversampled, T_DDPM s a piece. DDPM_PREC=1 adds the
     # denoising test, DDPM_SEEN training objects and DDPM_GUIDE a piece each (then lower T_DDPM: the call has 600 s)
     D=(T_DDPM=${T_DDPM:-150} DDPM_EVAL_GRASPS=${DDPM_EVAL_GRASPS:-32} DDPM_REFINE=" " DDPM_OVERSAMPLE=${DDPM_OVERSAMPLE-4} DDPM_PREC=${DDPM_PREC:-0} DDPM_SEEN=${DDPM_SEEN:-0})
     [ -f /tmp/bw/ckpt_b/last.pt ] && ( env OUT=$O/d2 "${D[@]}" DDPM_CKPT=/tmp/bw/ckpt_b tools/device_run.sh ddpm >> $O/session.txt 2>&1 ) &
+    [ -f /tmp/bw/ckpt_c/last.pt ] && ( env OUT=$O/d3 "${D[@]}" DDPM_CKPT=/tmp/bw/ckpt_c tools/device_run.sh ddpm >> $O/session.txt 2>&1 ) &
     env OUT=$O/d "${D[@]}" DDPM_GUIDE=${DDPM_GUIDE:-} tools/device_run.sh ddpm >> $O/session.txt 2>&1
     wait
     l=$(left 560); [ "$l" -gt 90 ] && env OUT=$O/v VSUB_BATCH=1000 T_BVAL=$l VPROF=2 tools/device_run.sh vsweep >> $O/session.txt 2>&1 ;;
