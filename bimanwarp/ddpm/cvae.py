@@ -63,6 +63,12 @@ class GraspCVAE(GraspModel):
         kl = 0.5 * (mu**2 + logvar.exp() - 1.0 - logvar).sum(dim=1)
         return ((rec + self.kl_weight * kl) / self.x_dim).mean()
 
+    def _condition(self, points: torch.Tensor, n: int) -> torch.Tensor:
+        """The FiLM condition of one object's cloud ((1, N, 3) or (N, 3)) for ``n`` grasps."""
+        if points.dim() == 2:
+            points = points[None]
+        return self.cond(self.encoder(points)).expand(n, -1)
+
     @torch.no_grad()
     def sample(self, points: torch.Tensor, n: int, sampler: str = "cvae", steps: int | None = None, generator: torch.Generator | None = None,
                guide=None) -> torch.Tensor:
@@ -70,17 +76,13 @@ class GraspCVAE(GraspModel):
         ``sampler`` and ``steps`` are the diffusion models' and ignored; a ``guide`` is refused."""
         if guide is not None:
             raise BimanwarpError("energy guidance (--guide) steers a diffusion chain; a CVAE decodes in one pass")
-        if points.dim() == 2:
-            points = points[None]
-        cond = self.cond(self.encoder(points)).expand(n, -1)
+        cond = self._condition(points, n)
         lat = torch.randn(n, self.latent_dim, device=points.device, generator=generator)
         return self.denormalize(self.dec(lat, cond))
 
     @torch.no_grad()
     def reconstruct(self, x0: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
         """Grasps (B, x_dim) through the encoder's mean and the decoder: how well the model has learned them."""
-        if points.dim() == 2:
-            points = points[None]
-        cond = self.cond(self.encoder(points)).expand(len(x0), -1)
+        cond = self._condition(points, len(x0))
         mu, _ = self.encode(self.normalize(x0), cond)
         return self.denormalize(self.dec(mu, cond))
