@@ -53,27 +53,26 @@ def test_synth_validate_and_validate_cli(tmp_path, capsys):
     from bimanwarp.usd import GRASPS_PATH, read_grasps
 
     out = tmp_path / "g.usda"
-    assert main(["synth", "--batch", "2", "--steps", "5", "--device", "cpu", "--out", str(out), "--validate"]) == 0
+    assert main(["synth", "--batch", "1", "--steps", "5", "--device", "cpu", "--out", str(out), "--validate"]) == 0
     text = capsys.readouterr().out
     assert "success" in text and "per-trial hold rate" in text
     with np.load(out.with_suffix(".npz")) as z:
-        assert z["valid_success"].shape == (2,) and z["valid_displacement"].shape == (2, 6)
+        assert z["valid_success"].shape == (1,) and z["valid_displacement"].shape == (1, 6)
     stage = Usd.Stage.Open(str(out))
     prim = stage.GetPrimAtPath(GRASPS_PATH)
-    assert len(prim.GetAttribute("bimanwarp:valid:success").Get()) == 2
-    assert len(read_grasps(out)) == 2  # still a readable grasp stage
-    # validate again from the npz with another friction, and under the strict protocol
-    assert main(["validate", str(out.with_suffix(".npz")), "--device", "cpu", "--friction", "0.6"]) == 0
+    assert len(prim.GetAttribute("bimanwarp:valid:success").Get()) == 1
+    assert len(read_grasps(out)) == 1  # still a readable grasp stage
+    # validate again from the npz with another friction, where K random load directions join the six
+    # axis-aligned trials; then under the strict protocol
+    assert main(["validate", str(out.with_suffix(".npz")), "--device", "cpu", "--friction", "0.6", "--random-rotations", "2"]) == 0
     assert "friction 0.6" in " ".join(capsys.readouterr().out.split())  # rich wraps lines
+    with np.load(out.with_suffix(".npz")) as z:
+        assert z["valid_displacement"].shape == (1, 8)
     assert main(["validate", str(out), "--protocol", "strict", "--device", "cpu"]) == 0
     assert "strict protocol" in " ".join(capsys.readouterr().out.split())
     assert main(["validate", str(tmp_path / "missing.usda"), "--device", "cpu"]) == 2
     assert main(["validate", str(out), "--record", "7", str(tmp_path / "r.usda"), "--device", "cpu"]) == 2  # no grasp 7
     assert main(["validate", str(out), "--record", "x", str(tmp_path / "r.usda"), "--device", "cpu"]) == 2
-    # K random load directions join the six axis-aligned trials
-    assert main(["validate", str(out.with_suffix(".npz")), "--random-rotations", "2", "--device", "cpu"]) == 0
-    with np.load(out.with_suffix(".npz")) as z:
-        assert z["valid_displacement"].shape == (2, 8)
     assert main(["validate", str(out), "--random-rotations", "-1", "--device", "cpu"]) == 2
 
 

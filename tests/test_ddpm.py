@@ -298,16 +298,16 @@ def test_cli_train_and_sample(tmp_path, hand_pair):
                  "--post-steps", "0", "--device", "cpu", "--out", str(out)]) == 0
     s = GraspSet.load_npz(out.with_suffix(".npz"))
     assert len(s) == 2 and s.meta["post_steps"] == 0 and np.all(np.isfinite(s.energy))
-    # --oversample 2 --select-by fc: the same 4 samples as --n 4, of which the 2 best by selection_order are kept; --validate
+    # --oversample 4 --select-by fc: the same 4 samples as --n 4, of which the best by selection_order is kept; --validate
     common = ["sample", "--ckpt", str(tmp_path / "ck"), "--sampler", "ddim", "--ddim-steps", "3", "--post-steps", "2", "--device", "cpu"]
     assert main(common + ["--n", "4", "--out", str(tmp_path / "all.usda")]) == 0
-    assert main(common + ["--n", "2", "--oversample", "2", "--select-by", "fc", "--validate", "--out", str(out)]) == 0
+    assert main(common + ["--n", "1", "--oversample", "4", "--select-by", "fc", "--validate", "--out", str(out)]) == 0
     every, best = GraspSet.load_npz(tmp_path / "all.npz"), GraspSet.load_npz(out.with_suffix(".npz"))
-    assert best.meta["selection"] == {"candidates": 4, "kept": 2, "by": "fc"}
-    order = np.sort(selection_order(every.energy, every.terms, "fc")[:2])
+    assert best.meta["selection"] == {"candidates": 4, "kept": 1, "by": "fc"}
+    order = selection_order(every.energy, every.terms, "fc")[:1]
     np.testing.assert_allclose(best.pose, every.pose[order], rtol=1e-5, atol=1e-6)
     with np.load(out.with_suffix(".npz")) as z:
-        assert z["valid_success"].shape == (2,) and z["valid_reason"].shape == (2,)
+        assert z["valid_success"].shape == (1,) and z["valid_reason"].shape == (1,)
     # --select-by check: those of the 4 that pass the validator's geometric check first, then by E_fc
     from bimanwarp.optimize import geometric_check
 

@@ -49,7 +49,7 @@ def main() -> None:
     from bimanwarp.device import quiet_warp, resolve_device
     from bimanwarp.errors import BimanwarpError
     from bimanwarp.hand import HandPair
-    from bimanwarp.validate import LiftTest, validate
+    from bimanwarp.validate import validate
 
     try:
         variants = [parse_overrides(v, MalaConfig, EnergyWeights) for v in (args.variant or ["base"])]
@@ -70,7 +70,6 @@ def main() -> None:
     n = len(pose0)
     obj = sh.grasps.object_model()
     hands = HandPair(device=dev)
-    lift = LiftTest(obj, hands, n, device=dev)
     rng = np.random.default_rng(args.seed)
     sources = [({"sigma": sg}, (pose0 + sg * std * rng.standard_normal(pose0.shape)).astype(np.float32)) for sg in sigmas]
     if args.ckpt:
@@ -78,24 +77,38 @@ def main() -> None:
 
         gs, _ = sample_grasps(obj, n, args.ckpt, device=dev, sampler=args.sampler, seed=args.seed, post=None, hands=hands)
         sources.append(({"ddpm": args.sampler, "checkpoint_step": gs.meta["checkpoint_step"]}, gs.pose.astype(np.float32)))
-    rows = []
-    for label, x in sources:
-        raw = validate(obj, x, hands, device=dev, lift_test=lift)
-        row = {**label, "raw_success": int(raw.success.sum()), "raw_depth_mm": float(np.median(raw.penetration.total) * 1e3), "variants": []}
-        if "sigma" in label:
-            row["noise_translation_mm"] = float(np.median(np.abs(x - pose0).reshape(n, 2, -1)[:, :, :3]) * 1e3)
+    # every source as it is and after every variant's post-process, then one batched lift test of them all
+    blocks, posts = [], []
+    for _, x in sources:
+        blocks.append(x)
         for mala_over, w_over in variants:
             cfg = replace(POSTPROCESS, **mala_over)
             ecfg = replace(DEFAULT.energy, weights=replace(DEFAULT.energy.weights, **w_over))
             t0 = time.perf_counter()
             pp = postprocess(obj, hands, wp.array(x, dtype=wp.float32, device=dev), cfg, seed=args.seed, energy_cfg=ecfg)
-            post_s = time.perf_counter() - t0
-            post = validate(obj, pp["pose"], hands, device=dev, lift_test=lift)
-            moved = np.linalg.norm((pp["pose"] - x).reshape(n, 2, -1)[:, :, :3], axis=2)
+            posts.append((pp["pose"], time.perf_counter() - t0))
+            blocks.append(pp["pose"])
+    res = validate(obj, np.concatenate(blocks).astype(np.float32), hands, device=dev)
+    part = iter(range(0, len(blocks) * n, n))
+
+    def block():
+        i = next(part)
+        return slice(i, i + n)
+
+    rows, post_iter = [], iter(posts)
+    for label, x in sources:
+        r = block()
+        row = {**label, "raw_success": int(res.success[r].sum()), "raw_depth_mm": float(np.median(res.penetration.total[r]) * 1e3), "variants": []}
+        if "sigma" in label:
+            row["noise_translation_mm"] = float(np.median(np.abs(x - pose0).reshape(n, 2, -1)[:, :, :3]) * 1e3)
+        for mala_over, w_over in variants:
+            pose, post_s = next(post_iter)
+            r = block()
+            moved = np.linalg.norm((pose - x).reshape(n, 2, -1)[:, :, :3], axis=2)
             row["variants"].append({
-                "variant": {**mala_over, **w_over}, "success": int(post.success.sum()), "held": int(post.held.sum()),
-                "depth_mm": float(np.median(post.penetration.total) * 1e3),
-                "reasons": {r: int(c) for r, c in zip(*np.unique(post.reason, return_counts=True))},
+                "variant": {**mala_over, **w_over}, "success": int(res.success[r].sum()), "held": int(res.held[r].sum()),
+                "depth_mm": float(np.median(res.penetration.total[r]) * 1e3),
+                "reasons": {k: int(c) for k, c in zip(*np.unique(res.reason[r], return_counts=True))},
                 "moved_mm": float(np.median(moved) * 1e3), "post_s": post_s})
         rows.append(row)
     print(json.dumps({"tool": "postprocess_study", "object": args.object, "grasps": n, "device": dev, "results": rows}))
