@@ -544,4 +544,7 @@ def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_
                                   "grasps_per_s", "seen_families"),
                            ("ρ (kg/m³)", "test objects", "grasps", "bimanwarp (%)", "failed: penetration / slipped / no contact",
                             "MALA, same objects (%)", "paper (%)", "H_mean", "H_std", "grasps/s", "families also in training"))
-    return table + f"\n\npaper diversity (DDPM): {PAPER_DDPM_DIVERSITY[0]} ± {PAPER_DDPM_DIVERSITY[1]}" + note
+    foot = f"paper diversity (DDPM): {PAPER_DDPM_DIVERSITY[0]} ± {PAPER_DDPM_DIVERSITY[1]}"
+    if kind == "cvae":
+        foot += " (the paper reports none for its CVAE; it names 18 ms per CVAE grasp)"
+    return table + "\n\n" + foot + note

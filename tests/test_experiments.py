@@ -246,6 +246,7 @@ def test_ddpm_evaluation_on_held_out_objects(tmp_path, hands):
     table = X.run_ddpm_eval(tmp_path / "ckc", tmp_path / "ds", grasps_per_object=1, device="cpu", out_dir=tmp_path / "cvae", vcfg=FAST, hands=hands)
     row = _rows(tmp_path / "cvae" / "ddpm.csv")[0]
     assert row["method"] == "cvae, post-process 100 steps at T 0.001" and float(row["paper_pct"]) == 11.85 and "11.85" in table
+    assert "reports none for its CVAE" in table
     # the CLI on the training object (--train-objects) with other post-process settings
     from bimanwarp.cli import main
 

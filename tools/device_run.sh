@@ -16,7 +16,9 @@
 #   vsweep                     -> bench_validate: solver settings (VARIANTS, ';'-separated) on the same 2000 grasps, verdict
 #                                 agreement with the first, per-kernel profile (VPROF control steps)
 #   dataset                    -> #5: library:20 x 500 grasps, validated; resumable (rerun continues)
-#   dspar                      -> library:DS_OBJECTS (20) x DS_GRASPS (500) in DS_PROCS (6) processes on the one GPU, merged (+ DS_PREV,
+#   dspar                      -> library:DS_OBJECTS (20) x DS_GRASPS (500) at DS_DIAMETER (0.2 m, the paper's main table; the
+#                                 library's default 0.3 m objects are heavier than the 5 N m drives hold: README "Performance")
+#                                 in DS_PROCS (6) processes on the one GPU, merged (+ DS_PREV,
 #                                 an earlier archive: .devstage/ds_prev.tar.xz, carried); 3 processes ran 2.7x one
 #   pack                       -> the dataset as one archive under $OUT
 #   train                      -> #6: train the DDPM on the dataset for DDPM_MIN minutes, batch DDPM_BATCH (1024), up to
@@ -101,7 +103,7 @@ PYEOF
 )
                for i in "${!lists[@]}"; do
                  [ -n "${lists[$i]}" ] || continue
-                 timeout ${T_DATA:-300} $PY -m bimanwarp.cli dataset --objects "library:${lists[$i]}" --grasps-per-object ${DS_GRASPS:-500} --validate --device cuda --out "$work/ds_p$i" > "$out/dataset_p$i.log" 2>&1 &
+                 timeout ${T_DATA:-300} $PY -m bimanwarp.cli dataset --objects "library:${lists[$i]}" --grasps-per-object ${DS_GRASPS:-500} --diameter ${DS_DIAMETER:-0.2} --validate --device cuda --out "$work/ds_p$i" > "$out/dataset_p$i.log" 2>&1 &
                done
                wait
                $PY -m bimanwarp.cli dataset merge "$work"/ds_p* --out "$work/ds" > "$out/dsmerge.log" 2>&1

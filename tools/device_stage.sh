@@ -5,8 +5,9 @@
 #                                         (../shared/device/pack.sh, same versions as this environment)
 #   - .devstage/warp-clang.so.xz          Warp's CPU compiler, left out by pack.sh (CPU code paths, tests/gpu)
 #   - .whl/ coacd + rtree, .whl2/ usd-core  cp312 wheels the GPU machine's Python lacks
-#   - .devstage/cache                     CoACD pieces of STAGE_OBJECTS (library:100) at 0.3 m, the demo
-#                                         object, and library:8 at 0.2 m (the experiments' objects)
+#   - .devstage/cache                     CoACD pieces of STAGE_OBJECTS (library:100) at STAGE_DIAMETER (0.2 m,
+#                                         the dataset's diameter in device_run.sh dspar; its first 8 are the
+#                                         experiments' objects) and of the demo object
 # Then tools/device_session.sh lists the calls. Rerunning skips what is there.
 set -euo pipefail
 cd "$(git rev-parse --show-toplevel)"
@@ -20,12 +21,12 @@ ls .whl2/usd_core-*.whl >/dev/null 2>&1 || "${dl[@]}" -d .whl2 "usd-core==$(pip 
 # CoACD runs (one core each) beside the packing, into a cache outside .devstage/ (pack.sh empties
 # .devstage/ when its versions change), copied in at the end
 export BIMANWARP_CACHE=${STAGE_CACHE:-/tmp/bimanwarp_stage_cache}
-objs=${STAGE_OBJECTS:-library:100}
+objs=${STAGE_OBJECTS:-library:100} diam=${STAGE_DIAMETER:-0.2}
 mkdir -p "$BIMANWARP_CACHE"
-( python tools/prewarm_cache.py --objects "$objs" --demo --part 0/2 > "$BIMANWARP_CACHE/prewarm_0.log" 2>&1
-  python tools/prewarm_cache.py --objects library:8 --diameter 0.2 > "$BIMANWARP_CACHE/prewarm_02.log" 2>&1 ) &
+( python tools/prewarm_cache.py --objects "$objs" --diameter "$diam" --demo --part 0/2 > "$BIMANWARP_CACHE/prewarm_0.log" 2>&1
+  [ "$diam" = 0.2 ] || python tools/prewarm_cache.py --objects library:8 --diameter 0.2 > "$BIMANWARP_CACHE/prewarm_02.log" 2>&1 ) &
 p1=$!
-( python tools/prewarm_cache.py --objects "$objs" --part 1/2 > "$BIMANWARP_CACHE/prewarm_1.log" 2>&1 ) &
+( python tools/prewarm_cache.py --objects "$objs" --diameter "$diam" --part 1/2 > "$BIMANWARP_CACHE/prewarm_1.log" 2>&1 ) &
 p2=$!
 ../shared/device/pack.sh manifold3d
 [ -f .devstage/warp-clang.so.xz ] || xz -T2 -9 -c "$sp/warp/bin/warp-clang.so" > .devstage/warp-clang.so.xz

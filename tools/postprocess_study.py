@@ -10,7 +10,7 @@ Gaussian noise of ``sigma`` times the per-dimension std of all successful grasps
 t = 5 / 20 / 100, i.e. what q(x_t | x_0) adds), then post-processed by each ``--variant``
 (KEY=VALUE of :class:`~bimanwarp.config.MalaConfig` -- steps, step_size, temperature, ... -- or of
 :class:`~bimanwarp.config.EnergyWeights` -- fc, dis, pen, ...; ``base`` = the post-process of
-``bimanwarp sample``) and validated (paper protocol). Printed, one JSON line: per sigma the
+``bimanwarp sample``) and validated (paper protocol; every source and variant in one batched lift test). Printed, one JSON line: per sigma the
 success of the perturbed grasps as they are, and per variant the success, held count and median
 penetration after the post-process, with the median distance it moved the root translations.
 A post-process that cannot bring back grasps perturbed by a few millimetres cannot rescue
@@ -89,21 +89,16 @@ def main() -> None:
             posts.append((pp["pose"], time.perf_counter() - t0))
             blocks.append(pp["pose"])
     res = validate(obj, np.concatenate(blocks).astype(np.float32), hands, device=dev)
-    part = iter(range(0, len(blocks) * n, n))
-
-    def block():
-        i = next(part)
-        return slice(i, i + n)
-
+    cuts = iter([slice(i, i + n) for i in range(0, len(blocks) * n, n)])  # the blocks' grasps in res, in order
     rows, post_iter = [], iter(posts)
     for label, x in sources:
-        r = block()
+        r = next(cuts)
         row = {**label, "raw_success": int(res.success[r].sum()), "raw_depth_mm": float(np.median(res.penetration.total[r]) * 1e3), "variants": []}
         if "sigma" in label:
             row["noise_translation_mm"] = float(np.median(np.abs(x - pose0).reshape(n, 2, -1)[:, :, :3]) * 1e3)
         for mala_over, w_over in variants:
             pose, post_s = next(post_iter)
-            r = block()
+            r = next(cuts)
             moved = np.linalg.norm((pose - x).reshape(n, 2, -1)[:, :, :3], axis=2)
             row["variants"].append({
                 "variant": {**mala_over, **w_over}, "success": int(res.success[r].sum()), "held": int(res.held[r].sum()),
