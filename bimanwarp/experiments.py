@@ -522,6 +522,8 @@ def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_
         note = (f"\n\ntime budget ({max_minutes:g} min) reached after {len(objs)} of {len(names)} objects; "
                 f"left out: {', '.join(left_out)}")
     names = names[: len(objs)]
+    # objects the model was trained on are no test of generalization: no paper figure beside them
+    seen = [n for n in names if n in set(ck["train_objects"])]
     rows = []
     h_mean, h_std = diversity(np.concatenate([s.pose for s in sets]))
     for rho in densities:
@@ -530,7 +532,7 @@ def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_
         label += ", no post-process" if post is None else f", post-process {post.steps} steps at T {post.temperature:g}"
         if guide is not None:
             label += f", guided (t <= {guide['t_max']}, every {guide['every']}, {guide['steps']} steps)"
-        row = _base_row("ddpm", label, float("nan"), float(rho), vbase.lift.friction, objs, t, paper.get(float(rho)))
+        row = _base_row("ddpm", label, float("nan"), float(rho), vbase.lift.friction, objs, t, None if seen else paper.get(float(rho)))
         # MALA reference: the dataset's validated grasps of the same objects, where made at this density
         ref = [ok for d, ok in mala if abs(d - rho) < 1e-6 * rho]
         mala_pct = 100.0 * float(np.concatenate(ref).mean()) if len(ref) == len(objs) else float("nan")
@@ -538,13 +540,17 @@ def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_
                    seen_families=int(sum(n.split("_")[0] in train_families for n in names)),
                    failures=f"{t['penetration']} / {t['slipped']} / {t['no_contact']}")
         rows.append(row)
-    _write(out_dir, "ddpm", rows, "density", f"{kind.upper()} on {len(objs)} held-out objects",
+    which = f"{len(objs)} training objects" if len(seen) == len(names) else (
+        f"{len(objs)} objects, {len(seen)} of them training objects" if seen else f"{len(objs)} held-out objects")
+    _write(out_dir, "ddpm", rows, "density", f"{kind.upper()} on {which}",
            extra_columns=("H_mean", "H_std", "grasps_per_s", "mala_pct", "seen_families"))
     table = markdown_table(rows, ("density", "objects", "grasps", "success_rate_pct", "failures", "mala_pct", "paper_pct", "H_mean", "H_std",
                                   "grasps_per_s", "seen_families"),
                            ("ρ (kg/m³)", "test objects", "grasps", "bimanwarp (%)", "failed: penetration / slipped / no contact",
                             "MALA, same objects (%)", "paper (%)", "H_mean", "H_std", "grasps/s", "families also in training"))
-    foot = f"paper diversity (DDPM): {PAPER_DDPM_DIVERSITY[0]} ± {PAPER_DDPM_DIVERSITY[1]}"
+    foot = f"objects: {which}; paper diversity (DDPM): {PAPER_DDPM_DIVERSITY[0]} ± {PAPER_DDPM_DIVERSITY[1]}"
+    if seen:
+        foot += " — the paper's success rate is for unseen objects, so none is set beside training objects"
     if kind == "cvae":
         foot += " (the paper reports none for its CVAE; it names 18 ms per CVAE grasp)"
     return table + "\n\n" + foot + note

@@ -41,6 +41,9 @@ def test_shapes():
     x = m.sample(pts[0], 3, sampler="ddim", steps=5)
     assert x.shape == (3, 62) and torch.isfinite(x).all()
     assert m.loss(torch.randn(4, 62), pts[:1].expand(4, -1, -1)).ndim == 0
+    for bad in (0, -3, m.schedule.T + 1):  # DDIM steps outside 1..T: one clear error, not a silent default
+        with pytest.raises(BimanwarpError, match="DDIM needs 1 to T"):
+            m.sample(pts[0], 1, sampler="ddim", steps=bad)
 
 
 def test_loss_with_object_index_matches_one_cloud_per_grasp():
@@ -201,8 +204,36 @@ def test_cosine_learning_rate_follows_the_step_and_resumes_exactly(tmp_path):
         torch.testing.assert_close(resumed["model"][k], v, rtol=0, atol=0)
     const = train(None, tmp_path / "c", TrainConfig(**{**cfg.__dict__, "lr_final": None, "steps": 2}), device="cpu", resume=False, data=data)
     assert const["optim"]["param_groups"][0]["lr"] == 1e-3
+    # resumed at a constant rate, the run takes the rate asked now, not the one the optimizer saved
+    # (the cosine run's decayed last rate, or another constant one)
+    for src in ("a", "c"):
+        more = train(None, tmp_path / src, TrainConfig(**{**cfg.__dict__, "lr": 5e-4, "lr_final": None, "steps": 14}), device="cpu", data=data)
+        assert more["step"] == 14 and more["optim"]["param_groups"][0]["lr"] == 5e-4
     with pytest.raises(BimanwarpError, match="--lr-final must be in"):  # the API checks it, not only the CLI
         train(None, tmp_path / "d", TrainConfig(**{**cfg.__dict__, "lr_final": -1e-5}), device="cpu", resume=False, data=data)
+
+
+def test_training_data_follows_the_manifest(tmp_path, hand_pair):
+    """A dataset folder trains on the shards its manifest lists; a stale copy beside them is not
+    read, and without a manifest two shards of one object are refused (the split could put the
+    object on both sides)."""
+    import shutil
+
+    from bimanwarp import dataset as D
+    from bimanwarp.ddpm.train import load_training_data
+
+    def all_ok(obj, grasps):
+        return {"success": np.ones(len(grasps), bool)}
+
+    all_ok.protocol = {"name": "all ok"}
+    D.run_dataset("library:2", 2, tmp_path / "ds", steps=2, seed=0, device="cpu", validate_fn=all_ok, hands=hand_pair)
+    shards = sorted((tmp_path / "ds" / "shards").glob("*.npz"))
+    shutil.copy(shards[0], tmp_path / "ds" / "shards" / "zz_stale_copy.npz")
+    data = load_training_data(tmp_path / "ds", n_points=32)
+    assert sorted(d.name for d in data) == sorted(D.read_manifest(tmp_path / "ds")["objects"]) and len(data) == 2
+    (tmp_path / "ds" / D.MANIFEST).unlink()
+    with pytest.raises(BimanwarpError, match="both hold object"):
+        load_training_data(tmp_path / "ds", n_points=32)
 
 
 def test_bad_checkpoints(tmp_path):
@@ -220,6 +251,10 @@ def test_bad_checkpoints(tmp_path):
     torch.save(ck, tmp_path / "bad.pt")
     with pytest.raises(BimanwarpError, match="does not match"):
         load_checkpoint(tmp_path / "bad.pt")
+    for key in ("model_config", "x_dim", "model"):  # a checkpoint of the right format with a part missing
+        torch.save({k: v for k, v in ck.items() if k != key}, tmp_path / "part.pt")
+        with pytest.raises(BimanwarpError, match=f"lacks its '{key}' entry"):
+            load_checkpoint(tmp_path / "part.pt")
     with pytest.raises(BimanwarpError, match="no dataset shards"):
         train(tmp_path / "empty", tmp_path / "d", TrainConfig(steps=1), device="cpu")
 
@@ -249,6 +284,10 @@ def test_postprocess_lowers_penetration(hand_pair):
     # the same energy steps as guidance of the reverse chain (EnergyGuide): on the clean-grasp estimate
     guide = EnergyGuide(obj, hand_pair, t_max=50, every=10, steps=40)
     assert [t for t in range(60) if guide.applies(t)] == [0, 10, 20, 30, 40, 50]
+    # DDIM's strided steps: guided where the stride passes a multiple of `every` (not only on one)
+    ts = np.linspace(99, 0, 8).round().astype(int)  # 99, 85, 71, 57, 42, 28, 14, 0
+    nxt = list(ts[1:]) + [-1]
+    assert [int(t) for t, u in zip(ts, nxt) if guide.applies(int(t), int(u))] == [57, 42, 28, 14, 0]
     guided = guide(10, torch.tensor(pose)).numpy()
     assert guided.shape == pose.shape and guide.calls == 1
     assert E.terms(guided, g.contacts)["objpen"].mean() < 0.5 * before.mean()
@@ -393,7 +432,7 @@ class _ConstGuide:
     def __init__(self, x, when):
         self.x, self.when, self.ts = x, when, []
 
-    def applies(self, t):
+    def applies(self, t, t_next=None):
         return self.when(t)
 
     def __call__(self, t, x0):

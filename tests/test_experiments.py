@@ -210,7 +210,7 @@ def test_diameter_sweep(hands, tmp_path):
     assert X.DIAMETERS == (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7)
 
 
-def test_ddpm_evaluation_on_held_out_objects(tmp_path, hands):
+def test_ddpm_evaluation_on_held_out_objects(tmp_path, hands, capsys):
     import bimanwarp.dataset as D
     from bimanwarp.ddpm.train import ModelConfig, TrainConfig, train
 
@@ -256,6 +256,8 @@ def test_ddpm_evaluation_on_held_out_objects(tmp_path, hands):
     row = _rows(tmp_path / "seen" / "ddpm.csv")[0]
     assert row["method"] == "ddpm (ddpm), post-process 2 steps at T 0.01" and int(float(row["grasps"])) == 1
     assert row["seen_families"] == "1"
+    assert row["paper_pct"] == ""  # the paper's figure is for unseen objects: none beside a training object
+    assert "objects: 1 training objects" in capsys.readouterr().out
     # tools/ddpm_precision.py (denoising test) on the training object: one JSON line, one row per t0
     import json
     import subprocess

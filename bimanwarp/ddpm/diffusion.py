@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from ..errors import BimanwarpError
 from .base import GraspModel
 from .denoiser import Denoiser
 
@@ -64,7 +65,8 @@ class GraspDiffusion(GraspModel):
         """n grasp vectors for one object (points (1, N, 3) or (N, 3)). ``sampler``: "ddpm" runs the
         full T-step ancestral chain; "ddim" the deterministic DDIM (eta = 0) on ``steps`` timesteps.
 
-        ``guide``: an object with ``applies(t) -> bool`` and ``__call__(t, x0) -> x0'`` (grasps in
+        ``guide``: an object with ``applies(t, t_next) -> bool`` (whether the step from t to t_next
+        is guided) and ``__call__(t, x0) -> x0'`` (grasps in
         physical units, (n, x_dim)): at the steps it applies to, the model's estimate of the clean
         grasp is replaced by the guide's (e.g. a few energy steps on it) and the step continues
         with the noise prediction consistent with that estimate."""
@@ -77,13 +79,16 @@ class GraspDiffusion(GraspModel):
         if sampler == "ddpm":
             z = self._ancestral(z, feat, T - 1, generator, guide)
         elif sampler == "ddim":
-            ts = np.linspace(T - 1, 0, steps or 50).round().astype(int)
+            steps = 50 if steps is None else steps
+            if not 1 <= steps <= T:
+                raise BimanwarpError(f"DDIM needs 1 to T = {T} steps, got {steps}")
+            ts = np.linspace(T - 1, 0, steps).round().astype(int)
             for i, t in enumerate(ts):
                 tt = torch.full((n,), int(t), device=dev, dtype=torch.long)
                 eps = self.denoiser(z, tt, feat)
                 ab = self.alpha_bar[t]
                 z0 = (z - (1 - ab).sqrt() * eps) / ab.sqrt()
-                if guide is not None and guide.applies(int(t)):
+                if guide is not None and guide.applies(int(t), int(ts[i + 1]) if i + 1 < len(ts) else -1):
                     z0, eps = self._guided(guide, int(t), z, z0)
                 ab_prev = self.alpha_bar[ts[i + 1]] if i + 1 < len(ts) else torch.tensor(1.0, device=dev)
                 z = ab_prev.sqrt() * z0 + (1 - ab_prev).sqrt() * eps
@@ -104,7 +109,7 @@ class GraspDiffusion(GraspModel):
             tt = torch.full((n,), t, device=dev, dtype=torch.long)
             eps = self.denoiser(z, tt, feat)
             beta, ab = self.betas[t], self.alpha_bar[t]
-            if guide is not None and guide.applies(t):
+            if guide is not None and guide.applies(t, t - 1):
                 _, eps = self._guided(guide, t, z, (z - (1 - ab).sqrt() * eps) / ab.sqrt())
             mean = (z - beta / (1 - ab).sqrt() * eps) / (1 - beta).sqrt()
             if t > 0:

@@ -82,8 +82,13 @@ class EnergyGuide:
         self.energy = Energy(obj, hands, energy_cfg, seed=seed)
         self.calls = 0
 
-    def applies(self, t: int) -> bool:
-        return t <= self.t_max and t % self.every == 0
+    def applies(self, t: int, t_next: int | None = None) -> bool:
+        """Whether the step from ``t`` to ``t_next`` (default ``t - 1``: one DDPM step) passes a
+        guided timestep, a multiple of ``every`` at most ``t_max`` in (t_next, t] -- so DDIM's
+        strided timesteps are guided as often as the full chain."""
+        lo = t - 1 if t_next is None else t_next
+        top = min(t, self.t_max)
+        return top > lo and (top // self.every) * self.every > lo
 
     def __call__(self, t: int, x: torch.Tensor) -> torch.Tensor:
         pose = wp.from_torch(x.float().contiguous(), dtype=wp.float32)

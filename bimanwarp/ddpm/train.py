@@ -141,16 +141,27 @@ def _successful(path: Path) -> tuple[object, np.ndarray, str]:
 
 
 def load_training_data(data_dir: str | Path, n_points: int = 2048, seed: int = 0) -> list[ObjectGrasps]:
-    """Successful grasps of every shard under ``data_dir`` (``shards/*.npz`` or ``*.npz``)."""
+    """Successful grasps of every shard under ``data_dir``: those its ``manifest.json`` lists (a
+    ``bimanwarp dataset`` folder: a stale shard that the manifest does not list is not trained on, as
+    evaluation does not read it), or without a manifest every ``shards/*.npz`` or ``*.npz``."""
     import trimesh
 
+    from ..dataset import MANIFEST, read_manifest
+
     data_dir = Path(data_dir)
-    files = sorted(data_dir.glob("shards/*.npz")) or sorted(data_dir.glob("*.npz"))
+    if (data_dir / MANIFEST).is_file():
+        recs = read_manifest(data_dir)["objects"]
+        files = [data_dir / recs[n]["shard"] for n in sorted(recs)]
+    else:
+        files = sorted(data_dir.glob("shards/*.npz")) or sorted(data_dir.glob("*.npz"))
     if not files:
         raise BimanwarpError(f"{data_dir}: no dataset shards (*.npz) found")
-    out = []
+    out, where = [], {}
     for f in files:
         g, ok, source = _successful(f)
+        if g.object_name in where:  # one name, two shards: the object split could put it on both sides
+            raise BimanwarpError(f"{data_dir}: {f.name} and {where[g.object_name].name} both hold object {g.object_name!r}")
+        where[g.object_name] = f
         if ok.sum() == 0:
             continue
         m = trimesh.Trimesh(g.object_vertices, g.object_faces, process=False)
@@ -193,8 +204,12 @@ def load_checkpoint(ckpt: str | Path, device: str = "cpu") -> tuple[GraspModel, 
         model = mc.build(ck["x_dim"]).to(device)
     except (TypeError, BimanwarpError) as e:
         raise BimanwarpError(f"{p}: checkpoint's model configuration is not one this version builds ({e})") from None
+    except KeyError as e:
+        raise BimanwarpError(f"{p}: checkpoint lacks its {e.args[0]!r} entry") from None
     try:
         model.load_state_dict(ck["model"])
+    except KeyError:
+        raise BimanwarpError(f"{p}: checkpoint lacks its 'model' entry") from None
     except RuntimeError as e:
         raise BimanwarpError(f"{p}: checkpoint does not match its model configuration ({str(e).splitlines()[0]})") from None
     if ck.get("ema") is not None:  # sampling uses the weight average when the run kept one
@@ -244,7 +259,7 @@ def train(data_dir: str | Path, out_dir: str | Path, cfg: TrainConfig = TrainCon
     step, losses = 0, []
     last = out / "last.pt"
     if resume and last.exists():
-        _, ck = load_checkpoint(last, device)
+        _, ck = load_checkpoint(last, "cpu")  # RNG states must stay CPU tensors; load_state_dict moves the rest to the device
         if ck["train_objects"] != train_names or ck["x_dim"] != x_dim:
             raise BimanwarpError(f"{last}: checkpoint was trained on other data; use another --out or --no-resume")
         mine = asdict(cfg.model)
@@ -259,11 +274,15 @@ def train(data_dir: str | Path, out_dir: str | Path, cfg: TrainConfig = TrainCon
             raise BimanwarpError(f"{last}: a weights-only checkpoint (for sampling); training cannot resume from it, use --no-resume")
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optim"])
+        for g in opt.param_groups:  # the rate asked now (a cosine schedule sets its own each step), not the one saved
+            g["lr"] = cfg.lr
         if ema is not None:  # a checkpoint without an average (made before it existed, or with ema 0) starts one from its weights
             src = ck["ema"] if ck.get("ema") is not None else ck["model"]
             ema = [src[n].detach().clone() for n, _ in model.named_parameters()]
         step, losses = ck["step"], list(ck["losses"])
         torch.set_rng_state(ck["torch_rng"])
+        if device.startswith("cuda") and ck.get("cuda_rng") is not None:  # timesteps and noise are drawn on the GPU there
+            torch.cuda.set_rng_state(ck["cuda_rng"], device)
         rng.bit_generator.state = ck["numpy_rng"]
     model.train()
     pts_t = torch.tensor(np.stack([d.points for d in train_set]), device=device)
@@ -282,6 +301,7 @@ def train(data_dir: str | Path, out_dir: str | Path, cfg: TrainConfig = TrainCon
             "x_dim": x_dim, "model_config": asdict(cfg.model), "train_config": asdict(cfg),
             "train_objects": train_names, "test_objects": test_names, "n_train_grasps": int(len(poses)),
             "torch_rng": torch.get_rng_state(), "numpy_rng": rng.bit_generator.state,
+            "cuda_rng": torch.cuda.get_rng_state(device) if device.startswith("cuda") else None,
         }
         _atomic_save(ck, last)
         return ck
