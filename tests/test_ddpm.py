@@ -152,14 +152,20 @@ def test_training_with_augmentation_runs_and_normalizes_the_turned_grasps(tmp_pa
         train(None, tmp_path / "ck1", TrainConfig(steps=1, batch=4, n_points=64, test_fraction=0.0, model=TINY, augment="yaw"), device="cpu", resume=False, data=data)
 
 
-def test_checkpoint_resume_is_exact(tmp_path):
+def cut_and_resume(tmp_path, device, steps=30, cut=20):
+    """(uninterrupted run, run cut at ``cut`` and resumed to ``steps``, its config, its data) of a tiny model."""
     data = toy_data()
-    cfg = TrainConfig(steps=30, batch=16, lr=1e-3, n_points=64, test_fraction=0.0, ckpt_every=10, model=TINY)
-    full = train(None, tmp_path / "a", cfg, device="cpu", resume=False, data=data)
-    part = train(None, tmp_path / "b", TrainConfig(**{**cfg.__dict__, "steps": 20}), device="cpu", resume=False, data=data)
-    assert part["step"] == 20
-    resumed = train(None, tmp_path / "b", cfg, device="cpu", resume=True, data=data)
-    assert resumed["step"] == 30 and len(resumed["losses"]) == 30
+    cfg = TrainConfig(steps=steps, batch=16, lr=1e-3, n_points=64, test_fraction=0.0, ckpt_every=10, model=TINY)
+    full = train(None, tmp_path / "a", cfg, device=device, resume=False, data=data)
+    part = train(None, tmp_path / "b", TrainConfig(**{**cfg.__dict__, "steps": cut}), device=device, resume=False, data=data)
+    assert part["step"] == cut
+    resumed = train(None, tmp_path / "b", cfg, device=device, resume=True, data=data)
+    assert resumed["step"] == steps and len(resumed["losses"]) == steps
+    return full, resumed, cfg, data
+
+
+def test_checkpoint_resume_is_exact(tmp_path):
+    full, resumed, cfg, data = cut_and_resume(tmp_path, "cpu")
     for key in ("model", "ema"):  # the weights and their moving average
         for k, v in full[key].items():
             torch.testing.assert_close(resumed[key][k], v, rtol=0, atol=0)
