@@ -549,8 +549,8 @@ def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_
                            ("ρ (kg/m³)", "test objects", "grasps", "bimanwarp (%)", "failed: penetration / slipped / no contact",
                             "MALA, same objects (%)", "paper (%)", "H_mean", "H_std", "grasps/s", "families also in training"))
     foot = f"objects: {which}; paper diversity (DDPM): {PAPER_DDPM_DIVERSITY[0]} ± {PAPER_DDPM_DIVERSITY[1]}"
-    if seen:
-        foot += " — the paper's success rate is for unseen objects, so none is set beside training objects"
     if kind == "cvae":
         foot += " (the paper reports none for its CVAE; it names 18 ms per CVAE grasp)"
+    if seen:
+        foot += " — the paper's success rate is for unseen objects, so none is set beside training objects"
     return table + "\n\n" + foot + note
