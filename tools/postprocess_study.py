@@ -10,8 +10,9 @@ Gaussian noise of ``sigma`` times the per-dimension std of all successful grasps
 t = 5 / 20 / 100, i.e. what q(x_t | x_0) adds), then post-processed by each ``--variant``
 (KEY=VALUE of :class:`~bimanwarp.config.MalaConfig` -- steps, step_size, temperature, ... -- or of
 :class:`~bimanwarp.config.EnergyWeights` -- fc, dis, pen, ...; ``base`` = the post-process of
-``bimanwarp sample``) and validated (paper protocol; every source and variant in one batched lift test). Printed, one JSON line: per sigma the
-success of the perturbed grasps as they are, and per variant the success, held count and median
+``bimanwarp sample``) and validated (paper protocol; every source and variant in one batched lift
+test). Printed, one JSON line: per sigma the success of the perturbed grasps as they are, and per
+variant the success, held count and median
 penetration after the post-process, with the median distance it moved the root translations.
 A post-process that cannot bring back grasps perturbed by a few millimetres cannot rescue
 network samples either (README "BimanGrasp-DDPM"). ``--ckpt`` adds a row of ``--n`` samples of
