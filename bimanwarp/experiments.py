@@ -495,7 +495,8 @@ def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_
     names = list(objects) if objects is not None else list(ck["test_objects"])
     if not names:
         raise BimanwarpError(f"{ckpt}: the checkpoint holds no held-out objects (train with a test split, or pass objects)")
-    train_families = {n.split("_")[0] for n in ck["train_objects"]}
+    trained_on = set(ck["train_objects"])
+    train_families = {n.split("_")[0] for n in trained_on}
     _, device, hands = _setup([], None, device, hands)
     objs, sets, speed, mala = [], [], [], []
     outcomes = {rho: [] for rho in densities}
@@ -523,7 +524,7 @@ def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_
                 f"left out: {', '.join(left_out)}")
     names = names[: len(objs)]
     # objects the model was trained on are no test of generalization: no paper figure beside them
-    seen = [n for n in names if n in set(ck["train_objects"])]
+    seen = [n for n in names if n in trained_on]
     rows = []
     h_mean, h_std = diversity(np.concatenate([s.pose for s in sets]))
     for rho in densities:

@@ -88,9 +88,10 @@ class GraspDiffusion(GraspModel):
                 eps = self.denoiser(z, tt, feat)
                 ab = self.alpha_bar[t]
                 z0 = (z - (1 - ab).sqrt() * eps) / ab.sqrt()
-                if guide is not None and guide.applies(int(t), int(ts[i + 1]) if i + 1 < len(ts) else -1):
+                t_next = int(ts[i + 1]) if i + 1 < len(ts) else -1  # -1: the last step lands on the clean grasp
+                if guide is not None and guide.applies(int(t), t_next):
                     z0, eps = self._guided(guide, int(t), z, z0)
-                ab_prev = self.alpha_bar[ts[i + 1]] if i + 1 < len(ts) else torch.tensor(1.0, device=dev)
+                ab_prev = self.alpha_bar[t_next] if t_next >= 0 else torch.tensor(1.0, device=dev)
                 z = ab_prev.sqrt() * z0 + (1 - ab_prev).sqrt() * eps
         else:
             raise ValueError(f"unknown sampler {sampler!r} (ddpm or ddim)")
