@@ -15,7 +15,7 @@
 #           rest of baselines/density (they resume)
 #   call 5  no carry                                                       tools/device_session.sh call5
 #           experiment ddpm of both models side by side (held-out objects: default post-process and 4x oversampling, geometric check then E_fc; optional:
-#           DDPM_SEEN training objects, DDPM_GUIDE guided), then, if time is left, the validation sweep (base / dense
+#           DDPM_SEEN training objects, DDPM_GUIDE guided), and tests/gpu beside them; then, if time is left, the validation sweep (base / dense
 #           Jacobian / smaller buffers) alone on the GPU
 # Every call stays under the tool's 10 min; results come back under $OUT: each part's logs.tgz (+ dataset archive, demo npz,
 # model.pt) and one session.txt, at most 8 files a call (the most the tool brings back).
@@ -67,6 +67,8 @@ case $step in
     D=(T_DDPM=${T_DDPM:-150} DDPM_EVAL_GRASPS=${DDPM_EVAL_GRASPS:-32} DDPM_REFINE=" " DDPM_OVERSAMPLE=${DDPM_OVERSAMPLE-4} DDPM_PREC=${DDPM_PREC:-0} DDPM_SEEN=${DDPM_SEEN:-0})
     [ -f /tmp/bw/ckpt_b/last.pt ] && ( env OUT=$O/d2 "${D[@]}" DDPM_CKPT=/tmp/bw/ckpt_b tools/device_run.sh ddpm >> $O/session.txt 2>&1 ) &
     [ -f /tmp/bw/ckpt_c/last.pt ] && ( env OUT=$O/d3 "${D[@]}" DDPM_CKPT=/tmp/bw/ckpt_c tools/device_run.sh ddpm >> $O/session.txt 2>&1 ) &
+    # tests/gpu (CUDA agreement, energy on CUDA, resumed CUDA training) beside them
+    ( env OUT=$O/gt T_TESTS=${T_TESTS:-200} tools/device_run.sh tests >> $O/session.txt 2>&1 ) &
     env OUT=$O/d "${D[@]}" DDPM_GUIDE=${DDPM_GUIDE:-} tools/device_run.sh ddpm >> $O/session.txt 2>&1
     wait
     l=$(left 560); [ "$l" -gt 90 ] && env OUT=$O/v VSUB_BATCH=1000 T_BVAL=$l VPROF=2 tools/device_run.sh vsweep >> $O/session.txt 2>&1 ;;
