@@ -245,3 +245,30 @@ def test_overflow_rebuilds_with_doubled_capacity(box, hand_pair, box_grasps, lif
     tiny = replace(short, lift=replace(short.lift, nconmax=1, njmax=4))  # still too small after two doublings
     with pytest.raises(BimanwarpError, match="overflowed .* in 2 of 2 grasps even at nconmax 4 / njmax 16"):
         validate(box, box_grasps, hand_pair, tiny, device="cpu")
+
+
+def test_bench_validate_tool_runs_on_cpu(tmp_path, hand_pair, box):
+    """tools/bench_validate.py on Warp CPU: one JSON line, one result per variant, LiftProtocol and
+    DecompositionConfig overrides told apart, verdict agreement against the first variant."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from bimanwarp.grasps import ENERGY_TERMS, GraspSet
+
+    pose = palms_on_box(hand_pair, -0.001)
+    gs = GraspSet.from_object(box, pose, np.tile(np.arange(8), (1, 1)), np.ones(1), {k: np.zeros(1) for k in ENERGY_TERMS}, {})
+    f = gs.save_npz(tmp_path / "box.npz")
+    tool = Path(__file__).resolve().parents[1] / "tools" / "bench_validate.py"
+    out = subprocess.run([sys.executable, str(tool), "--device", "cpu", "--grasps", str(f), "--batch", "1", "--steps", "4",
+                          "--variant", "base", "--variant", "substeps=4,threshold=0.1"], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    assert res["benchmark"] == "bench_validate" and res["convex_parts"] == 1  # a box is its own hull
+    a, b = res["results"]
+    assert a["variant"] == {} and b["variant"] == {"substeps": 4, "threshold": 0.1} and a["worlds"] == b["worlds"] == 6
+    assert a["world_steps_per_s"] > 0 and 0.0 <= b["agree_trials"] <= 1.0 and "agree_success" not in a
+    bad = subprocess.run([sys.executable, str(tool), "--device", "cpu", "--grasps", str(f), "--variant", "nope=1"],
+                         capture_output=True, text=True, timeout=300)
+    assert bad.returncode != 0 and "--variant" in bad.stderr and "threshold" in bad.stderr

@@ -9,8 +9,9 @@ tiled, so that the contact load is that of real grasps.
     python tools/bench_validate.py                       # CUDA: 1k and 8k grasps; CPU: 2 grasps
     python tools/bench_validate.py --device cpu --batch 2
 
-``--variant KEY=VALUE[,KEY=VALUE]`` (repeatable) times LiftProtocol overrides one after the other
-on the same grasps, e.g. ``--variant base --variant tolerance=1e-6 --variant solver=cg``; every
+``--variant KEY=VALUE[,KEY=VALUE]`` (repeatable) times LiftProtocol overrides (or DecompositionConfig
+ones: ``threshold=0.1`` = coarser CoACD pieces) one after the other on the same grasps, e.g.
+``--variant base --variant tolerance=1e-6 --variant solver=cg``; every
 result after the first names the fraction of grasps whose verdict (success) and per-trial hold
 agree with the first one's. ``--profile N`` (CUDA) adds ``kernel_ms_per_control_step``: Warp's
 per-kernel timing over N more control steps without the CUDA graph.
@@ -29,12 +30,13 @@ import numpy as np
 import warp as wp
 
 
-def parse_variant(text: str) -> dict:
-    """``"solver=cg,tolerance=1e-6"`` -> ``{"solver": "cg", "tolerance": 1e-06}`` (``"base"`` -> ``{}``)."""
-    from bimanwarp.config import LiftProtocol, parse_overrides
+def parse_variant(text: str) -> tuple[dict, dict]:
+    """``"solver=cg,threshold=0.1"`` -> (LiftProtocol overrides ``{"solver": "cg"}``, DecompositionConfig
+    overrides ``{"threshold": 0.1}``); ``"base"`` -> two empty dicts."""
+    from bimanwarp.config import DecompositionConfig, LiftProtocol, parse_overrides
 
     try:
-        return parse_overrides(text, LiftProtocol)[0]
+        return parse_overrides(text, LiftProtocol, DecompositionConfig)
     except ValueError as e:
         raise SystemExit(f"--variant: {e}") from None
 
@@ -62,7 +64,7 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=None, help="control steps (default: the protocol's 120)")
     ap.add_argument("--close-fingers", type=float, default=None, help="override LiftProtocol.close_fingers (rad)")
     ap.add_argument("--variant", action="append", default=None, metavar="KEY=VALUE[,KEY=VALUE]",
-                    help="LiftProtocol overrides to time in turn ('base' = none); repeatable")
+                    help="LiftProtocol / DecompositionConfig overrides to time in turn ('base' = none); repeatable")
     ap.add_argument("--profile", type=int, default=0, metavar="N", help="CUDA: per-kernel ms per control step over N steps")
     args = ap.parse_args(argv)
 
@@ -116,13 +118,21 @@ def main(argv=None) -> int:
     decomp_s = time.perf_counter() - t0
 
     variants = [parse_variant(v) for v in (args.variant or ["base"])]
+    pieces = {(): parts}  # convex decomposition per DecompositionConfig override (CoACD runs once each)
     results, first = [], {}
     for B in batches:
         pose = np.resize(base, (B, base.shape[1])).astype(np.float32)
-        for vi, over in enumerate(variants):
+        for vi, (over, dover) in enumerate(variants):
             vcfg = replace(cfg, lift=replace(cfg.lift, **over)) if over else cfg
+            if dover:
+                vcfg = replace(vcfg, decomposition=replace(vcfg.decomposition, **dover))
+            key = tuple(sorted(dover.items()))
+            if key not in pieces:
+                t0 = time.perf_counter()
+                pieces[key] = convex_decomposition(obj, vcfg.decomposition)
+                print(json.dumps({"decomposition": dover, "convex_parts": len(pieces[key]), "s": time.perf_counter() - t0}), file=sys.stderr, flush=True)
             t0 = time.perf_counter()
-            lift = LiftTest(obj, hands, B, vcfg, device=device, parts=parts)
+            lift = LiftTest(obj, hands, B, vcfg, device=device, parts=pieces[key])
             build_s = time.perf_counter() - t0
             t0 = time.perf_counter()
             lift.run(pose, steps=2)  # loads/compiles every kernel and captures the CUDA graph
@@ -136,7 +146,7 @@ def main(argv=None) -> int:
             sim_s = res.meta["sim_seconds"]
             world_steps = lift.n_worlds * vcfg.lift.steps * vcfg.lift.substeps
             rec = {
-                "batch": B, "variant": over, "worlds": lift.n_worlds, "grasps_per_s": B / total_s, "grasps_per_s_sim_only": B / sim_s,
+                "batch": B, "variant": {**over, **dover}, "convex_parts": len(pieces[key]), "worlds": lift.n_worlds, "grasps_per_s": B / total_s, "grasps_per_s_sim_only": B / sim_s,
                 "grasps_per_s_incl_build": B / (total_s + build_s),
                 "world_steps_per_s": world_steps / sim_s, "validate_s": total_s, "sim_s": sim_s, "build_s": build_s,
                 "warmup_s": warm_s, "success_rate": res.success_rate, "held_rate": float(np.mean(res.held)),
