@@ -314,7 +314,7 @@ class PenetrationCheck:
 class DecompositionConfig:
     """CoACD convex decomposition of non-convex objects (the paper's choice for simulation)."""
 
-    threshold: float = 0.05  #: CoACD concavity threshold
+    concavity: float = 0.05  #: CoACD's concavity threshold (its ``threshold``)
     max_convex_hull: int = -1  #: -1 = no limit
     preprocess_resolution: int = 50
     seed: int = 0
@@ -477,9 +477,11 @@ def parse_overrides(text: str, *classes) -> tuple[dict, ...]:
     (each KEY a field of one of them, its value coerced to the field's int/float/bool/str type);
     ``"base"`` or ``""`` -> empty dicts. ValueError names the bad item and the fields allowed."""
     kinds: dict[str, tuple[int, str]] = {}
+    owners: dict[str, list[str]] = {}
     for i, cls in enumerate(classes):
         for f in fields(cls):
             kinds.setdefault(f.name, (i, f.type if isinstance(f.type, str) else f.type.__name__))
+            owners.setdefault(f.name, []).append(cls.__name__)
     out: tuple[dict, ...] = tuple({} for _ in classes)
     if text.strip() in ("", "base"):
         return out
@@ -487,6 +489,8 @@ def parse_overrides(text: str, *classes) -> tuple[dict, ...]:
         key, _, val = (x.strip() for x in item.partition("="))
         if key not in kinds or not val:
             raise ValueError(f"{item!r} is not KEY=VALUE of a field of {'/'.join(c.__name__ for c in classes)} ({', '.join(sorted(kinds))})")
+        if len(owners[key]) > 1:  # which one was meant cannot be told
+            raise ValueError(f"{item!r}: {key} is a field of {' and '.join(owners[key])}; this tool cannot tell which is meant")
         i, typ = kinds[key]
         if typ == "bool" and val.lower() not in ("true", "false", "1", "0"):
             raise ValueError(f"{item!r}: {key} takes true or false")

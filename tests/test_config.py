@@ -20,3 +20,22 @@ def test_parse_overrides_types_and_classes():
 def test_parse_overrides_errors_name_the_item(text, words):
     with pytest.raises(ValueError, match=words):
         parse_overrides(text, LiftProtocol, MalaConfig)
+
+
+def test_parse_overrides_refuses_a_field_of_two_classes():
+    """A key two of the classes share cannot be told apart: an error, never the first class's field
+    silently (bench_validate's threshold= once set the lift test's 2 cm success limit, not CoACD's)."""
+    from dataclasses import dataclass
+
+    @dataclass(frozen=True)
+    class A:
+        threshold: float = 0.02
+
+    @dataclass(frozen=True)
+    class B:
+        threshold: float = 0.05
+        seed: int = 0
+
+    with pytest.raises(ValueError, match="field of A and B"):
+        parse_overrides("threshold=0.1", A, B)
+    assert parse_overrides("seed=3", A, B) == ({}, {"seed": 3})

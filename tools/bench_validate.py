@@ -10,7 +10,7 @@ tiled, so that the contact load is that of real grasps.
     python tools/bench_validate.py --device cpu --batch 2
 
 ``--variant KEY=VALUE[,KEY=VALUE]`` (repeatable) times LiftProtocol overrides (or DecompositionConfig
-ones: ``threshold=0.1`` = coarser CoACD pieces) one after the other on the same grasps, e.g.
+ones: ``concavity=0.1`` = coarser CoACD pieces) one after the other on the same grasps, e.g.
 ``--variant base --variant tolerance=1e-6 --variant solver=cg``; every
 result after the first names the fraction of grasps whose verdict (success) and per-trial hold
 agree with the first one's. ``--profile N`` (CUDA) adds ``kernel_ms_per_control_step``: Warp's
@@ -31,8 +31,8 @@ import warp as wp
 
 
 def parse_variant(text: str) -> tuple[dict, dict]:
-    """``"solver=cg,threshold=0.1"`` -> (LiftProtocol overrides ``{"solver": "cg"}``, DecompositionConfig
-    overrides ``{"threshold": 0.1}``); ``"base"`` -> two empty dicts."""
+    """``"solver=cg,concavity=0.1"`` -> (LiftProtocol overrides ``{"solver": "cg"}``, DecompositionConfig
+    overrides ``{"concavity": 0.1}``); ``"base"`` -> two empty dicts."""
     from bimanwarp.config import DecompositionConfig, LiftProtocol, parse_overrides
 
     try:
