@@ -20,8 +20,9 @@ ls .whl/coacd-*.whl .whl/rtree-*.whl >/dev/null 2>&1 || "${dl[@]}" -d .whl "coac
 ls .whl2/usd_core-*.whl >/dev/null 2>&1 || "${dl[@]}" -d .whl2 "usd-core==$(pip show usd-core | awk '/^Version/{print $2}')"
 # CoACD runs (one core each) beside the packing, into a cache outside .devstage/ (pack.sh empties
 # .devstage/ when its versions change), copied in at the end
-export BIMANWARP_CACHE=${STAGE_CACHE:-/tmp/bimanwarp_stage_cache}
+# .devstage/cache gets the whole folder: one per diameter (a run at another one adds nothing to the carry)
 objs=${STAGE_OBJECTS:-library:100} diam=${STAGE_DIAMETER:-0.2}
+export BIMANWARP_CACHE=${STAGE_CACHE:-/tmp/bimanwarp_stage_cache_d$diam}
 mkdir -p "$BIMANWARP_CACHE"
 ( python tools/prewarm_cache.py --objects "$objs" --diameter "$diam" --demo --part 0/2 > "$BIMANWARP_CACHE/prewarm_0.log" 2>&1
   [ "$diam" = 0.2 ] || python tools/prewarm_cache.py --objects library:8 --diameter 0.2 > "$BIMANWARP_CACHE/prewarm_02.log" 2>&1 ) &
