@@ -208,29 +208,45 @@ def _keep(path, arrays: dict) -> None:
 def synthesize_modes(obj, grasps: int, steps: int | None, seed: int, device, hands, modes, cfg=None, work=None,
                      resume: bool = True) -> dict:
     """``{mode: GraspSet}`` for ``modes`` among both / right / left / uni2bim of one object, all with
-    the object's seed; uni2bim pairs the right-only and left-only sets (synthesized once).
-    ``work``: folder of finished sets (module doc, "Resume")."""
-    from dataclasses import asdict
+    the object's seed; uni2bim pairs the right-only and left-only runs chain by chain (the same
+    initialization draw). With oversampling (K chains per grasp) the two single-hand runs keep all
+    their chains for it and the pairs are cut jointly (:func:`bimanwarp.optimize.uni2bim` ``n``);
+    the right / left baselines are those runs cut alone (:func:`bimanwarp.optimize.keep_best`:
+    what ``synthesize`` returns). ``work``: folder of finished sets (module doc, "Resume")."""
+    from dataclasses import asdict, replace
 
     from .dataset import object_seed
     from .grasps import GraspSet
-    from .optimize import synthesize, uni2bim
+    from .optimize import candidate_count, keep_best, synthesize, uni2bim
 
     cfg = cfg or DEFAULT
     s = object_seed(seed, obj.name)
-    need = set(m for m in modes if m != "uni2bim") | ({"right", "left"} if "uni2bim" in modes else set())
     n_steps = cfg.mala.steps if steps is None else steps
-    sets = {}
-    for m in ("both", "right", "left"):
-        if m in need:
-            path = _work_file(work, obj, f"synth-{m}", grasps=int(grasps), steps=n_steps, seed=s, device=str(device), cfg=asdict(cfg))
-            sets[m] = _resumed(path, GraspSet.load_npz, resume)
-            if sets[m] is None:
-                with _stage(f"{obj.name}: synthesizing {BASELINE_METHODS[m]} ({grasps} grasps x {n_steps} steps)"):
-                    sets[m] = synthesize(obj, grasps, steps, seed=s, device=device, hands=hands, cfg=cfg, hand_mode=m)
-                _keep(path, sets[m].arrays())
+    n_all = candidate_count(grasps, cfg.mala.oversample)
+    # uni2bim needs every chain of both single-hand runs; the cut made afterwards is synthesize's own
+    # only when synthesize cuts at the end (select_step None or past the last step)
+    uncut = "uni2bim" in modes and n_all > grasps
+    derive = uncut and (cfg.mala.select_step is None or cfg.mala.select_step >= n_steps)
+    runs = {m: (grasps, cfg) for m in ("both", "right", "left") if m in modes and not (derive and m != "both")}
     if "uni2bim" in modes:
-        sets["uni2bim"] = uni2bim(obj, sets["right"], sets["left"], hands=hands, cfg=cfg)
+        for m in ("right", "left"):
+            runs[m + "-all" if uncut else m] = (n_all, replace(cfg, mala=replace(cfg.mala, oversample=1.0))) if uncut else (grasps, cfg)
+    sets = {}
+    for m, (n, c) in runs.items():
+        path = _work_file(work, obj, f"synth-{m}", grasps=int(n), steps=n_steps, seed=s, device=str(device), cfg=asdict(c))
+        sets[m] = _resumed(path, GraspSet.load_npz, resume)
+        if sets[m] is None:
+            mode = m.removesuffix("-all")
+            with _stage(f"{obj.name}: synthesizing {BASELINE_METHODS[mode]} ({n} grasps x {n_steps} steps)"):
+                sets[m] = synthesize(obj, n, steps, seed=s, device=device, hands=hands, cfg=c, hand_mode=mode)
+            _keep(path, sets[m].arrays())
+    if derive:
+        for m in ("right", "left"):
+            if m in modes:
+                sets[m] = keep_best(obj, sets[m + "-all"], grasps, cfg, hands)
+    if "uni2bim" in modes:
+        r, l = (sets["right-all"], sets["left-all"]) if uncut else (sets["right"], sets["left"])
+        sets["uni2bim"] = uni2bim(obj, r, l, hands=hands, cfg=cfg, n=grasps)
     return {m: sets[m] for m in modes}
 
 

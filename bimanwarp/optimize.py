@@ -256,7 +256,9 @@ def synthesize(obj, batch: int, steps: int | None = None, seed: int = 0, device:
     ``cfg.mala.select_step`` steps (default None: all of them), only the ``batch`` best by
     ``cfg.mala.select_by`` (default E_fc) go on
     (:func:`selection_order`, :meth:`MalaOptimizer.keep`); ``meta["selection"]`` records the
-    candidates, the step, the criterion and the highest kept energy.
+    candidates, the step, the criterion and the highest kept energy. ``meta["chains"]``: each
+    returned grasp's chain among the ``ceil(K batch)`` started (its initialization draw; chains
+    whose result is not finite are left out), which :func:`uni2bim` pairs the hands by.
 
     ``callback(StepStats)`` runs every ``every`` steps; ``history`` (a list) receives
     ``(step, mean total, {term: mean})`` at the same moments.
@@ -295,6 +297,7 @@ def synthesize(obj, batch: int, steps: int | None = None, seed: int = 0, device:
     if history is not None:
         on_stats(opt.stats())
     selection = None
+    chains = np.arange(n_start)  # each chain's initialization draw
     if n_start > batch:
         first = steps if cfg.mala.select_step is None else min(int(cfg.mala.select_step), steps)
         opt.run(first, on_stats, every=every)
@@ -303,7 +306,8 @@ def synthesize(obj, batch: int, steps: int | None = None, seed: int = 0, device:
         t = opt.terms.numpy()
         passed = geometric_check(obj, hands, opt.pose.numpy()) if cfg.mala.select_by == "check" else None
         order = selection_order(e, {n: t[:, i] for i, n in enumerate(ENERGY_TERMS)}, cfg.mala.select_by, passed)[:batch]
-        opt.keep(np.sort(order))  # the kept chains in their original order
+        chains = np.sort(order)
+        opt.keep(chains)  # the kept chains in their original order
         selection = {"candidates": n_start, "kept": batch, "at_step": first, "by": cfg.mala.select_by,
                      "energy_cutoff": float(e[order].max()), "candidate_max_energy": float(e.max())}
         if passed is not None:
@@ -315,6 +319,7 @@ def synthesize(obj, batch: int, steps: int | None = None, seed: int = 0, device:
     meta = {
         "bimanwarp": __version__, "seed": seed, "steps": steps, "batch": batch, "device": hands.device,
         "rejected_nonfinite": st.rejected_nonfinite, "dropped_nonfinite": int((~keep).sum()), "config": asdict(cfg),
+        "chains": chains[keep].tolist(),
     }
     if hand_mode != "both":  # bimanual meta unchanged
         meta["hand_mode"] = hand_mode
@@ -324,27 +329,73 @@ def synthesize(obj, batch: int, steps: int | None = None, seed: int = 0, device:
     return g
 
 
-def uni2bim(obj, right, left, hands=None, cfg=DEFAULT, device: str | None = None):
-    """The Uni2Bim baseline: grasp i of a right-only and of a left-only :class:`GraspSet` of ``obj``
-    (each optimized alone with the single-hand energy, ``synthesize(..., hand_mode=...)``) placed
+def keep_best(obj, gs, n: int, cfg=DEFAULT, hands=None):
+    """The oversampling cut made afterwards: the ``n`` grasps of ``gs`` best by
+    ``cfg.mala.select_by`` (:func:`selection_order`), in chain order, with the ``meta`` that
+    :func:`synthesize` with ``cfg`` (its ``oversample``, ``select_step`` None) writes -- an uncut
+    run of ``ceil(K n)`` chains (``oversample`` 1) cut here is that run (the same draws and steps)."""
+    import json
+    from dataclasses import asdict
+
+    from .hand import HandPair
+
+    if len(gs) <= n:
+        return gs
+    e = np.where(np.isfinite(gs.energy), gs.energy, np.inf)
+    passed = geometric_check(obj, hands or HandPair(device="cpu"), gs.pose) if cfg.mala.select_by == "check" else None
+    order = selection_order(e, gs.terms, cfg.mala.select_by, passed)[:n]
+    out = gs.select(np.sort(order))
+    chains = gs.meta.get("chains", list(range(len(gs))))
+    out.meta.update(batch=n, config=json.loads(json.dumps(asdict(cfg))), chains=[chains[i] for i in np.sort(order)])  # as GraspSet stores it
+    out.meta["selection"] = {"candidates": int(gs.meta.get("batch", len(gs))), "kept": n, "at_step": int(gs.meta.get("steps", 0)),
+                             "by": cfg.mala.select_by, "energy_cutoff": float(e[order].max()), "candidate_max_energy": float(e.max())}
+    if passed is not None:
+        out.meta["selection"].update(candidates_passed=int(passed.sum()), kept_passed=int(passed[order].sum()))
+    return out
+
+
+def uni2bim(obj, right, left, hands=None, cfg=DEFAULT, device: str | None = None, n: int | None = None):
+    """The Uni2Bim baseline: a right-only and a left-only :class:`GraspSet` of ``obj`` (each
+    optimized alone with the single-hand energy, ``synthesize(..., hand_mode=...)``) placed
     together, with no joint optimization.
 
-    pose = [right hand of ``right`` | left hand of ``left``], contacts likewise (the first
-    ``min(len(right), len(left))`` pairs); ``energy`` / ``terms`` are the *bimanual* energy of
-    the combined pose (E_bimpen included), for the record only.
+    The hands are paired by initialization draw (``meta["chains"]``: chain i's right hand started
+    on one side of the object and its left hand on the other, as in a bimanual batch); sets
+    without that record pair grasp i with grasp i. ``n``: keep the ``n`` pairs best by
+    ``cfg.mala.select_by`` over the two hands' own energies (the sum of their E_fc, or of their
+    totals for "energy"; "check": pairs whose hands both pass :func:`geometric_check` alone
+    first), in chain order -- the oversampling cut made on pairs, so a pair is never split.
+
+    pose = [right hand of ``right`` | left hand of ``left``], contacts likewise; ``energy`` /
+    ``terms`` are the *bimanual* energy of the combined pose (E_bimpen included), for the record
+    only; ``meta["chains"]`` the pairs' draws.
     """
     from .grasps import GraspSet
     from .hand import HandPair
 
     hands = hands or HandPair(device=device)
-    n = min(len(right), len(left))
+    cr, cl = right.meta.get("chains"), left.meta.get("chains")
+    if cr is not None and cl is not None:
+        chains, ir, il = np.intersect1d(np.asarray(cr, int), np.asarray(cl, int), assume_unique=True, return_indices=True)
+    else:
+        chains = ir = il = np.arange(min(len(right), len(left)))
+    if n is not None and len(ir) > n:
+        by = cfg.mala.select_by
+        key = (right.energy[ir] + left.energy[il]) if by == "energy" else (right.terms["fc"][ir] + left.terms["fc"][il])
+        passed = None
+        if by == "check":
+            passed = geometric_check(obj, hands, right.pose[ir]) & geometric_check(obj, hands, left.pose[il])
+        key = np.asarray(key, np.float64)
+        best = np.sort(selection_order(key, {"fc": key}, by, passed)[:n])
+        chains, ir, il = chains[best], ir[best], il[best]
     hd, nc = hands.hand_dim, right.contacts.shape[1] // 2
-    pose = np.concatenate([right.pose[:n, :hd], left.pose[:n, hd:]], axis=1).astype(np.float32)
-    contacts = np.concatenate([right.contacts[:n, :nc], left.contacts[:n, nc:]], axis=1).astype(np.int32)
-    if n:
+    pose = np.concatenate([right.pose[ir, :hd], left.pose[il, hd:]], axis=1).astype(np.float32)
+    contacts = np.concatenate([right.contacts[ir, :nc], left.contacts[il, nc:]], axis=1).astype(np.int32)
+    if len(pose):
         e = Energy(obj, hands, cfg.energy).terms(pose, contacts)
         energy, terms = e["total"], {k: e[k] for k in ENERGY_TERMS}
     else:
         energy, terms = np.zeros(0, np.float32), {k: np.zeros(0, np.float32) for k in ENERGY_TERMS}
-    meta = {**right.meta, "hand_mode": "uni2bim", "seed_left": left.meta.get("seed"), "steps_left": left.meta.get("steps")}
+    meta = {**right.meta, "hand_mode": "uni2bim", "seed_left": left.meta.get("seed"), "steps_left": left.meta.get("steps"),
+            "chains": np.asarray(chains).tolist()}
     return GraspSet.from_object(obj, pose, contacts, energy, terms, meta)

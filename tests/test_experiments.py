@@ -101,13 +101,55 @@ def test_single_hand_synthesis_keeps_the_other_hand_parked(obj, hands, single):
 
 def test_uni2bim_is_the_concatenation(obj, hands, single):
     r, l = single["right"], single["left"]
+    # the hands of one initialization draw pair up: here both runs kept chain 0's hands, only one
+    # kept chain 1's or 3's, so the grasp is the one pair that exists (no hand of another draw)
+    r, l = r.select([0, 1]), l.select([0, 1])
+    r.meta["chains"], l.meta["chains"] = [0, 1], [0, 3]
     u = uni2bim(obj, r, l, hands=hands)
     hd = hands.hand_dim
-    np.testing.assert_array_equal(u.pose, np.concatenate([r.pose[:, :hd], l.pose[:, hd:]], axis=1))
-    np.testing.assert_array_equal(u.contacts, np.concatenate([r.contacts[:, :4], l.contacts[:, 4:]], axis=1))
-    assert u.meta["hand_mode"] == "uni2bim"
+    np.testing.assert_array_equal(u.pose, np.concatenate([r.pose[:1, :hd], l.pose[:1, hd:]], axis=1))
+    np.testing.assert_array_equal(u.contacts, np.concatenate([r.contacts[:1, :4], l.contacts[:1, 4:]], axis=1))
+    assert u.meta["hand_mode"] == "uni2bim" and u.meta["chains"] == [0]
     ref = Energy(obj, hands).terms(u.pose, u.contacts)
     np.testing.assert_allclose(u.energy, ref["total"], rtol=1e-6)
+    # without the record (older files) grasp i pairs with grasp i
+    del r.meta["chains"]
+    assert len(uni2bim(obj, r, l, hands=hands)) == 2
+    # n: the pairs best by the two hands' summed E_fc
+    r.meta["chains"], l.meta["chains"] = [0, 1], [0, 1]
+    fc = r.terms["fc"] + l.terms["fc"]
+    assert uni2bim(obj, r, l, hands=hands, n=1).meta["chains"] == [int(np.argmin(fc))]
+
+
+def test_oversampled_uni2bim_pairs_every_draw(obj, hands, monkeypatch):
+    """K = 2 (the default): the single-hand runs keep all 2n chains for Uni2Bim and its n pairs
+    are cut jointly, each of one draw; the right / left baselines cut from those runs are exactly
+    what synthesize returns for them."""
+    import bimanwarp.optimize as O
+
+    calls = []
+    real = O.synthesize
+    monkeypatch.setattr(O, "synthesize", lambda *a, **k: calls.append((a[1], k["hand_mode"], k["cfg"].mala.oversample)) or real(*a, **k))
+    sets = X.synthesize_modes(obj, 2, 20, 3, "cpu", hands, ("uni2bim", "left", "right"))
+    assert calls == [(4, "right", 1.0), (4, "left", 1.0)]  # one run per hand, every chain kept
+    u = sets["uni2bim"]
+    assert len(u) == 2 and len(set(u.meta["chains"])) == 2 and set(u.meta["chains"]) <= set(range(4))
+    from bimanwarp.dataset import object_seed
+
+    s = object_seed(3, obj.name)
+    for m in ("right", "left"):
+        direct = real(obj, 2, 20, seed=s, device="cpu", hands=hands, hand_mode=m)
+        got = sets[m]
+        for a in ("pose", "contacts", "energy"):
+            np.testing.assert_array_equal(getattr(got, a), getattr(direct, a))
+        assert got.meta["chains"] == direct.meta["chains"] and got.meta["selection"] == direct.meta["selection"]
+        assert got.meta["batch"] == direct.meta["batch"] == 2 and got.meta["config"] == direct.meta["config"]
+    # each pair: the right hand of the right-only run's chain c and the left hand of the left-only run's chain c
+    one = replace(X.DEFAULT, mala=replace(X.DEFAULT.mala, oversample=1.0))
+    r, l = (real(obj, 4, 20, seed=s, device="cpu", hands=hands, cfg=one, hand_mode=m) for m in ("right", "left"))
+    hd = hands.hand_dim
+    for i, c in enumerate(u.meta["chains"]):
+        np.testing.assert_array_equal(u.pose[i], np.concatenate([r.pose[r.meta["chains"].index(c), :hd], l.pose[l.meta["chains"].index(c), hd:]]))
 
 
 def _rows(path):
