@@ -314,7 +314,7 @@ class PenetrationCheck:
 class DecompositionConfig:
     """CoACD convex decomposition of non-convex objects (the paper's choice for simulation)."""
 
-    concavity: float = 0.05  #: CoACD's concavity threshold (its ``threshold``)
+    threshold: float = 0.05  #: CoACD concavity threshold
     max_convex_hull: int = -1  #: -1 = no limit
     preprocess_resolution: int = 50
     seed: int = 0
@@ -474,7 +474,8 @@ RENDER = RenderConfig()
 # ----------------------------------------------------------------------------- overrides (tools' --variant)
 def parse_overrides(text: str, *classes) -> tuple[dict, ...]:
     """``"solver=cg,step_size=1e-3"`` -> one dict of field overrides per dataclass of ``classes``
-    (each KEY a field of one of them, its value coerced to the field's int/float/bool/str type);
+    (each KEY a field of one of them -- ``ClassName.field`` where two share the name -- its value
+    coerced to the field's int/float/bool/str type);
     ``"base"`` or ``""`` -> empty dicts. ValueError names the bad item and the fields allowed."""
     kinds: dict[str, tuple[int, str]] = {}
     owners: dict[str, list[str]] = {}
@@ -487,11 +488,19 @@ def parse_overrides(text: str, *classes) -> tuple[dict, ...]:
         return out
     for item in text.split(","):
         key, _, val = (x.strip() for x in item.partition("="))
-        if key not in kinds or not val:
+        if ("." not in key and key not in kinds) or not val:
             raise ValueError(f"{item!r} is not KEY=VALUE of a field of {'/'.join(c.__name__ for c in classes)} ({', '.join(sorted(kinds))})")
-        if len(owners[key]) > 1:  # which one was meant cannot be told
-            raise ValueError(f"{item!r}: {key} is a field of {' and '.join(owners[key])}; this tool cannot tell which is meant")
-        i, typ = kinds[key]
+        cls_name, dot, field_name = key.rpartition(".")
+        if dot:  # "ClassName.field": that class's field
+            i = next((j for j, c in enumerate(classes) if c.__name__ == cls_name), None)
+            f = None if i is None else next((f for f in fields(classes[i]) if f.name == field_name), None)
+            if f is None or not val:
+                raise ValueError(f"{item!r} is not KEY=VALUE of a field of {'/'.join(c.__name__ for c in classes)}")
+            key, typ = field_name, (f.type if isinstance(f.type, str) else f.type.__name__)
+        elif len(owners[key]) > 1:  # which one was meant cannot be told
+            raise ValueError(f"{item!r}: {key} is a field of {' and '.join(owners[key])}; write {' or '.join(o + '.' + key for o in owners[key])}")
+        else:
+            i, typ = kinds[key]
         if typ == "bool" and val.lower() not in ("true", "false", "1", "0"):
             raise ValueError(f"{item!r}: {key} takes true or false")
         try:

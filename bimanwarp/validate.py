@@ -221,7 +221,7 @@ def convex_decomposition(obj, cfg: DecompositionConfig = DEFAULT_VALIDATION.deco
     h = hashlib.sha256()
     h.update(np.ascontiguousarray(verts).tobytes())
     h.update(np.ascontiguousarray(obj.faces, dtype=np.int64).tobytes())
-    h.update(repr((cfg.concavity, cfg.max_convex_hull, cfg.preprocess_resolution, cfg.seed)).encode())
+    h.update(repr((cfg.threshold, cfg.max_convex_hull, cfg.preprocess_resolution, cfg.seed)).encode())
     from .library import cache_dir
 
     path = cache_dir("coacd") / f"{h.hexdigest()}.npz"
@@ -236,7 +236,7 @@ def convex_decomposition(obj, cfg: DecompositionConfig = DEFAULT_VALIDATION.deco
     coacd.set_log_level("error")
     parts = coacd.run_coacd(
         coacd.Mesh(verts, np.asarray(obj.faces, np.int32)),
-        threshold=cfg.concavity, max_convex_hull=cfg.max_convex_hull,
+        threshold=cfg.threshold, max_convex_hull=cfg.max_convex_hull,
         preprocess_resolution=cfg.preprocess_resolution, seed=cfg.seed,
     )
     parts = [(np.asarray(v, np.float64), np.asarray(f, np.int32)) for v, f in parts]

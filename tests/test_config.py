@@ -24,7 +24,8 @@ def test_parse_overrides_errors_name_the_item(text, words):
 
 def test_parse_overrides_refuses_a_field_of_two_classes():
     """A key two of the classes share cannot be told apart: an error, never the first class's field
-    silently (bench_validate's threshold= once set the lift test's 2 cm success limit, not CoACD's)."""
+    silently (bench_validate's threshold= once set the lift test's 2 cm success limit, not CoACD's);
+    ``Class.field`` names one."""
     from dataclasses import dataclass
 
     @dataclass(frozen=True)
@@ -36,6 +37,10 @@ def test_parse_overrides_refuses_a_field_of_two_classes():
         threshold: float = 0.05
         seed: int = 0
 
-    with pytest.raises(ValueError, match="field of A and B"):
+    with pytest.raises(ValueError, match="field of A and B; write A.threshold or B.threshold"):
         parse_overrides("threshold=0.1", A, B)
     assert parse_overrides("seed=3", A, B) == ({}, {"seed": 3})
+    assert parse_overrides("B.threshold=0.1,A.threshold=0.03", A, B) == ({"threshold": 0.03}, {"threshold": 0.1})
+    for bad in ("C.threshold=1", "A.seed=1", "B.seed="):
+        with pytest.raises(ValueError, match="is not KEY=VALUE"):
+            parse_overrides(bad, A, B)

@@ -10,7 +10,8 @@ tiled, so that the contact load is that of real grasps.
     python tools/bench_validate.py --device cpu --batch 2
 
 ``--variant KEY=VALUE[,KEY=VALUE]`` (repeatable) times LiftProtocol overrides (or DecompositionConfig
-ones: ``concavity=0.1`` = coarser CoACD pieces) one after the other on the same grasps, e.g.
+ones, e.g. ``DecompositionConfig.threshold=0.1``: coarser CoACD pieces; ``threshold`` alone names both classes'
+fields and is refused) one after the other on the same grasps, e.g.
 ``--variant base --variant tolerance=1e-6 --variant solver=cg``; every
 result after the first names the fraction of grasps whose verdict (success) and per-trial hold
 agree with the first one's. ``--profile N`` (CUDA) adds ``kernel_ms_per_control_step``: Warp's
@@ -31,8 +32,8 @@ import warp as wp
 
 
 def parse_variant(text: str) -> tuple[dict, dict]:
-    """``"solver=cg,concavity=0.1"`` -> (LiftProtocol overrides ``{"solver": "cg"}``, DecompositionConfig
-    overrides ``{"concavity": 0.1}``); ``"base"`` -> two empty dicts."""
+    """``"solver=cg,DecompositionConfig.threshold=0.1"`` -> (LiftProtocol overrides ``{"solver": "cg"}``,
+    DecompositionConfig overrides ``{"threshold": 0.1}``); ``"base"`` -> two empty dicts."""
     from bimanwarp.config import DecompositionConfig, LiftProtocol, parse_overrides
 
     try:
@@ -146,7 +147,7 @@ def main(argv=None) -> int:
             sim_s = res.meta["sim_seconds"]
             world_steps = lift.n_worlds * vcfg.lift.steps * vcfg.lift.substeps
             rec = {
-                "batch": B, "variant": {**over, **dover}, "convex_parts": len(pieces[key]), "worlds": lift.n_worlds, "grasps_per_s": B / total_s, "grasps_per_s_sim_only": B / sim_s,
+                "batch": B, "variant": over, "decomposition": dover, "convex_parts": len(pieces[key]), "worlds": lift.n_worlds, "grasps_per_s": B / total_s, "grasps_per_s_sim_only": B / sim_s,
                 "grasps_per_s_incl_build": B / (total_s + build_s),
                 "world_steps_per_s": world_steps / sim_s, "validate_s": total_s, "sim_s": sim_s, "build_s": build_s,
                 "warmup_s": warm_s, "success_rate": res.success_rate, "held_rate": float(np.mean(res.held)),
