@@ -474,6 +474,18 @@ PAPER_DDPM_DIVERSITY = (3.72, 0.49)
 PAPER_CVAE = {2500.0: 11.85}  #: the paper's CVAE baseline on the same unseen objects
 
 
+#: the LiftProtocol / StrictProtocol fields that decide a verdict's meaning (a dataset's MALA
+#: outcomes are a reference for the DDPM's only when validated with the same ones)
+PROTOCOL_KEYS = ("density", "friction", "gravity", "threshold", "rotation_threshold", "force_per_kg", "duration", "kp", "kd")
+
+
+def _protocol_key(lift: dict | None):
+    """The verdict-deciding fields of a lift protocol record (None: unknown)."""
+    if not isinstance(lift, dict):
+        return None
+    return tuple((k, float(lift[k]) if isinstance(lift.get(k), (int, float)) else lift.get(k)) for k in PROTOCOL_KEYS)
+
+
 def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_dir="experiments", sampler: str = "ddpm",
                   ddim_steps: int = 50, densities=(2500.0,), seed: int = 0, vcfg=None, hands=None, objects: list[str] | None = None,
                   oversample: float = 1.0, select_by: str | None = None, post="default", guide: dict | None = None,
@@ -495,8 +507,10 @@ def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_
     """
     import time
 
+    from dataclasses import asdict
+
     from .config import DEFAULT_VALIDATION
-    from .dataset import iter_shards
+    from .dataset import iter_shards, object_seed, read_manifest
     from .ddpm.sample import POSTPROCESS, sample_grasps
     from .ddpm.train import load_checkpoint
     from .errors import BimanwarpError
@@ -517,6 +531,7 @@ def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_
     objs, sets, speed, mala = [], [], [], []
     outcomes = {rho: [] for rho in densities}
     t_start, left_out = time.monotonic(), []
+    configs = read_manifest(data_dir).get("configs", {})
     for i, sh in enumerate(iter_shards(data_dir, names)):
         if max_minutes is not None and objs:
             spent = time.monotonic() - t_start
@@ -524,10 +539,14 @@ def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_
                 left_out = names[i:]
                 break
         g0 = sh.grasps
-        if "success" in sh.validation:  # the dataset's own (MALA) grasps of this object, as validated there
-            mala.append((float(g0.object_density), np.asarray(sh.validation["success"], bool)))
+        if "success" in sh.validation:  # the dataset's own (MALA) grasps of this object, under the protocol they were validated with
+            v = (configs.get(sh.config_hash) or {}).get("validation")
+            lift = v.get("config", {}).get("lift") if isinstance(v, dict) else None
+            mala.append((_protocol_key(lift), np.asarray(sh.validation["success"], bool)))
         obj = g0.object_model()
-        gs, t = sample_grasps(obj, grasps_per_object, ckpt, device=device, sampler=sampler, ddim_steps=ddim_steps, seed=seed, hands=hands,
+        # each object its own noise (the seed of synthesis's draws for it): one shared stream would tie the objects' samples
+        gs, t = sample_grasps(obj, grasps_per_object, ckpt, device=device, sampler=sampler, ddim_steps=ddim_steps,
+                              seed=object_seed(seed, obj.name), hands=hands,
                               oversample=oversample, select_by=select_by, post=post, guide=guide)
         objs.append(obj)
         sets.append(gs)
@@ -550,8 +569,9 @@ def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_
         if guide is not None:
             label += f", guided (t <= {guide['t_max']}, every {guide['every']}, {guide['steps']} steps)"
         row = _base_row("ddpm", label, float("nan"), float(rho), vbase.lift.friction, objs, t, None if seen else paper.get(float(rho)))
-        # MALA reference: the dataset's validated grasps of the same objects, where made at this density
-        ref = [ok for d, ok in mala if abs(d - rho) < 1e-6 * rho]
+        # MALA reference: the dataset's validated grasps of the same objects, where validated under this protocol
+        want = _protocol_key(asdict(_vcfg(vbase, density=rho).lift))
+        ref = [ok for k, ok in mala if k is not None and k == want]
         mala_pct = 100.0 * float(np.concatenate(ref).mean()) if len(ref) == len(objs) else float("nan")
         row.update(H_mean=h_mean, H_std=h_std, grasps_per_s=float(np.mean(speed)), mala_pct=mala_pct,
                    seen_families=int(sum(n.split("_")[0] in train_families for n in names)),

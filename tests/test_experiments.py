@@ -252,22 +252,40 @@ def test_diameter_sweep(hands, tmp_path):
     assert X.DIAMETERS == (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7)
 
 
-def test_ddpm_evaluation_on_held_out_objects(tmp_path, hands, capsys):
+def test_ddpm_evaluation_on_held_out_objects(tmp_path, hands, capsys, monkeypatch):
+    import json
+    from dataclasses import asdict
+
     import bimanwarp.dataset as D
+    import bimanwarp.ddpm.sample as S
     from bimanwarp.ddpm.train import ModelConfig, TrainConfig, train
 
     def all_ok(obj, grasps):  # plumbing only: mark every grasp successful so there is training data
         return {"success": np.ones(len(grasps), bool)}
 
+    # recorded in the manifest as the protocol the shards were validated with (FAST, the evaluation's)
+    all_ok.protocol = {"validator": "test", "config": json.loads(json.dumps(asdict(FAST)))}
+
     D.run_dataset("library:2", 3, tmp_path / "ds", steps=3, seed=0, device="cpu", validate_fn=all_ok, hands=hands)
     tiny = ModelConfig(feature_dim=32, widths=(64, 32), point_widths=(16, 32), T=20, beta_start=1e-3, beta_end=0.3)
     ck = train(tmp_path / "ds", tmp_path / "ck", TrainConfig(steps=3, batch=4, n_points=64, test_fraction=0.5, ckpt_every=3, model=tiny), device="cpu")
     assert len(ck["test_objects"]) == 1 and len(ck["train_objects"]) == 1
+    seeds, real = [], S.sample_grasps
+    monkeypatch.setattr(S, "sample_grasps", lambda obj, *a, **k: seeds.append((obj.name, k["seed"])) or real(obj, *a, **k))
+    both = ck["test_objects"] + ck["train_objects"]
+    X.run_ddpm_eval(tmp_path / "ck", tmp_path / "ds", grasps_per_object=1, device="cpu", out_dir=tmp_path / "two", vcfg=FAST, hands=hands,
+                    objects=both, seed=5)
+    assert seeds == [(n, D.object_seed(5, n)) for n in both] and seeds[0][1] != seeds[1][1]  # each object its own noise
+    monkeypatch.setattr(S, "sample_grasps", real)
     table = X.run_ddpm_eval(tmp_path / "ck", tmp_path / "ds", grasps_per_object=2, device="cpu", out_dir=tmp_path, vcfg=FAST, hands=hands)
     assert "54.06" in table and "3.72" in table and "families also in training" in table
     rows = (tmp_path / "ddpm.csv").read_text().splitlines()
     assert len(rows) == 2 and "H_mean" in rows[0]
     assert float(_rows(tmp_path / "ddpm.csv")[0]["mala_pct"]) == 100.0  # the shards' own grasps, all marked successful
+    # validated at friction 0.5, the DDPM's grasps are no match for the shards' outcomes at 3.0: no reference
+    mu = replace(FAST, lift=replace(FAST.lift, friction=0.5))
+    X.run_ddpm_eval(tmp_path / "ck", tmp_path / "ds", grasps_per_object=1, device="cpu", out_dir=tmp_path / "mu", vcfg=mu, hands=hands)
+    assert np.isnan(float(_rows(tmp_path / "mu" / "ddpm.csv")[0]["mala_pct"]))
     assert "MALA, same objects (%)" in table
     assert (tmp_path / "ddpm.png").exists()
     X.run_ddpm_eval(tmp_path / "ck", tmp_path / "ds", grasps_per_object=2, device="cpu", out_dir=tmp_path, vcfg=FAST, hands=hands,
@@ -275,7 +293,6 @@ def test_ddpm_evaluation_on_held_out_objects(tmp_path, hands, capsys):
     row = _rows(tmp_path / "ddpm.csv")[0]
     assert row["method"] == "ddpm (ddpm), best of 2x by fc, post-process 100 steps at T 0.001" and int(float(row["grasps"])) == 2
     # a time budget that the first object already spends: the table covers it alone and names the one left out
-    both = ck["test_objects"] + ck["train_objects"]
     table = X.run_ddpm_eval(tmp_path / "ck", tmp_path / "ds", grasps_per_object=2, device="cpu", out_dir=tmp_path / "cut", vcfg=FAST,
                             hands=hands, objects=both, max_minutes=1e-6)
     row = _rows(tmp_path / "cut" / "ddpm.csv")[0]
