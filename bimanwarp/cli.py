@@ -498,6 +498,10 @@ def cmd_experiment(args) -> int:
 
         if args.grasps_per_object < 1:
             raise BimanwarpError(f"--grasps-per-object must be at least 1, got {args.grasps_per_object}")
+        given = [f"--{k.replace('_', '-')}" for k in ("ckpt", "oversample", "select_by", "train_objects", "max_minutes", "guide")
+                 if getattr(args, k, None) is not None]
+        if given:  # these shape the DDPM evaluation; the sweeps synthesize with the default (K = 2 chains by E_fc)
+            raise BimanwarpError(f"experiment {args.name}: {', '.join(given)} apply to experiment ddpm only")
         t_start = time.perf_counter()
         ex.set_reporter(lambda msg: con.print(f"[dim]{time.perf_counter() - t_start:7.1f} s[/]  {msg}", highlight=False, soft_wrap=True))
         run = {"density": ex.run_density_sweep, "friction": ex.run_friction_sweep, "baselines": ex.run_baselines,

@@ -116,7 +116,7 @@ FRICTIONS = (0.5, 1.0, 1.5, 2.0, 2.5, 3.0)
 DIAMETERS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7)  #: centres of the 7 bins over 0.1-0.7 m
 EXPERIMENT_DIAMETER = 0.2  #: m, the paper's tables
 CSV_COLUMNS = ("experiment", "method", "diameter", "density", "friction", "objects", "grasps", "success",
-               "success_rate_pct", "paper_pct", "penetration", "no_contact", "slipped")
+               "success_rate_pct", "paper_pct", "penetration", "no_contact", "slipped", "dropped")
 
 
 def _load(objects, diameter):
@@ -276,12 +276,16 @@ class _Outcome:
         return out
 
 
-def _tally(results) -> dict:
+def _tally(results, expected: int | None = None) -> dict:
+    """Counts over validated outcomes. ``expected``: the grasps asked for; those that never came
+    (synthesis or sampling dropped them as non-finite, Uni2Bim found no pair) count as failures,
+    ``dropped``, so that every row's rate is over what was asked."""
     n = sum(len(r) for r in results)
     ok = sum(int(r.success.sum()) for r in results)
     counts = {k: sum(int(np.sum(r.reason == k)) for r in results) for k in ("penetration", "no contact", "slipped")}
-    return {"grasps": n, "success": ok, "success_rate_pct": 100.0 * ok / n if n else float("nan"),
-            "penetration": counts["penetration"], "no_contact": counts["no contact"], "slipped": counts["slipped"]}
+    total = max(n, int(expected)) if expected is not None else n
+    return {"grasps": total, "success": ok, "success_rate_pct": 100.0 * ok / total if total else float("nan"),
+            "penetration": counts["penetration"], "no_contact": counts["no contact"], "slipped": counts["slipped"], "dropped": total - n}
 
 
 def _write(out_dir, name: str, rows: list[dict], x: str, title: str, series: str = "method", extra_columns: tuple[str, ...] = ()):
@@ -380,7 +384,7 @@ def _protocol_sweep(name: str, values, paper: dict, label: str, objects, grasps_
     sets = [synthesize_modes(o, grasps_per_object, steps, seed, device, hands, ("both",), work=work, resume=resume)["both"] for o in objs]
     rows = []
     for v in values:
-        t = _tally(_validate_sets(sets, objs, hands, device, vbase, **{name: v}, work=work, resume=resume))
+        t = _tally(_validate_sets(sets, objs, hands, device, vbase, **{name: v}, work=work, resume=resume), grasps_per_object * len(objs))
         density = float(v) if name == "density" else vbase.lift.density
         friction = float(v) if name == "friction" else vbase.lift.friction
         rows.append(_base_row(name, "bimanual", diameter, density, friction, objs, t, paper.get(float(v))))
@@ -422,7 +426,8 @@ def run_baselines(objects="library:4", grasps_per_object: int = 8, steps: int | 
     rows = []
     for mode, method in BASELINE_METHODS.items():
         for rho in densities:
-            t = _tally(_validate_sets([p[mode] for p in per_obj], objs, hands, device, vbase, density=rho, work=work, resume=resume))
+            t = _tally(_validate_sets([p[mode] for p in per_obj], objs, hands, device, vbase, density=rho, work=work, resume=resume),
+                       grasps_per_object * len(objs))
             rows.append(_base_row("baselines", method, diameter, float(rho), vbase.lift.friction, objs, t,
                                   PAPER_BASELINES[method].get(float(rho))))
     _write(out_dir, "baselines", rows, "density", f"baselines (d = {diameter} m)")
@@ -455,7 +460,7 @@ def run_diameter_sweep(objects="library:4", grasps_per_object: int = 8, steps: i
                 results[(m, d)] += _validate_sets([sets[m]], [o], hands, device, vbase, work=work, resume=resume)
         for m in modes:
             rows.append(_base_row("diameter", BASELINE_METHODS[m], float(d), vbase.lift.density, vbase.lift.friction, objs,
-                                  _tally(results[(m, d)]), None))
+                                  _tally(results[(m, d)], grasps_per_object * len(objs)), None))
     _write(out_dir, "diameter", rows, "diameter", "success vs object diameter")
     return markdown_table(rows, ("diameter", "method", "grasps", "success", "success_rate_pct", "paper_pct"),
                           ("diameter (m)", "method", "grasps", "success", "bimanwarp (%)", "paper (%)"))
@@ -528,7 +533,7 @@ def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_
     trained_on = set(ck["train_objects"])
     train_families = {n.split("_")[0] for n in trained_on}
     _, device, hands = _setup([], None, device, hands)
-    objs, sets, speed, mala = [], [], [], []
+    objs, sets, speed, mala, diams = [], [], [], [], []
     outcomes = {rho: [] for rho in densities}
     t_start, left_out = time.monotonic(), []
     configs = read_manifest(data_dir).get("configs", {})
@@ -539,6 +544,7 @@ def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_
                 left_out = names[i:]
                 break
         g0 = sh.grasps
+        diams.append(float(sh.diameter))
         if "success" in sh.validation:  # the dataset's own (MALA) grasps of this object, under the protocol they were validated with
             v = (configs.get(sh.config_hash) or {}).get("validation")
             lift = v.get("config", {}).get("lift") if isinstance(v, dict) else None
@@ -563,19 +569,20 @@ def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_
     rows = []
     h_mean, h_std = diversity(np.concatenate([s.pose for s in sets]))
     for rho in densities:
-        t = _tally(outcomes[rho])
+        t = _tally(outcomes[rho], grasps_per_object * len(objs))
         label = ("cvae" if kind == "cvae" else f"ddpm ({sampler})") + (f", best of {oversample:g}x by {select_by}" if oversample > 1 else "")
         label += ", no post-process" if post is None else f", post-process {post.steps} steps at T {post.temperature:g}"
         if guide is not None:
             label += f", guided (t <= {guide['t_max']}, every {guide['every']}, {guide['steps']} steps)"
-        row = _base_row("ddpm", label, float("nan"), float(rho), vbase.lift.friction, objs, t, None if seen else paper.get(float(rho)))
+        d = diams[0] if diams and np.allclose(diams, diams[0]) else float("nan")  # the objects' size in the dataset
+        row = _base_row("ddpm", label, d, float(rho), vbase.lift.friction, objs, t, None if seen else paper.get(float(rho)))
         # MALA reference: the dataset's validated grasps of the same objects, where validated under this protocol
         want = _protocol_key(asdict(_vcfg(vbase, density=rho).lift))
         ref = [ok for k, ok in mala if k is not None and k == want]
         mala_pct = 100.0 * float(np.concatenate(ref).mean()) if len(ref) == len(objs) else float("nan")
         row.update(H_mean=h_mean, H_std=h_std, grasps_per_s=float(np.mean(speed)), mala_pct=mala_pct,
                    seen_families=int(sum(n.split("_")[0] in train_families for n in names)),
-                   failures=f"{t['penetration']} / {t['slipped']} / {t['no_contact']}")
+                   failures=f"{t['penetration']} / {t['slipped']} / {t['no_contact']}" + (f" (+{t['dropped']} non-finite)" if t["dropped"] else ""))
         rows.append(row)
     which = f"{len(objs)} training objects" if len(seen) == len(names) else (
         f"{len(objs)} objects, {len(seen)} of them training objects" if seen else f"{len(objs)} held-out objects")

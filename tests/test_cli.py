@@ -81,6 +81,9 @@ def test_experiment_cli_arguments(capsys):
     assert "--grasps-per-object" in capsys.readouterr().err
     assert main(["experiment", "ddpm"]) == 2  # needs --ckpt and --data
     assert main(["experiment", "diversity"]) == 2  # needs --data
+    # the DDPM evaluation's options are refused by the sweeps, which would ignore them
+    assert main(["experiment", "baselines", "--oversample", "4", "--select-by", "check", "--device", "cpu"]) == 2
+    assert "--oversample, --select-by apply to experiment ddpm only" in capsys.readouterr().err
 
 
 def test_experiment_sweeps_resume_unless_told(monkeypatch, tmp_path):

@@ -152,6 +152,13 @@ def test_oversampled_uni2bim_pairs_every_draw(obj, hands, monkeypatch):
         np.testing.assert_array_equal(u.pose[i], np.concatenate([r.pose[r.meta["chains"].index(c), :hd], l.pose[l.meta["chains"].index(c), hd:]]))
 
 
+def test_tally_counts_grasps_that_never_came_as_failures():
+    out = X._Outcome([True, False, True], ["ok", "slipped", "ok"])
+    t = X._tally([out], expected=4)  # one of the 4 asked for was dropped (non-finite)
+    assert (t["grasps"], t["success"], t["dropped"], t["slipped"]) == (4, 2, 1, 1) and t["success_rate_pct"] == 50.0
+    assert X._tally([out])["grasps"] == 3 and X._tally([out])["dropped"] == 0
+
+
 def _rows(path):
     with open(path) as f:
         return list(csv.DictReader(f))
@@ -282,6 +289,7 @@ def test_ddpm_evaluation_on_held_out_objects(tmp_path, hands, capsys, monkeypatc
     rows = (tmp_path / "ddpm.csv").read_text().splitlines()
     assert len(rows) == 2 and "H_mean" in rows[0]
     assert float(_rows(tmp_path / "ddpm.csv")[0]["mala_pct"]) == 100.0  # the shards' own grasps, all marked successful
+    assert float(_rows(tmp_path / "ddpm.csv")[0]["diameter"]) == pytest.approx(0.3)  # the dataset's (library default) size
     # validated at friction 0.5, the DDPM's grasps are no match for the shards' outcomes at 3.0: no reference
     mu = replace(FAST, lift=replace(FAST.lift, friction=0.5))
     X.run_ddpm_eval(tmp_path / "ck", tmp_path / "ds", grasps_per_object=1, device="cpu", out_dir=tmp_path / "mu", vcfg=mu, hands=hands)
