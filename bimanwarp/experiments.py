@@ -120,7 +120,10 @@ CSV_COLUMNS = ("experiment", "method", "diameter", "density", "friction", "objec
 
 
 def _load(objects, diameter):
-    if isinstance(objects, (list, tuple)):
+    if isinstance(objects, (list, tuple)):  # loaded already: the rows name the requested diameter, so it must be theirs
+        off = [f"{o.name} ({o.diameter:.3g} m)" for o in objects if diameter is not None and abs(o.diameter - diameter) > 1e-3 * diameter]
+        if off:
+            raise BimanwarpError(f"objects of another diameter than the sweep's {diameter:g} m: {', '.join(off)} (rescale them, or pass diameter=)")
         return list(objects)
     from .library import load_objects
 

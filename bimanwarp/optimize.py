@@ -375,6 +375,7 @@ def uni2bim(obj, right, left, hands=None, cfg=DEFAULT, device: str | None = None
 
     hands = hands or HandPair(device=device)
     cr, cl = right.meta.get("chains"), left.meta.get("chains")
+    pair_cut = None
     if cr is not None and cl is not None:
         chains, ir, il = np.intersect1d(np.asarray(cr, int), np.asarray(cl, int), assume_unique=True, return_indices=True)
     else:
@@ -387,6 +388,7 @@ def uni2bim(obj, right, left, hands=None, cfg=DEFAULT, device: str | None = None
             passed = geometric_check(obj, hands, right.pose[ir]) & geometric_check(obj, hands, left.pose[il])
         key = np.asarray(key, np.float64)
         best = np.sort(selection_order(key, {"fc": key}, by, passed)[:n])
+        pair_cut = {"candidates": int(len(ir)), "kept": int(n), "by": by}
         chains, ir, il = chains[best], ir[best], il[best]
     hd, nc = hands.hand_dim, right.contacts.shape[1] // 2
     pose = np.concatenate([right.pose[ir, :hd], left.pose[il, hd:]], axis=1).astype(np.float32)
@@ -397,5 +399,7 @@ def uni2bim(obj, right, left, hands=None, cfg=DEFAULT, device: str | None = None
     else:
         energy, terms = np.zeros(0, np.float32), {k: np.zeros(0, np.float32) for k in ENERGY_TERMS}
     meta = {**right.meta, "hand_mode": "uni2bim", "seed_left": left.meta.get("seed"), "steps_left": left.meta.get("steps"),
-            "chains": np.asarray(chains).tolist()}
+            "chains": np.asarray(chains).tolist(), "batch": int(len(pose))}
+    if pair_cut is not None:  # the pairs' own oversampling cut
+        meta["pair_selection"] = pair_cut
     return GraspSet.from_object(obj, pose, contacts, energy, terms, meta)

@@ -134,6 +134,7 @@ def test_oversampled_uni2bim_pairs_every_draw(obj, hands, monkeypatch):
     assert calls == [(4, "right", 1.0), (4, "left", 1.0)]  # one run per hand, every chain kept
     u = sets["uni2bim"]
     assert len(u) == 2 and len(set(u.meta["chains"])) == 2 and set(u.meta["chains"]) <= set(range(4))
+    assert u.meta["pair_selection"] == {"candidates": 4, "kept": 2, "by": "fc"} and u.meta["batch"] == 2
     from bimanwarp.dataset import object_seed
 
     s = object_seed(3, obj.name)
@@ -248,6 +249,13 @@ def test_baselines_table(obj, hands, tmp_path):
         assert v in table
     assert (tmp_path / "baselines.png").exists()
     assert table.splitlines()[0].startswith("| method")
+
+
+def test_sweeps_refuse_loaded_objects_of_another_diameter(obj, hands, tmp_path):
+    from bimanwarp.errors import BimanwarpError
+
+    with pytest.raises(BimanwarpError, match="another diameter than the sweep's 0.3 m"):  # obj is at 0.2 m
+        X.run_baselines([obj], 1, 2, device="cpu", out_dir=tmp_path, vcfg=FAST, hands=hands, diameter=0.3)
 
 
 def test_diameter_sweep(hands, tmp_path):
