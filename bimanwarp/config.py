@@ -477,11 +477,14 @@ def parse_overrides(text: str, *classes) -> tuple[dict, ...]:
     (each KEY a field of one of them -- ``ClassName.field`` where two share the name -- its value
     coerced to the field's int/float/bool/str type);
     ``"base"`` or ``""`` -> empty dicts. ValueError names the bad item and the fields allowed."""
+    def type_name(f) -> str:
+        return f.type if isinstance(f.type, str) else f.type.__name__
+
     kinds: dict[str, tuple[int, str]] = {}
     owners: dict[str, list[str]] = {}
     for i, cls in enumerate(classes):
         for f in fields(cls):
-            kinds.setdefault(f.name, (i, f.type if isinstance(f.type, str) else f.type.__name__))
+            kinds.setdefault(f.name, (i, type_name(f)))
             owners.setdefault(f.name, []).append(cls.__name__)
     out: tuple[dict, ...] = tuple({} for _ in classes)
     if text.strip() in ("", "base"):
@@ -494,9 +497,9 @@ def parse_overrides(text: str, *classes) -> tuple[dict, ...]:
         if dot:  # "ClassName.field": that class's field
             i = next((j for j, c in enumerate(classes) if c.__name__ == cls_name), None)
             f = None if i is None else next((f for f in fields(classes[i]) if f.name == field_name), None)
-            if f is None or not val:
+            if f is None:
                 raise ValueError(f"{item!r} is not KEY=VALUE of a field of {'/'.join(c.__name__ for c in classes)}")
-            key, typ = field_name, (f.type if isinstance(f.type, str) else f.type.__name__)
+            key, typ = field_name, type_name(f)
         elif len(owners[key]) > 1:  # which one was meant cannot be told
             raise ValueError(f"{item!r}: {key} is a field of {' and '.join(owners[key])}; write {' or '.join(o + '.' + key for o in owners[key])}")
         else:

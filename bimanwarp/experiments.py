@@ -230,10 +230,11 @@ def synthesize_modes(obj, grasps: int, steps: int | None, seed: int, device, han
     # only when synthesize cuts at the end (select_step None or past the last step)
     uncut = "uni2bim" in modes and n_all > grasps
     derive = uncut and (cfg.mala.select_step is None or cfg.mala.select_step >= n_steps)
-    runs = {m: (grasps, cfg) for m in ("both", "right", "left") if m in modes and not (derive and m != "both")}
-    if "uni2bim" in modes:
-        for m in ("right", "left"):
-            runs[m + "-all" if uncut else m] = (n_all, replace(cfg, mala=replace(cfg.mala, oversample=1.0))) if uncut else (grasps, cfg)
+    # run: a mode asked for (unless cut from its all-chain run), or a hand Uni2Bim pairs as synthesize returns it
+    runs = {m: (grasps, cfg) for m in ("both", "right", "left")
+            if (m in modes and not (derive and m != "both")) or (m != "both" and "uni2bim" in modes and not uncut)}
+    if uncut:
+        runs.update({f"{m}-all": (n_all, replace(cfg, mala=replace(cfg.mala, oversample=1.0))) for m in ("right", "left")})
     sets = {}
     for m, (n, c) in runs.items():
         path = _work_file(work, obj, f"synth-{m}", grasps=int(n), steps=n_steps, seed=s, device=str(device), cfg=asdict(c))

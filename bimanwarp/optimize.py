@@ -308,10 +308,7 @@ def synthesize(obj, batch: int, steps: int | None = None, seed: int = 0, device:
         order = selection_order(e, {n: t[:, i] for i, n in enumerate(ENERGY_TERMS)}, cfg.mala.select_by, passed)[:batch]
         chains = np.sort(order)
         opt.keep(chains)  # the kept chains in their original order
-        selection = {"candidates": n_start, "kept": batch, "at_step": first, "by": cfg.mala.select_by,
-                     "energy_cutoff": float(e[order].max()), "candidate_max_energy": float(e.max())}
-        if passed is not None:
-            selection.update(candidates_passed=int(passed.sum()), kept_passed=int(passed[order].sum()))
+        selection = _selection_record(e, order, n_start, first, cfg.mala.select_by, passed)
     opt.run(steps - opt.steps_done, on_stats, every=every)
     r = opt.result()
     st = opt.stats()
@@ -327,6 +324,15 @@ def synthesize(obj, batch: int, steps: int | None = None, seed: int = 0, device:
         meta["selection"] = selection
     g = GraspSet.from_object(obj, r["pose"][keep], r["contacts"][keep], r["energy"][keep], {k: v[keep] for k, v in r["terms"].items()}, meta)
     return g
+
+
+def _selection_record(e: np.ndarray, order: np.ndarray, candidates: int, at_step: int, by: str, passed) -> dict:
+    """``meta["selection"]`` of an oversampling cut that kept ``order`` (indices into ``e``)."""
+    rec = {"candidates": candidates, "kept": len(order), "at_step": at_step, "by": by,
+           "energy_cutoff": float(e[order].max()), "candidate_max_energy": float(e.max())}
+    if passed is not None:
+        rec.update(candidates_passed=int(passed.sum()), kept_passed=int(passed[order].sum()))
+    return rec
 
 
 def keep_best(obj, gs, n: int, cfg=DEFAULT, hands=None):
@@ -347,10 +353,8 @@ def keep_best(obj, gs, n: int, cfg=DEFAULT, hands=None):
     out = gs.select(np.sort(order))
     chains = gs.meta.get("chains", list(range(len(gs))))
     out.meta.update(batch=n, config=json.loads(json.dumps(asdict(cfg))), chains=[chains[i] for i in np.sort(order)])  # as GraspSet stores it
-    out.meta["selection"] = {"candidates": int(gs.meta.get("batch", len(gs))), "kept": n, "at_step": int(gs.meta.get("steps", 0)),
-                             "by": cfg.mala.select_by, "energy_cutoff": float(e[order].max()), "candidate_max_energy": float(e.max())}
-    if passed is not None:
-        out.meta["selection"].update(candidates_passed=int(passed.sum()), kept_passed=int(passed[order].sum()))
+    out.meta["selection"] = _selection_record(e, order, int(gs.meta.get("batch", len(gs))), int(gs.meta.get("steps", 0)),
+                                              cfg.mala.select_by, passed)
     return out
 
 
