@@ -26,7 +26,9 @@ t0=$(date +%s)
 export PYTHONPATH=/root/site:/root/site2:$PWD WORK=/tmp/bw BIMANWARP_CACHE=/tmp/bw/cache
 DS=(DS_OBJECTS=${DS_OBJECTS:-100} DS_GRASPS=${DS_GRASPS:-128} DS_PROCS=${DS_PROCS:-8})
 EX=(EXP_OBJECTS=${EXP_OBJECTS:-8} EXP_GRASPS=${EXP_GRASPS:-128})
-left() { echo $(( $1 - ($(date +%s) - t0) )); }
+# CALL_S: this call's length when the device time left is below the tool's 600 s (every budget below shrinks by the shortfall)
+CALL_S=${CALL_S:-600}
+left() { echo $(( $1 - (600 - CALL_S) - ($(date +%s) - t0) )); }
 case $step in
   call1) mkdir -p /root/stage && cp .devstage/site.part00 /root/stage/ && ls -la /root/stage ;;
   call2) cp .devstage/site.part01 .whl/*.whl /root/stage/ && ls -la /root/stage ;;
