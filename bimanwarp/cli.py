@@ -19,14 +19,16 @@ def _console():
     return Console()
 
 
-def _load_objects(args):
+def _load_objects(args, select: str | None = None):
+    """The objects of --mesh or --usd (default: the demo scene); ``select``: only the one of this
+    name or prim path (the stage's other objects are not repaired)."""
     from .assets import demo_scene_path
     from .objects import load_object
     from .usd import load_scene_objects
 
     if args.mesh:
         return [load_object(args.mesh, diameter=args.diameter, density=args.density)]
-    return load_scene_objects(args.usd or demo_scene_path(), diameter=args.diameter)
+    return load_scene_objects(args.usd or demo_scene_path(), diameter=args.diameter, density=args.density, select=select)
 
 
 def cmd_info(args) -> int:
@@ -93,12 +95,11 @@ def cmd_inspect(args) -> int:
 
 
 def _pick_object(args):
+    if args.object and not args.mesh:
+        return _load_objects(args, select=args.object)[0]
     objs = _load_objects(args)
-    if args.object:
-        sel = [o for o in objs if o.name == args.object]
-        if not sel:
-            raise BimanwarpError(f"no object named {args.object!r} (have: {', '.join(o.name for o in objs)})")
-        return sel[0]
+    if args.object and objs[0].name != args.object:
+        raise BimanwarpError(f"no object named {args.object!r} (have: {objs[0].name})")
     if len(objs) > 1:
         _console().print(f"[yellow]{len(objs)} objects in the stage; using {objs[0].name!r} (choose with --object)[/]")
     return objs[0]
@@ -430,6 +431,8 @@ def cmd_validate(args) -> int:
         except ValueError:
             raise BimanwarpError(f"--record N OUT.usda: N must be a grasp index, got {args.record[0]!r}") from None
         cfg = _validation_config(args)
+        if Path(args.record[1]).suffix not in (".usda", ".usdc", ".usd"):  # before the simulation, not after it
+            raise BimanwarpError(f"--record N OUT: OUT must end in .usda, .usdc or .usd, got {args.record[1]!r}")
         traj, labels = record_grasp(obj, grasps, index, cfg, device=args.device)
         out = write_recording(args.record[1], grasps, index, traj, labels, directions=cfg.lift.directions)
         con.print(f"wrote {out}: grasp {index}, {len(cfg.lift.directions)} trials side by side, {traj.shape[0] - 1} time codes at 60 per second")

@@ -33,7 +33,8 @@ class ObjectConfig:
     #: The grid reaches this far past the object's bounding box (metres; at least 2 cells): outside
     #: it the SDF is bounded by the distance to the box alone, too loose for hands on the object.
     sdf_grid_margin: float = 0.03
-    #: Merge vertices closer than this before repair (metres, after scaling to the input units).
+    #: Merge vertices closer than this before repair (metres, after scaling to the input units);
+    #: trimesh's own processing merges to 1e-8 (``trimesh.tol.merge``) in any case, so only a larger value merges more.
     merge_tolerance: float = 1e-9
     #: Self-intersection check: a segment must cross a triangle's interior by more than this
     #: fraction of the triangles' edges (barycentric / segment parameter) to count. float32

@@ -896,6 +896,8 @@ def export_usd(out_dir: str | Path, names: Iterable[str] | None = None, dest: st
     from .hand import HandPair
     from .usd import write_grasp_arrays, write_grasps
 
+    if max_grasps is not None and int(max_grasps) < 1:
+        raise BimanwarpError(f"export: --max-grasps must be at least 1, got {max_grasps}")
     out = Path(out_dir)
     dest = Path(dest) if dest is not None else out / "usd"
     m = read_manifest(out)

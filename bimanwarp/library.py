@@ -138,15 +138,17 @@ def cache_dir(kind: str = "objects") -> Path:
 
 @lru_cache(maxsize=1)
 def code_hash() -> str:
-    """SHA-256 of the code that makes cached objects (this module, ``objects.py``, the trimesh and
-    manifold3d versions): a change to any of them makes new cache keys."""
+    """SHA-256 of the code that makes cached objects (this module, ``objects.py``, the mesh-check
+    kernel that decides whether a repair passes, the trimesh and manifold3d versions): a change to
+    any of them makes new cache keys."""
     import manifold3d
     import trimesh
 
     from . import objects
+    from .kernels import mesh_check
 
     h = hashlib.sha256()
-    for mod in (objects.__file__, __file__):
+    for mod in (objects.__file__, __file__, mesh_check.__file__):
         h.update(Path(mod).read_bytes())
     h.update(f"trimesh {trimesh.__version__} manifold3d {getattr(manifold3d, '__version__', '?')}".encode())
     return h.hexdigest()

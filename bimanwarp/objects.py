@@ -20,6 +20,8 @@ from .kernels import mesh_check as kcheck
 from .kernels import sdf as ksdf
 
 MESH_SUFFIXES = (".obj", ".stl", ".ply", ".glb", ".gltf", ".off")
+#: Y-up points (glTF, Y-up USD stages) into the Z-up object frame: +90 degrees about x (row vectors: p @ Y_UP_TO_Z_UP)
+Y_UP_TO_Z_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -90,6 +92,12 @@ def make_manifold(vertices, faces, name: str = "object", cfg: ObjectConfig = DEF
 
     repairs: list[str] = []
     mesh = trimesh.Trimesh(v, f, process=True, validate=True, merge_tex=True, merge_norm=True)
+    if cfg.merge_tolerance > trimesh.tol.merge:  # trimesh's processing merged to its own tolerance already
+        n_before = len(mesh.vertices)
+        mesh.merge_vertices(merge_tex=True, merge_norm=True, digits_vertex=trimesh.util.decimal_to_digits(cfg.merge_tolerance))
+        mesh.process(validate=True)
+        if len(mesh.vertices) < n_before:
+            repairs.append(f"merged {n_before - len(mesh.vertices)} vertices within {cfg.merge_tolerance:g}")
     if len(mesh.faces) == 0:
         raise ObjectError(f"{name}: every face is degenerate (zero area); the mesh has no volume")
     if not mesh.is_watertight:
@@ -108,12 +116,12 @@ def make_manifold(vertices, faces, name: str = "object", cfg: ObjectConfig = DEF
     if float(mesh.volume) <= 0:
         raise ObjectError(f"{name}: the mesh encloses no volume")
 
-    n_cross, example = count_self_intersections(mesh.vertices, mesh.faces)
+    n_cross, example = count_self_intersections(mesh.vertices, mesh.faces, tolerance=cfg.self_intersection_tolerance)
     if len(parts) > 1:
         # Union of the pieces: merges overlapping pieces, drops nested ones, keeps disjoint ones.
         mesh = _manifold_union(parts, name)
         repairs.append(f"manifold3d union of {len(parts)} pieces" + (f" ({n_cross} crossing triangle pairs)" if n_cross else ""))
-        n_cross, example = count_self_intersections(mesh.vertices, mesh.faces)
+        n_cross, example = count_self_intersections(mesh.vertices, mesh.faces, tolerance=cfg.self_intersection_tolerance)
     if n_cross:
         raise ObjectError(f"{name}: the surface intersects itself ({n_cross} crossing triangle pairs, e.g. faces {example}) and is one piece; cannot repair")
     if not mesh.is_watertight or not mesh.is_winding_consistent:
@@ -125,7 +133,9 @@ def make_manifold(vertices, faces, name: str = "object", cfg: ObjectConfig = DEF
 
 
 def read_mesh_file(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """Vertices and triangles of any mesh trimesh reads (OBJ, STL, PLY, GLB, ...)."""
+    """Vertices and triangles of any mesh trimesh reads (OBJ, STL, PLY, GLB, ...). glTF/GLB is Y-up
+    by its specification: its points are turned +90 degrees about x into bimanwarp's Z-up frame
+    (as a Y-up USD stage's are)."""
     path = Path(path)
     if not path.is_file():
         raise ObjectError(f"{path}: no such file")
@@ -135,7 +145,10 @@ def read_mesh_file(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
         raise ObjectError(f"{path}: cannot read it as a mesh ({type(e).__name__}: {e})") from None
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
         raise ObjectError(f"{path}: the file holds no triangle mesh")
-    return np.asarray(loaded.vertices), np.asarray(loaded.faces)
+    v = np.asarray(loaded.vertices)
+    if path.suffix.lower() in (".glb", ".gltf"):
+        v = v @ Y_UP_TO_Z_UP
+    return v, np.asarray(loaded.faces)
 
 
 # ----------------------------------------------------------------------------- model

@@ -1,12 +1,20 @@
 """USD scenes: find object prims in a stage, and write object stages.
 
 Convention (documented in the README): an *object prim* is a prim that either has the
-attribute ``bimanwarp:object = true`` or has ``UsdPhysics.RigidBodyAPI`` applied. Its geometry
-is every ``UsdGeom.Mesh`` at or below it, with all transforms applied (so the prim's scale
-counts), in metres by the stage's ``metersPerUnit``. The object frame has the stage's axes and
-its origin at the object's centre of mass (``ObjectModel.offset`` is that centre in the stage). Optional attributes:
+attribute ``bimanwarp:object = true`` or has ``UsdPhysics.RigidBodyAPI`` applied (an authored
+``bimanwarp:object = false`` excludes a rigid body). Its geometry is every ``UsdGeom.Mesh`` at or
+below it, instance proxies included (instanceable references), with all transforms applied (so
+the prim's scale counts), in metres by the stage's ``metersPerUnit``, read at the stage's start
+time code (its earliest samples when it authors no time range). Faces of more than three
+vertices are fan-triangulated where convex and ear-clipped (mapbox_earcut) where not. The object
+frame is Z-up: a Y-up stage's points are turned +90 degrees about x (its +y becomes +z). Its origin
+is the object's centre of mass (``ObjectModel.offset`` is that centre, in the Z-up stage frame).
+Optional attributes:
 
-* ``physics:density`` (``UsdPhysics.MassAPI``) or ``bimanwarp:density`` -- kg/m^3
+* ``physics:density`` (``UsdPhysics.MassAPI``, in the stage's mass and length units:
+  ``kilogramsPerUnit`` / ``metersPerUnit``^3 converts it) or ``bimanwarp:density`` (kg/m^3); or
+  ``physics:mass`` (stage mass units; the schema lets it take precedence over density), turned
+  into a density over the object's repaired volume
 * ``bimanwarp:friction`` -- friction coefficient
 * ``bimanwarp:diameter`` -- rescale the object to this diameter in metres
 """
@@ -20,8 +28,8 @@ import numpy as np
 
 from .config import DEFAULT, ObjectConfig
 from .device import host_device
-from .errors import ObjectError, SceneError
-from .objects import ObjectModel, make_object
+from .errors import BimanwarpError, ObjectError, SceneError
+from .objects import Y_UP_TO_Z_UP, ObjectModel, make_object
 
 
 @dataclass
@@ -29,9 +37,10 @@ class SceneObject:
     prim_path: str
     vertices: np.ndarray  # metres, object-prim frame
     faces: np.ndarray
-    density: float | None
+    density: float | None  # kg/m^3
     friction: float | None
     diameter: float | None
+    mass: float | None = None  # kg (physics:mass), where authored
 
 
 def _pxr():
@@ -42,25 +51,77 @@ def _pxr():
     return Usd, UsdGeom, UsdPhysics, Sdf, Gf
 
 
-def _attr(prim, name):
+def _attr(prim, name, time=None):
     a = prim.GetAttribute(name)
     if a and a.HasAuthoredValue():
-        return a.Get()
+        return a.Get() if time is None else a.Get(time)
     return None
 
 
 def _is_object(prim, UsdPhysics) -> bool:
-    return bool(_attr(prim, "bimanwarp:object")) or prim.HasAPI(UsdPhysics.RigidBodyAPI)
+    flag = _attr(prim, "bimanwarp:object")
+    return bool(flag) if flag is not None else prim.HasAPI(UsdPhysics.RigidBodyAPI)
 
 
-def _triangulate(counts: np.ndarray, indices: np.ndarray, path: str) -> np.ndarray:
+def _triangulate(counts: np.ndarray, indices: np.ndarray, path: str, points: np.ndarray | None = None) -> np.ndarray:
+    """Triangles of a USD face list: triangles as they are; faces of more vertices fanned from
+    their first vertex where convex, ear-clipped in their plane (mapbox_earcut) where not (a fan
+    of a concave face folds over outside it). Without ``points`` every face is fanned."""
     if np.any(counts < 3):
         raise SceneError(f"{path}: faceVertexCounts has faces with fewer than 3 vertices")
     if counts.sum() != len(indices):
         raise SceneError(f"{path}: faceVertexCounts sum ({counts.sum()}) != len(faceVertexIndices) ({len(indices)})")
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    tris = [np.stack([indices[s] * np.ones(c - 2, int), indices[s + 1 : s + c - 1], indices[s + 2 : s + c]], 1) for s, c in zip(starts, counts)]
+    tris = []
+    for c in np.unique(counts):
+        s0 = starts[counts == c]
+        face = indices[s0[:, None] + np.arange(c)]  # (F, c) vertex ids of the faces with c vertices
+        convex = np.ones(len(face), bool)
+        if c > 3 and points is not None:
+            convex = _convex_faces(points[face])
+        k = np.arange(1, c - 1)
+        fan = np.stack([np.repeat(face[convex, :1], c - 2, 1), face[convex][:, k], face[convex][:, k + 1]], -1)
+        tris.append(fan.reshape(-1, 3))
+        for f in face[~convex]:
+            tris.append(_earclip(points[f], f, path))
     return np.concatenate(tris).astype(np.int64)
+
+
+def _face_normals(p: np.ndarray) -> np.ndarray:
+    """Newell normals of polygons (..., c, 3) (not normalized; length = twice the area)."""
+    q = np.roll(p, -1, axis=-2)
+    return np.cross(p, q).sum(-2)
+
+
+def _convex_faces(p: np.ndarray) -> np.ndarray:
+    """(F,) bool: polygon (F, c, 3) turns the same way as its normal at every vertex (convex)."""
+    n = _face_normals(p)
+    e = np.roll(p, -1, axis=1) - p
+    turn = np.einsum("fck,fk->fc", np.cross(e, np.roll(e, -1, axis=1)), n)
+    scale = np.linalg.norm(n, axis=1)[:, None] * np.linalg.norm(e, axis=2) ** 2 + 1e-300
+    return np.all(turn >= -1e-12 * scale, axis=1)
+
+
+def _earclip(p: np.ndarray, ids: np.ndarray, path: str) -> np.ndarray:
+    """Ear-clipped triangles of one planar polygon (vertex positions p, ids), wound as the face."""
+    try:
+        import mapbox_earcut
+    except ImportError as e:  # pragma: no cover - a dependency
+        raise SceneError(f"{path}: a concave face needs mapbox_earcut to triangulate (pip install mapbox_earcut)") from e
+    n = _face_normals(p)
+    if not np.linalg.norm(n) > 0:
+        raise SceneError(f"{path}: a face of {len(p)} vertices has no area")
+    n = n / np.linalg.norm(n)
+    u = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    uv = np.c_[p @ u, p @ np.cross(n, u)]  # in-plane coordinates, counter-clockwise about n
+    t = np.asarray(mapbox_earcut.triangulate_float64(uv, np.array([len(p)], np.uint32)), np.int64).reshape(-1, 3)
+    if len(t) != len(p) - 2:
+        raise SceneError(f"{path}: a face of {len(p)} vertices could not be triangulated (self-crossing polygon?)")
+    a, b, c = uv[t[:, 0]], uv[t[:, 1]], uv[t[:, 2]]
+    cw = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]) < 0
+    t[cw] = t[cw][:, ::-1]  # the face's own winding (counter-clockwise about its normal)
+    return ids[t]
 
 
 def _open_stage(path: Path):
@@ -80,64 +141,104 @@ def _open_stage(path: Path):
     return stage
 
 
+def _time(stage, Usd):
+    """The time the stage is read at: its start time code where it authors a time range, else
+    the earliest time (time-sampled-only values give their first sample, not "no value")."""
+    return Usd.TimeCode(stage.GetStartTimeCode()) if stage.HasAuthoredTimeCodeRange() else Usd.TimeCode.EarliestTime()
+
+
 def read_scene(path: str | Path) -> list[SceneObject]:
     """All object prims of a stage, in traversal order (see the module doc for the convention)."""
     Usd, UsdGeom, UsdPhysics, _, _ = _pxr()
     path = Path(path)
     stage = _open_stage(path)
     mpu = float(UsdGeom.GetStageMetersPerUnit(stage))
-    cache = UsdGeom.XformCache()
+    kpu = float(UsdPhysics.GetStageKilogramsPerUnit(stage))
+    rot = Y_UP_TO_Z_UP if UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.y else np.eye(3)
+    t = _time(stage, Usd)
+    cache = UsdGeom.XformCache(t)
+    proxies = Usd.TraverseInstanceProxies()
     objects: list[SceneObject] = []
-    it = iter(Usd.PrimRange(stage.GetPseudoRoot()))
+    it = iter(Usd.PrimRange.Stage(stage, proxies))
     for prim in it:
         if not _is_object(prim, UsdPhysics):
             continue
         it.PruneChildren()
         ppath = str(prim.GetPath())
         verts, faces, n = [], [], 0
-        for sub in Usd.PrimRange(prim):
+        for sub in Usd.PrimRange(prim, proxies):
             if not sub.IsA(UsdGeom.Mesh):
                 continue
             mesh = UsdGeom.Mesh(sub)
-            pts = mesh.GetPointsAttr().Get()
-            counts = mesh.GetFaceVertexCountsAttr().Get()
-            idx = mesh.GetFaceVertexIndicesAttr().Get()
+            pts = mesh.GetPointsAttr().Get(t)
+            counts = mesh.GetFaceVertexCountsAttr().Get(t)
+            idx = mesh.GetFaceVertexIndicesAttr().Get(t)
             spath = str(sub.GetPath())
-            if pts is None or counts is None or idx is None or len(pts) == 0 or len(counts) == 0:
+            if pts is None or counts is None or idx is None or len(pts) == 0 or len(counts) == 0 or len(idx) == 0:
                 raise SceneError(f"{spath}: mesh prim has no points or no faces")
             pts = np.asarray(pts, dtype=np.float64)
+            if not np.all(np.isfinite(pts)):
+                raise SceneError(f"{spath}: {int((~np.isfinite(pts)).any(1).sum())} points with NaN or inf coordinates")
             idx = np.asarray(idx, dtype=np.int64)
             if idx.min() < 0 or idx.max() >= len(pts):
                 raise SceneError(f"{spath}: faceVertexIndices out of range [0, {len(pts)})")
-            tri = _triangulate(np.asarray(counts, dtype=np.int64), idx, spath)
             M = np.array(cache.GetLocalToWorldTransform(sub), dtype=np.float64)  # row-vector convention
-            p = np.c_[pts, np.ones(len(pts))] @ M
-            verts.append(p[:, :3] * mpu)
+            p = (np.c_[pts, np.ones(len(pts))] @ M)[:, :3] * mpu @ rot
+            tri = _triangulate(np.asarray(counts, dtype=np.int64), idx, spath, p)
+            verts.append(p)
             faces.append(tri + n)
             n += len(pts)
         if not verts:
             raise SceneError(f"{ppath}: object prim has no UsdGeom.Mesh at or below it")
-        density = _attr(prim, "physics:density")
+        density, dname = _attr(prim, "physics:density", t), "physics:density"
         if density is None or density == 0:  # MassAPI's default 0 means "unset"
-            density = _attr(prim, "bimanwarp:density")
-        friction = _attr(prim, "bimanwarp:friction")
-        diameter = _attr(prim, "bimanwarp:diameter")
-        for k, v in (("density", density), ("friction", friction), ("diameter", diameter)):
-            if v is not None and not (isinstance(v, (int, float)) and np.isfinite(v) and v > (0 if k != "friction" else -1e-12)):
-                raise SceneError(f"{ppath}: bimanwarp:{k} must be a positive number, got {v!r}")
-        objects.append(SceneObject(ppath, np.concatenate(verts), np.concatenate(faces), density, friction, diameter))
+            density, dname = _attr(prim, "bimanwarp:density", t), "bimanwarp:density"
+        elif isinstance(density, (int, float)):
+            density = float(f"{float(density) * kpu / mpu**3:.7g}")  # stage units -> kg/m^3, to the float attribute's 7 digits
+        mass = _attr(prim, "physics:mass", t)
+        mass = None if mass is None or mass == 0 else (float(f"{float(mass) * kpu:.7g}") if isinstance(mass, (int, float)) else mass)
+        friction = _attr(prim, "bimanwarp:friction", t)
+        diameter = _attr(prim, "bimanwarp:diameter", t)
+        for k, v in ((dname, density), ("physics:mass", mass), ("bimanwarp:friction", friction), ("bimanwarp:diameter", diameter)):
+            if v is not None and not (isinstance(v, (int, float)) and np.isfinite(v) and v > (0 if k != "bimanwarp:friction" else -1e-12)):
+                raise SceneError(f"{ppath}: {k} must be a positive number, got {v!r}")
+        objects.append(SceneObject(ppath, np.concatenate(verts), np.concatenate(faces), density, friction, diameter, mass))
     if not objects:
         raise SceneError(f"{path}: no object prims found (mark a prim with bimanwarp:object = true or UsdPhysics.RigidBodyAPI)")
     return objects
 
 
-def load_scene_objects(path: str | Path, diameter: float | None = None, cfg: ObjectConfig = DEFAULT.objects) -> list[ObjectModel]:
-    """Object prims of a stage as repaired, scaled :class:`ObjectModel` s (``diameter`` overrides)."""
+def _object_names(objs: list[SceneObject], where) -> list[str]:
+    """Each object prim's leaf name; where two share one, their full prim paths (``/World/a/ball``)."""
+    from .library import _unique
+
+    return _unique([o.prim_path.rsplit("/", 1)[-1] for o in objs], [o.prim_path for o in objs], str(where))
+
+
+def load_scene_objects(path: str | Path, diameter: float | None = None, cfg: ObjectConfig = DEFAULT.objects,
+                       select: str | None = None, density: float | None = None, friction: float | None = None) -> list[ObjectModel]:
+    """Object prims of a stage as repaired, scaled :class:`ObjectModel` s.
+
+    ``diameter``, ``density`` (kg/m^3), ``friction`` override the prims' attributes. ``select``: only
+    the object of this name (the prim's leaf name; the full prim path where two share a leaf
+    name) or prim path -- the others are not repaired, so a bad prim elsewhere does not stop it.
+    """
+    scene = read_scene(path)
+    names = _object_names(scene, path)
+    if select is not None:
+        pick = [i for i, (so, n) in enumerate(zip(scene, names)) if select in (n, so.prim_path)]
+        if not pick:
+            raise SceneError(f"{path}: no object named {select!r} (have: {', '.join(names)})")
+        scene, names = [scene[pick[0]]], [names[pick[0]]]
     out = []
-    for so in read_scene(path):
-        name = so.prim_path.rsplit("/", 1)[-1]
+    for so, name in zip(scene, names):
         try:
-            out.append(make_object(so.vertices, so.faces, name=name, diameter=diameter or so.diameter, density=so.density, friction=so.friction, cfg=cfg, source=f"{path}:{so.prim_path}"))
+            d = diameter if diameter is not None else so.diameter
+            o = make_object(so.vertices, so.faces, name=name, diameter=d, density=density if density is not None else so.density,
+                            friction=friction if friction is not None else so.friction, cfg=cfg, source=f"{path}:{so.prim_path}")
+            if density is None and so.density is None and so.mass is not None:  # physics:mass over the volume as authored
+                o.density = so.mass / (o.volume / o.scale**3)
+            out.append(o)
         except ObjectError as e:
             raise SceneError(f"{path}:{so.prim_path}: {e}") from None
     return out
@@ -154,32 +255,56 @@ def _init_world(stage, meters_per_unit: float = 1.0):
     return world
 
 
-def write_object_stage(path: str | Path, objects: list[tuple[str, np.ndarray, np.ndarray, dict]], meters_per_unit: float = 1.0) -> Path:
-    """Write a stage with one object prim per (name, vertices, faces, attributes) entry."""
-    Usd, UsdGeom, UsdPhysics, Sdf, _ = _pxr()
-    path = Path(path)
+def _export(layer, path: Path) -> Path:
+    """Write an in-memory layer to ``path`` (a stage open on an earlier file there is refreshed,
+    not in the way: building on ``Usd.Stage.CreateNew`` fails while one is open)."""
+    from pxr import Sdf
+
     path.parent.mkdir(parents=True, exist_ok=True)
-    stage = Usd.Stage.CreateNew(str(path))
+    if not layer.Export(str(path)):
+        raise BimanwarpError(f"{path}: cannot write the USD file")
+    old = Sdf.Layer.Find(str(path))
+    if old is not None:  # a stale copy of an earlier file at this path is still open: refresh it
+        old.Reload(force=True)
+    return path
+
+
+def write_object_stage(path: str | Path, objects: list[tuple[str, np.ndarray, np.ndarray, dict]], meters_per_unit: float = 1.0) -> Path:
+    """Write a stage with one object prim per (name, vertices, faces, attributes) entry: vertices
+    in the stage's units (``meters_per_unit`` metres each), attributes ``density`` (kg/m^3, written as
+    ``physics:density`` in the stage's units) or any other number (``bimanwarp:<key>``). A name that is no
+    USD identifier is made one (``Tf.MakeValidIdentifier``); two entries of one prim name are refused."""
+    Usd, UsdGeom, UsdPhysics, Sdf, _ = _pxr()
+    from pxr import Tf
+
+    path = Path(path)
+    prims = [Tf.MakeValidIdentifier(str(name)) for name, *_ in objects]
+    dup = sorted({n for n in prims if prims.count(n) > 1})
+    if dup:
+        raise SceneError(f"{path}: several objects would be the prim /World/{dup[0]}; give them distinct names")
+    layer = Sdf.Layer.CreateAnonymous(path.name)
+    stage = Usd.Stage.Open(layer)
     _init_world(stage, meters_per_unit)
-    for name, v, f, attrs in objects:
-        xf = UsdGeom.Xform.Define(stage, f"/World/{name}")
+    kpu = float(UsdPhysics.GetStageKilogramsPerUnit(stage))
+    for prim_name, (name, v, f, attrs) in zip(prims, objects):
+        v = np.asarray(v, dtype=np.float64)
+        xf = UsdGeom.Xform.Define(stage, f"/World/{prim_name}")
         prim = xf.GetPrim()
         UsdPhysics.RigidBodyAPI.Apply(prim)
         prim.CreateAttribute("bimanwarp:object", Sdf.ValueTypeNames.Bool).Set(True)
         for k, val in attrs.items():
             if k == "density":
-                UsdPhysics.MassAPI.Apply(prim).CreateDensityAttr().Set(float(val))
+                UsdPhysics.MassAPI.Apply(prim).CreateDensityAttr().Set(float(val) * meters_per_unit**3 / kpu)
             else:
                 prim.CreateAttribute(f"bimanwarp:{k}", Sdf.ValueTypeNames.Double).Set(float(val))
-        mesh = UsdGeom.Mesh.Define(stage, f"/World/{name}/mesh")
-        mesh.CreatePointsAttr([tuple(map(float, p)) for p in np.asarray(v)])
+        mesh = UsdGeom.Mesh.Define(stage, f"/World/{prim_name}/mesh")
+        mesh.CreatePointsAttr([tuple(map(float, p)) for p in v])
         mesh.CreateFaceVertexCountsAttr([3] * len(f))
         mesh.CreateFaceVertexIndicesAttr([int(i) for i in np.asarray(f).ravel()])
         mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
-        lo, hi = np.asarray(v).min(0), np.asarray(v).max(0)
+        lo, hi = v.min(0), v.max(0)
         mesh.CreateExtentAttr([tuple(map(float, lo)), tuple(map(float, hi))])
-    stage.GetRootLayer().Save()
-    return path
+    return _export(layer, path)
 
 
 # ----------------------------------------------------------------------------- grasp stages
@@ -282,7 +407,6 @@ def write_grasps(path: str | Path, grasps: "GraspSet", hands: "HandPair | None" 
     """
     from pxr import Sdf, Usd, UsdGeom, Gf, Vt
 
-    from .errors import BimanwarpError
     from .grasps import GraspSet
     from .hand import SIDES, HandPair
     from .objects import diameter_of
@@ -387,13 +511,7 @@ def write_grasps(path: str | Path, grasps: "GraspSet", hands: "HandPair | None" 
                         layer.GetAttributeAtPath(f"{root}/{side}/{body}.xformOp:translate").default = p
                         layer.GetAttributeAtPath(f"{root}/{side}/{body}.xformOp:orient").default = q
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if not layer.Export(str(path)):
-        raise BimanwarpError(f"{path}: cannot write the USD file")
-    old = Sdf.Layer.Find(str(path))
-    if old is not None:  # a stale copy of an earlier file at this path is still open: refresh it
-        old.Reload(force=True)
-    return path
+    return _export(layer, path)
 
 
 def _bimanwarp_prim(path: Path, prim_path: str, fmt: str, what: str):
@@ -419,7 +537,6 @@ def read_grasps(path: str | Path) -> "GraspSet":
 
     from pxr import UsdGeom
 
-    from .errors import BimanwarpError
     from .grasps import ENERGY_TERMS, GraspSet
 
     path = Path(path)
@@ -508,12 +625,22 @@ def write_grasp_arrays(path: str | Path, arrays: dict[str, np.ndarray]) -> Path:
     if not prim:
         raise SceneError(f"{path}: not a bimanwarp grasp stage (no {GRASPS_PATH})")
     T = Sdf.ValueTypeNames
+    shape = _attr(prim, "bimanwarp:poseShape")
+    if shape is None:
+        raise SceneError(f"{path}: not a bimanwarp grasp stage (no bimanwarp:poseShape on {GRASPS_PATH})")
+    n = int(shape[0])
     for k, v in arrays.items():
         v = np.asarray(v)
+        if v.ndim == 0 or len(v) != n:
+            raise BimanwarpError(f"{path}: array {k!r} has {v.shape[0] if v.ndim else 'no'} rows, the stage {n} grasps")
+        if v.dtype.kind in "OSU":  # strings, also as Python objects
+            v = v.astype(str)
         if v.ndim != 1:
             v = v.reshape(len(v), -1)
             prim.CreateAttribute(f"bimanwarp:{k}Shape", T.Int2, custom=True).Set(Gf.Vec2i(*(int(x) for x in v.shape)))
             v = v.ravel()
+        elif prim.HasAttribute(f"bimanwarp:{k}Shape"):  # a 2-D value of this key written before
+            prim.RemoveProperty(f"bimanwarp:{k}Shape")
         typ = (T.BoolArray if v.dtype == bool else T.IntArray if np.issubdtype(v.dtype, np.integer)
                else T.StringArray if v.dtype.kind == "U" else T.DoubleArray)
         prim.CreateAttribute(f"bimanwarp:{k}", typ, custom=True).Set(v.tolist())
@@ -600,7 +727,6 @@ def write_recording(path: str | Path, grasps: "GraspSet", index: int, trajectory
     from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 
     from .config import TRIAL_DIRECTIONS
-    from .errors import BimanwarpError
     from .grasps import GraspSet
     from .hand import SIDES, HandPair
     from .objects import diameter_of
@@ -720,13 +846,7 @@ def write_recording(path: str | Path, grasps: "GraspSet", index: int, trajectory
                     layer.SetTimeSample(t_path, f, Gf.Vec3d(*x[:3]))
                     layer.SetTimeSample(r_path, f, Gf.Quatd(x[6], x[3], x[4], x[5]))
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if not layer.Export(str(path)):
-        raise BimanwarpError(f"{path}: cannot write the USD file")
-    old = Sdf.Layer.Find(str(path))
-    if old is not None:
-        old.Reload(force=True)
-    return path
+    return _export(layer, path)
 
 
 def read_grasp_arrays(path: str | Path, prefix: str = "valid:") -> dict[str, np.ndarray]:

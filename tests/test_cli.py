@@ -152,3 +152,32 @@ def test_squeeze_options_reach_the_protocol():
     assert (old.squeeze_rule, old.target_ramp, old.close_fingers) == ("joint", 0.0, 0.1)
     with pytest.raises(BimanwarpError, match="--target-ramp"):
         cfg("--target-ramp", "-1")
+
+
+def test_record_checks_its_output_before_simulating(tmp_path, monkeypatch, hand_pair):
+    import bimanwarp.validate as V
+    from tests.grasp_files import write_files
+
+    files = write_files(tmp_path, hand_pair)
+
+    def never(*a, **k):
+        raise AssertionError("simulated before the output path was checked")
+
+    monkeypatch.setattr(V, "record_grasp", never)
+    assert main(["validate", str(files["validated"]), "--record", "0", str(tmp_path / "rec.txt"), "--device", "cpu"]) == 2
+
+
+def test_usd_object_choice_and_density_override(tmp_path, monkeypatch):
+    import argparse
+
+    import trimesh
+
+    from bimanwarp.cli import _pick_object
+    from bimanwarp.usd import write_object_stage
+
+    s = trimesh.creation.icosphere(subdivisions=2, radius=0.1)
+    p = write_object_stage(tmp_path / "two.usda", [("ball", s.vertices, s.faces, {}), ("bowl", s.vertices, s.faces[s.triangles_center[:, 2] < 0.05], {})])
+    args = argparse.Namespace(mesh=None, usd=str(p), diameter=None, density=500.0, object="ball")
+    o = _pick_object(args)  # the open bowl beside it is not repaired
+    assert (o.name, o.density) == ("ball", 500.0)
+    assert main(["inspect", "--usd", str(p), "--device", "cpu"]) == 2  # all objects: the bowl's error, no traceback

@@ -258,6 +258,9 @@ def test_pack_and_export(tmp_path, reference):
     assert check_usd(paths[0]) == []
     with pytest.raises(BimanwarpError, match="no finished object"):
         D.export_usd(reference, ["nope"], tmp_path / "usd")
+    for bad in (0, -1):  # not "nothing" or "all but the last"
+        with pytest.raises(BimanwarpError, match="max-grasps must be at least 1"):
+            D.export_usd(reference, ["tub_000"], tmp_path / "usd", max_grasps=bad)
     line = D.format_progress(D.DatasetProgress("done", "a", 2, 3, 1, 0, 4, 2, 1.5, 0.25, 0.5, 1.0))
     assert line == "2/3 objects (1 skipped) | 4 grasps | 1.5 grasps/s | clean 25.0% | success 50.0%"
 

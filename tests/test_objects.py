@@ -185,6 +185,16 @@ def test_mesh_formats(tmp_path, suffix):
     assert obj.name == "sphere"
 
 
+def test_glb_is_read_y_up(tmp_path):
+    b = trimesh.creation.box((0.1, 0.3, 0.2))  # tall along glTF's up axis, y
+    b.export(tmp_path / "bottle.glb")
+    obj = load_object(tmp_path / "bottle.glb")
+    np.testing.assert_allclose(obj.vertices.max(0) - obj.vertices.min(0), [0.1, 0.2, 0.3], rtol=1e-6)  # upright in z
+    b.export(tmp_path / "bottle.obj")  # OBJ has no up axis: as written
+    obj = load_object(tmp_path / "bottle.obj")
+    np.testing.assert_allclose(obj.vertices.max(0) - obj.vertices.min(0), [0.1, 0.3, 0.2], rtol=1e-6)
+
+
 @wp.kernel
 def _bounds(grid: ksdf.SdfGrid, pts: wp.array(dtype=wp.vec3), out: wp.array(dtype=wp.vec2)):
     i = wp.tid()
@@ -210,3 +220,29 @@ def test_sdf_bounds_contain_the_sdf():
     near = np.abs(d[3000:]) < 0.004
     cell = obj.sdf_grid("cpu").cell
     assert np.median(d[3000:][near] - b[3000:, 0][near]) < 0.5 * cell  # well under the nearest node's half-diagonal
+
+
+def test_object_config_tolerances_reach_the_repair():
+    from dataclasses import replace
+
+    from bimanwarp.config import DEFAULT
+    from bimanwarp.objects import make_manifold
+
+    # a box with one corner pushed 0.1 mm through the opposite face: crossings at the default tolerance
+    b = trimesh.creation.box((0.1, 0.1, 0.1))
+    v = b.vertices.copy()
+    v[np.argmax(v.sum(1))] = [0.05, 0.05, -0.0501]
+    with pytest.raises(ObjectError, match="intersects itself"):
+        make_manifold(v, b.faces)
+    assert count_self_intersections(v, b.faces, tolerance=1e-2)[0] == 0
+    make_manifold(v, b.faces, cfg=replace(DEFAULT.objects, self_intersection_tolerance=1e-2))  # the repair counts as the count does
+    # the top face 10 um off the sides (a crack): closed by a merge_tolerance above it, not by default
+    c = trimesh.creation.box((0.1, 0.1, 0.1))
+    v = c.vertices[c.faces].reshape(-1, 3)  # every triangle its own three vertices
+    top = np.repeat((c.vertices[c.faces][:, :, 2] > 0).all(1), 3)
+    v[top] += [1e-5, 0.0, 0.0]
+    f = np.arange(len(v)).reshape(-1, 3)
+    with pytest.raises(ObjectError, match="not a closed surface"):
+        make_manifold(v, f)
+    mesh, repairs = make_manifold(v, f, cfg=replace(DEFAULT.objects, merge_tolerance=1e-4))
+    assert mesh.is_watertight and any("merged" in r for r in repairs)
