@@ -48,6 +48,7 @@ name). The device is not part of it (it is recorded per object).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -55,6 +56,7 @@ import socket
 import tarfile
 import time
 import zipfile
+import zlib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable
@@ -163,7 +165,7 @@ def load_shard(path: str | Path) -> Shard:
             validation = {k: z[f"valid_{k}"] for k in keys}
             return Shard(grasps=g, clean=z["clean"].astype(bool), validation=validation, diameter=float(z["object_diameter"]),
                          content_hash=str(z["object_content_hash"]), config_hash=str(z["config_hash"]), source=str(z["object_source"]))
-    except (KeyError, ValueError, OSError, EOFError, zipfile.BadZipFile, json.JSONDecodeError) as e:
+    except (KeyError, ValueError, OSError, EOFError, zipfile.BadZipFile, zlib.error, json.JSONDecodeError) as e:
         raise BimanwarpError(f"{path}: not a readable shard ({type(e).__name__}: {e})") from None
 
 
@@ -285,6 +287,76 @@ def _empty_manifest() -> dict:
     return {"format": MANIFEST_FORMAT, "bimanwarp": __version__, "configs": {}, "objects": {}, "failed": {}}
 
 
+LOCK = ".lock"
+
+
+@contextlib.contextmanager
+def dataset_lock(out_dir: str | Path):
+    """Hold ``<out_dir>/.lock`` (``fcntl.flock``) while a run or a merge writes the folder: a second
+    writer of the same folder would rewrite the manifest from its own copy and drop the other's
+    objects. Raises BimanwarpError naming the holder; released when the writer ends or dies.
+    Without ``fcntl`` (Windows) the folder is not guarded."""
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise BimanwarpError(f"{out}: exists and is not a folder; choose another output folder")
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not on Linux/macOS
+        yield
+        return
+    created = not out.exists()
+    out.mkdir(parents=True, exist_ok=True)
+    f = open(out / LOCK, "a+")
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.seek(0)
+        holder = f.read().strip() or "another process"
+        f.close()
+        raise BimanwarpError(f"{out}: {holder} is writing this dataset; give each process its own --out "
+                             "and join the folders with `bimanwarp dataset merge`") from None
+    try:
+        f.seek(0)
+        f.truncate()
+        f.write(f"pid {os.getpid()} on {socket.gethostname()}\n")
+        f.flush()
+        yield
+    finally:
+        if created and [p.name for p in out.iterdir()] == [LOCK]:  # nothing written (a refused run): no folder left behind
+            (out / LOCK).unlink()
+            out.rmdir()
+        f.close()
+
+
+def _holds_lock(fn):
+    """Run ``fn`` (an ``out_dir`` argument) inside :func:`dataset_lock` of that folder."""
+    import functools
+    import inspect
+
+    sig = inspect.signature(fn)
+
+    @functools.wraps(fn)
+    def locked(*args, **kwargs):
+        with dataset_lock(sig.bind(*args, **kwargs).arguments["out_dir"]):
+            return fn(*args, **kwargs)
+
+    return locked
+
+
+def _check_entries(path: Path, m: dict) -> None:
+    """Every manifest entry names a file-safe object and its own shard, ``shards/<name>.npz``: a
+    hand-edited or foreign manifest must not lead a merge or a read outside the folder."""
+    from .library import safe_name
+
+    for name, rec in m["objects"].items():
+        if not isinstance(rec, dict) or safe_name(name) != name or rec.get("shard") != f"{SHARDS}/{name}.npz":
+            raise BimanwarpError(f"{path}: manifest entry {name!r} is not a dataset object (name not file-safe, "
+                                 f"or its shard not {SHARDS}/<name>.npz)")
+    for name in m["failed"]:
+        if safe_name(name) != name:
+            raise BimanwarpError(f"{path}: failed entry {name!r} is not a file-safe object name")
+
+
 def read_manifest(out_dir: str | Path, repair: bool = False) -> dict:
     """The manifest of a dataset folder (an empty one if there is none).
 
@@ -310,6 +382,7 @@ def read_manifest(out_dir: str | Path, repair: bool = False) -> dict:
         raise BimanwarpError(f"{path}: not a bimanwarp dataset manifest ({MANIFEST_FORMAT}); choose another output folder")
     m.setdefault("configs", {})
     m.setdefault("failed", {})
+    _check_entries(path, m)
     return m
 
 
@@ -462,6 +535,11 @@ def _entries(objects_source, diameter, density, friction) -> list[ObjectEntry]:
         names = [e.name for e in out]
         if len(set(names)) != len(names):
             raise BimanwarpError("run_dataset: object names must be unique")
+        from .library import safe_name
+
+        bad = [n for n in names if safe_name(n) != n]
+        if bad:  # a name is a shard's file name
+            raise BimanwarpError(f"run_dataset: object names must be file-safe (letters, digits, _ . -), got {bad[0]!r} (try library.safe_name)")
         return out
     return list_objects(objects_source, diameter=diameter, density=density, friction=friction)
 
@@ -487,6 +565,7 @@ def select_part(entries: list, part: str | tuple[int, int] | None) -> list:
     return list(entries)[k::n]
 
 
+@_holds_lock
 def run_dataset(objects_source, grasps_per_object: int = DATASET.grasps_per_object, out_dir: str | Path = "dataset",
                 steps: int | None = None, seed: int = 0, device: str | None = None, validate_fn: ValidateFn | None = None,
                 batch_size: int | None = DATASET.batch_size, progress: Callable[[DatasetProgress], None] | None = None,
@@ -531,6 +610,7 @@ def run_dataset(objects_source, grasps_per_object: int = DATASET.grasps_per_obje
     (out / SHARDS).mkdir(parents=True, exist_ok=True)
     manifest["configs"][chash] = rcfg
     _remove_stale_temps(out / SHARDS)
+    _remove_stale_temps(out)  # an interrupted manifest write's temp
     summary = DatasetSummary(out_dir=out, names=[e.name for e in entries])
     stats = {"grasps": 0, "new": 0, "clean": 0, "validated": 0, "success": 0, "work": 0.0}
 
@@ -553,7 +633,8 @@ def run_dataset(objects_source, grasps_per_object: int = DATASET.grasps_per_obje
             elapsed=time.perf_counter() - t_start, reason=reason))
 
     def failed(entry: ObjectEntry, err: str) -> None:
-        manifest["objects"].pop(entry.name, None)
+        # a finished shard of this object (an earlier run) stays: a run that fails (a bad option, a
+        # broken file) must not erase what is done; only a new shard replaces it
         manifest["failed"][entry.name] = {"name": entry.name, "source": entry.source, "error": err, "config_hash": chash}
         write_manifest(out, manifest)
         summary.failed[entry.name] = err
@@ -758,14 +839,18 @@ def iter_shards(out_dir: str | Path, names: Iterable[str] | None = None):
 def pack(out_dir: str | Path, tar_path: str | Path) -> Path:
     """One archive of a dataset: ``<folder name>/manifest.json`` and every shard of the manifest,
     checked against its SHA-256 first (BimanwarpError naming the bad ones). ``.tar`` plain
-    (shards are compressed already), ``.tar.gz``/``.tgz`` gzip; written atomically."""
+    (shards are compressed already), ``.tar.gz``/``.tgz`` gzip, ``.tar.xz``/``.txz`` xz, ``.tar.bz2``; written atomically.
+    Another suffix is refused."""
     out = Path(out_dir)
     m = existing_manifest(out)
     bad = bad_shards(out, m)
     if bad:
         raise BimanwarpError(f"{out}: cannot pack, bad shards: {bad} -- rerun the dataset command to redo them")
     tar_path = Path(tar_path)
-    mode = "w:gz" if tar_path.name.endswith((".tar.gz", ".tgz")) else "w"
+    modes = {".tar": "w", ".tar.gz": "w:gz", ".tgz": "w:gz", ".tar.xz": "w:xz", ".txz": "w:xz", ".tar.bz2": "w:bz2"}
+    mode = next((m for suf, m in modes.items() if tar_path.name.endswith(suf)), None)
+    if mode is None:  # not a plain tar under another name
+        raise BimanwarpError(f"{tar_path}: pack writes {', '.join(modes)} archives")
     top = out.resolve().name
     tar_path.parent.mkdir(parents=True, exist_ok=True)
     tmp = tar_path.with_name(f".{tar_path.name}.tmp-{socket.gethostname()}-{os.getpid()}")
@@ -823,6 +908,7 @@ def _merge_source(src: Path, stack) -> Path:
     return tops[0]
 
 
+@_holds_lock
 def merge(sources: Iterable[str | Path], out_dir: str | Path) -> MergeSummary:
     """Merge finished objects of several datasets (folders or ``dataset pack`` archives) into ``out_dir``.
 
@@ -833,7 +919,6 @@ def merge(sources: Iterable[str | Path], out_dir: str | Path) -> MergeSummary:
     leaves the destination valid and a rerun completes it. ``out_dir`` may already be a dataset;
     its own objects stay. Objects that failed in a source stay in ``failed`` only if no source
     (nor the destination) finished them."""
-    import contextlib
 
     out = Path(out_dir)
     srcs = [Path(s) for s in sources]

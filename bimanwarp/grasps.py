@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import json
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -179,7 +180,7 @@ class GraspSet:
         try:
             with np.load(path, allow_pickle=False) as z:
                 d = {k: z[k] for k in z.files}
-        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as e:  # zlib: a flipped bit in a member
             raise BimanwarpError(f"{path}: not a readable .npz file ({type(e).__name__}: {e})") from None
         if str(d.get("format", "")) != NPZ_FORMAT:
             raise BimanwarpError(f"{path}: not a bimanwarp grasp file (no format = {NPZ_FORMAT!r})")

@@ -35,6 +35,7 @@ import re
 import socket
 import tempfile
 import zipfile
+import zlib
 from dataclasses import asdict, dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -62,7 +63,8 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.tmp-{socket.gethostname()}-{os.getpid()}-", dir=path.parent)
+    # the name's first 64 characters: a long object name must not make the temp name too long for the file system
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name[:64]}.tmp-{socket.gethostname()}-{os.getpid()}-", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
@@ -173,7 +175,7 @@ def _cache_load(key: str, name: str, source: str) -> ObjectModel | None:
             return ObjectModel(name=name, vertices=z["vertices"].astype(np.float64), faces=z["faces"].astype(np.int32),
                                density=float(z["density"]), friction=float(z["friction"]), scale=float(z["scale"]),
                                offset=z["offset"].astype(np.float64), repairs=list(json.loads(str(z["repairs"]))), source=source)
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, json.JSONDecodeError):
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error, json.JSONDecodeError):
         return None  # unreadable or stale entry: the caller rebuilds and overwrites it
 
 
@@ -777,15 +779,16 @@ class ObjectEntry:
             return cached_make_object(v, f, self.name, self.diameter, self.density, self.friction, cfg, self.ref, cache)
         if self.kind == "usd":
             stage, prim = self.ref.rsplit(":", 1)
+            from .usd import scene_object
+
             so = next((s for s in _read_scene_cached(stage) if s.prim_path == prim), None)
             if so is None:
                 raise SceneError(f"{stage}: no object prim {prim}")
-            try:
-                return cached_make_object(so.vertices, so.faces, self.name, self.diameter or so.diameter,
-                                          so.density if self.density is None else self.density,
-                                          so.friction if self.friction is None else self.friction, cfg, self.ref, cache)
-            except ObjectError as e:
-                raise SceneError(f"{self.ref}: {e}") from None
+
+            def make(v, f, name, diameter, density, friction, cfg, source):
+                return cached_make_object(v, f, name, diameter, density, friction, cfg, source, cache)
+
+            return scene_object(so, self.name, self.diameter, self.density, self.friction, cfg, self.ref, make=make)
         raise BimanwarpError(f"unknown object entry kind {self.kind!r}")
 
 
@@ -799,7 +802,7 @@ def _read_scene_cached(path: str):
     key = (os.path.abspath(path), st.st_mtime, st.st_size)
     if key not in _SCENES:
         _SCENES.clear()
-        _SCENES[key] = read_scene(path)
+        _SCENES[key] = read_scene(path, collect_errors=True)  # a bad prim fails its own object, not the source
     return _SCENES[key]
 
 
@@ -809,7 +812,9 @@ def safe_name(name: str) -> str:
     return s
 
 
-def _unique(names: list[str], alts: list[str], where: str) -> list[str]:
+def _unique(names: list[str], alts: list[str], where: str, originals: list[str] | None = None) -> list[str]:
+    """``names``, with ``alts[i]`` where a name is shared; where those still collide (file-safe
+    names of different originals, e.g. two non-ASCII file names), ``alt-<8 hex of the original>``."""
     out = list(names)
     seen: dict[str, int] = {}
     for n in names:
@@ -817,6 +822,9 @@ def _unique(names: list[str], alts: list[str], where: str) -> list[str]:
     for i, n in enumerate(names):
         if seen[n] > 1:
             out[i] = alts[i]
+    if originals is not None:
+        clash = {n for n in out if out.count(n) > 1}
+        out = [f"{n}-{hashlib.sha1(o.encode()).hexdigest()[:8]}" if n in clash else n for n, o in zip(out, originals)]
     if len(set(out)) != len(out):
         dup = sorted({n for n in out if out.count(n) > 1})
         raise BimanwarpError(f"{where}: several objects are named {', '.join(dup)}; rename them")
@@ -856,17 +864,21 @@ def list_objects(source, diameter: float | None = None, density: float | None = 
             if len(parts) > 2:
                 raise BimanwarpError(f"object source {src!r}: expected library:N:SEED")
             names = object_names(n, seed, cfg)
+            if not names:
+                raise BimanwarpError(f"object source {src!r}: no objects (library:N needs N >= 1)")
         d = cfg.diameter if diameter is None else float(diameter)
         return [ObjectEntry(n, "library", n, d, **kw) for n in names]
     if path.is_dir():
         files = sorted(p for p in path.iterdir() if p.is_file() and p.suffix.lower() in MESH_SUFFIXES)
         if not files:
             raise BimanwarpError(f"{path}: no mesh files ({', '.join(MESH_SUFFIXES)}) in this folder")
-        names = _unique([safe_name(p.stem) for p in files], [safe_name(p.name.replace(".", "_")) for p in files], str(path))
+        names = _unique([safe_name(p.stem) for p in files], [safe_name(p.name.replace(".", "_")) for p in files], str(path), [p.name for p in files])
         return [ObjectEntry(n, "file", str(p), diameter, **kw) for n, p in zip(names, files)]
     if path.is_file() and path.suffix.lower() in USD_SUFFIXES:
+        from .usd import scene_object_names
+
         scene = _read_scene_cached(str(path))
-        names = _unique([safe_name(s.prim_path.rsplit("/", 1)[-1]) for s in scene], [safe_name(s.prim_path.strip("/").replace("/", "_")) for s in scene], str(path))
+        names = scene_object_names(scene, path)
         return [ObjectEntry(n, "usd", f"{path}:{s.prim_path}", diameter, **kw) for n, s in zip(names, scene)]
     if path.is_file() and path.suffix.lower() in MESH_SUFFIXES:
         return [ObjectEntry(safe_name(path.stem), "file", str(path), diameter, **kw)]

@@ -41,6 +41,7 @@ class SceneObject:
     friction: float | None
     diameter: float | None
     mass: float | None = None  # kg (physics:mass), where authored
+    error: str | None = None  # read_scene(collect_errors=True): why this prim could not be read
 
 
 def _pxr():
@@ -147,8 +148,13 @@ def _time(stage, Usd):
     return Usd.TimeCode(stage.GetStartTimeCode()) if stage.HasAuthoredTimeCodeRange() else Usd.TimeCode.EarliestTime()
 
 
-def read_scene(path: str | Path) -> list[SceneObject]:
-    """All object prims of a stage, in traversal order (see the module doc for the convention)."""
+def read_scene(path: str | Path, collect_errors: bool = False) -> list[SceneObject]:
+    """All object prims of a stage, in traversal order (see the module doc for the convention).
+
+    A prim that cannot be read (no mesh, NaN points, a bad attribute) raises :class:`SceneError`;
+    with ``collect_errors`` it comes back with empty geometry and the message in ``error`` (a
+    dataset over the stage then records that object as failed and goes on with the others).
+    """
     Usd, UsdGeom, UsdPhysics, _, _ = _pxr()
     path = Path(path)
     stage = _open_stage(path)
@@ -164,55 +170,88 @@ def read_scene(path: str | Path) -> list[SceneObject]:
         if not _is_object(prim, UsdPhysics):
             continue
         it.PruneChildren()
-        ppath = str(prim.GetPath())
-        verts, faces, n = [], [], 0
-        for sub in Usd.PrimRange(prim, proxies):
-            if not sub.IsA(UsdGeom.Mesh):
-                continue
-            mesh = UsdGeom.Mesh(sub)
-            pts = mesh.GetPointsAttr().Get(t)
-            counts = mesh.GetFaceVertexCountsAttr().Get(t)
-            idx = mesh.GetFaceVertexIndicesAttr().Get(t)
-            spath = str(sub.GetPath())
-            if pts is None or counts is None or idx is None or len(pts) == 0 or len(counts) == 0 or len(idx) == 0:
-                raise SceneError(f"{spath}: mesh prim has no points or no faces")
-            pts = np.asarray(pts, dtype=np.float64)
-            if not np.all(np.isfinite(pts)):
-                raise SceneError(f"{spath}: {int((~np.isfinite(pts)).any(1).sum())} points with NaN or inf coordinates")
-            idx = np.asarray(idx, dtype=np.int64)
-            if idx.min() < 0 or idx.max() >= len(pts):
-                raise SceneError(f"{spath}: faceVertexIndices out of range [0, {len(pts)})")
-            M = np.array(cache.GetLocalToWorldTransform(sub), dtype=np.float64)  # row-vector convention
-            p = (np.c_[pts, np.ones(len(pts))] @ M)[:, :3] * mpu @ rot
-            tri = _triangulate(np.asarray(counts, dtype=np.int64), idx, spath, p)
-            verts.append(p)
-            faces.append(tri + n)
-            n += len(pts)
-        if not verts:
-            raise SceneError(f"{ppath}: object prim has no UsdGeom.Mesh at or below it")
-        density, dname = _attr(prim, "physics:density", t), "physics:density"
-        if density is None or density == 0:  # MassAPI's default 0 means "unset"
-            density, dname = _attr(prim, "bimanwarp:density", t), "bimanwarp:density"
-        elif isinstance(density, (int, float)):
-            density = float(f"{float(density) * kpu / mpu**3:.7g}")  # stage units -> kg/m^3, to the float attribute's 7 digits
-        mass = _attr(prim, "physics:mass", t)
-        mass = None if mass is None or mass == 0 else (float(f"{float(mass) * kpu:.7g}") if isinstance(mass, (int, float)) else mass)
-        friction = _attr(prim, "bimanwarp:friction", t)
-        diameter = _attr(prim, "bimanwarp:diameter", t)
-        for k, v in ((dname, density), ("physics:mass", mass), ("bimanwarp:friction", friction), ("bimanwarp:diameter", diameter)):
-            if v is not None and not (isinstance(v, (int, float)) and np.isfinite(v) and v > (0 if k != "bimanwarp:friction" else -1e-12)):
-                raise SceneError(f"{ppath}: {k} must be a positive number, got {v!r}")
-        objects.append(SceneObject(ppath, np.concatenate(verts), np.concatenate(faces), density, friction, diameter, mass))
+        try:
+            objects.append(_read_object_prim(prim, t, cache, mpu, kpu, rot, proxies))
+        except SceneError as e:
+            if not collect_errors:
+                raise
+            empty = np.zeros((0, 3))
+            objects.append(SceneObject(str(prim.GetPath()), empty, empty.astype(np.int64), None, None, None, error=str(e)))
     if not objects:
         raise SceneError(f"{path}: no object prims found (mark a prim with bimanwarp:object = true or UsdPhysics.RigidBodyAPI)")
     return objects
 
 
-def _object_names(objs: list[SceneObject], where) -> list[str]:
-    """Each object prim's leaf name; where two share one, their full prim paths (``/World/a/ball``)."""
-    from .library import _unique
+def _read_object_prim(prim, t, cache, mpu: float, kpu: float, rot: np.ndarray, proxies) -> SceneObject:
+    """One object prim's meshes (metres, Z up, in the stage frame) and attributes (SI units)."""
+    Usd, UsdGeom = _pxr()[:2]
+    ppath = str(prim.GetPath())
+    verts, faces, n = [], [], 0
+    for sub in Usd.PrimRange(prim, proxies):
+        if not sub.IsA(UsdGeom.Mesh):
+            continue
+        mesh = UsdGeom.Mesh(sub)
+        pts = mesh.GetPointsAttr().Get(t)
+        counts = mesh.GetFaceVertexCountsAttr().Get(t)
+        idx = mesh.GetFaceVertexIndicesAttr().Get(t)
+        spath = str(sub.GetPath())
+        if pts is None or counts is None or idx is None or len(pts) == 0 or len(counts) == 0 or len(idx) == 0:
+            raise SceneError(f"{spath}: mesh prim has no points or no faces")
+        pts = np.asarray(pts, dtype=np.float64)
+        if not np.all(np.isfinite(pts)):
+            raise SceneError(f"{spath}: {int((~np.isfinite(pts)).any(1).sum())} points with NaN or inf coordinates")
+        idx = np.asarray(idx, dtype=np.int64)
+        if idx.min() < 0 or idx.max() >= len(pts):
+            raise SceneError(f"{spath}: faceVertexIndices out of range [0, {len(pts)})")
+        M = np.array(cache.GetLocalToWorldTransform(sub), dtype=np.float64)  # row-vector convention
+        p = (np.c_[pts, np.ones(len(pts))] @ M)[:, :3] * mpu @ rot
+        tri = _triangulate(np.asarray(counts, dtype=np.int64), idx, spath, p)
+        verts.append(p)
+        faces.append(tri + n)
+        n += len(pts)
+    if not verts:
+        raise SceneError(f"{ppath}: object prim has no UsdGeom.Mesh at or below it")
+    density, dname = _attr(prim, "physics:density", t), "physics:density"
+    if density is None or density == 0:  # MassAPI's default 0 means "unset"
+        density, dname = _attr(prim, "bimanwarp:density", t), "bimanwarp:density"
+    elif isinstance(density, (int, float)):
+        density = float(f"{float(density) * kpu / mpu**3:.7g}")  # stage units -> kg/m^3, to the float attribute's 7 digits
+    mass = _attr(prim, "physics:mass", t)
+    mass = None if mass is None or mass == 0 else (float(f"{float(mass) * kpu:.7g}") if isinstance(mass, (int, float)) else mass)
+    friction = _attr(prim, "bimanwarp:friction", t)
+    diameter = _attr(prim, "bimanwarp:diameter", t)
+    for k, v in ((dname, density), ("physics:mass", mass), ("bimanwarp:friction", friction), ("bimanwarp:diameter", diameter)):
+        if v is not None and not (isinstance(v, (int, float)) and np.isfinite(v) and v > (0 if k != "bimanwarp:friction" else -1e-12)):
+            raise SceneError(f"{ppath}: {k} must be a positive number, got {v!r}")
+    return SceneObject(ppath, np.concatenate(verts), np.concatenate(faces), density, friction, diameter, mass)
 
-    return _unique([o.prim_path.rsplit("/", 1)[-1] for o in objs], [o.prim_path for o in objs], str(where))
+
+def scene_object_names(scene: list[SceneObject], where) -> list[str]:
+    """The objects' names (file-safe, as dataset shards need): each prim's leaf name, or where two
+    share one, its path with ``_`` for ``/`` (``/World/a/ball`` -> ``World_a_ball``)."""
+    from .library import _unique, safe_name
+
+    return _unique([safe_name(o.prim_path.rsplit("/", 1)[-1]) for o in scene],
+                   [safe_name(o.prim_path.strip("/").replace("/", "_")) for o in scene], str(where), [o.prim_path for o in scene])
+
+
+def scene_object(so: SceneObject, name: str, diameter: float | None = None, density: float | None = None, friction: float | None = None,
+                 cfg: ObjectConfig = DEFAULT.objects, source: str = "", make=make_object) -> ObjectModel:
+    """An object prim as a repaired, scaled :class:`ObjectModel`: ``diameter``/``density``/``friction``
+    override the prim's attributes; ``physics:mass`` (no density given or authored) becomes the
+    density over the repaired volume as authored, so rescaling keeps the material. ``make``:
+    :func:`~bimanwarp.objects.make_object` or a cached equivalent of its signature."""
+    if so.error is not None:
+        raise SceneError(so.error)
+    try:
+        o = make(so.vertices, so.faces, name=name, diameter=diameter if diameter is not None else so.diameter,
+                 density=density if density is not None else so.density, friction=friction if friction is not None else so.friction,
+                 cfg=cfg, source=source)
+    except ObjectError as e:
+        raise SceneError(f"{source}: {e}") from None
+    if density is None and so.density is None and so.mass is not None:
+        o.density = so.mass / (o.volume / o.scale**3)
+    return o
 
 
 def load_scene_objects(path: str | Path, diameter: float | None = None, cfg: ObjectConfig = DEFAULT.objects,
@@ -220,28 +259,17 @@ def load_scene_objects(path: str | Path, diameter: float | None = None, cfg: Obj
     """Object prims of a stage as repaired, scaled :class:`ObjectModel` s.
 
     ``diameter``, ``density`` (kg/m^3), ``friction`` override the prims' attributes. ``select``: only
-    the object of this name (the prim's leaf name; the full prim path where two share a leaf
-    name) or prim path -- the others are not repaired, so a bad prim elsewhere does not stop it.
+    the object of this name (:func:`scene_object_names`) or prim path -- the others are neither read
+    through nor repaired, so a bad prim elsewhere does not stop it.
     """
-    scene = read_scene(path)
-    names = _object_names(scene, path)
+    scene = read_scene(path, collect_errors=True)
+    names = scene_object_names(scene, path)
+    pairs = list(zip(scene, names))
     if select is not None:
-        pick = [i for i, (so, n) in enumerate(zip(scene, names)) if select in (n, so.prim_path)]
-        if not pick:
+        pairs = [(so, n) for so, n in pairs if select in (n, so.prim_path)][:1]
+        if not pairs:
             raise SceneError(f"{path}: no object named {select!r} (have: {', '.join(names)})")
-        scene, names = [scene[pick[0]]], [names[pick[0]]]
-    out = []
-    for so, name in zip(scene, names):
-        try:
-            d = diameter if diameter is not None else so.diameter
-            o = make_object(so.vertices, so.faces, name=name, diameter=d, density=density if density is not None else so.density,
-                            friction=friction if friction is not None else so.friction, cfg=cfg, source=f"{path}:{so.prim_path}")
-            if density is None and so.density is None and so.mass is not None:  # physics:mass over the volume as authored
-                o.density = so.mass / (o.volume / o.scale**3)
-            out.append(o)
-        except ObjectError as e:
-            raise SceneError(f"{path}:{so.prim_path}: {e}") from None
-    return out
+    return [scene_object(so, n, diameter, density, friction, cfg, f"{path}:{so.prim_path}") for so, n in pairs]
 
 
 def _init_world(stage, meters_per_unit: float = 1.0):

@@ -375,3 +375,126 @@ def test_joint_entropy_known_distributions():
     assert np.log(100) - 0.01 < h < np.log(100) and s < 0.005
     with pytest.raises(BimanwarpError):
         joint_entropy(np.zeros((0, 3)), lo, hi)
+
+
+def test_a_failed_run_keeps_the_finished_objects(tmp_path, reference):
+    out = tmp_path / "ds"
+    shutil.copytree(reference, out)
+    s = D.run_dataset(SOURCE, N, out, steps=STEPS, seed=SEED, device="cpu", density=-1.0)  # a bad option: every object fails
+    assert sorted(s.failed) == sorted(NAMES) and not s.done
+    m = D.read_manifest(out)
+    assert sorted(m["objects"]) == sorted(NAMES) and sorted(m["failed"]) == sorted(NAMES)  # the finished shards stay
+    s = D.run_dataset(SOURCE, N, out, steps=STEPS, seed=SEED, device="cpu")  # the corrected command redoes nothing
+    assert s.skipped == NAMES and not s.done and not D.read_manifest(out)["failed"]
+    _same_as_reference(out, reference)
+
+
+def test_one_writer_per_folder(tmp_path, reference):
+    out = tmp_path / "ds"
+    with D.dataset_lock(out):  # another process writing it
+        with pytest.raises(BimanwarpError, match=r"pid \d+ on .* is writing this dataset.*own --out"):
+            D.run_dataset(SOURCE, N, out, steps=STEPS, seed=SEED, device="cpu")
+        with pytest.raises(BimanwarpError, match="is writing this dataset"):
+            D.merge([reference], out)
+    assert not (out / "manifest.json").exists()
+    D.merge([reference], out)  # released: the folder is free again
+    assert sorted(D.read_manifest(out)["objects"]) == sorted(NAMES)
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(BimanwarpError, match="not a folder"):
+        D.run_dataset(SOURCE, N, tmp_path / "file", steps=STEPS, device="cpu")
+
+
+def test_a_bad_prim_fails_its_object_only(tmp_path):
+    import trimesh
+
+    from bimanwarp.usd import write_object_stage
+
+    s = trimesh.creation.icosphere(subdivisions=2, radius=0.1)
+    v = s.vertices.copy()
+    v[0] = np.nan
+    stage = write_object_stage(tmp_path / "scene.usda", [("good", s.vertices, s.faces, {}), ("bad", v, s.faces, {})])
+    r = D.run_dataset(stage, 1, tmp_path / "ds", steps=1, seed=0, device="cpu")
+    assert r.done == ["good"] and list(r.failed) == ["bad"] and "NaN" in r.failed["bad"]
+
+
+def test_manifest_entries_stay_inside_the_folder(tmp_path, reference):
+    from bimanwarp.objects import make_object
+
+    bad = tmp_path / "bad"
+    shutil.copytree(reference, bad)
+    m = json.loads((bad / "manifest.json").read_text())
+    m["objects"]["../../escaped"] = m["objects"].pop("tub_000")
+    (bad / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(BimanwarpError, match="not a dataset object"):
+        D.read_manifest(bad)
+    with pytest.raises(BimanwarpError, match="not a dataset object"):
+        D.merge([bad], tmp_path / "dest")
+    assert not list(tmp_path.glob("*.npz")) and not (tmp_path / "escaped.npz").exists()
+    import trimesh
+
+    b = trimesh.creation.box((0.2, 0.1, 0.1))
+    with pytest.raises(BimanwarpError, match="file-safe"):
+        D.run_dataset([make_object(b.vertices, b.faces, name="../x")], 1, tmp_path / "ds", steps=1, device="cpu")
+
+
+def _flip_member(path, member):
+    """XOR bytes in the middle of a zip member's compressed data (a bad disk block)."""
+    import zipfile
+
+    with zipfile.ZipFile(path) as z:
+        info = z.getinfo(member)
+    raw = bytearray(Path(path).read_bytes())
+    n_name, n_extra = int.from_bytes(raw[info.header_offset + 26: info.header_offset + 28], "little"), \
+        int.from_bytes(raw[info.header_offset + 28: info.header_offset + 30], "little")
+    start = info.header_offset + 30 + n_name + n_extra
+    for i in range(start + 4, start + 12):
+        raw[i] ^= 0xFF
+    Path(path).write_bytes(bytes(raw))
+
+
+def test_flipped_bits_are_errors_or_rebuilds(tmp_path, reference, monkeypatch):
+    import zipfile
+
+    from bimanwarp.library import list_objects
+
+    shard = tmp_path / "s.npz"
+    shutil.copy(reference / "shards" / "tub_000.npz", shard)
+    member = max(zipfile.ZipFile(shard).infolist(), key=lambda i: i.compress_size).filename
+    _flip_member(shard, member)
+    with pytest.raises(BimanwarpError, match="not a readable"):
+        D.load_shard(shard)
+    cache = tmp_path / "cache"
+    monkeypatch.setenv(CACHE_ENV, str(cache))
+    (e,) = list_objects("library:tub_000")
+    first = e.load()
+    (entry,) = list((cache / "objects").glob("*.npz"))
+    _flip_member(entry, "vertices.npy")
+    again = e.load()  # rebuilt, not a zlib traceback
+    np.testing.assert_array_equal(again.vertices, first.vertices)
+
+
+def test_names_of_files_and_long_names(tmp_path):
+    import trimesh
+
+    from bimanwarp.library import atomic_write_bytes, list_objects, safe_name
+
+    folder = tmp_path / "m"
+    folder.mkdir()
+    b = trimesh.creation.box((0.2, 0.1, 0.1))
+    for n in ("杯子.obj", "碗.obj", "盆.stl", "a b.obj", "a#b.obj"):
+        b.export(folder / n)
+    names = [e.name for e in list_objects(folder)]
+    assert len(set(names)) == 5 and all(safe_name(n) == n for n in names), names
+    long = tmp_path / ("x" * 250 + ".npz")  # a legal file name whose temp name would not be
+    atomic_write_bytes(long, b"data")
+    assert long.read_bytes() == b"data" and not list(tmp_path.glob(".*tmp*"))
+
+
+def test_pack_formats(tmp_path, reference):
+    D.pack(reference, tmp_path / "a.tar.xz")
+    with tarfile.open(tmp_path / "a.tar.xz", "r:xz") as tf:  # xz indeed, not a plain tar so named
+        assert any(n.endswith("manifest.json") for n in tf.getnames())
+    with pytest.raises(BimanwarpError, match="pack writes"):
+        D.pack(reference, tmp_path / "a.zip")
+    with pytest.raises(BimanwarpError, match="N >= 1"):
+        D.run_dataset("library:0", 1, tmp_path / "none", steps=1, device="cpu")

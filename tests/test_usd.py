@@ -268,7 +268,7 @@ def test_select_one_object_exclusion_and_shared_leaf_names(tmp_path):
         x.CreateAttribute("bimanwarp:object", Sdf.ValueTypeNames.Bool).Set(True)
         _mesh(stage, f"/World/{parent}/ball/mesh", s.vertices * (1 if parent == "a" else 1.5), [3] * len(s.faces), s.faces.ravel())
     stage.GetRootLayer().Save()
-    assert [o.name for o in load_scene_objects(tmp_path / "dup.usda")] == ["/World/a/ball", "/World/b/ball"]
+    assert [o.name for o in load_scene_objects(tmp_path / "dup.usda")] == ["World_a_ball", "World_b_ball"]
     (o,) = load_scene_objects(tmp_path / "dup.usda", select="/World/b/ball")
     assert o.diameter == pytest.approx(0.3, rel=1e-3)
 
