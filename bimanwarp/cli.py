@@ -6,6 +6,8 @@ import argparse
 import sys
 import time
 
+from pathlib import Path
+
 from dataclasses import replace
 
 import numpy as np
@@ -105,6 +107,34 @@ def _pick_object(args):
     return objs[0]
 
 
+#: --oversample's upper bound: K x n chains are simulated at once
+MAX_OVERSAMPLE = 64
+
+
+def _check_seed(seed: int) -> None:
+    if not 0 <= int(seed) < 2**63:
+        raise BimanwarpError(f"--seed must be in [0, 2**63), got {seed}")
+
+
+def _check_outputs(paths, inputs=()) -> None:
+    """Before any work: each output path is not a folder, not one of the ``inputs``, and its folder
+    can be made and written (one clear error instead of a traceback after the synthesis)."""
+    import os
+    from pathlib import Path
+
+    ins = {Path(p).resolve() for p in inputs if p}
+    for p in map(Path, paths):
+        if p.is_dir():
+            raise BimanwarpError(f"{p}: is a folder; give a file name")
+        if p.resolve() in ins:
+            raise BimanwarpError(f"{p}: is an input of this command; write the output elsewhere")
+        parent = p.parent
+        while not parent.exists() and parent != parent.parent:
+            parent = parent.parent
+        if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+            raise BimanwarpError(f"{p}: cannot write there ({parent} is not a writable folder)")
+
+
 def _default_batch(device: str) -> int:
     return 1024 if device.startswith("cuda") else 8
 
@@ -131,10 +161,15 @@ def cmd_synth(args) -> int:
         raise BimanwarpError(f"--batch must be at least 1, got {batch}")
     if steps < 0:
         raise BimanwarpError(f"--steps must be >= 0, got {steps}")
+    _check_seed(args.seed)
+    if args.report_every < 1:
+        raise BimanwarpError(f"--report-every must be at least 1, got {args.report_every}")
     cfg = _synthesis_config(args)
     out = Path(args.out)
     if out.suffix not in (".usda", ".usdc", ".usd"):
         raise BimanwarpError(f"--out must end in .usda, .usdc or .usd, got {out}")
+    png = None if args.plot is None else (Path(args.plot) if args.plot else out.with_suffix(".png"))
+    _check_outputs([out, out.with_suffix(".npz")] + ([png] if png else []), inputs=[args.usd, args.mesh])
     obj = _pick_object(args)
     hands = HandPair(device=device)
     chains = f" (best of {candidate_count(batch, cfg.mala.oversample)} chains by {cfg.mala.select_by})" if cfg.mala.oversample > 1 else ""
@@ -153,6 +188,9 @@ def cmd_synth(args) -> int:
                             history=history)
     dt = time.perf_counter() - t0
 
+    if len(grasps) == 0:
+        raise BimanwarpError(f"every grasp was non-finite ({grasps.meta.get('dropped_nonfinite', '?')} dropped); nothing to write "
+                             "(an energy weight too large for float32?)")
     t = Table(title=f"{len(grasps)} grasps of {obj.name} after {steps} steps ({dt:.1f} s, {len(grasps) / dt:.2f} grasps/s)")
     t.add_column("term")
     for col in ("mean", "median", "min", "max"):
@@ -169,22 +207,22 @@ def cmd_synth(args) -> int:
     )
     if "selection" in grasps.meta:
         sel = grasps.meta["selection"]
-        crit = "lowest E_fc" if sel.get("by") == "fc" else "lowest energy"
-        con.print(f"oversampling: {sel['candidates']} candidates, the {sel['kept']} of {crit} kept after step {sel['at_step']} "
+        by = sel.get("by")
+        crit = {"fc": "the {kept} of lowest E_fc", "energy": "the {kept} of lowest energy"}.get(
+            by, "the {kept} passing the validator's geometric check first ({passed} of the candidates passed, {kept_passed} of the kept), then by lowest E_fc")
+        crit = crit.format(kept=sel["kept"], passed=sel.get("candidates_passed", "?"), kept_passed=sel.get("kept_passed", "?"))
+        con.print(f"oversampling: {sel['candidates']} candidates, {crit}, kept after step {sel['at_step']} "
                   f"(kept energy <= {sel['energy_cutoff']:.3g}; candidates up to {sel['candidate_max_energy']:.3g})")
     if grasps.meta.get("rejected_nonfinite"):
         con.print(f"[yellow]{grasps.meta['rejected_nonfinite']} non-finite proposals were rejected; "
                   f"{grasps.meta['dropped_nonfinite']} grasps never became finite and were dropped[/]")
-    if len(grasps) == 0:
-        raise BimanwarpError("every grasp was non-finite; nothing to write")
     npz = grasps.save_npz(out.with_suffix(".npz"))  # the numbers first: they survive a failing USD write
     write_grasps(out, grasps, hands=hands, layout=args.layout)
     con.print(f"wrote {out} ({args.layout} layout) and {npz}")
     if args.validate:
         _run_validation(con, obj, grasps, args, out, npz)
-    if args.plot is not None:
-        png = Path(args.plot) if args.plot else out.with_suffix(".png")
-        _plot_history(history, png, title=f"{obj.name}: {batch} grasps on {device}")
+    if png is not None:
+        _plot_history(history, png, title=f"{obj.name}: {batch} grasps on {device}", energy_cfg=cfg.energy)
         con.print(f"wrote {png}")
     return 0
 
@@ -200,8 +238,8 @@ def _synthesis_config(args):
         raise BimanwarpError(f"--preload must be in [0, 0.005) m, got {flag['preload']}")
     if flag["hard_penetration"] is not None and not flag["hard_penetration"] >= 0:  # also NaN
         raise BimanwarpError(f"--hard-penetration must be >= 0 m, got {flag['hard_penetration']}")
-    if flag["oversample"] is not None and not flag["oversample"] >= 1:  # also NaN
-        raise BimanwarpError(f"--oversample must be >= 1, got {flag['oversample']}")
+    if flag["oversample"] is not None and not 1 <= flag["oversample"] <= MAX_OVERSAMPLE:  # also NaN, inf
+        raise BimanwarpError(f"--oversample must be in [1, {MAX_OVERSAMPLE}], got {flag['oversample']}")
     if flag["select_step"] is not None and flag["select_step"] < 0:
         raise BimanwarpError(f"--select-step must be >= 0, got {flag['select_step']}")
 
@@ -226,7 +264,7 @@ def _weight_overrides(items) -> dict:
             one = parse_overrides(item, EnergyWeights)[0]
         except ValueError:
             one = {}
-        if not one or not all(np.isfinite(v) and v >= 0 for v in one.values()):
+        if not one or not all(0 <= v <= float(np.finfo(np.float32).max) for v in one.values()):  # also NaN; the energy is float32
             names = ", ".join(f.name for f in fields(EnergyWeights))
             raise BimanwarpError(f"--weight takes NAME=VALUE with NAME one of {names} and VALUE >= 0, got {item!r}")
         out.update(one)
@@ -322,6 +360,8 @@ def cmd_sample(args) -> int:
     out = Path(args.out)
     if out.suffix not in (".usda", ".usdc", ".usd"):
         raise BimanwarpError(f"--out must end in .usda, .usdc or .usd, got {out}")
+    _check_seed(args.seed)
+    _check_outputs([out, out.with_suffix(".npz")], inputs=[args.usd, args.mesh])
     device = resolve_device(args.device)
     obj = _pick_object(args)
 
@@ -344,13 +384,17 @@ def cmd_sample(args) -> int:
     return 0
 
 
-def _validation_config(args):
-
+def _validation_config(args, obj=None):
+    """The validation Config of the command's flags. The lift test's density: --density, else the
+    object's own (``obj``: synth's object or the grasp file's, so that ``synth --validate`` and a
+    later ``validate`` of its file agree; 2500 unless a --density, scene or file says otherwise).
+    --random-rotations' directions are seeded by --seed (synth's seed; validate's own flag)."""
     from .config import DEFAULT_VALIDATION, STRICT_VALIDATION
 
     base = STRICT_VALIDATION if getattr(args, "protocol", "paper") == "strict" else DEFAULT_VALIDATION
     lift = base.lift
-    over = {k: v for k, v in (("density", args.density), ("friction", args.friction), ("close_fingers", args.close_fingers),
+    density = args.density if args.density is not None or obj is None else float(obj.density)
+    over = {k: v for k, v in (("density", density), ("friction", args.friction), ("close_fingers", args.close_fingers),
                               ("target_ramp", getattr(args, "target_ramp", None))) if v is not None}
     for k, v in over.items():
         if not np.isfinite(v) or v < 0 or (k == "density" and v == 0):
@@ -376,7 +420,7 @@ def _run_validation(con, obj, grasps, args, usd_path, npz_path):
     from .usd import write_grasp_arrays
     from .validate import validate
 
-    cfg = _validation_config(args)
+    cfg = _validation_config(args, obj)
     strict = hasattr(cfg.lift, "force_per_kg")
     what = (f"strict protocol: squeeze, then {cfg.lift.force_per_kg:g} N/kg external force" if strict
             else f"paper protocol: gravity {cfg.lift.gravity:g} m/s^2")
@@ -400,9 +444,15 @@ def _run_validation(con, obj, grasps, args, usd_path, npz_path):
     if npz_path is not None and npz_path.exists():
         with np.load(npz_path, allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
-        tmp = npz_path.with_name(npz_path.name + ".tmp.npz")
-        np.savez(tmp, **{**data, **arrays})
-        os.replace(tmp, npz_path)
+        pose = data.get("pose")
+        if pose is None or pose.shape != grasps.pose.shape or not np.allclose(pose, grasps.pose, atol=1e-6):
+            # g.usda and g.usdc share g.npz: never append one file's verdicts to another's grasps
+            con.print(f"[yellow]{npz_path} holds other grasps than {usd_path}; its results were not written there[/]")
+            npz_path = None
+        else:
+            tmp = npz_path.with_name(npz_path.name + ".tmp.npz")
+            np.savez(tmp, **{**data, **arrays})
+            os.replace(tmp, npz_path)
     con.print(f"results written to {', '.join(str(p) for p in (usd_path, npz_path) if p is not None)}")
     return res
 
@@ -430,9 +480,10 @@ def cmd_validate(args) -> int:
             index = int(args.record[0])
         except ValueError:
             raise BimanwarpError(f"--record N OUT.usda: N must be a grasp index, got {args.record[0]!r}") from None
-        cfg = _validation_config(args)
+        cfg = _validation_config(args, obj)
         if Path(args.record[1]).suffix not in (".usda", ".usdc", ".usd"):  # before the simulation, not after it
             raise BimanwarpError(f"--record N OUT: OUT must end in .usda, .usdc or .usd, got {args.record[1]!r}")
+        _check_outputs([args.record[1]], inputs=[path, npz_path])
         traj, labels = record_grasp(obj, grasps, index, cfg, device=args.device)
         out = write_recording(args.record[1], grasps, index, traj, labels, directions=cfg.lift.directions)
         con.print(f"wrote {out}: grasp {index}, {len(cfg.lift.directions)} trials side by side, {traj.shape[0] - 1} time codes at 60 per second")
@@ -590,7 +641,7 @@ def cmd_render(args) -> int:
     return 0
 
 
-def _plot_history(history, png, title=""):
+def _plot_history(history, png, title="", energy_cfg=None):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -599,7 +650,7 @@ def _plot_history(history, png, title=""):
     from .energy import term_weights
 
     steps = [h[0] for h in history]
-    w = term_weights()  # synth is bimanual
+    w = term_weights() if energy_cfg is None else term_weights(energy_cfg)  # synth is bimanual; the run's --weight
     fig, ax = plt.subplots(figsize=(7, 4.2), dpi=120)
     ax.plot(steps, [h[1] for h in history], "k-", lw=2, label="total")
     for name in w:
@@ -613,6 +664,7 @@ def _plot_history(history, png, title=""):
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
+    Path(png).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(png)
     plt.close(fig)
 
@@ -711,8 +763,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("validate", help="validate grasps (grasps.usda or .npz) in Newton: lift test + penetration check")
     p.add_argument("grasps", help="a grasp stage written by synth/sample, or its .npz")
     p.add_argument("--device", help='"cpu", "cuda", ... (default: CUDA if present)')
-    p.add_argument("--density", type=float, help="override the protocol's density (kg/m^3, default 2500)")
+    p.add_argument("--density", type=float, help="the lift test's density (kg/m^3; default: the file's object density, 2500 unless set)")
     p.add_argument("--record", nargs=2, metavar=("N", "OUT"), help="instead: simulate grasp N and write its motion in every trial as time samples to OUT (.usda/.usdc)")
+    p.add_argument("--seed", type=int, default=0, help="seed of --random-rotations' directions (synth's --seed gives the same ones)")
     _add_validation_args(p)
     p.set_defaults(func=cmd_validate)
 

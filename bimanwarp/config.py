@@ -505,11 +505,18 @@ def parse_overrides(text: str, *classes) -> tuple[dict, ...]:
             raise ValueError(f"{item!r}: {key} is a field of {' and '.join(owners[key])}; write {' or '.join(o + '.' + key for o in owners[key])}")
         else:
             i, typ = kinds[key]
+        optional = typ.endswith("| None")
+        typ = typ.removesuffix("| None").strip()
+        if typ not in ("int", "float", "bool", "str"):  # tuples and the like: not one word of a KEY=VALUE list
+            raise ValueError(f"{item!r}: {key} ({typ}) cannot be set from KEY=VALUE")
+        if optional and val.lower() == "none":
+            out[i][key] = None
+            continue
         if typ == "bool" and val.lower() not in ("true", "false", "1", "0"):
             raise ValueError(f"{item!r}: {key} takes true or false")
         try:
             out[i][key] = (int(val) if typ == "int" else float(val) if typ == "float"
                            else val.lower() in ("true", "1") if typ == "bool" else val)
         except ValueError:
-            raise ValueError(f"{item!r}: {key} takes a value of type {typ}") from None
+            raise ValueError(f"{item!r}: {key} takes a value of type {typ}" + (" or none" if optional else "")) from None
     return out

@@ -20,6 +20,7 @@ import warp as wp
 
 from .config import DEFAULT, SELECT_BY, MalaConfig
 from .energy import Energy
+from .errors import BimanwarpError
 from .grasps import ENERGY_TERMS
 from .kernels import mala as K
 
@@ -185,6 +186,8 @@ class MalaOptimizer:
 
     def run(self, steps: int, callback=None, every: int = 50) -> None:
         """Run ``steps`` steps; ``callback(StepStats)`` every ``every`` steps (the only host syncs)."""
+        if int(every) < 1:
+            raise BimanwarpError(f"report every must be at least 1 step, got {every}")
         self._last_stats_step = self.steps_done
         done = 0
         while done < steps:
@@ -208,6 +211,8 @@ def clean_mask(terms: dict[str, np.ndarray], thresholds=DEFAULT.thresholds) -> n
 
 def candidate_count(n: int, oversample: float) -> int:
     """Chains (or samples) drawn for ``n`` returned grasps at ``oversample`` K: ceil(K n)."""
+    if not (np.isfinite(oversample) and oversample >= 1):
+        raise BimanwarpError(f"oversample must be a finite number >= 1, got {oversample}")
     return n if oversample == 1.0 else int(np.ceil(n * oversample - 1e-9))
 
 

@@ -181,3 +181,73 @@ def test_usd_object_choice_and_density_override(tmp_path, monkeypatch):
     o = _pick_object(args)  # the open bowl beside it is not repaired
     assert (o.name, o.density) == ("ball", 500.0)
     assert main(["inspect", "--usd", str(p), "--device", "cpu"]) == 2  # all objects: the bowl's error, no traceback
+
+
+def test_synth_refuses_bad_values_and_outputs_before_any_work(tmp_path, monkeypatch, capsys):
+    import bimanwarp.optimize as O
+    from bimanwarp.assets import demo_scene_path
+
+    def never(*a, **k):
+        raise AssertionError("synthesized before the arguments were checked")
+
+    monkeypatch.setattr(O, "synthesize", never)
+    (tmp_path / "dir.usda").mkdir()
+    scene = tmp_path / "scene.usda"
+    scene.write_bytes(demo_scene_path().read_bytes())
+    base = ["synth", "--batch", "1", "--steps", "1", "--device", "cpu"]
+    for extra, msg in ((["--seed", "-1"], "--seed"), (["--oversample", "inf"], "--oversample"), (["--report-every", "0"], "--report-every"),
+                       (["--weight", "pen=1e39"], "--weight"), (["--out", str(tmp_path / "dir.usda")], "is a folder"),
+                       (["--usd", str(scene), "--out", str(scene)], "is an input"),
+                       (["--out", str(tmp_path / "g.usda"), "--plot", str(tmp_path / "dir.usda")], "is a folder")):
+        assert main(base + extra) == 2, extra
+        assert msg in capsys.readouterr().err, extra
+    assert scene.read_bytes() == demo_scene_path().read_bytes()
+
+
+def test_validate_settings_follow_the_file_and_never_mix_files(tmp_path, hand_pair, capsys):
+    from dataclasses import replace as dc_replace
+
+    from bimanwarp.cli import _validation_config, build_parser
+    from bimanwarp.grasps import GraspSet
+    from bimanwarp.validate import trial_directions
+    from tests.grasp_files import box_grasps
+
+    g = box_grasps(hand_pair)
+    obj = dc_replace(g.object_model(), density=1000.0)
+    args = build_parser().parse_args(["validate", "g.usda"])
+    assert _validation_config(args, obj).lift.density == 1000.0  # the file's object, as synth --validate used
+    args = build_parser().parse_args(["validate", "g.usda", "--density", "700"])
+    assert _validation_config(args, obj).lift.density == 700.0
+    synth = build_parser().parse_args(["synth", "--seed", "3", "--validate", "--random-rotations", "2"])
+    again = build_parser().parse_args(["validate", "g.usda", "--seed", "3", "--random-rotations", "2"])
+    assert _validation_config(synth, obj).lift.directions == _validation_config(again, obj).lift.directions
+    assert _validation_config(again, obj).lift.directions[6:] == tuple(tuple(float(x) for x in d) for d in trial_directions(2, seed=3))[6:]
+    # --record OUT must not be the grasp file it reads
+    from bimanwarp.usd import write_grasps
+
+    usd = write_grasps(tmp_path / "g.usda", g, hands=hand_pair)
+    assert main(["validate", str(usd), "--record", "0", str(usd), "--device", "cpu"]) == 2
+    assert "is an input" in capsys.readouterr().err
+    # g.usda beside a g.npz of other grasps (g.usdc's): the npz is left alone
+    GraspSet.save_npz(g.select([0]), tmp_path / "g.npz")
+    before = (tmp_path / "g.npz").read_bytes()
+    from bimanwarp import cli
+
+    class Res:
+        def summary(self):
+            return {"seconds": 0.0, "device": "cpu", "success": 0, "success_rate": 0.0, "failures": {}, "held_rate": 0.0,
+                    "trial_success_rate": [0.0] * 6}
+
+        def as_arrays(self):
+            return {"valid_success": np.zeros(len(g), bool)}
+
+    import bimanwarp.validate as V
+
+    orig = V.validate
+    V.validate = lambda *a, **k: Res()
+    try:
+        cli._run_validation(cli._console(), obj, g, build_parser().parse_args(["validate", str(usd)]), usd, tmp_path / "g.npz")
+    finally:
+        V.validate = orig
+    assert (tmp_path / "g.npz").read_bytes() == before
+    assert "holds other grasps" in " ".join(capsys.readouterr().out.split())

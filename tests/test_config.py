@@ -44,3 +44,13 @@ def test_parse_overrides_refuses_a_field_of_two_classes():
     for bad in ("C.threshold=1", "A.seed=1", "B.seed="):
         with pytest.raises(ValueError, match="is not KEY=VALUE"):
             parse_overrides(bad, A, B)
+
+
+def test_parse_overrides_optional_and_unsupported_fields():
+    mala, = parse_overrides("select_step=2", MalaConfig)
+    assert mala == {"select_step": 2} and isinstance(mala["select_step"], int)
+    assert parse_overrides("select_step=none", MalaConfig) == ({"select_step": None},)
+    with pytest.raises(ValueError, match="cannot be set from KEY=VALUE"):
+        parse_overrides("hard_terms=selfpen", MalaConfig)
+    with pytest.raises(ValueError, match="or none"):
+        parse_overrides("select_step=x", MalaConfig)
