@@ -144,7 +144,9 @@ def _pose_array(grasps, hands: HandPair) -> np.ndarray:
     if pose.ndim != 2 or pose.shape[1] != hands.pose_dim:
         raise BimanwarpError(f"grasps must be a GraspSet or a (B, {hands.pose_dim}) pose array, got shape {pose.shape}")
     if not np.all(np.isfinite(pose)):
-        raise BimanwarpError("grasp poses contain NaN or inf")
+        bad = np.flatnonzero(~np.isfinite(pose).all(1))
+        raise BimanwarpError(f"{len(bad)} of {len(pose)} grasp poses contain NaN or inf (grasps {', '.join(map(str, bad[:8]))}"
+                             f"{', ...' if len(bad) > 8 else ''}); drop them first (GraspSet.select)")
     return pose
 
 
