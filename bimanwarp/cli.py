@@ -509,6 +509,19 @@ def cmd_dataset(args) -> int:
             raise BimanwarpError("usage: bimanwarp dataset pack DIR OUT.tar")
         con.print(f"wrote {pack(args.paths[0], args.paths[1])}")
         return 0
+    if args.action == "verify":
+        if len(args.paths) != 1:
+            raise BimanwarpError("usage: bimanwarp dataset verify DIR")
+        from .dataset import existing_manifest, verify_dataset
+
+        existing_manifest(args.paths[0])
+        res = verify_dataset(args.paths[0])
+        bad = {n: p for n, p in res.items() if p}
+        for n, p in sorted(bad.items()):
+            con.print(f"[red]{n}[/]: {p}")
+        con.print(f"{args.paths[0]}: {len(res) - len(bad)} of {len(res)} shards check out"
+                  + (" -- rerun the dataset command to redo the others" if bad else ""))
+        return 1 if bad else 0
     if args.action == "export":
         if len(args.paths) != 1:
             raise BimanwarpError("usage: bimanwarp dataset export DIR --usd [--names a,b] [--max-grasps N]")
@@ -517,7 +530,7 @@ def cmd_dataset(args) -> int:
             con.print(f"wrote {p}")
         return 0
     if args.paths:
-        raise BimanwarpError(f"unexpected arguments {args.paths}; did you mean `dataset export`, `dataset pack` or `dataset merge`?")
+        raise BimanwarpError(f"unexpected arguments {args.paths}; did you mean `dataset export`, `dataset pack`, `dataset merge` or `dataset verify`?")
     if not args.out:
         raise BimanwarpError("--out DIR is required")
     if args.grasps_per_object < 1:
@@ -771,7 +784,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("dataset", help="many objects x many grasps into resumable shards; `dataset export DIR`, `dataset pack DIR OUT.tar`, "
                                        "`dataset merge SRC... --out DIR`")
-    p.add_argument("action", nargs="?", choices=("export", "pack", "merge"), help="omit to build or resume a dataset")
+    p.add_argument("action", nargs="?", choices=("export", "pack", "merge", "verify"), help="omit to build or resume a dataset; "
+                   "verify DIR: every shard against the manifest (hash, count, config), rc 1 if one is bad")
     p.add_argument("paths", nargs="*")
     p.add_argument("--objects", default="library", help="library[:N], a folder of meshes, a mesh file or a USD stage")
     p.add_argument("--grasps-per-object", type=int, default=1024)

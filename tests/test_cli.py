@@ -44,6 +44,14 @@ def test_dataset_cli_resume_export_pack_and_diversity(tmp_path, capsys):
     assert "H_mean" in capsys.readouterr().out
     assert main(["dataset", "pack", str(out)]) == 2
     assert main(["experiment", "diversity", "--data", str(out), "--successful"]) == 2  # not validated
+    capsys.readouterr()
+    assert main(["dataset", "verify", str(out)]) == 0
+    assert "2 of 2 shards check out" in " ".join(capsys.readouterr().out.split())  # rich wraps lines
+    shard = sorted((out / "shards").glob("*.npz"))[0]
+    shard.write_bytes(shard.read_bytes()[:-10])  # a damaged shard
+    assert main(["dataset", "verify", str(out)]) == 1
+    assert shard.stem in " ".join(capsys.readouterr().out.split())
+    assert main(["dataset", "verify", str(tmp_path)]) == 2  # not a dataset folder
 
 
 def test_synth_validate_and_validate_cli(tmp_path, capsys):
