@@ -337,7 +337,9 @@ def _holds_lock(fn):
 
     @functools.wraps(fn)
     def locked(*args, **kwargs):
-        with dataset_lock(sig.bind(*args, **kwargs).arguments["out_dir"]):
+        bound = sig.bind(*args, **kwargs)
+        bound.apply_defaults()  # out_dir left at its default is still the folder written
+        with dataset_lock(bound.arguments["out_dir"]):
             return fn(*args, **kwargs)
 
     return locked

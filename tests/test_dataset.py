@@ -389,7 +389,7 @@ def test_a_failed_run_keeps_the_finished_objects(tmp_path, reference):
     _same_as_reference(out, reference)
 
 
-def test_one_writer_per_folder(tmp_path, reference):
+def test_one_writer_per_folder(tmp_path, reference, monkeypatch):
     out = tmp_path / "ds"
     with D.dataset_lock(out):  # another process writing it
         with pytest.raises(BimanwarpError, match=r"pid \d+ on .* is writing this dataset.*own --out"):
@@ -402,6 +402,10 @@ def test_one_writer_per_folder(tmp_path, reference):
     (tmp_path / "file").write_text("x")
     with pytest.raises(BimanwarpError, match="not a folder"):
         D.run_dataset(SOURCE, N, tmp_path / "file", steps=STEPS, device="cpu")
+    monkeypatch.chdir(tmp_path)  # out_dir left at its default ("dataset") is locked too
+    with D.dataset_lock("dataset"):
+        with pytest.raises(BimanwarpError, match="is writing this dataset"):
+            D.run_dataset(SOURCE, N, steps=STEPS, device="cpu")
 
 
 def test_a_bad_prim_fails_its_object_only(tmp_path):
