@@ -120,7 +120,6 @@ def _check_outputs(paths, inputs=()) -> None:
     """Before any work: each output path is not a folder, not one of the ``inputs``, and its folder
     can be made and written (one clear error instead of a traceback after the synthesis)."""
     import os
-    from pathlib import Path
 
     ins = {Path(p).resolve() for p in inputs if p}
     for p in map(Path, paths):
@@ -141,7 +140,6 @@ def _default_batch(device: str) -> int:
 
 def cmd_synth(args) -> int:
     """Synthesize bimanual grasps of one object by MALA over the grasp energy."""
-    from pathlib import Path
 
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
     from rich.table import Table
@@ -151,7 +149,7 @@ def cmd_synth(args) -> int:
     from .grasps import ENERGY_TERMS
     from .hand import HandPair
     from .optimize import candidate_count, clean_mask, synthesize
-    from .usd import write_grasps
+    from .usd import STAGE_SUFFIXES, write_grasps
 
     con = _console()
     device = resolve_device(args.device)
@@ -166,7 +164,7 @@ def cmd_synth(args) -> int:
         raise BimanwarpError(f"--report-every must be at least 1, got {args.report_every}")
     cfg = _synthesis_config(args)
     out = Path(args.out)
-    if out.suffix not in (".usda", ".usdc", ".usd"):
+    if out.suffix not in STAGE_SUFFIXES:
         raise BimanwarpError(f"--out must end in .usda, .usdc or .usd, got {out}")
     png = None if args.plot is None else (Path(args.plot) if args.plot else out.with_suffix(".png"))
     _check_outputs([out, out.with_suffix(".npz")] + ([png] if png else []), inputs=[args.usd, args.mesh])
@@ -349,16 +347,15 @@ def cmd_train_ddpm(args) -> int:
 
 def cmd_sample(args) -> int:
     """Sample grasps for an object from a trained DDPM, then the 100-step energy post-process."""
-    from pathlib import Path
 
     from .ddpm.sample import sample_grasps
     from .device import resolve_device
     from .optimize import clean_mask
-    from .usd import write_grasps
+    from .usd import STAGE_SUFFIXES, write_grasps
 
     con = _console()
     out = Path(args.out)
-    if out.suffix not in (".usda", ".usdc", ".usd"):
+    if out.suffix not in STAGE_SUFFIXES:
         raise BimanwarpError(f"--out must end in .usda, .usdc or .usd, got {out}")
     _check_seed(args.seed)
     _check_outputs([out, out.with_suffix(".npz")], inputs=[args.usd, args.mesh])
@@ -459,10 +456,9 @@ def _run_validation(con, obj, grasps, args, usd_path, npz_path):
 
 def cmd_validate(args) -> int:
     """Validate the grasps of a grasp stage (.usda/.usdc) or .npz in Newton."""
-    from pathlib import Path
 
     from .grasps import GraspSet
-    from .usd import read_grasps
+    from .usd import STAGE_SUFFIXES, read_grasps
 
     con = _console()
     path = Path(args.grasps)
@@ -481,7 +477,7 @@ def cmd_validate(args) -> int:
         except ValueError:
             raise BimanwarpError(f"--record N OUT.usda: N must be a grasp index, got {args.record[0]!r}") from None
         cfg = _validation_config(args, obj)
-        if Path(args.record[1]).suffix not in (".usda", ".usdc", ".usd"):  # before the simulation, not after it
+        if Path(args.record[1]).suffix not in STAGE_SUFFIXES:  # before the simulation, not after it
             raise BimanwarpError(f"--record N OUT: OUT must end in .usda, .usdc or .usd, got {args.record[1]!r}")
         _check_outputs([args.record[1]], inputs=[path, npz_path])
         traj, labels = record_grasp(obj, grasps, index, cfg, device=args.device)

@@ -64,10 +64,10 @@ def _is_object(prim, UsdPhysics) -> bool:
     return bool(flag) if flag is not None else prim.HasAPI(UsdPhysics.RigidBodyAPI)
 
 
-def _triangulate(counts: np.ndarray, indices: np.ndarray, path: str, points: np.ndarray | None = None) -> np.ndarray:
-    """Triangles of a USD face list: triangles as they are; faces of more vertices fanned from
-    their first vertex where convex, ear-clipped in their plane (mapbox_earcut) where not (a fan
-    of a concave face folds over outside it). Without ``points`` every face is fanned."""
+def _triangulate(counts: np.ndarray, indices: np.ndarray, path: str, points: np.ndarray) -> np.ndarray:
+    """Triangles of a USD face list over ``points``: triangles as they are; faces of more vertices
+    fanned from their first vertex where convex, ear-clipped in their plane (mapbox_earcut) where
+    not (a fan of a concave face folds over outside it)."""
     if np.any(counts < 3):
         raise SceneError(f"{path}: faceVertexCounts has faces with fewer than 3 vertices")
     if counts.sum() != len(indices):
@@ -78,7 +78,7 @@ def _triangulate(counts: np.ndarray, indices: np.ndarray, path: str, points: np.
         s0 = starts[counts == c]
         face = indices[s0[:, None] + np.arange(c)]  # (F, c) vertex ids of the faces with c vertices
         convex = np.ones(len(face), bool)
-        if c > 3 and points is not None:
+        if c > 3:
             convex = _convex_faces(points[face])
         k = np.arange(1, c - 1)
         fan = np.stack([np.repeat(face[convex, :1], c - 2, 1), face[convex][:, k], face[convex][:, k + 1]], -1)
@@ -342,6 +342,8 @@ if TYPE_CHECKING:  # pragma: no cover
     from .grasps import GraspSet
     from .hand import HandPair
 
+#: the suffixes of the stages bimanwarp writes (grasp stages, recordings)
+STAGE_SUFFIXES = (".usda", ".usdc", ".usd")
 GRASP_FORMAT = "bimanwarp.grasps/1"
 GRASP_LAYOUTS = ("timeline", "grid")
 OBJECT_PATH, PROTOTYPES_PATH, GRASPS_PATH = "/World/object", "/World/Prototypes", "/World/grasps"
@@ -444,7 +446,7 @@ def write_grasps(path: str | Path, grasps: "GraspSet", hands: "HandPair | None" 
     if layout not in GRASP_LAYOUTS:
         raise BimanwarpError(f"unknown grasp stage layout {layout!r} (choose from {', '.join(GRASP_LAYOUTS)})")
     path = Path(path)
-    if path.suffix not in (".usda", ".usd", ".usdc"):
+    if path.suffix not in STAGE_SUFFIXES:
         raise BimanwarpError(f"{path}: a grasp stage must end in .usda, .usd or .usdc")
     B = len(grasps)
     if B == 0:
@@ -762,7 +764,7 @@ def write_recording(path: str | Path, grasps: "GraspSet", index: int, trajectory
     if not isinstance(grasps, GraspSet):
         raise BimanwarpError(f"write_recording needs a GraspSet, got {type(grasps).__name__}")
     path = Path(path)
-    if path.suffix not in (".usda", ".usd", ".usdc"):
+    if path.suffix not in STAGE_SUFFIXES:
         raise BimanwarpError(f"{path}: a recording stage must end in .usda, .usd or .usdc")
     if not 0 <= int(index) < len(grasps):
         raise BimanwarpError(f"write_recording: grasp index must be in [0, {len(grasps)}), got {index}")
