@@ -167,6 +167,8 @@ AUGMENTS = ("none", "z", "so3")  #: the choices of ``ddpm.train.TrainConfig.augm
 #: the choices of ``ddpm.train.ModelConfig.kind``: BimanGrasp-DDPM and the paper's CVAE baseline
 MODEL_KINDS = ("ddpm", "cvae")
 SQUEEZE_RULES = ("joint", "contact")  #: the choices of ``LiftProtocol.squeeze_rule``
+BROAD_PHASES = ("explicit", "sap", "nxn")  #: the choices of ``LiftProtocol.broad_phase`` (Newton's modes)
+CONTACT_PIPELINES = ("mujoco", "newton")  #: the choices of ``LiftProtocol.contacts``
 
 
 @dataclass(frozen=True)
@@ -274,6 +276,22 @@ class LiftProtocol:
     ls_tolerance: float = 0.01  #: line-search tolerance (MuJoCo's default)
     ccd_iterations: int = 35  #: GJK/EPA iterations of convex collision (MuJoCo's default)
     jacobian: str = "auto"  #: constraint Jacobian: "dense", "sparse" or "auto" (MuJoCo's default; sparse here)
+    #: Collision detection (one of ``CONTACT_PIPELINES``): "mujoco" = MuJoCo-Warp's own, every substep
+    #: (the default, every figure of the README); "newton" = Newton's ``CollisionPipeline`` (GJK/MPR,
+    #: ``broad_phase``) whose contacts the solver takes (``use_mujoco_contacts=False``), run every
+    #: ``collide_every`` substeps: between two passes the solver re-evaluates each contact's distance
+    #: from the bodies' current poses (Newton's fast path), and ``contact_gap`` makes pairs that close
+    #: in the meantime contacts beforehand (inactive until they touch: MuJoCo's rows need dist < 0).
+    contacts: str = "mujoco"
+    #: Vertices of the hull MuJoCo-Warp collides each convex piece with (Newton's ``Mesh.maxhullvert``; Newton's
+    #: default 64 simplifies bigger pieces, e.g. the demo basin's 153-vertex bottom, which MuJoCo-Warp's support
+    #: search then reads by its hull graph: contacts up to 0.2 mm shallower than the piece's); 0 = every vertex of the piece
+    hull_vertices: int = 64
+    #: MuJoCo-Warp's multi-point convex contacts (up to 4 per geom pair instead of 1; Newton's ``enable_multiccd``)
+    multiccd: bool = False
+    collide_every: int = 1  #: substeps per collision pass (contacts="newton"; divides ``substeps``)
+    contact_gap: float = 0.0  #: m, detection distance beyond touching (contacts="newton")
+    broad_phase: str = "explicit"  #: contacts="newton": Newton's broad phase, "explicit" (the model's filtered pairs), "sap" or "nxn"
     #: Contact and constraint capacities **per world** (Newton 1.8 semantics; the contact pool,
     #: nconmax x worlds, is shared). Measured on the demo basin (16 convex pieces), 16 synthesized
     #: grasps: ~50 broadphase pairs and up to 54 constraint rows per world. njmax costs CPU time

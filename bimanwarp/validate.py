@@ -91,7 +91,7 @@ import numpy as np
 import warp as wp
 
 from .assets import MIRROR, HandSpec
-from .config import DEFAULT_VALIDATION, SQUEEZE_RULES, DecompositionConfig, LiftProtocol, PenetrationCheck, ValidationConfig
+from .config import BROAD_PHASES, CONTACT_PIPELINES, DEFAULT_VALIDATION, SQUEEZE_RULES, DecompositionConfig, LiftProtocol, PenetrationCheck, ValidationConfig
 from .device import resolve_device
 from .errors import BimanwarpError
 from .hand import HandPair, fk_numpy, matrix_from_rot6d, quat_to_matrix
@@ -103,6 +103,9 @@ REASONS = ("ok", "penetration", "no contact", "slipped")
 #: BROADPHASE | NARROWPHASE | CCD; a test checks the value against mujoco_warp): a world that sets
 #: one ran with contacts missing, so its verdict is not trusted
 CAPACITY_OVERFLOW = 0b11111
+#: the bit :meth:`LiftTest.run` sets (MuJoCo-Warp's NARROWPHASE) when Newton's contact pool
+#: (contacts="newton": nconmax x worlds) filled in some collision pass
+NEWTON_CONTACT_OVERFLOW = 0b01000
 #: Where the model's template puts the hands (m, +x right hand, -x left) until :meth:`LiftTest.run`
 #: sets each world's grasp pose: away from the object and each other. MuJoCo-Warp sizes its
 #: buffers to at least the template's own contacts, and with both hands at the origin, inside the
@@ -482,6 +485,28 @@ def _or_into(bits: wp.array(dtype=int), acc: wp.array(dtype=int)):
     acc[i] = acc[i] | bits[i]
 
 
+@wp.kernel
+def _peak(count: wp.array(dtype=wp.int32), peak: wp.array(dtype=int)):
+    peak[0] = wp.max(peak[0], int(count[0]))
+
+
+def check_contact_settings(lift: LiftProtocol) -> None:
+    """One clear error for LiftProtocol's collision settings (``contacts``, ``collide_every``, ``contact_gap``, ``broad_phase``, ``hull_vertices``)."""
+    if lift.contacts not in CONTACT_PIPELINES:
+        raise BimanwarpError(f"LiftProtocol.contacts must be one of {', '.join(CONTACT_PIPELINES)}, got {lift.contacts!r}")
+    if lift.broad_phase not in BROAD_PHASES:
+        raise BimanwarpError(f"LiftProtocol.broad_phase must be one of {', '.join(BROAD_PHASES)}, got {lift.broad_phase!r}")
+    if not (isinstance(lift.collide_every, int) and 1 <= lift.collide_every and lift.substeps % lift.collide_every == 0):
+        raise BimanwarpError(f"LiftProtocol.collide_every must be a divisor of substeps ({lift.substeps}), got {lift.collide_every!r}")
+    if not (np.isfinite(lift.contact_gap) and 0.0 <= lift.contact_gap <= 0.05):
+        raise BimanwarpError(f"LiftProtocol.contact_gap must be in [0, 0.05] m, got {lift.contact_gap!r}")
+    if not (isinstance(lift.hull_vertices, int) and (lift.hull_vertices == 0 or lift.hull_vertices >= 4)):
+        raise BimanwarpError(f"LiftProtocol.hull_vertices must be 0 (every vertex) or at least 4, got {lift.hull_vertices!r}")
+    if lift.contacts == "mujoco" and (lift.collide_every != 1 or lift.contact_gap != 0.0):
+        raise BimanwarpError("LiftProtocol.collide_every and contact_gap apply to contacts='newton' only "
+                             "(MuJoCo-Warp detects contacts every substep, at zero margin)")
+
+
 def _tf(p, R) -> wp.transform:
     return wp.transform(wp.vec3(*np.asarray(p, dtype=np.float64)), wp.quat(*quat_xyzw_from_matrix(np.asarray(R))))
 
@@ -504,6 +529,7 @@ class LiftTest:
         self.n_trials = len(lift.directions)
         if n_grasps < 1:
             raise BimanwarpError(f"n_grasps must be >= 1, got {n_grasps}")
+        check_contact_settings(lift)
         self.n_grasps = int(n_grasps)
         self.n_worlds = self.n_grasps * self.n_trials
         self.parts = parts if parts is not None else convex_decomposition(obj, cfg.decomposition)
@@ -527,12 +553,19 @@ class LiftTest:
         m.set_gravity(np.tile(g, (self.n_grasps, 1)))
         if not np.array_equal(m.joint_world.numpy(), np.repeat(np.arange(self.n_worlds), self.template_joints)):
             raise BimanwarpError("internal: replicated joints are not laid out world by world")
+        newton_contacts = lift.contacts == "newton"
         self.solver = newton.solvers.SolverMuJoCo(
             m, separate_worlds=True, use_mujoco_cpu=False, nconmax=lift.nconmax, njmax=lift.njmax, cone=lift.cone,
             impratio=lift.impratio, iterations=lift.iterations, ls_iterations=lift.ls_iterations, integrator=lift.integrator,
             solver=lift.solver, tolerance=lift.tolerance, ls_tolerance=lift.ls_tolerance, ccd_iterations=lift.ccd_iterations,
-            jacobian=lift.jacobian,
+            jacobian=lift.jacobian, use_mujoco_contacts=not newton_contacts, enable_multiccd=bool(lift.multiccd),
         )
+        # contacts="newton": Newton's pipeline, its contact pool sized as the solver's (nconmax per world, shared)
+        self.pipeline = self.contacts = self._ncontact_peak = None
+        if newton_contacts:
+            self.pipeline = newton.CollisionPipeline(m, broad_phase=lift.broad_phase, rigid_contact_max=lift.nconmax * self.n_worlds)
+            self.contacts = self.pipeline.contacts()
+            self._ncontact_peak = wp.zeros(1, dtype=int, device=self.device)  # most contacts of any pass
         # contacts or constraint rows beyond the capacities are dropped silently by the solver;
         # run() reads its per-world overflow bits instead and validate() rebuilds bigger, so the
         # solver's own per-substep warning print is muted for these bits only
@@ -555,7 +588,8 @@ class LiftTest:
 
     # -- model construction
     def _shape_cfg(self, group: int):
-        return self.newton.ModelBuilder.ShapeConfig(mu=self.lift.friction, density=0.0, collision_group=group, margin=0.0, gap=0.0)
+        gap = self.lift.contact_gap if self.lift.contacts == "newton" else 0.0
+        return self.newton.ModelBuilder.ShapeConfig(mu=self.lift.friction, density=0.0, collision_group=group, margin=0.0, gap=gap)
 
     def _add_hand(self, tb, spec: HandSpec, inert: HandInertials, group: int, label: str, park_x: float = 0.0) -> None:
         newton, lift = self.newton, self.lift
@@ -607,7 +641,8 @@ class LiftTest:
                                        lock_inertia=True, label="object")
         scfg = self._shape_cfg(-1)
         for i, (v, f) in enumerate(self.parts):
-            mesh = newton.Mesh(np.asarray(v, np.float32), np.asarray(f, np.int32).ravel(), compute_inertia=False)
+            hv = self.lift.hull_vertices if self.lift.hull_vertices > 0 else max(len(v), 4)
+            mesh = newton.Mesh(np.asarray(v, np.float32), np.asarray(f, np.int32).ravel(), compute_inertia=False, maxhullvert=int(hv))
             tb.add_shape_convex_hull(self.object_body, mesh=mesh, cfg=scfg, label=f"object/part{i}")
 
     # -- running
@@ -651,8 +686,11 @@ class LiftTest:
 
     def _simulate_control_step(self) -> None:
         dt = self.lift.dt
-        for _ in range(self.lift.substeps):
-            self.solver.step(self.state_0, self.state_1, self.control, None, dt)
+        for k in range(self.lift.substeps):
+            if self.pipeline is not None and k % self.lift.collide_every == 0:
+                self.pipeline.collide(self.state_0, self.contacts)
+                wp.launch(_peak, dim=1, inputs=[self.contacts.rigid_contact_count], outputs=[self._ncontact_peak], device=self.device)
+            self.solver.step(self.state_0, self.state_1, self.control, self.contacts, dt)
             # the solver clears its overflow bits before every step: keep them for the whole run
             wp.launch(_or_into, dim=self.n_worlds, inputs=[self.solver.mjw_data.overflow], outputs=[self._overflow], device=self.device)
             self.state_0, self.state_1 = self.state_1, self.state_0
@@ -691,6 +729,8 @@ class LiftTest:
             st.body_f.zero_()
         self.solver.reset(self.state_0)
         self._overflow.zero_()
+        if self._ncontact_peak is not None:
+            self._ncontact_peak.zero_()
         self.newton.eval_fk(m, m.joint_q, m.joint_qd, self.state_0)
         obj_idx = np.arange(self.n_worlds) * self.template_bodies + self.object_body
         if record is not None:
@@ -751,6 +791,8 @@ class LiftTest:
 
         disp, rot = moved(final)
         overflow = self._overflow.numpy()[: B * T].reshape(B, T) & CAPACITY_OVERFLOW
+        if self._ncontact_peak is not None and int(self._ncontact_peak.numpy()[0]) >= self.lift.nconmax * self.n_worlds:
+            overflow |= NEWTON_CONTACT_OVERFLOW  # the shared pool filled: any world may have lost contacts
         out = {
             "displacement": disp, "rotation": rot,
             "final_q": final[: B * T].reshape(B, T, 7), "seconds": seconds, "steps": steps, "overflow": overflow,
@@ -902,6 +944,8 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
             "object_mass_kg": float(cfg.lift.density * obj.volume), "density": cfg.lift.density, "friction": cfg.lift.friction}
     if rebuilds:
         meta.update(capacity_rebuilds=rebuilds, nconmax=int(lift_test.lift.nconmax), njmax=int(lift_test.lift.njmax))
+    if cfg.lift.contacts != "mujoco":  # the default pipeline is not named (every earlier file has none)
+        meta.update(contacts=cfg.lift.contacts, collide_every=int(cfg.lift.collide_every), contact_gap_m=float(cfg.lift.contact_gap))
     if cfg.lift.close_fingers > 0:
         meta.update(squeeze_rule=cfg.lift.squeeze_rule, close_fingers_rad=float(cfg.lift.close_fingers), target_ramp_s=float(cfg.lift.target_ramp))
     if getattr(cfg.lift, "force_per_kg", 0.0) > 0:

@@ -247,6 +247,67 @@ def test_overflow_rebuilds_with_doubled_capacity(box, hand_pair, box_grasps, lif
         validate(box, box_grasps, hand_pair, tiny, device="cpu")
 
 
+# ----------------------------------------------------------------------------- Newton's collision pipeline
+NEWTON_CONTACTS = replace(CFG, lift=replace(CFG.lift, contacts="newton", collide_every=8, contact_gap=0.002))
+
+
+def test_newton_contacts_reused_over_substeps_hold_the_squeeze_and_drop_the_far_hands(box, hand_pair, box_grasps):
+    """contacts="newton", one collision pass per control step (8 substeps): the same verdicts as
+    MuJoCo-Warp's own contacts on the two hand-built grasps; the pool's peak is tracked."""
+    lt = LiftTest(box, hand_pair, 2, NEWTON_CONTACTS, device="cpu")
+    assert lt.pipeline is not None and not lt.solver._use_mujoco_contacts
+    r = validate(box, box_grasps, hand_pair, NEWTON_CONTACTS, lift_test=lt)
+    assert r.held[0] and r.success[0] and np.all(r.displacement[0] < CFG.lift.threshold), r.displacement[0]
+    assert not r.held[1] and r.reason[1] == "no contact" and np.all(r.displacement[1, [0, 1, 4, 5]] > 10.0)
+    assert 0 < int(lt._ncontact_peak.numpy()[0]) < CFG.lift.nconmax * lt.n_worlds
+
+
+def test_newton_contact_pool_overflow_rebuilds(box, hand_pair, box_grasps):
+    short = replace(NEWTON_CONTACTS, lift=replace(NEWTON_CONTACTS.lift, duration=4 / CFG.lift.control_hz))
+    clean = validate(box, box_grasps, hand_pair, short, device="cpu")
+    assert "capacity_rebuilds" not in clean.meta
+    # Newton's contacts of the squeeze grasp, 2 mm gap: 372 in its six worlds (palm boxes give several per face);
+    # a pool of 16 per world (192) overflows, one rebuild doubles it to 32 (384)
+    small = replace(short, lift=replace(short.lift, nconmax=16, njmax=320))
+    r = validate(box, box_grasps, hand_pair, small, device="cpu")
+    assert (r.meta["capacity_rebuilds"], r.meta["nconmax"]) == (1, 32)
+    np.testing.assert_allclose(r.displacement, clean.displacement, atol=1e-5)
+
+
+def test_hull_vertices_reach_mujoco_warps_collision_hull_and_multiccd_its_flags(hand_pair):
+    """LiftProtocol.hull_vertices: MuJoCo-Warp's support search walks the hull graph MuJoCo builds with
+    Newton's maxhullvert (64 by default): 0 gives it every vertex of a 642-vertex convex piece."""
+    from mujoco_warp import DisableBit
+
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.1)
+    ball = make_object(sphere.vertices, sphere.faces, name="ball")
+    counts = {}
+    for hv, mccd in ((64, False), (0, True)):
+        lt = LiftTest(ball, hand_pair, 1, replace(CFG, lift=replace(CFG.lift, hull_vertices=hv, multiccd=mccd)), device="cpu")
+        mm = lt.solver.mj_model
+        did = mm.geom_dataid[mm.ngeom - 1]
+        counts[hv] = int(mm.mesh_graph[mm.mesh_graphadr[did]])
+        assert bool(int(lt.solver.mjw_model.opt.disableflags) & int(DisableBit.MULTICCD)) != mccd
+    assert len(lt.parts[0][0]) == 642 and counts == {64: 64, 0: 642}
+
+
+@pytest.mark.parametrize("over, match", [
+    (dict(contacts="physx"), "contacts must be one of mujoco, newton"),
+    (dict(contacts="newton", broad_phase="bvh"), "broad_phase must be one of"),
+    (dict(contacts="newton", collide_every=3), "divisor of substeps"),
+    (dict(contacts="newton", contact_gap=-0.001), "contact_gap must be in"),
+    (dict(contacts="newton", contact_gap=float("nan")), "contact_gap must be in"),
+    (dict(collide_every=2), "contacts='newton' only"),
+    (dict(contact_gap=0.002), "contacts='newton' only"),
+    (dict(hull_vertices=3), "hull_vertices must be 0"),
+])
+def test_contact_settings_refused_before_any_model_is_built(box, hand_pair, over, match):
+    from bimanwarp.errors import BimanwarpError
+
+    with pytest.raises(BimanwarpError, match=match):
+        LiftTest(box, hand_pair, 1, replace(CFG, lift=replace(CFG.lift, **over)), device="cpu")
+
+
 def test_bench_validate_tool_runs_on_cpu(tmp_path, hand_pair, box):
     """tools/bench_validate.py on Warp CPU: one JSON line, one result per variant, LiftProtocol and
     DecompositionConfig overrides told apart, verdict agreement against the first variant."""

@@ -3,9 +3,9 @@
 # 30 s after a call ends). Prepare on the CPU machine first: tools/device_stage.sh. Then:
 #   call 1  carry [".devstage/site.part00"]                               tools/device_session.sh call1
 #   call 2  carry [".devstage/site.part01", ".whl"]                       tools/device_session.sh call2
-#   call 3  carry [".whl2", ".devstage/warp-clang.so.xz", ".devstage/cache"]
+#   call 3  carry [".whl2", ".devstage/warp-clang.so.xz", ".devstage/cache", ".devstage/run"]
 #                                                                          tools/device_session.sh call3
-#           unpack + install; then side by side on the one GPU: the dataset (library:DS_OBJECTS x DS_GRASPS,
+#           unpack + install; the lift test's contact pipelines timed alone (#4, OUT/v0); then side by side on the one GPU: the dataset (library:DS_OBJECTS x DS_GRASPS,
 #           DS_PROCS processes, merged, packed into OUT/ds/dataset.tar.xz), 1,024 demo grasps (OUT/q), and
 #           `experiment baselines` then `density` (library:EXP_OBJECTS x EXP_GRASPS at 0.2 m, OUT/exp*)
 #   call 4  no carry                                                       tools/device_session.sh call4
@@ -40,8 +40,14 @@ case $step in
     mkdir -p "$BIMANWARP_CACHE" && cp -r .devstage/cache/. "$BIMANWARP_CACHE"/
     for d in kernels usd_assets; do [ -e bimanwarp/$d ] || ln -s ../$d bimanwarp/$d; done
     echo "setup $(left 0 | tr -d -) s"
-    ( env OUT=$O/q T_QUALITY=200 tools/device_run.sh quality >> $O/session.txt 2>&1 ) &
-    ( env OUT=$O/exp T_EXP=330 "${EX[@]}" tools/device_run.sh baselines >> $O/session.txt 2>&1
+    # #4 first, alone on the GPU (timings): MuJoCo-Warp's contacts against Newton's, one collision pass per control
+    # step, on 1,000 demo grasps (.devstage/run/demo_grasps.npz, carried; VS_FIRST=0 skips it). It also compiles
+    # MuJoCo-Warp's kernels for the jobs below.
+    [ "${VS_FIRST:-1}" = 1 ] && env OUT=$O/v0 VSUB_BATCH=1000 T_BVAL=${T_VS:-200} VPROF=0 \
+      VARIANTS="${VS_VARIANTS:-base;contacts=newton,collide_every=8,contact_gap=0.002}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
+    cap() { l=$(left $1); [ "$l" -lt "$2" ] && echo "$l" || echo "$2"; }  # a fixed budget, cut to what the call has left
+    ( env OUT=$O/q T_QUALITY=$(cap 460 200) tools/device_run.sh quality >> $O/session.txt 2>&1 ) &
+    ( env OUT=$O/exp T_EXP=$(cap 390 330) "${EX[@]}" tools/device_run.sh baselines >> $O/session.txt 2>&1
       l=$(left 545); [ "$l" -gt 30 ] && env OUT=$O/exp2 T_EXP=$l "${EX[@]}" tools/device_run.sh density >> $O/session.txt 2>&1 ) &
     env OUT=$O/ds T_DATA=$(left 520) "${DS[@]}" tools/device_run.sh dspar pack >> $O/session.txt 2>&1
     wait ;;
