@@ -386,7 +386,7 @@ def _validation_config(args, obj=None):
     object's own (``obj``: synth's object or the grasp file's, so that ``synth --validate`` and a
     later ``validate`` of its file agree; 2500 unless a --density, scene or file says otherwise).
     --random-rotations' directions are seeded by --seed (synth's seed; validate's own flag)."""
-    from .config import DEFAULT_VALIDATION, STRICT_VALIDATION
+    from .config import DEFAULT_VALIDATION, NEWTON_CONTACT_GAP, STRICT_VALIDATION
 
     base = STRICT_VALIDATION if getattr(args, "protocol", "paper") == "strict" else DEFAULT_VALIDATION
     lift = base.lift
@@ -398,6 +398,8 @@ def _validation_config(args, obj=None):
             raise BimanwarpError(f"--{k.replace('_', '-')} must be positive, got {v}")
     if getattr(args, "squeeze_rule", None):
         over["squeeze_rule"] = args.squeeze_rule
+    if getattr(args, "contacts", None) == "newton":  # one collision pass per control step (README "Collision pipeline")
+        over.update(contacts="newton", collide_every=lift.substeps, contact_gap=NEWTON_CONTACT_GAP)
     k = getattr(args, "random_rotations", None) or 0
     if k < 0:
         raise BimanwarpError(f"--random-rotations must be >= 0, got {k}")
@@ -715,7 +717,7 @@ def _add_weight_arg(p) -> None:
 
 
 def _add_validation_args(p) -> None:
-    from .config import SQUEEZE_RULES
+    from .config import CONTACT_PIPELINES, SQUEEZE_RULES
 
     p.add_argument("--protocol", choices=("paper", "strict"), default="paper",
                    help="paper: lift test mu 3, gravity along 6 axes; strict: mu 0.6, squeeze + 10 N/kg external force, < 5 cm and < 15 deg")
@@ -726,6 +728,9 @@ def _add_validation_args(p) -> None:
                         "(strict default), joint = every near joint turns the full step (paper-protocol default)")
     p.add_argument("--target-ramp", type=float, metavar="S", help="seconds over which the PD targets ramp to the closed pose (strict default 0.25; 0 = jump)")
     p.add_argument("--random-rotations", type=int, metavar="K", help="add K random load directions to the six axis-aligned trials")
+    p.add_argument("--contacts", choices=CONTACT_PIPELINES, default="mujoco",
+                   help="collision detection of the lift test: mujoco (default, every published figure) or newton (Newton's "
+                        "pipeline, one pass per control step, 2 mm gap: holds many more grasps; README 'Collision pipeline')")
 
 
 def build_parser() -> argparse.ArgumentParser:

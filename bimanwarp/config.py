@@ -167,6 +167,9 @@ AUGMENTS = ("none", "z", "so3")  #: the choices of ``ddpm.train.TrainConfig.augm
 #: the choices of ``ddpm.train.ModelConfig.kind``: BimanGrasp-DDPM and the paper's CVAE baseline
 MODEL_KINDS = ("ddpm", "cvae")
 SQUEEZE_RULES = ("joint", "contact")  #: the choices of ``LiftProtocol.squeeze_rule``
+#: ``--contacts newton``'s detection gap (m): with one collision pass per control step, the same verdicts as
+#: a pass every substep on 48 demo grasps (README "Collision pipeline")
+NEWTON_CONTACT_GAP = 0.002
 BROAD_PHASES = ("explicit", "sap", "nxn")  #: the choices of ``LiftProtocol.broad_phase`` (Newton's modes)
 CONTACT_PIPELINES = ("mujoco", "newton")  #: the choices of ``LiftProtocol.contacts``
 

@@ -877,6 +877,8 @@ class ValidationResult:
         f = s["failures"]
         grown = (f"; solver buffers grown to nconmax {s['nconmax']} / njmax {s['njmax']} per world after an overflow"
                  if s.get("capacity_rebuilds") else "")
+        if s.get("contacts", "mujoco") != "mujoco":  # not comparable with the default's figures: say so
+            grown += f"; {s['contacts']} contacts (a collision pass every {s['collide_every']} substeps)"
         return (f"{s['success']}/{s['grasps']} grasps valid ({100 * s['success_rate']:.2f} %); failures: "
                 f"penetration {f['penetration']}, no contact {f['no contact']}, slipped {f['slipped']}{grown}")
 

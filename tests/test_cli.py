@@ -162,6 +162,20 @@ def test_squeeze_options_reach_the_protocol():
         cfg("--target-ramp", "-1")
 
 
+def test_contacts_flag_reaches_the_protocol():
+    """--contacts newton: Newton's pipeline, one collision pass per control step, the 2 mm gap; default MuJoCo-Warp's."""
+    from bimanwarp.cli import _validation_config, build_parser
+
+    def cfg(*extra):
+        return _validation_config(build_parser().parse_args(["validate", "g.npz", *extra])).lift
+
+    base, newton = cfg(), cfg("--contacts", "newton", "--protocol", "strict")
+    assert (base.contacts, base.collide_every, base.contact_gap) == ("mujoco", 1, 0.0)
+    assert (newton.contacts, newton.collide_every, newton.contact_gap, newton.force_per_kg) == ("newton", newton.substeps, 0.002, 10.0)
+    synth = _validation_config(build_parser().parse_args(["synth", "--validate", "--contacts", "newton"])).lift
+    assert synth.contacts == "newton"
+
+
 def test_record_checks_its_output_before_simulating(tmp_path, monkeypatch, hand_pair):
     import bimanwarp.validate as V
     from tests.grasp_files import write_files

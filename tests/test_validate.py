@@ -32,8 +32,10 @@ def box_result(box, hand_pair, box_grasps, lift_box):
 
 
 # ----------------------------------------------------------------------------- lift test
-def test_no_hands_every_world_falls_along_its_own_gravity(box):
-    lift = LiftTest(box, None, 1, CFG, device="cpu")
+@pytest.mark.parametrize("contacts", ["mujoco", "newton"])
+def test_no_hands_every_world_falls_along_its_own_gravity(box, contacts):
+    cfg = replace(CFG, lift=replace(CFG.lift, contacts=contacts))
+    lift = LiftTest(box, None, 1, cfg, device="cpu")
     r = lift.run()
     t = CFG.lift.duration
     expected = 0.5 * CFG.lift.gravity * t * t
@@ -260,6 +262,7 @@ def test_newton_contacts_reused_over_substeps_hold_the_squeeze_and_drop_the_far_
     assert r.held[0] and r.success[0] and np.all(r.displacement[0] < CFG.lift.threshold), r.displacement[0]
     assert not r.held[1] and r.reason[1] == "no contact" and np.all(r.displacement[1, [0, 1, 4, 5]] > 10.0)
     assert 0 < int(lt._ncontact_peak.numpy()[0]) < CFG.lift.nconmax * lt.n_worlds
+    assert (r.meta["contacts"], r.meta["collide_every"]) == ("newton", 8) and str(r).endswith("newton contacts (a collision pass every 8 substeps)")
 
 
 def test_newton_contact_pool_overflow_rebuilds(box, hand_pair, box_grasps):
