@@ -5,7 +5,7 @@ Later stages (energy weights, MALA schedule, validation protocols) add their dat
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, is_dataclass
 
 #: Definition of an object's *diameter*, used everywhere (scaling, experiments): the largest
 #: distance between two points of the object, i.e. the largest distance between two vertices
@@ -541,3 +541,26 @@ def parse_overrides(text: str, *classes) -> tuple[dict, ...]:
         except ValueError:
             raise ValueError(f"{item!r}: {key} takes a value of type {typ}" + (" or none" if optional else "")) from None
     return out
+
+
+# ----------------------------------------------------------------------------- dataset config hash
+#: Fields added after datasets were made, at the value that reproduces the earlier behaviour exactly:
+#: :func:`hashed_config` leaves them out at that value, so that shards made before the field existed
+#: keep their config hash and resume (bimanwarp.dataset); any other value enters the hash.
+HASH_NEUTRAL = {
+    "LiftProtocol": {"contacts": "mujoco", "collide_every": 1, "contact_gap": 0.0, "broad_phase": "explicit",
+                     "hull_vertices": 64, "multiccd": False},
+}
+
+
+def hashed_config(cfg) -> dict:
+    """``asdict(cfg)`` (nested dataclasses too) without the :data:`HASH_NEUTRAL` fields at their neutral values."""
+    neutral = {k: v for c in reversed(type(cfg).__mro__) for k, v in HASH_NEUTRAL.get(c.__name__, {}).items()}  # subclasses too
+    out = {}
+    for f in fields(cfg):
+        v = getattr(cfg, f.name)
+        if f.name in neutral and v == neutral[f.name]:
+            continue
+        out[f.name] = hashed_config(v) if is_dataclass(v) and not isinstance(v, type) else v
+    return out
+

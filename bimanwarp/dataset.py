@@ -57,13 +57,13 @@ import tarfile
 import time
 import zipfile
 import zlib
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
 import numpy as np
 
-from .config import DATASET, DEFAULT, Config, DatasetConfig
+from .config import DATASET, DEFAULT, Config, DatasetConfig, hashed_config
 from .device import host_device
 from .errors import BimanwarpError, ObjectError, SceneError
 from .library import ObjectEntry, atomic_write_bytes, list_objects, npz_bytes, object_hash, sha256_file
@@ -109,7 +109,7 @@ def run_config(grasps_per_object: int, steps: int | None, seed: int, batch_size:
     steps = cfg.mala.steps if steps is None else int(steps)
     bs = None if not batch_size or int(batch_size) >= grasps_per_object else int(batch_size)
     return {"format": SHARD_FORMAT, "grasps_per_object": int(grasps_per_object), "batch_size": bs, "steps": steps,
-            "seed": int(seed), "config": json.loads(json.dumps(asdict(cfg))), "validation": _validator_id(validate_fn)}
+            "seed": int(seed), "config": json.loads(json.dumps(hashed_config(cfg))), "validation": _validator_id(validate_fn)}
 
 
 def config_hash(run_cfg: dict) -> str:
@@ -203,7 +203,7 @@ def lift_validator(cfg=None, device: str | None = None) -> ValidateFn:
 
         return validate(obj, grasps, cfg=cfg, device=device)
 
-    validate_fn.protocol = {"validator": "bimanwarp.validate.validate", "config": json.loads(json.dumps(asdict(cfg), default=str))}
+    validate_fn.protocol = {"validator": "bimanwarp.validate.validate", "config": json.loads(json.dumps(hashed_config(cfg), default=str))}
     return validate_fn
 
 

@@ -344,14 +344,13 @@ def markdown_table(rows: list[dict], columns: tuple[str, ...], headers: tuple[st
 
 def _validate_sets(sets_per_obj, objs, hands, device, vbase, density=None, friction=None, work=None, resume: bool = True) -> list:
     """One :class:`_Outcome` per object (``work``: folder of finished ones, module doc)."""
-    from dataclasses import asdict
-
+    from .config import hashed_config
     from .validate import validate
 
     cfg = _vcfg(vbase, density, friction)
     out = []
     for o, g in zip(objs, sets_per_obj):
-        path = _work_file(work, o, "valid", np.asarray(g.pose, np.float32), device=str(device), cfg=asdict(cfg))
+        path = _work_file(work, o, "valid", np.asarray(g.pose, np.float32), device=str(device), cfg=hashed_config(cfg))
         r = _resumed(path, _Outcome.load, resume)
         if r is None:
             with _stage(f"{o.name}: validating {len(g)} grasps (density {cfg.lift.density:g}, friction {cfg.lift.friction:g})"):
@@ -485,13 +484,17 @@ PAPER_CVAE = {2500.0: 11.85}  #: the paper's CVAE baseline on the same unseen ob
 
 #: the LiftProtocol / StrictProtocol fields that decide a verdict's meaning (a dataset's MALA
 #: outcomes are a reference for the DDPM's only when validated with the same ones)
-PROTOCOL_KEYS = ("density", "friction", "gravity", "threshold", "rotation_threshold", "force_per_kg", "duration", "kp", "kd")
+PROTOCOL_KEYS = ("density", "friction", "gravity", "threshold", "rotation_threshold", "force_per_kg", "duration", "kp", "kd", "contacts")
 
 
 def _protocol_key(lift: dict | None):
-    """The verdict-deciding fields of a lift protocol record (None: unknown)."""
+    """The verdict-deciding fields of a lift protocol record (None: unknown; a field the record
+    predates counts at its :data:`~bimanwarp.config.HASH_NEUTRAL` value)."""
+    from .config import HASH_NEUTRAL
+
     if not isinstance(lift, dict):
         return None
+    lift = {**HASH_NEUTRAL["LiftProtocol"], **lift}
     return tuple((k, float(lift[k]) if isinstance(lift.get(k), (int, float)) else lift.get(k)) for k in PROTOCOL_KEYS)
 
 

@@ -502,3 +502,26 @@ def test_pack_formats(tmp_path, reference):
         D.pack(reference, tmp_path / "a.zip")
     with pytest.raises(BimanwarpError, match="N >= 1"):
         D.run_dataset("library:0", 1, tmp_path / "none", steps=1, device="cpu")
+
+
+def test_config_hash_survives_fields_added_at_their_neutral_value():
+    """Shards made at b8f3917, before LiftProtocol's collision fields (contacts, collide_every, ...), keep their
+    config hash and resume (config.HASH_NEUTRAL); a non-neutral value of such a field enters the hash, and the
+    experiments' protocol key reads a record without the field as the neutral value."""
+    from dataclasses import asdict, replace
+
+    from bimanwarp.config import DEFAULT, DEFAULT_VALIDATION, STRICT_VALIDATION
+    from bimanwarp.dataset import config_hash, lift_validator, run_config
+    from bimanwarp.experiments import _protocol_key
+
+    def h(v, n=8, bs=None):
+        return config_hash(run_config(n, None, 0, bs, DEFAULT, v))
+
+    assert h(lift_validator()) == "af01363ece26afef7e77666addcebb253263009167453c1ea6673454943e0ffe"  # as at b8f3917
+    assert h(lift_validator(STRICT_VALIDATION), 500, 128) == "421888be197dd01324f37bca8564cf2e6f4dc7eec2f6970f7f3cb60e697771fe"
+    assert h(None) == "dbec51505bc88339aed25506db0c5f28b6505697df130a061c0845f0a3bf595a"
+    for over in (dict(contacts="newton"), dict(hull_vertices=0), dict(multiccd=True)):
+        assert h(lift_validator(replace(DEFAULT_VALIDATION, lift=replace(DEFAULT_VALIDATION.lift, **over)))) != h(lift_validator())
+    new = asdict(DEFAULT_VALIDATION.lift)
+    old = {k: v for k, v in new.items() if k not in ("contacts", "collide_every", "contact_gap", "broad_phase", "hull_vertices", "multiccd")}
+    assert _protocol_key(old) == _protocol_key(new) != _protocol_key({**new, "contacts": "newton"})
