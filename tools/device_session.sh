@@ -43,11 +43,11 @@ case $step in
     # #4 first, alone on the GPU (timings): MuJoCo-Warp's contacts against Newton's, one collision pass per control
     # step, on 1,000 demo grasps (.devstage/run/demo_grasps.npz, carried; VS_FIRST=0 skips it). It also compiles
     # MuJoCo-Warp's kernels for the jobs below.
-    [ "${VS_FIRST:-1}" = 1 ] && env OUT=$O/v0 VSUB_BATCH=1000 T_BVAL=${T_VS:-200} VPROF=0 \
+    [ "${VS_FIRST:-1}" = 1 ] && env OUT=$O/v0 VSUB_BATCH=1000 T_BVAL=${T_VS:-240} VPROF=0 \
       VARIANTS="${VS_VARIANTS:-base;contacts=newton,collide_every=8,contact_gap=0.002}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
     cap() { l=$(left $1); [ "$l" -lt "$2" ] && echo "$l" || echo "$2"; }  # a fixed budget, cut to what the call has left
-    ( env OUT=$O/q T_QUALITY=$(cap 460 200) tools/device_run.sh quality >> $O/session.txt 2>&1 ) &
-    ( env OUT=$O/exp T_EXP=$(cap 390 330) "${EX[@]}" tools/device_run.sh baselines >> $O/session.txt 2>&1
+    ( env OUT=$O/q T_QUALITY=$(cap 480 200) tools/device_run.sh quality >> $O/session.txt 2>&1 ) &
+    ( env OUT=$O/exp T_EXP=$(cap 420 330) "${EX[@]}" tools/device_run.sh baselines >> $O/session.txt 2>&1
       l=$(left 545); [ "$l" -gt 30 ] && env OUT=$O/exp2 T_EXP=$l "${EX[@]}" tools/device_run.sh density >> $O/session.txt 2>&1 ) &
     env OUT=$O/ds T_DATA=$(left 520) "${DS[@]}" tools/device_run.sh dspar pack >> $O/session.txt 2>&1
     wait ;;
