@@ -424,7 +424,9 @@ def _run_validation(con, obj, grasps, args, usd_path, npz_path):
     what = (f"strict protocol: squeeze, then {cfg.lift.force_per_kg:g} N/kg external force" if strict
             else f"paper protocol: gravity {cfg.lift.gravity:g} m/s^2")
     con.print(f"validating {len(grasps)} grasps ({what}): {len(cfg.lift.directions)} trials each, density {cfg.lift.density:g} kg/m^3 "
-              f"({cfg.lift.density * obj.volume:.3f} kg), friction {cfg.lift.friction:g}, {cfg.lift.steps} steps x {cfg.lift.substeps} substeps")
+              f"({cfg.lift.density * obj.volume:.3f} kg), friction {cfg.lift.friction:g}, {cfg.lift.steps} steps x {cfg.lift.substeps} substeps, "
+              + ("MuJoCo-Warp contacts" if cfg.lift.contacts == "mujoco" else
+                 f"[bold]{cfg.lift.contacts} contacts[/] (a collision pass every {cfg.lift.collide_every} substeps; not comparable with the default's figures)"))
     res = validate(obj, grasps, cfg=cfg, device=args.device)
     s = res.summary()
     t = Table(title=f"lift test + penetration check ({s['seconds']:.1f} s on {s['device']})")
@@ -437,7 +439,8 @@ def _run_validation(con, obj, grasps, args, usd_path, npz_path):
     con.print(t)
     names = ["-x", "+x", "-y", "+y", "-z", "+z"] + [f"r{i}" for i in range(len(s["trial_success_rate"]) - 6)]
     con.print("per-trial hold rate (" + ", ".join(names) + "): " + ", ".join(f"{x:.0%}" for x in s["trial_success_rate"]))
-    arrays = res.as_arrays()
+    # which collision pipeline made these verdicts (README "Collision pipeline"; a file without it: MuJoCo-Warp's)
+    arrays = {**res.as_arrays(), "valid_contacts": np.full(len(grasps), cfg.lift.contacts)}
     if usd_path is not None:
         write_grasp_arrays(usd_path, {k.replace("valid_", "valid:", 1): v for k, v in arrays.items()})
     if npz_path is not None and npz_path.exists():

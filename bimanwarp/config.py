@@ -293,7 +293,7 @@ class LiftProtocol:
     #: MuJoCo-Warp's multi-point convex contacts (up to 4 per geom pair instead of 1; Newton's ``enable_multiccd``)
     multiccd: bool = False
     collide_every: int = 1  #: substeps per collision pass (contacts="newton"; divides ``substeps``)
-    contact_gap: float = 0.0  #: m, detection distance beyond touching (contacts="newton")
+    contact_gap: float = 0.0  #: m, detection distance of a pair beyond touching (contacts="newton"; half on each shape)
     broad_phase: str = "explicit"  #: contacts="newton": Newton's broad phase, "explicit" (the model's filtered pairs), "sap" or "nxn"
     #: Contact and constraint capacities **per world** (Newton 1.8 semantics; the contact pool,
     #: nconmax x worlds, is shared). Measured on the demo basin (16 convex pieces), 16 synthesized

@@ -563,7 +563,9 @@ class LiftTest:
         # contacts="newton": Newton's pipeline, its contact pool sized as the solver's (nconmax per world, shared)
         self.pipeline = self.contacts = self._ncontact_peak = None
         if newton_contacts:
-            self.pipeline = newton.CollisionPipeline(m, broad_phase=lift.broad_phase, rigid_contact_max=lift.nconmax * self.n_worlds)
+            # verify_buffers off: its per-pass overflow print is the peak check's job (run() + validate's rebuild)
+            self.pipeline = newton.CollisionPipeline(m, broad_phase=lift.broad_phase, rigid_contact_max=lift.nconmax * self.n_worlds,
+                                                     verify_buffers=False)
             self.contacts = self.pipeline.contacts()
             self._ncontact_peak = wp.zeros(1, dtype=int, device=self.device)  # most contacts of any pass
         # contacts or constraint rows beyond the capacities are dropped silently by the solver;
@@ -588,7 +590,8 @@ class LiftTest:
 
     # -- model construction
     def _shape_cfg(self, group: int):
-        gap = self.lift.contact_gap if self.lift.contacts == "newton" else 0.0
+        # Newton detects a pair within the sum of its two shapes' gaps: half the gap each
+        gap = 0.5 * self.lift.contact_gap if self.lift.contacts == "newton" else 0.0
         return self.newton.ModelBuilder.ShapeConfig(mu=self.lift.friction, density=0.0, collision_group=group, margin=0.0, gap=gap)
 
     def _add_hand(self, tb, spec: HandSpec, inert: HandInertials, group: int, label: str, park_x: float = 0.0) -> None:
@@ -791,7 +794,7 @@ class LiftTest:
 
         disp, rot = moved(final)
         overflow = self._overflow.numpy()[: B * T].reshape(B, T) & CAPACITY_OVERFLOW
-        if self._ncontact_peak is not None and int(self._ncontact_peak.numpy()[0]) >= self.lift.nconmax * self.n_worlds:
+        if self._ncontact_peak is not None and int(self._ncontact_peak.numpy()[0]) > self.lift.nconmax * self.n_worlds:
             overflow |= NEWTON_CONTACT_OVERFLOW  # the shared pool filled: any world may have lost contacts
         out = {
             "displacement": disp, "rotation": rot,
@@ -815,7 +818,7 @@ def _run_with_capacity(lift_test: LiftTest, part, targets, rebuilds: int = 0, **
         lt = lift_test.lift
         if rebuilds == MAX_CAPACITY_REBUILDS:
             raise BimanwarpError(
-                f"lift test: MuJoCo-Warp's contact/constraint buffers overflowed (OverflowType bits {int(np.bitwise_or.reduce(r['overflow'].ravel()))}) "
+                f"lift test: {'Newton' + chr(39) + 's contact pool or ' if lt.contacts == 'newton' else ''}MuJoCo-Warp's contact/constraint buffers overflowed (OverflowType bits {int(np.bitwise_or.reduce(r['overflow'].ravel()))}) "
                 f"in {int((r['overflow'] != 0).any(axis=1).sum())} of {len(r['overflow'])} grasps even at nconmax {lt.nconmax} / njmax {lt.njmax} per world; "
                 "raise LiftProtocol.nconmax / njmax")
         rebuilds += 1

@@ -66,6 +66,8 @@ def test_synth_validate_and_validate_cli(tmp_path, capsys):
     assert "success" in text and "per-trial hold rate" in text
     with np.load(out.with_suffix(".npz")) as z:
         assert z["valid_success"].shape == (1,) and z["valid_displacement"].shape == (1, 6)
+        assert z["valid_contacts"].tolist() == ["mujoco"]  # the pipeline that made the verdicts
+    assert "MuJoCo-Warp contacts" in " ".join(text.split())
     stage = Usd.Stage.Open(str(out))
     prim = stage.GetPrimAtPath(GRASPS_PATH)
     assert len(prim.GetAttribute("bimanwarp:valid:success").Get()) == 1
@@ -78,6 +80,11 @@ def test_synth_validate_and_validate_cli(tmp_path, capsys):
         assert z["valid_displacement"].shape == (1, 8)
     assert main(["validate", str(out), "--protocol", "strict", "--device", "cpu"]) == 0
     assert "strict protocol" in " ".join(capsys.readouterr().out.split())
+    assert main(["validate", str(out), "--contacts", "newton", "--device", "cpu"]) == 0  # Newton's pipeline, said and recorded
+    assert "newton contacts (a collision pass every 8 substeps" in " ".join(capsys.readouterr().out.split())
+    with np.load(out.with_suffix(".npz")) as z:
+        assert z["valid_contacts"].tolist() == ["newton"]
+    assert list(Usd.Stage.Open(str(out)).GetPrimAtPath(GRASPS_PATH).GetAttribute("bimanwarp:valid:contacts").Get()) == ["newton"]
     assert main(["validate", str(tmp_path / "missing.usda"), "--device", "cpu"]) == 2
     assert main(["validate", str(out), "--record", "7", str(tmp_path / "r.usda"), "--device", "cpu"]) == 2  # no grasp 7
     assert main(["validate", str(out), "--record", "x", str(tmp_path / "r.usda"), "--device", "cpu"]) == 2

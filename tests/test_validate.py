@@ -269,7 +269,7 @@ def test_newton_contact_pool_overflow_rebuilds(box, hand_pair, box_grasps):
     short = replace(NEWTON_CONTACTS, lift=replace(NEWTON_CONTACTS.lift, duration=4 / CFG.lift.control_hz))
     clean = validate(box, box_grasps, hand_pair, short, device="cpu")
     assert "capacity_rebuilds" not in clean.meta
-    # Newton's contacts of the squeeze grasp, 2 mm gap: 372 in its six worlds (palm boxes give several per face);
+    # Newton's contacts of the squeeze grasp, 2 mm gap: 216 in its six worlds (palm boxes give several per face);
     # a pool of 16 per world (192) overflows, one rebuild doubles it to 32 (384)
     small = replace(short, lift=replace(short.lift, nconmax=16, njmax=320))
     r = validate(box, box_grasps, hand_pair, small, device="cpu")

@@ -15,8 +15,8 @@
 #           rest of baselines/density (they resume)
 #   call 5  no carry                                                       tools/device_session.sh call5
 #           experiment ddpm of both models side by side (held-out objects: default post-process and 4x oversampling, geometric check then E_fc; optional:
-#           DDPM_SEEN training objects, DDPM_GUIDE guided), and tests/gpu beside them; then, if time is left, the validation sweep (base / dense
-#           Jacobian / smaller buffers) alone on the GPU
+#           DDPM_SEEN training objects, DDPM_GUIDE guided), and tests/gpu beside them; then, if time is left, the validation sweep
+#           (device_run.sh vsweep's VARIANTS: base / Newton contacts once per control step / every substep / dense Jacobian) alone on the GPU
 # Every call stays under the tool's 10 min; results come back under $OUT: each part's logs.tgz (+ dataset archive, demo npz,
 # model.pt) and one session.txt, at most 8 files a call (the most the tool brings back).
 set -u
@@ -45,11 +45,13 @@ case $step in
     # MuJoCo-Warp's kernels for the jobs below.
     [ "${VS_FIRST:-1}" = 1 ] && env OUT=$O/v0 VSUB_BATCH=1000 T_BVAL=${T_VS:-240} VPROF=0 \
       VARIANTS="${VS_VARIANTS:-base;contacts=newton,collide_every=8,contact_gap=0.002}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
-    cap() { l=$(left $1); [ "$l" -lt "$2" ] && echo "$l" || echo "$2"; }  # a fixed budget, cut to what the call has left
-    ( env OUT=$O/q T_QUALITY=$(cap 480 200) tools/device_run.sh quality >> $O/session.txt 2>&1 ) &
-    ( env OUT=$O/exp T_EXP=$(cap 420 330) "${EX[@]}" tools/device_run.sh baselines >> $O/session.txt 2>&1
+    # a fixed budget cut to what the call has left; a job with 30 s or less is skipped (timeout 0 would not stop it)
+    cap() { l=$(left $1); [ "$l" -lt "$2" ] || l=$2; echo "$l"; }
+    tq=$(cap 480 200); te=$(cap 420 330); td=$(left 520)
+    [ "$tq" -gt 30 ] && ( env OUT=$O/q T_QUALITY=$tq tools/device_run.sh quality >> $O/session.txt 2>&1 ) &
+    [ "$te" -gt 30 ] && ( env OUT=$O/exp T_EXP=$te "${EX[@]}" tools/device_run.sh baselines >> $O/session.txt 2>&1
       l=$(left 545); [ "$l" -gt 30 ] && env OUT=$O/exp2 T_EXP=$l "${EX[@]}" tools/device_run.sh density >> $O/session.txt 2>&1 ) &
-    env OUT=$O/ds T_DATA=$(left 520) "${DS[@]}" tools/device_run.sh dspar pack >> $O/session.txt 2>&1
+    [ "$td" -gt 30 ] && env OUT=$O/ds T_DATA=$td "${DS[@]}" tools/device_run.sh dspar pack >> $O/session.txt 2>&1
     wait ;;
   call4)
     n=$(python3 -c "import json;print(len(json.load(open('/tmp/bw/ds/manifest.json'))['objects']))" 2>/dev/null || echo 0)
