@@ -1,0 +1,36 @@
+"""The lift test on CUDA, both collision pipelines, inside the captured CUDA graph (skipped without CUDA).
+
+    python -m pytest tests/gpu -q
+"""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import warp as wp
+
+pytestmark = pytest.mark.skipif(wp.get_cuda_device_count() == 0, reason="needs a CUDA device")
+
+
+@pytest.mark.parametrize("over", [dict(), dict(contacts="newton", collide_every=8, contact_gap=0.002)])
+def test_palm_squeeze_holds_and_far_hands_fail_under_the_graph(over):
+    import trimesh
+
+    from bimanwarp.config import DEFAULT_VALIDATION as CFG
+    from bimanwarp.hand import HandPair
+    from bimanwarp.objects import make_object
+    from bimanwarp.validate import LiftTest, validate
+    from tests.conftest import BOX, palms_on_box
+
+    hands = HandPair(device="cuda")
+    m = trimesh.creation.box(BOX)
+    box = make_object(m.vertices, m.faces, name="box")
+    grasps = np.concatenate([palms_on_box(hands, -0.001), palms_on_box(hands, 0.05)])
+    cfg = replace(CFG, lift=replace(CFG.lift, **over))
+    lt = LiftTest(box, hands, 2, cfg, device="cuda")
+    r = validate(box, grasps, hands, cfg, lift_test=lt)
+    assert lt._graph is not None and lt._use_graph  # captured (collision passes included), no eager fallback
+    assert r.held[0] and r.success[0], r.displacement[0]
+    assert not r.held[1] and np.all(r.displacement[1, [0, 1, 4, 5]] > 10.0)
+    again = lt.run(grasps)  # the graph replayed from a reset: the same run
+    np.testing.assert_allclose(again["displacement"], r.displacement, atol=1e-4)
