@@ -326,14 +326,17 @@ def test_bench_validate_tool_runs_on_cpu(tmp_path, hand_pair, box):
     f = gs.save_npz(tmp_path / "box.npz")
     tool = Path(__file__).resolve().parents[1] / "tools" / "bench_validate.py"
     out = subprocess.run([sys.executable, str(tool), "--device", "cpu", "--grasps", str(f), "--batch", "1", "--steps", "4",
-                          "--variant", "base", "--variant", "substeps=4,DecompositionConfig.threshold=0.1"], capture_output=True, text=True, timeout=600)
+                          "--variant", "base", "--variant", "substeps=4,DecompositionConfig.threshold=0.1,contacts=newton"],
+                         capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     res = json.loads(out.stdout.strip().splitlines()[-1])
     assert res["benchmark"] == "bench_validate" and res["convex_parts"] == 1  # a box is its own hull
     a, b = res["results"]
     assert a["variant"] == a["decomposition"] == {} and a["worlds"] == b["worlds"] == 6
-    assert b["variant"] == {"substeps": 4} and b["decomposition"] == {"threshold": 0.1}
+    assert b["variant"] == {"substeps": 4, "contacts": "newton"} and b["decomposition"] == {"threshold": 0.1}
     assert a["world_steps_per_s"] > 0 and 0.0 <= b["agree_trials"] <= 1.0 and "agree_success" not in a
+    # the palm squeeze's load per world: MuJoCo-Warp one contact per palm/finger pair, Newton several per face pair
+    assert 0 < a["contacts_per_world_end"] < b["contacts_per_world_end"] and a["constraint_rows_per_world_end"] > 0
     bad = subprocess.run([sys.executable, str(tool), "--device", "cpu", "--grasps", str(f), "--variant", "threshold=0.1"],
                          capture_output=True, text=True, timeout=300)
     assert bad.returncode != 0 and "DecompositionConfig.threshold" in bad.stderr  # two classes' field: named which
