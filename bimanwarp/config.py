@@ -290,6 +290,10 @@ class LiftProtocol:
     #: default 64 simplifies bigger pieces, e.g. the demo basin's 153-vertex bottom, which MuJoCo-Warp's support
     #: search then reads by its hull graph: contacts up to 0.2 mm shallower than the piece's); 0 = every vertex of the piece
     hull_vertices: int = 64
+    #: Contact stiffness: every geom's solref time constant (s); None = MuJoCo's default 0.02, which every published
+    #: figure uses. Stiffer contacts (10, 5 ms) hold more of the demo grasps and bring the two pipelines together
+    #: (README "Collision pipeline"); MuJoCo raises a value below 2 physics steps to 2 steps (its refsafe rule).
+    contact_timeconst: float | None = None
     #: MuJoCo-Warp's multi-point convex contacts (up to 4 per geom pair instead of 1; Newton's ``enable_multiccd``)
     multiccd: bool = False
     collide_every: int = 1  #: substeps per collision pass (contacts="newton"; divides ``substeps``)
@@ -549,7 +553,7 @@ def parse_overrides(text: str, *classes) -> tuple[dict, ...]:
 #: keep their config hash and resume (bimanwarp.dataset); any other value enters the hash.
 HASH_NEUTRAL = {
     "LiftProtocol": {"contacts": "mujoco", "collide_every": 1, "contact_gap": 0.0, "broad_phase": "explicit",
-                     "hull_vertices": 64, "multiccd": False},
+                     "hull_vertices": 64, "multiccd": False, "contact_timeconst": None},
 }
 
 

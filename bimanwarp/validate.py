@@ -491,7 +491,8 @@ def _peak(count: wp.array(dtype=wp.int32), peak: wp.array(dtype=int)):
 
 
 def check_contact_settings(lift: LiftProtocol) -> None:
-    """One clear error for LiftProtocol's collision settings (``contacts``, ``collide_every``, ``contact_gap``, ``broad_phase``, ``hull_vertices``)."""
+    """One clear error for LiftProtocol's collision settings (``contacts``, ``collide_every``, ``contact_gap``, ``broad_phase``,
+    ``hull_vertices``, ``contact_timeconst``)."""
     if lift.contacts not in CONTACT_PIPELINES:
         raise BimanwarpError(f"LiftProtocol.contacts must be one of {', '.join(CONTACT_PIPELINES)}, got {lift.contacts!r}")
     if lift.broad_phase not in BROAD_PHASES:
@@ -500,6 +501,8 @@ def check_contact_settings(lift: LiftProtocol) -> None:
         raise BimanwarpError(f"LiftProtocol.collide_every must be a divisor of substeps ({lift.substeps}), got {lift.collide_every!r}")
     if not (np.isfinite(lift.contact_gap) and 0.0 <= lift.contact_gap <= 0.05):
         raise BimanwarpError(f"LiftProtocol.contact_gap must be in [0, 0.05] m, got {lift.contact_gap!r}")
+    if lift.contact_timeconst is not None and not (np.isfinite(lift.contact_timeconst) and 0.0 < lift.contact_timeconst <= 1.0):
+        raise BimanwarpError(f"LiftProtocol.contact_timeconst must be None or in (0, 1] s, got {lift.contact_timeconst!r}")
     if not (isinstance(lift.hull_vertices, int) and (lift.hull_vertices == 0 or lift.hull_vertices >= 4)):
         raise BimanwarpError(f"LiftProtocol.hull_vertices must be 0 (every vertex) or at least 4, got {lift.hull_vertices!r}")
     if lift.contacts == "mujoco" and (lift.collide_every != 1 or lift.contact_gap != 0.0):
@@ -560,6 +563,11 @@ class LiftTest:
             solver=lift.solver, tolerance=lift.tolerance, ls_tolerance=lift.ls_tolerance, ccd_iterations=lift.ccd_iterations,
             jacobian=lift.jacobian, use_mujoco_contacts=not newton_contacts, enable_multiccd=bool(lift.multiccd),
         )
+        if lift.contact_timeconst is not None:  # every geom's (and so every contact's) solref time constant, all worlds
+            sr = self.solver.mjw_model.geom_solref
+            a = sr.numpy()
+            a[..., 0] = float(lift.contact_timeconst)
+            sr.assign(a)
         # contacts="newton": Newton's pipeline, its contact pool sized as the solver's (nconmax per world, shared)
         self.pipeline = self.contacts = self._ncontact_peak = None
         if newton_contacts:

@@ -294,6 +294,25 @@ def test_hull_vertices_reach_mujoco_warps_collision_hull_and_multiccd_its_flags(
     assert len(lt.parts[0][0]) == 642 and counts == {64: 64, 0: 642}
 
 
+def test_contact_timeconst_reaches_every_geom_of_every_world_and_stiffens_the_squeeze(box, hand_pair, box_grasps):
+    """LiftProtocol.contact_timeconst: every geom's solref time constant in every world (MuJoCo's 0.02 s by
+    default); the 1 mm palm squeeze (fixed hand roots: the depth stays) presses harder at 5 ms than at 20 ms, and holds."""
+    base = LiftTest(box, hand_pair, 1, CFG, device="cpu")
+    stiff = LiftTest(box, hand_pair, 1, replace(CFG, lift=replace(CFG.lift, contact_timeconst=0.005)), device="cpu")
+    assert np.allclose(base.solver.mjw_model.geom_solref.numpy()[..., 0], 0.02)
+    sr = stiff.solver.mjw_model.geom_solref.numpy()
+    assert sr.shape[0] == stiff.n_worlds and np.allclose(sr[..., 0], 0.005) and np.allclose(sr[..., 1], 1.0)
+    force = []
+    for lt in (base, stiff):
+        r = lt.run(box_grasps[:1], steps=6)
+        d = lt.solver.mjw_data
+        n = d.nacon.numpy()[0]
+        w, row = d.contact.worldid.numpy()[:n], d.contact.efc_address.numpy()[:n, 0]  # elliptic cones: row 0 = normal
+        force.append(sum(float(d.efc.force.numpy()[w[i], row[i]]) for i in range(n) if w[i] == 4))
+        assert np.all(r["displacement"] < 1e-3)
+    assert force[1] > 2 * force[0] > 0, force
+
+
 @pytest.mark.parametrize("over, match", [
     (dict(contacts="physx"), "contacts must be one of mujoco, newton"),
     (dict(contacts="newton", broad_phase="bvh"), "broad_phase must be one of"),
@@ -303,6 +322,8 @@ def test_hull_vertices_reach_mujoco_warps_collision_hull_and_multiccd_its_flags(
     (dict(collide_every=2), "contacts='newton' only"),
     (dict(contact_gap=0.002), "contacts='newton' only"),
     (dict(hull_vertices=3), "hull_vertices must be 0"),
+    (dict(contact_timeconst=0.0), "contact_timeconst must be None or in"),
+    (dict(contact_timeconst=float("inf")), "contact_timeconst must be None or in"),
 ])
 def test_contact_settings_refused_before_any_model_is_built(box, hand_pair, over, match):
     from bimanwarp.errors import BimanwarpError
