@@ -55,8 +55,6 @@ import os
 import socket
 import tarfile
 import time
-import zipfile
-import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable
@@ -65,7 +63,7 @@ import numpy as np
 
 from .config import DATASET, DEFAULT, Config, DatasetConfig, hashed_config
 from .device import host_device
-from .errors import BimanwarpError, ObjectError, SceneError
+from .errors import NPZ_READ_ERRORS, BimanwarpError, ObjectError, SceneError
 from .library import ObjectEntry, atomic_write_bytes, list_objects, npz_bytes, object_hash, sha256_file
 
 MANIFEST = "manifest.json"
@@ -165,7 +163,7 @@ def load_shard(path: str | Path) -> Shard:
             validation = {k: z[f"valid_{k}"] for k in keys}
             return Shard(grasps=g, clean=z["clean"].astype(bool), validation=validation, diameter=float(z["object_diameter"]),
                          content_hash=str(z["object_content_hash"]), config_hash=str(z["config_hash"]), source=str(z["object_source"]))
-    except (KeyError, ValueError, OSError, EOFError, zipfile.BadZipFile, zlib.error, json.JSONDecodeError) as e:
+    except (*NPZ_READ_ERRORS, KeyError, json.JSONDecodeError) as e:
         raise BimanwarpError(f"{path}: not a readable shard ({type(e).__name__}: {e})") from None
 
 

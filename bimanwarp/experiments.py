@@ -185,13 +185,13 @@ def _work_file(work, obj, stage: str, *arrays, **key):
 
 def _resumed(path, load, resume: bool):
     """What ``load(path)`` reads, or None: no file, ``resume`` off, or unreadable (then redone)."""
-    import zipfile
+    from .errors import NPZ_READ_ERRORS
 
     if path is None or not resume or not path.is_file():
         return None
     try:
         out = load(path)
-    except (BimanwarpError, OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
+    except (BimanwarpError, KeyError, *NPZ_READ_ERRORS) as e:
         if _REPORT is not None:
             _REPORT(f"{path.name}: unreadable ({e}); redoing it")
         return None

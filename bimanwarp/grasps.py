@@ -22,15 +22,13 @@ Layout of one grasp ``b`` (all arrays have the batch ``B`` first):
 from __future__ import annotations
 
 import json
-import zipfile
-import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .errors import BimanwarpError
+from .errors import NPZ_READ_ERRORS, BimanwarpError
 
 ENERGY_TERMS = ("fc", "dis", "objpen", "selfpen", "bimpen", "joint", "vew")
 NPZ_FORMAT = "bimanwarp.GraspSet/1"
@@ -180,7 +178,7 @@ class GraspSet:
         try:
             with np.load(path, allow_pickle=False) as z:
                 d = {k: z[k] for k in z.files}
-        except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as e:  # zlib: a flipped bit in a member
+        except NPZ_READ_ERRORS as e:
             raise BimanwarpError(f"{path}: not a readable .npz file ({type(e).__name__}: {e})") from None
         if str(d.get("format", "")) != NPZ_FORMAT:
             raise BimanwarpError(f"{path}: not a bimanwarp grasp file (no format = {NPZ_FORMAT!r})")

@@ -35,7 +35,6 @@ import re
 import socket
 import tempfile
 import zipfile
-import zlib
 from dataclasses import asdict, dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -44,7 +43,7 @@ from typing import Callable, Iterable
 import numpy as np
 
 from .config import DEFAULT, LIBRARY, LibraryConfig, ObjectConfig
-from .errors import BimanwarpError, ObjectError, SceneError
+from .errors import NPZ_READ_ERRORS, BimanwarpError, ObjectError, SceneError
 from .objects import MESH_SUFFIXES, ObjectModel, make_object, read_mesh_file
 
 USD_SUFFIXES = (".usd", ".usda", ".usdc", ".usdz")
@@ -175,7 +174,7 @@ def _cache_load(key: str, name: str, source: str) -> ObjectModel | None:
             return ObjectModel(name=name, vertices=z["vertices"].astype(np.float64), faces=z["faces"].astype(np.int32),
                                density=float(z["density"]), friction=float(z["friction"]), scale=float(z["scale"]),
                                offset=z["offset"].astype(np.float64), repairs=list(json.loads(str(z["repairs"]))), source=source)
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error, json.JSONDecodeError):
+    except (*NPZ_READ_ERRORS, KeyError, json.JSONDecodeError):
         return None  # unreadable or stale entry: the caller rebuilds and overwrites it
 
 

@@ -346,3 +346,15 @@ def test_ddpm_evaluation_on_held_out_objects(tmp_path, hands, capsys, monkeypatc
     res = json.loads(out.stdout.strip().splitlines()[-1])
     assert [r["t0"] for r in res["results"]] == [3, 10] and res["grasps"] == 2
     assert all(np.isfinite(r["translation_err_mm"]) and r["noise_sigma"] > 0 for r in res["results"])
+
+
+def test_a_flipped_bit_in_a_work_file_is_redone_not_a_traceback(tmp_path):
+    """A sweep's work file (deflate-compressed npz) with a bad block reads as unreadable (zlib.error among
+    errors.NPZ_READ_ERRORS), so the sweep redoes it."""
+    from tests.test_dataset import _flip_member
+
+    path = tmp_path / "o-valid-x.npz"
+    X._keep(path, {"success": np.ones(4096, bool), "reason": np.array(["ok"] * 4096)})
+    assert X._resumed(path, X._Outcome.load, True).success.all()
+    _flip_member(path, "reason.npy")
+    assert X._resumed(path, X._Outcome.load, True) is None
