@@ -64,7 +64,7 @@ import numpy as np
 from .config import DATASET, DEFAULT, Config, DatasetConfig, hashed_config
 from .device import host_device
 from .errors import NPZ_READ_ERRORS, BimanwarpError, ObjectError, SceneError
-from .library import ObjectEntry, atomic_write_bytes, list_objects, npz_bytes, object_hash, sha256_file
+from .library import ObjectEntry, atomic_write_bytes, list_objects, npz_bytes, object_hash, safe_name, sha256_file
 
 MANIFEST = "manifest.json"
 SHARDS = "shards"
@@ -346,8 +346,6 @@ def _holds_lock(fn):
 def _check_entries(path: Path, m: dict) -> None:
     """Every manifest entry names a file-safe object and its own shard, ``shards/<name>.npz``: a
     hand-edited or foreign manifest must not lead a merge or a read outside the folder."""
-    from .library import safe_name
-
     for name, rec in m["objects"].items():
         if not isinstance(rec, dict) or safe_name(name) != name or rec.get("shard") != f"{SHARDS}/{name}.npz":
             raise BimanwarpError(f"{path}: manifest entry {name!r} is not a dataset object (name not file-safe, "
@@ -535,8 +533,6 @@ def _entries(objects_source, diameter, density, friction) -> list[ObjectEntry]:
         names = [e.name for e in out]
         if len(set(names)) != len(names):
             raise BimanwarpError("run_dataset: object names must be unique")
-        from .library import safe_name
-
         bad = [n for n in names if safe_name(n) != n]
         if bad:  # a name is a shard's file name
             raise BimanwarpError(f"run_dataset: object names must be file-safe (letters, digits, _ . -), got {bad[0]!r} (try library.safe_name)")

@@ -825,8 +825,9 @@ def _run_with_capacity(lift_test: LiftTest, part, targets, rebuilds: int = 0, **
     while r["overflow"].any():  # dropped contacts or rows: the verdicts would be wrong
         lt = lift_test.lift
         if rebuilds == MAX_CAPACITY_REBUILDS:
+            pool = "Newton's contact pool or " if lt.contacts == "newton" else ""
             raise BimanwarpError(
-                f"lift test: {'Newton' + chr(39) + 's contact pool or ' if lt.contacts == 'newton' else ''}MuJoCo-Warp's contact/constraint buffers overflowed (OverflowType bits {int(np.bitwise_or.reduce(r['overflow'].ravel()))}) "
+                f"lift test: {pool}MuJoCo-Warp's contact/constraint buffers overflowed (OverflowType bits {int(np.bitwise_or.reduce(r['overflow'].ravel()))}) "
                 f"in {int((r['overflow'] != 0).any(axis=1).sum())} of {len(r['overflow'])} grasps even at nconmax {lt.nconmax} / njmax {lt.njmax} per world; "
                 "raise LiftProtocol.nconmax / njmax")
         rebuilds += 1
@@ -888,10 +889,10 @@ class ValidationResult:
         f = s["failures"]
         grown = (f"; solver buffers grown to nconmax {s['nconmax']} / njmax {s['njmax']} per world after an overflow"
                  if s.get("capacity_rebuilds") else "")
-        if s.get("contacts", "mujoco") != "mujoco":  # not comparable with the default's figures: say so
-            grown += f"; {s['contacts']} contacts (a collision pass every {s['collide_every']} substeps)"
+        # a pipeline other than the default: not comparable with the default's figures, so say so
+        pipeline = f"; {s['contacts']} contacts (a collision pass every {s['collide_every']} substeps)" if "contacts" in s else ""
         return (f"{s['success']}/{s['grasps']} grasps valid ({100 * s['success_rate']:.2f} %); failures: "
-                f"penetration {f['penetration']}, no contact {f['no contact']}, slipped {f['slipped']}{grown}")
+                f"penetration {f['penetration']}, no contact {f['no contact']}, slipped {f['slipped']}{grown}{pipeline}")
 
     def as_arrays(self) -> dict[str, np.ndarray]:
         """Flat arrays for ``.npz`` / USD attributes (keys ``valid_*``)."""

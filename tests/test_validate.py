@@ -218,9 +218,10 @@ def test_record_gives_every_body_of_the_recorded_grasp(lift_box, box_grasps, han
 def test_capacity_bits_are_mujoco_warps():
     from mujoco_warp import OverflowType as O
 
-    from bimanwarp.validate import CAPACITY_OVERFLOW
+    from bimanwarp.validate import CAPACITY_OVERFLOW, NEWTON_CONTACT_OVERFLOW
 
     assert CAPACITY_OVERFLOW == int(O.NEFC | O.NJMAX_NNZ | O.BROADPHASE | O.NARROWPHASE | O.CCD)
+    assert NEWTON_CONTACT_OVERFLOW == int(O.NARROWPHASE)  # a full Newton pool reads as dropped contacts
     assert not CAPACITY_OVERFLOW & int(O.ITERATIONS | O.LS_ITERATIONS)  # an iteration limit drops nothing
 
 
