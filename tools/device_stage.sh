@@ -8,6 +8,8 @@
 #   - .devstage/cache                     CoACD pieces of STAGE_OBJECTS (library:100) at STAGE_DIAMETER (0.2 m,
 #                                         the dataset's diameter in device_run.sh dspar; its first 8 are the
 #                                         experiments' objects) and of the demo object
+#   - .devstage/run/demo_grasps.npz       48 default demo-basin grasps (CPU synthesis, ~6 min beside the rest):
+#                                         what device_session.sh call3 times the lift test's pipelines on
 # Then tools/device_session.sh lists the calls. Rerunning skips what is there.
 set -euo pipefail
 cd "$(git rev-parse --show-toplevel)"
@@ -29,8 +31,13 @@ mkdir -p "$BIMANWARP_CACHE"
 p1=$!
 ( python tools/prewarm_cache.py --objects "$objs" --diameter "$diam" --part 1/2 > "$BIMANWARP_CACHE/prewarm_1.log" 2>&1 ) &
 p2=$!
-../shared/device/pack.sh manifold3d
+# the 48 demo grasps (seeded: the same grasps every time for the same code), outside .devstage/ (see above), beside the packing
+demo=${STAGE_DEMO:-/tmp/bimanwarp_stage_demo}; mkdir -p "$demo"
+( [ -f "$demo/demo_grasps.npz" ] || python -m bimanwarp.cli synth --batch 48 --device cpu --out "$demo/demo_grasps.usdc" > "$demo/synth.log" 2>&1 ) &
+p3=$!
+../shared/device/pack.sh manifold3d  # empties .devstage/ when its versions change: everything else goes in after it
 [ -f .devstage/warp-clang.so.xz ] || xz -T2 -9 -c "$sp/warp/bin/warp-clang.so" > .devstage/warp-clang.so.xz
-wait $p1 $p2
+wait $p1 $p2 $p3
+mkdir -p .devstage/run && cp "$demo/demo_grasps.npz" .devstage/run/
 mkdir -p .devstage/cache && cp -r "$BIMANWARP_CACHE"/coacd "$BIMANWARP_CACHE"/objects .devstage/cache/
 ls -la .devstage .whl .whl2; du -sh .devstage/cache
