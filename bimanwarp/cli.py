@@ -398,6 +398,11 @@ def _validation_config(args, obj=None):
         over["squeeze_rule"] = args.squeeze_rule
     if getattr(args, "contacts", None) == "newton":  # one collision pass per control step (README "Collision pipeline")
         over.update(contacts="newton", collide_every=lift.substeps, contact_gap=NEWTON_CONTACT_GAP)
+    n = getattr(args, "noslip", None)
+    if n is not None:
+        if n < 0:
+            raise BimanwarpError(f"--noslip must be >= 0, got {n}")
+        over["noslip_iterations"] = n
     k = getattr(args, "random_rotations", None) or 0
     if k < 0:
         raise BimanwarpError(f"--random-rotations must be >= 0, got {k}")
@@ -424,7 +429,8 @@ def _run_validation(con, obj, grasps, args, usd_path, npz_path):
     con.print(f"validating {len(grasps)} grasps ({what}): {len(cfg.lift.directions)} trials each, density {cfg.lift.density:g} kg/m^3 "
               f"({cfg.lift.density * obj.volume:.3f} kg), friction {cfg.lift.friction:g}, {cfg.lift.steps} steps x {cfg.lift.substeps} substeps, "
               + ("MuJoCo-Warp contacts" if cfg.lift.contacts == "mujoco" else
-                 f"[bold]{cfg.lift.contacts} contacts[/] (a collision pass every {cfg.lift.collide_every} substeps; not comparable with the default's figures)"))
+                 f"[bold]{cfg.lift.contacts} contacts[/] (a collision pass every {cfg.lift.collide_every} substeps; not comparable with the default's figures)")
+              + (f", [bold]noslip {cfg.lift.noslip_iterations}[/] (no friction creep; not comparable with the default's figures)" if cfg.lift.noslip_iterations else ""))
     res = validate(obj, grasps, cfg=cfg, device=args.device)
     s = res.summary()
     t = Table(title=f"lift test + penetration check ({s['seconds']:.1f} s on {s['device']})")
@@ -438,7 +444,9 @@ def _run_validation(con, obj, grasps, args, usd_path, npz_path):
     names = ["-x", "+x", "-y", "+y", "-z", "+z"] + [f"r{i}" for i in range(len(s["trial_success_rate"]) - 6)]
     con.print("per-trial hold rate (" + ", ".join(names) + "): " + ", ".join(f"{x:.0%}" for x in s["trial_success_rate"]))
     # which collision pipeline made these verdicts (README "Collision pipeline"; a file without it: MuJoCo-Warp's)
-    arrays = {**res.as_arrays(), "valid_contacts": np.full(len(grasps), cfg.lift.contacts)}
+    # and whether the noslip solver did (0: off, every file without it)
+    arrays = {**res.as_arrays(), "valid_contacts": np.full(len(grasps), cfg.lift.contacts),
+              "valid_noslip": np.full(len(grasps), int(cfg.lift.noslip_iterations), dtype=np.int32)}
     if usd_path is not None:
         write_grasp_arrays(usd_path, {k.replace("valid_", "valid:", 1): v for k, v in arrays.items()})
     if npz_path is not None and npz_path.exists():
@@ -732,6 +740,9 @@ def _add_validation_args(p) -> None:
     p.add_argument("--contacts", choices=CONTACT_PIPELINES, default="mujoco",
                    help="collision detection of the lift test: mujoco (default, every published figure) or newton (Newton's "
                         "pipeline, one pass per control step, 2 mm gap: holds many more grasps; README 'Collision pipeline')")
+    p.add_argument("--noslip", type=int, metavar="N",
+                   help="N noslip sweeps per substep: contact friction re-solved without the soft model's creep (default 0, every "
+                        "published figure; 10 holds many more grasps; README 'Collision pipeline')")
 
 
 def build_parser() -> argparse.ArgumentParser:

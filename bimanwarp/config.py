@@ -296,6 +296,11 @@ class LiftProtocol:
     contact_timeconst: float | None = None
     #: MuJoCo-Warp's multi-point convex contacts (up to 4 per geom pair instead of 1; Newton's ``enable_multiccd``)
     multiccd: bool = False
+    #: MuJoCo's noslip solver: after each substep's main solve, this many projected Gauss-Seidel sweeps re-solve
+    #: the contact friction with the unregularized Delassus operator (normal forces kept), so a contact inside its
+    #: friction cone sticks instead of creeping at the soft model's slip velocity; 0 = off (MuJoCo's default, every
+    #: published figure). 10 holds 46 instead of 35 of the 48 demo grasps (README "Collision pipeline")
+    noslip_iterations: int = 0
     collide_every: int = 1  #: substeps per collision pass (contacts="newton"; divides ``substeps``)
     contact_gap: float = 0.0  #: m, detection distance of a pair beyond touching (contacts="newton"; half on each shape)
     broad_phase: str = "explicit"  #: contacts="newton": Newton's broad phase, "explicit" (the model's filtered pairs), "sap" or "nxn"
@@ -553,7 +558,8 @@ def parse_overrides(text: str, *classes) -> tuple[dict, ...]:
 #: keep their config hash and resume (bimanwarp.dataset); any other value enters the hash.
 HASH_NEUTRAL = {
     "LiftProtocol": {"contacts": "mujoco", "collide_every": 1, "contact_gap": 0.0, "broad_phase": "explicit",
-                     "hull_vertices": 64, "multiccd": False, "contact_timeconst": None},
+                     "hull_vertices": 64, "multiccd": False, "contact_timeconst": None,
+                     "noslip_iterations": 0},
 }
 
 

@@ -492,7 +492,7 @@ def _peak(count: wp.array(dtype=wp.int32), peak: wp.array(dtype=int)):
 
 def check_contact_settings(lift: LiftProtocol) -> None:
     """One clear error for LiftProtocol's collision settings (``contacts``, ``collide_every``, ``contact_gap``, ``broad_phase``,
-    ``hull_vertices``, ``contact_timeconst``)."""
+    ``hull_vertices``, ``contact_timeconst``, ``noslip_iterations``)."""
     if lift.contacts not in CONTACT_PIPELINES:
         raise BimanwarpError(f"LiftProtocol.contacts must be one of {', '.join(CONTACT_PIPELINES)}, got {lift.contacts!r}")
     if lift.broad_phase not in BROAD_PHASES:
@@ -505,6 +505,11 @@ def check_contact_settings(lift: LiftProtocol) -> None:
         raise BimanwarpError(f"LiftProtocol.contact_timeconst must be None or in (0, 1] s, got {lift.contact_timeconst!r}")
     if not (isinstance(lift.hull_vertices, int) and (lift.hull_vertices == 0 or lift.hull_vertices >= 4)):
         raise BimanwarpError(f"LiftProtocol.hull_vertices must be 0 (every vertex) or at least 4, got {lift.hull_vertices!r}")
+    if not (isinstance(lift.noslip_iterations, int) and 0 <= lift.noslip_iterations <= 1000):
+        raise BimanwarpError(f"LiftProtocol.noslip_iterations must be an integer in [0, 1000], got {lift.noslip_iterations!r}")
+    if lift.noslip_iterations > 0 and lift.integrator == "discrete":
+        raise BimanwarpError("LiftProtocol.noslip_iterations needs integrator 'euler', 'implicitfast' or 'implicit' "
+                             "(MuJoCo-Warp has no noslip solver for the discrete integrator)")
     if lift.contacts == "mujoco" and (lift.collide_every != 1 or lift.contact_gap != 0.0):
         raise BimanwarpError("LiftProtocol.collide_every and contact_gap apply to contacts='newton' only "
                              "(MuJoCo-Warp detects contacts every substep, at zero margin)")
@@ -563,6 +568,8 @@ class LiftTest:
             solver=lift.solver, tolerance=lift.tolerance, ls_tolerance=lift.ls_tolerance, ccd_iterations=lift.ccd_iterations,
             jacobian=lift.jacobian, use_mujoco_contacts=not newton_contacts, enable_multiccd=bool(lift.multiccd),
         )
+        # noslip (MuJoCo's option, not a Newton argument): read by every solve on the model
+        self.solver.mjw_model.opt.noslip_iterations = int(lift.noslip_iterations)
         if lift.contact_timeconst is not None:  # every geom's (and so every contact's) solref time constant, all worlds
             sr = self.solver.mjw_model.geom_solref
             a = sr.numpy()
@@ -891,6 +898,7 @@ class ValidationResult:
                  if s.get("capacity_rebuilds") else "")
         # a pipeline other than the default: not comparable with the default's figures, so say so
         pipeline = f"; {s['contacts']} contacts (a collision pass every {s['collide_every']} substeps)" if "contacts" in s else ""
+        pipeline += f"; noslip {s['noslip_iterations']} (no friction creep)" if "noslip_iterations" in s else ""
         return (f"{s['success']}/{s['grasps']} grasps valid ({100 * s['success_rate']:.2f} %); failures: "
                 f"penetration {f['penetration']}, no contact {f['no contact']}, slipped {f['slipped']}{grown}{pipeline}")
 
@@ -960,6 +968,8 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
         meta.update(capacity_rebuilds=rebuilds, nconmax=int(lift_test.lift.nconmax), njmax=int(lift_test.lift.njmax))
     if cfg.lift.contacts != "mujoco":  # the default pipeline is not named (every earlier file has none)
         meta.update(contacts=cfg.lift.contacts, collide_every=int(cfg.lift.collide_every), contact_gap_m=float(cfg.lift.contact_gap))
+    if cfg.lift.noslip_iterations:  # likewise: off in every earlier file
+        meta.update(noslip_iterations=int(cfg.lift.noslip_iterations))
     if cfg.lift.close_fingers > 0:
         meta.update(squeeze_rule=cfg.lift.squeeze_rule, close_fingers_rad=float(cfg.lift.close_fingers), target_ramp_s=float(cfg.lift.target_ramp))
     if getattr(cfg.lift, "force_per_kg", 0.0) > 0:

@@ -67,6 +67,7 @@ def test_synth_validate_and_validate_cli(tmp_path, capsys):
     with np.load(out.with_suffix(".npz")) as z:
         assert z["valid_success"].shape == (1,) and z["valid_displacement"].shape == (1, 6)
         assert z["valid_contacts"].tolist() == ["mujoco"]  # the pipeline that made the verdicts
+        assert z["valid_noslip"].tolist() == [0]  # and the noslip sweeps (off)
     assert "MuJoCo-Warp contacts" in " ".join(text.split())
     stage = Usd.Stage.Open(str(out))
     prim = stage.GetPrimAtPath(GRASPS_PATH)
@@ -85,6 +86,11 @@ def test_synth_validate_and_validate_cli(tmp_path, capsys):
     with np.load(out.with_suffix(".npz")) as z:
         assert z["valid_contacts"].tolist() == ["newton"]
     assert list(Usd.Stage.Open(str(out)).GetPrimAtPath(GRASPS_PATH).GetAttribute("bimanwarp:valid:contacts").Get()) == ["newton"]
+    assert main(["validate", str(out.with_suffix(".npz")), "--noslip", "10", "--device", "cpu"]) == 0  # noslip: said and recorded
+    assert "noslip 10 (no friction creep" in " ".join(capsys.readouterr().out.split())
+    with np.load(out.with_suffix(".npz")) as z:
+        assert z["valid_noslip"].tolist() == [10] and z["valid_contacts"].tolist() == ["mujoco"]
+    assert main(["validate", str(out), "--noslip", "-1", "--device", "cpu"]) == 2
     assert main(["validate", str(tmp_path / "missing.usda"), "--device", "cpu"]) == 2
     assert main(["validate", str(out), "--record", "7", str(tmp_path / "r.usda"), "--device", "cpu"]) == 2  # no grasp 7
     assert main(["validate", str(out), "--record", "x", str(tmp_path / "r.usda"), "--device", "cpu"]) == 2

@@ -520,9 +520,10 @@ def test_config_hash_survives_fields_added_at_their_neutral_value():
     assert h(lift_validator()) == "af01363ece26afef7e77666addcebb253263009167453c1ea6673454943e0ffe"  # as at b8f3917
     assert h(lift_validator(STRICT_VALIDATION), 500, 128) == "421888be197dd01324f37bca8564cf2e6f4dc7eec2f6970f7f3cb60e697771fe"
     assert h(None) == "dbec51505bc88339aed25506db0c5f28b6505697df130a061c0845f0a3bf595a"
-    for over in (dict(contacts="newton"), dict(hull_vertices=0), dict(multiccd=True), dict(contact_timeconst=0.005)):
+    for over in (dict(contacts="newton"), dict(hull_vertices=0), dict(multiccd=True), dict(contact_timeconst=0.005),
+                 dict(noslip_iterations=10)):
         assert h(lift_validator(replace(DEFAULT_VALIDATION, lift=replace(DEFAULT_VALIDATION.lift, **over)))) != h(lift_validator())
     new = asdict(DEFAULT_VALIDATION.lift)
     old = {k: v for k, v in new.items() if k not in ("contacts", "collide_every", "contact_gap", "broad_phase", "hull_vertices", "multiccd",
-                                                     "contact_timeconst")}
+                                                     "contact_timeconst", "noslip_iterations")}
     assert _protocol_key(old) == _protocol_key(new) != _protocol_key({**new, "contacts": "newton"})

@@ -314,6 +314,19 @@ def test_contact_timeconst_reaches_every_geom_of_every_world_and_stiffens_the_sq
     assert force[1] > 2 * force[0] > 0, force
 
 
+def test_noslip_reaches_mujoco_warp_and_stops_the_soft_models_friction_creep(box, hand_pair):
+    """LiftProtocol.noslip_iterations: MuJoCo's noslip sweeps in MuJoCo-Warp's model (0, MuJoCo's default, unless
+    set). A 0.2 mm palm squeeze holds the box by friction alone in every trial; under the soft friction model it
+    creeps about a millimetre in 0.5 s (the largest trial), with 10 noslip sweeps less than a quarter of that."""
+    squeeze = palms_on_box(hand_pair, -0.0002)
+    creep = {}
+    for n in (0, 10):
+        lt = LiftTest(box, hand_pair, 1, replace(CFG, lift=replace(CFG.lift, noslip_iterations=n)), device="cpu")
+        assert lt.solver.mjw_model.opt.noslip_iterations == n
+        creep[n] = float(lt.run(squeeze, steps=30)["displacement"].max())
+    assert 0 < creep[10] < 0.25 * creep[0] < 2e-3 / 4, creep
+
+
 @pytest.mark.parametrize("over, match", [
     (dict(contacts="physx"), "contacts must be one of mujoco, newton"),
     (dict(contacts="newton", broad_phase="bvh"), "broad_phase must be one of"),
@@ -325,6 +338,9 @@ def test_contact_timeconst_reaches_every_geom_of_every_world_and_stiffens_the_sq
     (dict(hull_vertices=3), "hull_vertices must be 0"),
     (dict(contact_timeconst=0.0), "contact_timeconst must be None or in"),
     (dict(contact_timeconst=float("inf")), "contact_timeconst must be None or in"),
+    (dict(noslip_iterations=-1), "noslip_iterations must be an integer"),
+    (dict(noslip_iterations=2.5), "noslip_iterations must be an integer"),
+    (dict(noslip_iterations=10, integrator="discrete"), "no noslip solver for the discrete integrator"),
 ])
 def test_contact_settings_refused_before_any_model_is_built(box, hand_pair, over, match):
     from bimanwarp.errors import BimanwarpError

@@ -41,10 +41,10 @@ case $step in
     for d in kernels usd_assets; do [ -e bimanwarp/$d ] || ln -s ../$d bimanwarp/$d; done
     echo "setup $(left 0 | tr -d -) s"
     # #4 first, alone on the GPU (timings): MuJoCo-Warp's contacts against Newton's, one collision pass per control
-    # step, on 1,000 demo grasps (.devstage/run/demo_grasps.npz, carried; VS_FIRST=0 skips it). It also compiles
+    # step, and against 10 noslip sweeps per substep (no friction creep), on 1,000 demo grasps (.devstage/run/demo_grasps.npz, carried; VS_FIRST=0 skips it). It also compiles
     # MuJoCo-Warp's kernels for the jobs below.
     [ "${VS_FIRST:-1}" = 1 ] && env OUT=$O/v0 VSUB_BATCH=1000 T_BVAL=${T_VS:-240} VPROF=0 \
-      VARIANTS="${VS_VARIANTS:-base;contacts=newton,collide_every=8,contact_gap=0.002}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
+      VARIANTS="${VS_VARIANTS:-base;contacts=newton,collide_every=8,contact_gap=0.002;noslip_iterations=10}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
     # a fixed budget cut to what the call has left; a job with 30 s or less is skipped (timeout 0 would not stop it)
     cap() { l=$(left $1); [ "$l" -lt "$2" ] || l=$2; echo "$l"; }
     tq=$(cap 480 200); te=$(cap 420 330); td=$(left 520)
