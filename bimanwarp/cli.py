@@ -742,7 +742,7 @@ def _add_validation_args(p) -> None:
                         "pipeline, one pass per control step, 2 mm gap: holds many more grasps; README 'Collision pipeline')")
     p.add_argument("--noslip", type=int, metavar="N",
                    help="N noslip sweeps per substep: contact friction re-solved without the soft model's creep (default 0, every "
-                        "published figure; 10 holds many more grasps; README 'Collision pipeline')")
+                        "published figure; 10 holds many more grasps; README 'Friction creep')")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -299,7 +299,7 @@ class LiftProtocol:
     #: MuJoCo's noslip solver: after each substep's main solve, this many projected Gauss-Seidel sweeps re-solve
     #: the contact friction with the unregularized Delassus operator (normal forces kept), so a contact inside its
     #: friction cone sticks instead of creeping at the soft model's slip velocity; 0 = off (MuJoCo's default, every
-    #: published figure). 10 holds 46 instead of 35 of the 48 demo grasps (README "Collision pipeline")
+    #: published figure). 10 holds 46 instead of 35 of the 48 demo grasps (README "Friction creep")
     noslip_iterations: int = 0
     collide_every: int = 1  #: substeps per collision pass (contacts="newton"; divides ``substeps``)
     contact_gap: float = 0.0  #: m, detection distance of a pair beyond touching (contacts="newton"; half on each shape)
