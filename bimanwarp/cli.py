@@ -385,6 +385,7 @@ def _validation_config(args, obj=None):
     later ``validate`` of its file agree; 2500 unless a --density, scene or file says otherwise).
     --random-rotations' directions are seeded by --seed (synth's seed; validate's own flag)."""
     from .config import DEFAULT_VALIDATION, NEWTON_CONTACT_GAP, STRICT_VALIDATION
+    from .validate import check_contact_settings, trial_directions
 
     base = STRICT_VALIDATION if getattr(args, "protocol", "paper") == "strict" else DEFAULT_VALIDATION
     lift = base.lift
@@ -398,19 +399,16 @@ def _validation_config(args, obj=None):
         over["squeeze_rule"] = args.squeeze_rule
     if getattr(args, "contacts", None) == "newton":  # one collision pass per control step (README "Collision pipeline")
         over.update(contacts="newton", collide_every=lift.substeps, contact_gap=NEWTON_CONTACT_GAP)
-    n = getattr(args, "noslip", None)
-    if n is not None:
-        if n < 0:
-            raise BimanwarpError(f"--noslip must be >= 0, got {n}")
-        over["noslip_iterations"] = n
+    if getattr(args, "noslip", None) is not None:
+        over["noslip_iterations"] = args.noslip
     k = getattr(args, "random_rotations", None) or 0
     if k < 0:
         raise BimanwarpError(f"--random-rotations must be >= 0, got {k}")
     if k:
-        from .validate import trial_directions
-
         over["directions"] = tuple(tuple(float(x) for x in d) for d in trial_directions(k, seed=getattr(args, "seed", 0) or 0))
-    return replace(base, lift=replace(lift, **over))
+    cfg = replace(base, lift=replace(lift, **over))
+    check_contact_settings(cfg.lift)  # the lift test's own check of these settings, before a model is built
+    return cfg
 
 
 def _run_validation(con, obj, grasps, args, usd_path, npz_path):
