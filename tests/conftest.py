@@ -55,3 +55,24 @@ def box_grasps(hand_pair):
 @pytest.fixture
 def rng():
     return np.random.default_rng(1234)
+
+
+# ------------------------------------------------- short lift tests for CLI plumbing tests
+SHORT_LIFT_STEPS = 4  # control steps (of the protocol's 120): enough to run every part of the lift test once
+
+
+@pytest.fixture
+def short_lift(monkeypatch):
+    """The CLI's validations (``_validation_config`` reads both protocol constants at call time)
+    simulate ``SHORT_LIFT_STEPS`` control steps instead of 2 s, the strict settle as many: for tests
+    of flags, summaries and written results, whose physics the validation tests check at full length.
+    Every other protocol setting is the CLI's own."""
+    from dataclasses import replace
+
+    import bimanwarp.config as C
+
+    dt = SHORT_LIFT_STEPS / C.DEFAULT_VALIDATION.lift.control_hz
+    monkeypatch.setattr(C, "DEFAULT_VALIDATION", replace(C.DEFAULT_VALIDATION, lift=replace(C.DEFAULT_VALIDATION.lift, duration=dt)))
+    strict = C.STRICT_VALIDATION.lift
+    monkeypatch.setattr(C, "STRICT_VALIDATION", replace(C.STRICT_VALIDATION, lift=replace(strict, duration=dt, settle=dt, target_ramp=dt)))
+    return SHORT_LIFT_STEPS

@@ -54,7 +54,9 @@ def test_dataset_cli_resume_export_pack_and_diversity(tmp_path, capsys):
     assert main(["dataset", "verify", str(tmp_path)]) == 2  # not a dataset folder
 
 
-def test_synth_validate_and_validate_cli(tmp_path, capsys):
+def test_synth_validate_and_validate_cli(tmp_path, capsys, short_lift):
+    """synth --validate and validate's flags reach the lift test, are named in the summary and recorded
+    (lift tests of SHORT_LIFT_STEPS control steps: plumbing; the physics is tests/test_validate*.py's)."""
     import numpy as np
     from pxr import Usd
 

@@ -304,7 +304,7 @@ def test_postprocess_lowers_penetration(hand_pair):
     assert np.median(moved) < 0.02
 
 
-def test_cli_train_and_sample(tmp_path, hand_pair):
+def test_cli_train_and_sample(tmp_path, hand_pair, short_lift):
     from bimanwarp.assets import demo_scene_path
     from bimanwarp.cli import main
     from bimanwarp.grasps import GraspSet
