@@ -529,9 +529,11 @@ def cmd_dataset(args) -> int:
         return 1 if bad else 0
     if args.action == "export":
         if len(args.paths) != 1:
-            raise BimanwarpError("usage: bimanwarp dataset export DIR --usd [--names a,b] [--max-grasps N]")
+            raise BimanwarpError("usage: bimanwarp dataset export DIR --usd [--names a,b] [--max-grasps N] [--out DEST]")
+        if not args.usd:
+            raise BimanwarpError("dataset export writes USD, its only format: add --usd")
         names = args.names.split(",") if args.names else None
-        for p in export_usd(args.paths[0], names, layout=args.layout, max_grasps=args.max_grasps):
+        for p in export_usd(args.paths[0], names, dest=args.out, layout=args.layout, max_grasps=args.max_grasps):
             con.print(f"wrote {p}")
         return 0
     if args.paths:
@@ -541,7 +543,8 @@ def cmd_dataset(args) -> int:
     if args.grasps_per_object < 1:
         raise BimanwarpError(f"--grasps-per-object must be at least 1, got {args.grasps_per_object}")
     cfg = _synthesis_config(args)
-    validate_fn = lift_validator(_validation_config(args), device=args.device) if args.validate else None
+    # without --density every object is lifted at its own (a stage prim's physics:density, else 2500), as synth / validate do
+    validate_fn = lift_validator(_validation_config(args), device=args.device, object_density=args.density is None) if args.validate else None
     with RichProgress(con) as cb:
         summary = run_dataset(args.objects, args.grasps_per_object, args.out, steps=args.steps, seed=args.seed, device=args.device,
                               validate_fn=validate_fn, batch_size=args.batch, progress=cb, cfg=cfg, diameter=args.diameter,
@@ -728,7 +731,7 @@ def _add_validation_args(p) -> None:
 
     p.add_argument("--protocol", choices=("paper", "strict"), default="paper",
                    help="paper: lift test mu 3, gravity along 6 axes; strict: mu 0.6, squeeze + 10 N/kg external force, < 5 cm and < 15 deg")
-    p.add_argument("--friction", type=float, help="override the protocol's friction (default 3.0)")
+    p.add_argument("--friction", type=float, help="override the protocol's friction (default 3.0; strict 0.6)")
     p.add_argument("--close-fingers", type=float, help="close the fingers by this many radians towards their contacts first (default 0: off)")
     p.add_argument("--squeeze-rule", choices=SQUEEZE_RULES,
                    help="how --close-fingers / the strict squeeze closes: contact = contacts pushed 5 mm along their normals "
@@ -800,12 +803,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("paths", nargs="*")
     p.add_argument("--objects", default="library", help="library[:N], a folder of meshes, a mesh file or a USD stage")
     p.add_argument("--grasps-per-object", type=int, default=1024)
-    p.add_argument("--out", help="dataset folder (rerun the same command to resume; merge: the destination)")
+    p.add_argument("--out", help="dataset folder (rerun the same command to resume; merge: the destination; export: the USD folder, default DIR/usd)")
     p.add_argument("--steps", type=int, help="MALA steps (default 5000, see synth --steps)")
     p.add_argument("--batch", type=int, help="grasps per synthesis batch (default: all of an object at once)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--diameter", type=float, help="rescale every object to this diameter (m)")
-    p.add_argument("--density", type=float)
+    p.add_argument("--density", type=float, help="every object's density (kg/m^3) and the lift test's; default: each object's own "
+                                                  "(a stage prim's physics:density / mass, else 2500)")
     p.add_argument("--validate", action="store_true", help="run the Newton lift test + penetration check on every grasp")
     p.add_argument("--oversample", type=float, metavar="K", help="synthesize K candidates per kept grasp (see synth --oversample)")
     _add_select_arg(p, step=True)

@@ -188,10 +188,19 @@ def _check_validation(out: Any, n: int, name: str) -> dict[str, np.ndarray]:
     return res
 
 
-def lift_validator(cfg=None, device: str | None = None) -> ValidateFn:
+def lift_validator(cfg=None, device: str | None = None, object_density: bool = False) -> ValidateFn:
     """The Newton lift test + penetration check (:func:`bimanwarp.validate.validate`) as a
     ``validate_fn``; its ``protocol`` (the :class:`~bimanwarp.config.ValidationConfig`) enters the
-    config hash. The validator module is imported on the first call only."""
+    config hash. The validator module is imported on the first call only.
+
+    ``object_density``: each object is lifted at its own density (``obj.density``: the run's
+    ``density``, else a USD prim's ``physics:density`` / ``physics:mass``, else 2500 kg/m^3, the
+    density its shard records) instead of ``cfg.lift.density`` -- what ``bimanwarp dataset`` does
+    without ``--density``, as ``synth`` / ``validate`` do. Where the two are equal (every library or
+    mesh-folder object unless a density is given, and then both are it) nothing changes, so it
+    leaves the config hash alone."""
+    from dataclasses import replace
+
     from .config import DEFAULT_VALIDATION
 
     cfg = DEFAULT_VALIDATION if cfg is None else cfg
@@ -199,7 +208,10 @@ def lift_validator(cfg=None, device: str | None = None) -> ValidateFn:
     def validate_fn(obj, grasps):
         from .validate import validate
 
-        return validate(obj, grasps, cfg=cfg, device=device)
+        c = cfg
+        if object_density and float(obj.density) != c.lift.density:
+            c = replace(c, lift=replace(c.lift, density=float(obj.density)))
+        return validate(obj, grasps, cfg=c, device=device)
 
     validate_fn.protocol = {"validator": "bimanwarp.validate.validate", "config": json.loads(json.dumps(hashed_config(cfg), default=str))}
     return validate_fn
@@ -981,8 +993,12 @@ def export_usd(out_dir: str | Path, names: Iterable[str] | None = None, dest: st
         raise BimanwarpError(f"export: --max-grasps must be at least 1, got {max_grasps}")
     out = Path(out_dir)
     dest = Path(dest) if dest is not None else out / "usd"
-    m = read_manifest(out)
+    m = existing_manifest(out)
     names = sorted(m["objects"]) if names is None else list(names)
+    missing = [n for n in names if n not in m["objects"]]
+    if missing:
+        raise BimanwarpError(f"{out}: no finished object {', '.join(map(repr, missing))} in the manifest "
+                             f"(finished: {', '.join(sorted(m['objects'])) or 'none'})")
     hands = hands or HandPair(device=host_device())
     written = []
     for sh in iter_shards(out, names):

@@ -845,6 +845,17 @@ def _run_with_capacity(lift_test: LiftTest, part, targets, rebuilds: int = 0, **
 
 
 # ----------------------------------------------------------------------------- results
+def trials_held(displacement: np.ndarray, rotation: np.ndarray, threshold: float, rotation_threshold: float | None = None) -> np.ndarray:
+    """(B, T) bool: the object stayed within the limits in that trial -- moved less than
+    ``threshold`` (m) and, where ``rotation_threshold`` (rad, the strict protocol's) is given, also
+    turned less than it. A grasp is held when every trial is (the one rule of :func:`validate`
+    and :attr:`ValidationResult.trial_held`)."""
+    ok = np.asarray(displacement) < threshold
+    if rotation_threshold is not None:
+        ok &= np.asarray(rotation) < rotation_threshold
+    return ok
+
+
 @dataclass
 class ValidationResult:
     """Per-grasp outcome of :func:`validate` (arrays over the B grasps)."""
@@ -867,11 +878,8 @@ class ValidationResult:
 
     @property
     def trial_held(self) -> np.ndarray:
-        """(B, T) bool: the object stayed within the limits in that trial."""
-        ok = self.displacement < self.threshold
-        if self.rotation_threshold is not None:
-            ok &= self.rotation < self.rotation_threshold
-        return ok
+        """(B, T) bool: the object stayed within the limits in that trial (:func:`trials_held`)."""
+        return trials_held(self.displacement, self.rotation, self.threshold, self.rotation_threshold)
 
     @property
     def success_rate(self) -> float:
@@ -958,9 +966,7 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
         if callback is not None:
             callback(min(B, s + chunk), B)
     rot_limit = getattr(cfg.lift, "rotation_threshold", None)
-    held = np.all(disp < cfg.lift.threshold, axis=1)
-    if rot_limit is not None:
-        held &= np.all(rot < rot_limit, axis=1)
+    held = trials_held(disp, rot, cfg.lift.threshold, rot_limit).all(axis=1)
     ok_pen = ~pen.penetrating(cfg.penetration)
     meta = {"device": hands.device, "seconds": time.perf_counter() - t0, "sim_seconds": t_sim,
             "object_mass_kg": float(cfg.lift.density * obj.volume), "density": cfg.lift.density, "friction": cfg.lift.friction}
@@ -982,7 +988,7 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
 __all__ = [
     "REASONS", "HandInertials", "LiftTest", "PenetrationChecker", "PenetrationDepths", "ValidationResult", "classify",
     "closed_targets", "collision_point_positions", "collision_points", "contact_squeeze_targets", "convex_decomposition", "hand_inertials", "penetration_depths", "trial_directions",
-    "validate",
+    "trials_held", "validate",
 ]
 
 

@@ -37,6 +37,14 @@ def test_dataset_cli_resume_export_pack_and_diversity(tmp_path, capsys):
     assert "0 synthesized, 2 reused" in capsys.readouterr().out
     assert main(["dataset", "export", str(out), "--usd", "--max-grasps", "1"]) == 0
     assert len(list((out / "usd").glob("*.usda"))) == 2
+    # --out names the USD folder; one object by name; an unknown name, a folder without a manifest, no --usd: one error line
+    assert main(["dataset", "export", str(out), "--usd", "--names", "basin_000", "--max-grasps", "1", "--out", str(tmp_path / "u")]) == 0
+    assert [p.name for p in (tmp_path / "u").glob("*.usda")] == ["basin_000.usda"]
+    capsys.readouterr()
+    for bad in (["dataset", "export", str(out), "--usd", "--names", "nope_000"], ["dataset", "export", str(tmp_path / "u"), "--usd"],
+                ["dataset", "export", str(out)]):
+        assert main(bad) == 2
+        assert capsys.readouterr().err.count("bimanwarp: error:") == 1
     assert main(["dataset", "pack", str(out), str(tmp_path / "ds.tar")]) == 0
     with tarfile.open(tmp_path / "ds.tar") as t:
         assert any(n.endswith("manifest.json") for n in t.getnames())
@@ -93,6 +101,13 @@ def test_synth_validate_and_validate_cli(tmp_path, capsys, short_lift):
     with np.load(out.with_suffix(".npz")) as z:
         assert z["valid_noslip"].tolist() == [10] and z["valid_contacts"].tolist() == ["mujoco"]
     assert main(["validate", str(out), "--noslip", "-1", "--device", "cpu"]) == 2
+    # --record N OUT: grasp 0's six trials as time samples (one per control step), the grasp file untouched
+    before = out.read_bytes()
+    assert main(["validate", str(out), "--record", "0", str(tmp_path / "r.usda"), "--device", "cpu"]) == 0
+    rec = Usd.Stage.Open(str(tmp_path / "r.usda"))
+    assert (rec.GetStartTimeCode(), rec.GetEndTimeCode(), rec.GetTimeCodesPerSecond()) == (0, short_lift, 60)
+    trials = [p for p in rec.Traverse() if p.HasAttribute("bimanwarp:trial")]
+    assert len(trials) == 6 and out.read_bytes() == before
     assert main(["validate", str(tmp_path / "missing.usda"), "--device", "cpu"]) == 2
     assert main(["validate", str(out), "--record", "7", str(tmp_path / "r.usda"), "--device", "cpu"]) == 2  # no grasp 7
     assert main(["validate", str(out), "--record", "x", str(tmp_path / "r.usda"), "--device", "cpu"]) == 2

@@ -527,3 +527,42 @@ def test_config_hash_survives_fields_added_at_their_neutral_value():
     old = {k: v for k, v in new.items() if k not in ("contacts", "collide_every", "contact_gap", "broad_phase", "hull_vertices", "multiccd",
                                                      "contact_timeconst", "noslip_iterations")}
     assert _protocol_key(old) == _protocol_key(new) != _protocol_key({**new, "contacts": "newton"})
+
+
+def test_object_density_validator_lifts_each_object_at_its_own_density(monkeypatch):
+    """lift_validator(object_density=True) (`bimanwarp dataset` without --density) lifts an object of
+    its own density at that density, one of the protocol's density with the protocol unchanged, and
+    leaves the config hash alone; the CLI passes it exactly when --density is absent."""
+    import types
+
+    import bimanwarp.dataset as D
+    import bimanwarp.validate as V
+    from bimanwarp.cli import main
+    from bimanwarp.config import DEFAULT, DEFAULT_VALIDATION
+
+    seen = []
+    monkeypatch.setattr(V, "validate", lambda obj, grasps, cfg=None, device=None: seen.append(cfg) or "result")
+    fn = D.lift_validator(object_density=True)
+    assert fn(types.SimpleNamespace(density=800.0), None) == "result" and seen[-1].lift.density == 800.0
+    fn(types.SimpleNamespace(density=2500.0), None)
+    assert seen[-1] is DEFAULT_VALIDATION  # equal density: the protocol itself
+    D.lift_validator()(types.SimpleNamespace(density=800.0), None)
+    assert seen[-1].lift.density == 2500.0  # without the option: the protocol's
+
+    def h(v):
+        return D.config_hash(D.run_config(8, None, 0, None, DEFAULT, v))
+
+    assert h(D.lift_validator(object_density=True)) == h(D.lift_validator())
+    calls = []
+
+    def fake(cfg=None, device=None, object_density=False):
+        calls.append(object_density)
+        raise SystemExit(0)  # stop before any work
+
+    monkeypatch.setattr(D, "lift_validator", fake)
+    for extra, want in (([], True), (["--density", "500"], False)):
+        try:
+            main(["dataset", "--objects", "library:1", "--out", "unused", "--validate", "--device", "cpu", *extra])
+        except SystemExit:
+            pass
+        assert calls[-1] is want

@@ -31,6 +31,46 @@ def _digests(out):
     return {p.stem: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted((Path(out) / "shards").glob("*.npz"))}
 
 
+def test_cli_ray_without_address_starts_and_stops_its_own_cluster(tmp_path, capsys):
+    """`bimanwarp dataset --ray` (no ADDRESS) starts a local cluster, runs on it, shuts it down; the
+    shards are those of the library API's Ray run below (same objects, seeds). First in the module:
+    no cluster is running yet (the module fixture starts its own later)."""
+    from bimanwarp.cli import main
+
+    assert not ray.is_initialized()
+    out = tmp_path / "cli"
+    assert main(["dataset", "--objects", "library:basin_000,tub_000", "--grasps-per-object", "1", "--steps", "2", "--out", str(out),
+                 "--device", "cpu", "--ray", "--ray-workers", "2"]) == 0
+    assert "2 synthesized" in " ".join(capsys.readouterr().out.split())
+    assert not ray.is_initialized()  # the cluster it started is gone
+    assert sorted(D.read_manifest(out)["objects"]) == ["basin_000", "tub_000"] and not any(D.verify_dataset(out).values())
+    serial = D.run_dataset("library:basin_000,tub_000", 1, tmp_path / "serial", steps=2, device="cpu")
+    assert serial.done == ["basin_000", "tub_000"] and _digests(out) == _digests(tmp_path / "serial")
+
+
+def test_bench_scaling_tool_on_cpu(tmp_path):
+    """tools/bench_scaling.py (the multi-GPU harness of issue 8) on 1 and 2 CPU workers: one JSON line,
+    an untimed warm-up, both runs complete with this run's own grasps, identical shards; existing run
+    folders are refused before any work."""
+    import json
+    import subprocess
+    import sys
+
+    tool = Path(__file__).resolve().parents[1] / "tools" / "bench_scaling.py"
+    args = [sys.executable, str(tool), "--objects", "library:basin_000,tub_000", "--grasps", "1", "--steps", "2", "--workers", "1,2",
+            "--device", "cpu", "--out", str(tmp_path / "runs")]
+    r = subprocess.run(args, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    assert res["bench"] == "scaling" and res["warmup_s"] > 0 and res["identical_shards_across_runs"]
+    assert [x["workers"] for x in res["runs"]] == [1, 2]
+    for x in res["runs"]:
+        assert x["complete"] and x["grasps"] == 2 and x["objects"] == 2 and not x["shard_problems"] and x["grasps_per_s"] > 0
+    assert res["runs"][0]["scaling_efficiency"] == 1.0
+    again = subprocess.run(args, capture_output=True, text=True, timeout=120)
+    assert again.returncode != 0 and "run folders exist already" in again.stderr
+
+
 def test_ray_run_matches_serial_and_resumes(tmp_path, ray_cluster):
     serial, par = tmp_path / "serial", tmp_path / "ray"
     s0 = D.run_dataset(SOURCE, N, serial, steps=STEPS, seed=SEED, device="cpu")

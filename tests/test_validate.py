@@ -62,11 +62,18 @@ def test_same_hands_5cm_away_fail(box_result):
     assert np.all(box_result.displacement[1, [0, 1, 4, 5]] > 10.0)
 
 
-def test_deterministic(lift_box, box_grasps):
+def test_deterministic(box, hand_pair, lift_box, box_grasps):
     a = lift_box.run(box_grasps, steps=15)
     b = lift_box.run(box_grasps, steps=15)
     np.testing.assert_array_equal(a["final_q"], b["final_q"])
     assert np.all(a["displacement"][1, [0, 1, 4, 5]] > 0)  # it did move
+    # two whole validate() calls, each building its own model: every result the same, bit for bit
+    short = replace(CFG, lift=replace(CFG.lift, duration=15 / CFG.lift.control_hz))
+    r1, r2 = (validate(box, box_grasps, hand_pair, short, device="cpu") for _ in range(2))
+    for k in ("success", "held", "displacement", "rotation", "reason"):
+        np.testing.assert_array_equal(getattr(r1, k), getattr(r2, k), err_msg=k)
+    np.testing.assert_array_equal(r1.penetration.total, r2.penetration.total)
+    np.testing.assert_array_equal(r1.displacement, a["displacement"])  # and the same as the reused model's run
 
 
 def test_object_mass_is_density_times_volume(box, lift_box):
@@ -74,9 +81,10 @@ def test_object_mass_is_density_times_volume(box, lift_box):
     mass = m.body_mass.numpy().reshape(lift_box.n_worlds, -1)[:, lift_box.object_body]
     np.testing.assert_allclose(mass, CFG.lift.density * np.prod(BOX), rtol=1e-6)
     np.testing.assert_allclose(mass, CFG.lift.density * box.volume, rtol=1e-6)
-    other = LiftTest.__new__(LiftTest)  # the density override reaches the mass
-    other.obj, other.lift = box, replace(CFG.lift, density=500.0)
-    assert float(other.lift.density * box.volume) == pytest.approx(500.0 * np.prod(BOX))
+    # the protocol's density override reaches the built model's mass
+    other = LiftTest(box, None, 1, replace(CFG, lift=replace(CFG.lift, density=500.0)), device="cpu")
+    mass = other.model.body_mass.numpy().reshape(other.n_worlds, -1)[:, other.object_body]
+    np.testing.assert_allclose(mass, 500.0 * np.prod(BOX), rtol=1e-6)
 
 
 def test_model_layout(lift_box, hand_pair):

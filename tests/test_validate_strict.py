@@ -90,6 +90,24 @@ def test_hands_5cm_away_fail(strict_result):
     assert not np.any(r.trial_held[1, FREE])
 
 
+def test_turn_limit_decides_the_strict_verdict(strict_result):
+    """A trial in which the object moved < 5 cm but turned >= 15 deg is not held (strict); under the
+    paper protocol (no turn limit) the same motion is; the strict result applies the same rule."""
+    from bimanwarp.validate import trials_held
+
+    lim, thr = CFG.lift.rotation_threshold, CFG.lift.threshold
+    disp = np.full((3, 6), 0.01)  # 1 cm in every trial
+    rot = np.zeros((3, 6))
+    rot[1, 4] = lim * 1.01  # just past 15 deg in one trial
+    rot[2, 4] = lim * 0.99  # just within
+    held = trials_held(disp, rot, thr, lim)
+    assert held.all(1).tolist() == [True, False, True] and held[1].tolist() == [True] * 4 + [False, True]
+    assert trials_held(disp, rot, thr).all()  # no turn limit: only the 1 cm counts
+    r = strict_result
+    np.testing.assert_array_equal(r.held, trials_held(r.displacement, r.rotation, r.threshold, r.rotation_threshold).all(1))
+    assert r.rotation_threshold == lim
+
+
 def test_palm_squeeze_outcome_is_reported(strict_result):
     r = strict_result
     # penetration check unchanged from the paper protocol: the 1 mm squeeze, within 1.5 mm
