@@ -186,6 +186,21 @@ def test_checkpoint_resume_is_exact(tmp_path):
     assert any(not torch.equal(more["ema"][k], v) for k, v in more["model"].items())
 
 
+def test_resume_refuses_other_data_and_a_weights_only_checkpoint(tmp_path):
+    """Resuming a checkpoint trained on other objects, or a weights-only one (device_run.sh's model.pt:
+    no optimizer state), is refused with the way out named; --no-resume (resume=False) trains anew."""
+    cfg = TrainConfig(steps=2, batch=8, lr=1e-3, n_points=64, test_fraction=0.0, ckpt_every=100, model=TINY)
+    train(None, tmp_path / "a", cfg, device="cpu", resume=False, data=toy_data())
+    with pytest.raises(BimanwarpError, match="trained on other data; use another --out or --no-resume"):
+        train(None, tmp_path / "a", cfg, device="cpu", resume=True, data=toy_data(n_obj=2))
+    ck = torch.load(tmp_path / "a" / "last.pt", weights_only=False)
+    ck.pop("optim")
+    torch.save(ck, tmp_path / "a" / "last.pt")
+    with pytest.raises(BimanwarpError, match="weights-only checkpoint .*use --no-resume"):
+        train(None, tmp_path / "a", cfg, device="cpu", resume=True, data=toy_data())
+    assert train(None, tmp_path / "a", cfg, device="cpu", resume=False, data=toy_data())["step"] == 2
+
+
 def test_time_budget_stops_with_a_checkpoint_and_resumes_exactly(tmp_path):
     data = toy_data()
     cfg = TrainConfig(steps=12, batch=16, lr=1e-3, n_points=64, test_fraction=0.0, ckpt_every=100, model=TINY)
