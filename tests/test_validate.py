@@ -76,6 +76,30 @@ def test_deterministic(box, hand_pair, lift_box, box_grasps):
     np.testing.assert_array_equal(r1.displacement, a["displacement"])  # and the same as the reused model's run
 
 
+def test_mujoco_warp_host_index_rebinding_changes_no_result(lift_box, box_grasps, monkeypatch):
+    """fast_mujoco_warp_host_index (applied by every LiftTest) rebinds MuJoCo-Warp's Python-scope
+    upper_trid_index to the Warp function's own Python body: the same index for every geom-type pair,
+    and a lift test with the Warp function put back gives the same poses bit for bit."""
+    import importlib
+
+    from mujoco_warp._src import math as mjw_math
+
+    from bimanwarp.validate import MJW_HOST_INDEX_MODULES, fast_mujoco_warp_host_index
+
+    mods = [importlib.import_module(n) for n in MJW_HOST_INDEX_MODULES]
+    assert all(m.upper_trid_index is mjw_math.upper_trid_index.func for m in mods)  # rebound by the fixture's LiftTest
+    assert fast_mujoco_warp_host_index() == 0  # idempotent
+    k = len(mods[0].GeomType)
+    assert [mods[0].upper_trid_index(k, i, j) for i in range(k) for j in range(k)] == \
+        [mjw_math.upper_trid_index(k, i, j) for i in range(k) for j in range(k)]
+    fast = lift_box.run(box_grasps, steps=3)
+    for m in mods:
+        monkeypatch.setattr(m, "upper_trid_index", mjw_math.upper_trid_index)  # the Warp function, as shipped
+    slow = lift_box.run(box_grasps, steps=3)
+    np.testing.assert_array_equal(fast["final_q"], slow["final_q"])
+    assert fast_mujoco_warp_host_index() == len(mods)  # and it rebinds them again
+
+
 def test_object_mass_is_density_times_volume(box, lift_box):
     m = lift_box.model
     mass = m.body_mass.numpy().reshape(lift_box.n_worlds, -1)[:, lift_box.object_body]
