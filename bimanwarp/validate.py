@@ -530,10 +530,10 @@ def fast_mujoco_warp_host_index() -> int:
     ``convex_narrowphase`` and 12 in ``primitive_narrowphase`` for our scenes -- and each call
     goes through Warp's overload matching (~150 us each on a 2-core x86 CPU): rebound, a one-grasp
     lift test on Warp CPU runs 30.5 -> 21.7 ms per substep (1.4x; paired runs). On CUDA the step is
-    a captured graph, whose Python runs once at capture, so nothing changes there. Both modules use the name in Python only (no kernel of theirs
-    refers to it), so rebinding their module global to ``Function.func`` -- the same integer
-    arithmetic -- leaves every kernel and result as it was (tested: the same final poses
-    bit for bit). Applied only where the name is still the Warp function and its Python body
+    a captured graph, whose Python runs once at capture, so nothing changes there. Both modules
+    use the name in Python only (no kernel of theirs refers to it), so rebinding their module
+    global to ``Function.func`` -- the same integer arithmetic -- leaves every kernel and result
+    as it was (tested: the same final poses bit for bit). Applied only where the name is still the Warp function and its Python body
     agrees with it on every geom-type pair; returns the number of modules rebound (idempotent)."""
     import importlib
 
