@@ -834,14 +834,18 @@ def verify_dataset(out_dir: str | Path, full: bool = True) -> dict[str, str | No
 
 
 def iter_shards(out_dir: str | Path, names: Iterable[str] | None = None):
-    """Yield the :class:`Shard` of each finished object (manifest order, or ``names``)."""
+    """Yield the :class:`Shard` of each finished object (manifest order, or ``names``). Every name
+    is checked before the first shard is read: an unknown one raises (naming all of them and the
+    finished objects) before any caller's work on the others."""
     out = Path(out_dir)
     m = read_manifest(out)
-    for name in (names if names is not None else sorted(m["objects"])):
-        rec = m["objects"].get(name)
-        if rec is None:
-            raise BimanwarpError(f"{out}: no finished object {name!r} in the manifest")
-        yield load_shard(out / rec["shard"])
+    names = list(names) if names is not None else sorted(m["objects"])
+    missing = [n for n in names if n not in m["objects"]]
+    if missing:
+        raise BimanwarpError(f"{out}: no finished object {', '.join(map(repr, missing))} in the manifest "
+                             f"(finished: {', '.join(sorted(m['objects'])) or 'none'})")
+    for name in names:
+        yield load_shard(out / m["objects"][name]["shard"])
 
 
 def pack(out_dir: str | Path, tar_path: str | Path) -> Path:
@@ -993,15 +997,10 @@ def export_usd(out_dir: str | Path, names: Iterable[str] | None = None, dest: st
         raise BimanwarpError(f"export: --max-grasps must be at least 1, got {max_grasps}")
     out = Path(out_dir)
     dest = Path(dest) if dest is not None else out / "usd"
-    m = existing_manifest(out)
-    names = sorted(m["objects"]) if names is None else list(names)
-    missing = [n for n in names if n not in m["objects"]]
-    if missing:
-        raise BimanwarpError(f"{out}: no finished object {', '.join(map(repr, missing))} in the manifest "
-                             f"(finished: {', '.join(sorted(m['objects'])) or 'none'})")
+    existing_manifest(out)  # a folder that is no dataset is refused, not exported as empty
     hands = hands or HandPair(device=host_device())
     written = []
-    for sh in iter_shards(out, names):
+    for sh in iter_shards(out, names):  # an unknown name is refused before the first file is written
         idx = slice(None) if max_grasps is None else slice(0, int(max_grasps))
         g = sh.grasps.select(idx)
         if len(g) == 0:
