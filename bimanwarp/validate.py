@@ -533,8 +533,9 @@ def fast_mujoco_warp_host_index() -> int:
     a captured graph, whose Python runs once at capture, so nothing changes there. Both modules
     use the name in Python only (no kernel of theirs refers to it), so rebinding their module
     global to ``Function.func`` -- the same integer arithmetic -- leaves every kernel and result
-    as it was (tested: the same final poses bit for bit). Applied only where the name is still the Warp function and its Python body
-    agrees with it on every geom-type pair; returns the number of modules rebound (idempotent)."""
+    as it was (tested: the same final poses bit for bit). Applied only where the name is still the
+    Warp function and its Python body agrees with it on every geom-type pair; returns the number of
+    modules rebound (idempotent)."""
     import importlib
 
     n = 0
