@@ -561,8 +561,6 @@ def test_object_density_validator_lifts_each_object_at_its_own_density(monkeypat
 
     monkeypatch.setattr(D, "lift_validator", fake)
     for extra, want in (([], True), (["--density", "500"], False)):
-        try:
+        with pytest.raises(SystemExit):  # raised by the stand-in, so main reached it
             main(["dataset", "--objects", "library:1", "--out", "unused", "--validate", "--device", "cpu", *extra])
-        except SystemExit:
-            pass
         assert calls[-1] is want
