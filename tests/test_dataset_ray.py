@@ -7,6 +7,10 @@ import pytest
 
 ray = pytest.importorskip("ray")
 
+# one pytest-xdist worker runs this module in order (README test command: --dist loadgroup): its first test needs no
+# cluster running yet, and two local Ray clusters side by side would share the two CPUs of the CI machine
+pytestmark = pytest.mark.xdist_group("ray")
+
 from bimanwarp import dataset as D  # noqa: E402
 from bimanwarp.library import CACHE_ENV  # noqa: E402
 
