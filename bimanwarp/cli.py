@@ -65,7 +65,7 @@ def cmd_inspect(args) -> int:
 
     con = _console()
     device = resolve_device(args.device)
-    objs = _load_objects(args)
+    objs = [_pick_object(args)] if args.object else _load_objects(args)  # --object: that prim alone (the others not repaired)
     t = Table(title="objects")
     for col in ("name", "diameter m", "volume L", "mass kg", "density", "friction", "faces", "repairs"):
         t.add_column(col)
@@ -167,6 +167,8 @@ def cmd_synth(args) -> int:
     png = None if args.plot is None else (Path(args.plot) if args.plot else out.with_suffix(".png"))
     _check_outputs([out, out.with_suffix(".npz")] + ([png] if png else []), inputs=[args.usd, args.mesh])
     obj = _pick_object(args)
+    if args.validate:  # the validation flags are checked now, not after minutes of synthesis
+        _validation_config(args, obj)
     hands = HandPair(device=device)
     chains = f" (best of {candidate_count(batch, cfg.mala.oversample)} chains by {cfg.mala.select_by})" if cfg.mala.oversample > 1 else ""
     con.print(f"[bold]{obj.name}[/]: diameter {obj.diameter:.3f} m, mass {obj.mass:.3f} kg; {batch} grasps{chains} x {steps} steps on {device}")
@@ -187,7 +189,9 @@ def cmd_synth(args) -> int:
     if len(grasps) == 0:
         raise BimanwarpError(f"every grasp was non-finite ({grasps.meta.get('dropped_nonfinite', '?')} dropped); nothing to write "
                              "(an energy weight too large for float32?)")
-    t = Table(title=f"{len(grasps)} grasps of {obj.name} after {steps} steps ({dt:.1f} s, {len(grasps) / dt:.2f} grasps/s)")
+    c = grasps.meta.get("selection", {}).get("candidates")
+    kept = f", the kept of {c} chains (the bar's E: all {c})" if c else ""
+    t = Table(title=f"{len(grasps)} grasps of {obj.name} after {steps} steps ({dt:.1f} s, {len(grasps) / dt:.2f} grasps/s){kept}")
     t.add_column("term")
     for col in ("mean", "median", "min", "max"):
         t.add_column(col, justify="right")
@@ -235,7 +239,7 @@ def _synthesis_config(args):
     if flag["hard_penetration"] is not None and not flag["hard_penetration"] >= 0:  # also NaN
         raise BimanwarpError(f"--hard-penetration must be >= 0 m, got {flag['hard_penetration']}")
     if flag["oversample"] is not None and not 1 <= flag["oversample"] <= MAX_OVERSAMPLE:  # also NaN, inf
-        raise BimanwarpError(f"--oversample must be in [1, {MAX_OVERSAMPLE}], got {flag['oversample']}")
+        raise BimanwarpError(f"--oversample must be in [1, {MAX_OVERSAMPLE}], got {flag['oversample']:g}")
     if flag["select_step"] is not None and flag["select_step"] < 0:
         raise BimanwarpError(f"--select-step must be >= 0, got {flag['select_step']}")
 
@@ -394,12 +398,14 @@ def _validation_config(args, obj=None):
                               ("target_ramp", getattr(args, "target_ramp", None))) if v is not None}
     for k, v in over.items():
         if not np.isfinite(v) or v < 0 or (k == "density" and v == 0):
-            raise BimanwarpError(f"--{k.replace('_', '-')} must be positive, got {v}")
+            raise BimanwarpError(f"--{k.replace('_', '-')} must be {'positive' if k == 'density' else '>= 0'}, got {v}")
     if getattr(args, "squeeze_rule", None):
         over["squeeze_rule"] = args.squeeze_rule
     if getattr(args, "contacts", None) == "newton":  # one collision pass per control step (README "Collision pipeline")
         over.update(contacts="newton", collide_every=lift.substeps, contact_gap=NEWTON_CONTACT_GAP)
     if getattr(args, "noslip", None) is not None:
+        if not 0 <= args.noslip <= 1000:
+            raise BimanwarpError(f"--noslip must be in [0, 1000] sweeps, got {args.noslip}")
         over["noslip_iterations"] = args.noslip
     k = getattr(args, "random_rotations", None) or 0
     if k < 0:
@@ -471,6 +477,9 @@ def cmd_validate(args) -> int:
 
     con = _console()
     path = Path(args.grasps)
+    if path.suffix not in STAGE_SUFFIXES + (".npz",):
+        raise BimanwarpError(f"{path}: expected a grasp stage (.usda, .usdc, .usd) or a grasp .npz, as synth / sample / dataset export "
+                             "write them (an object mesh is synthesized first: bimanwarp synth --mesh FILE --validate)")
     if path.suffix == ".npz":
         grasps, usd_path, npz_path = GraspSet.load_npz(path), None, path
     else:
@@ -656,7 +665,10 @@ def cmd_render(args) -> int:
         if not (16 <= w <= 4096 and 16 <= h <= 4096):
             raise BimanwarpError(f"--tile must be between 16 and 4096 pixels each way, got {args.tile}")
         cfg = replace(cfg, tile=(w, h))
-    out, idx = render_grid(args.path, args.out, n=args.n, indices=indices, result=args.filter, object_name=args.object, cols=args.cols,
+    if args.cols is not None and args.cols < 1:
+        raise BimanwarpError(f"--cols must be at least 1, got {args.cols}")
+    dest = args.out or f"{Path(args.path).resolve().stem or 'grasps'}_render.png"  # grasps.usda -> grasps_render.png, here
+    out, idx = render_grid(args.path, dest, n=args.n, indices=indices, result=args.filter, object_name=args.object, cols=args.cols,
                            cfg=cfg, contacts=not args.no_contacts)
     _console().print(f"wrote {out}: grasps {', '.join(str(int(i)) for i in idx)}")
     return 0
@@ -755,7 +767,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_info)
 
     p = sub.add_parser("inspect", help="load objects (USD scene or mesh) and run the batched two-hand model on them")
-    _add_object_args(p, pick=False)
+    _add_object_args(p)
     p.add_argument("--batch", type=int, default=1024)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", help='"cpu", "cuda", "cuda:1" (default: CUDA if present)')
@@ -763,7 +775,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("synth", help="synthesize bimanual grasps (MALA over the grasp energy)")
     _add_object_args(p)
-    p.add_argument("--batch", type=int, help="grasps (default 1024 on CUDA, 8 on CPU: 2 x 8 chains x 5,000 steps in about 3 minutes on 2 cores)")
+    p.add_argument("--batch", type=int, help="grasps (default 1024 on CUDA, 8 on CPU: the best 8 of 16 chains x 5,000 steps, about a minute on 2 cores)")
     p.add_argument("--steps", type=int, help="MALA steps (default 5000 with --oversample 2; the paper: --steps 10000 --oversample 1)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", help='"cpu", "cuda", "cuda:1" (default: CUDA if present)')
@@ -899,7 +911,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("render", help="offscreen render of N grasps in a grid to a PNG (MuJoCo renderer; OSMesa when headless)")
     p.add_argument("path", help="grasps.usda/.usdc/.npz, a dataset folder, or a recording")
-    p.add_argument("--out", default="grasps_render.png", help="PNG to write")
+    p.add_argument("--out", help="PNG to write (default: <input name>_render.png in the current folder)")
     p.add_argument("--n", type=int, help="how many grasps (the first N after --filter; default 4)")
     p.add_argument("--grasps", help="comma-separated grasp indices instead of --n")
     p.add_argument("--filter", choices=("all", "success", "penetration", "no contact", "slipped"), default="all")
@@ -921,6 +933,10 @@ def main(argv: list[str] | None = None) -> int:
     except BimanwarpError as e:
         print(f"bimanwarp: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # Ctrl-C: one line, not a traceback through Warp's code generation
+        resume = " (finished shards / checkpoints are kept: run the same command again to resume)" if args.command in ("dataset", "train-ddpm", "experiment") else ""
+        print(f"bimanwarp: interrupted{resume}", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -86,7 +86,8 @@ def make_manifold(vertices, faces, name: str = "object", cfg: ObjectConfig = DEF
         raise ObjectError(f"{name}: face indices must be integers, got {f.dtype}")
     v = v.astype(np.float64)
     if not np.all(np.isfinite(v)):
-        raise ObjectError(f"{name}: the mesh has {int((~np.isfinite(v)).any(1).sum())} vertices with NaN or inf coordinates")
+        n_bad = int((~np.isfinite(v)).any(1).sum())
+        raise ObjectError(f"{name}: the mesh has {n_bad} {'vertex' if n_bad == 1 else 'vertices'} with NaN or inf coordinates")
     if f.min() < 0 or f.max() >= len(v):
         raise ObjectError(f"{name}: face indices out of range [0, {len(v)})")
 
@@ -103,8 +104,10 @@ def make_manifold(vertices, faces, name: str = "object", cfg: ObjectConfig = DEF
     if not mesh.is_watertight:
         trimesh.repair.fill_holes(mesh)
         if not mesh.is_watertight:
-            open_edges = int(len(trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1)))
-            raise ObjectError(f"{name}: the mesh is not a closed surface ({open_edges} open or non-manifold edges) and could not be repaired")
+            _, uses = np.unique(mesh.edges_sorted, axis=0, return_counts=True)  # a closed 2-manifold uses every edge twice
+            n_open, n_shared = int((uses == 1).sum()), int((uses > 2).sum())
+            raise ObjectError(f"{name}: the mesh is not a closed surface ({n_open} open edge{'s' * (n_open != 1)}, "
+                              f"{n_shared} edge{'s' * (n_shared != 1)} shared by more than two faces) and could not be repaired")
         repairs.append("filled holes")
     parts = mesh.split(only_watertight=False)
     for p in parts:
@@ -137,8 +140,14 @@ def read_mesh_file(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     by its specification: its points are turned +90 degrees about x into bimanwarp's Z-up frame
     (as a Y-up USD stage's are)."""
     path = Path(path)
+    if path.is_dir():
+        raise ObjectError(f"{path}: is a folder; give one mesh file (a folder of meshes: bimanwarp dataset --objects {path})")
     if not path.is_file():
         raise ObjectError(f"{path}: no such file")
+    if path.suffix.lower() in (".usd", ".usda", ".usdc", ".usdz"):
+        raise ObjectError(f"{path}: is a USD stage, not a mesh file; read its objects with --usd {path}")
+    if path.suffix.lower() == ".npz":
+        raise ObjectError(f"{path}: is not a mesh file (.npz: a grasp file? its object is read by validate / render / view)")
     try:
         loaded = trimesh.load(str(path), force="mesh", process=False)
     except Exception as e:  # trimesh raises many types for files that are not meshes
@@ -300,4 +309,9 @@ def make_object(
 def load_object(path: str | Path, diameter: float | None = None, density: float | None = None, friction: float | None = None, cfg: ObjectConfig = DEFAULT.objects) -> ObjectModel:
     """Load a mesh file (metres) as an object."""
     v, f = read_mesh_file(path)
-    return make_object(v, f, name=Path(path).stem, diameter=diameter, density=density, friction=friction, cfg=cfg, source=str(path))
+    name = Path(path).stem
+    try:
+        return make_object(v, f, name=name, diameter=diameter, density=density, friction=friction, cfg=cfg, source=str(path))
+    except ObjectError as e:  # name the file, as read_mesh_file's errors do, not just its stem
+        msg = str(e)
+        raise ObjectError(f"{path}: {msg[len(name) + 2:]}" if msg.startswith(f"{name}: ") else msg) from None

@@ -268,7 +268,7 @@ def synthesize(obj, batch: int, steps: int | None = None, seed: int = 0, device:
     ``callback(StepStats)`` runs every ``every`` steps; ``history`` (a list) receives
     ``(step, mean total, {term: mean})`` at the same moments.
     """
-    from dataclasses import asdict
+    from dataclasses import asdict, replace
 
     from . import __version__
     from .errors import BimanwarpError
@@ -320,7 +320,8 @@ def synthesize(obj, batch: int, steps: int | None = None, seed: int = 0, device:
     keep = np.isfinite(r["energy"]) & np.all(np.isfinite(r["pose"]), axis=1)
     meta = {
         "bimanwarp": __version__, "seed": seed, "steps": steps, "batch": batch, "device": hands.device,
-        "rejected_nonfinite": st.rejected_nonfinite, "dropped_nonfinite": int((~keep).sum()), "config": asdict(cfg),
+        "rejected_nonfinite": st.rejected_nonfinite, "dropped_nonfinite": int((~keep).sum()),
+        "config": asdict(replace(cfg, mala=replace(cfg.mala, steps=steps))),  # the steps run (the argument), not the default
         "chains": chains[keep].tolist(),
     }
     if hand_mode != "both":  # bimanual meta unchanged
@@ -346,7 +347,7 @@ def keep_best(obj, gs, n: int, cfg=DEFAULT, hands=None):
     :func:`synthesize` with ``cfg`` (its ``oversample``, ``select_step`` None) writes -- an uncut
     run of ``ceil(K n)`` chains (``oversample`` 1) cut here is that run (the same draws and steps)."""
     import json
-    from dataclasses import asdict
+    from dataclasses import asdict, replace
 
     from .hand import HandPair
 
@@ -357,7 +358,8 @@ def keep_best(obj, gs, n: int, cfg=DEFAULT, hands=None):
     order = selection_order(e, gs.terms, cfg.mala.select_by, passed)[:n]
     out = gs.select(np.sort(order))
     chains = gs.meta.get("chains", list(range(len(gs))))
-    out.meta.update(batch=n, config=json.loads(json.dumps(asdict(cfg))), chains=[chains[i] for i in np.sort(order)])  # as GraspSet stores it
+    run = replace(cfg, mala=replace(cfg.mala, steps=int(gs.meta.get("steps", cfg.mala.steps))))  # the steps gs ran, as synthesize records
+    out.meta.update(batch=n, config=json.loads(json.dumps(asdict(run))), chains=[chains[i] for i in np.sort(order)])  # as GraspSet stores it
     out.meta["selection"] = _selection_record(e, order, int(gs.meta.get("batch", len(gs))), int(gs.meta.get("steps", 0)),
                                               cfg.mala.select_by, passed)
     return out

@@ -144,8 +144,10 @@ def test_synth_energy_options(tmp_path, capsys):
     out = tmp_path / "p.usda"
     args = ["synth", "--batch", "1", "--steps", "2", "--device", "cpu", "--out", str(out)]
     assert main(args + ["--contact-model", "point", "--preload", "0", "--hard-penetration", "0"]) == 0
-    cfg = GraspSet.load_npz(out.with_suffix(".npz")).meta["config"]
+    meta = GraspSet.load_npz(out.with_suffix(".npz")).meta
+    cfg = meta["config"]
     assert cfg["energy"]["contact_model"] == "point" and cfg["energy"]["preload"] == 0.0 and cfg["mala"]["hard_penetration"] == 0.0
+    assert meta["steps"] == cfg["mala"]["steps"] == 2  # the recorded config is the one run (--steps), not the default's 5,000
     assert main(args + ["--oversample", "2", "--select-by", "fc", "--select-step", "5"]) == 0  # the cut at the end of the 2 steps
     g = GraspSet.load_npz(out.with_suffix(".npz"))
     assert g.meta["selection"]["by"] == "fc" and g.meta["selection"]["at_step"] == 2 and g.meta["config"]["mala"]["select_step"] == 5
@@ -250,10 +252,70 @@ def test_synth_refuses_bad_values_and_outputs_before_any_work(tmp_path, monkeypa
     for extra, msg in ((["--seed", "-1"], "--seed"), (["--oversample", "inf"], "--oversample"), (["--report-every", "0"], "--report-every"),
                        (["--weight", "pen=1e39"], "--weight"), (["--out", str(tmp_path / "dir.usda")], "is a folder"),
                        (["--usd", str(scene), "--out", str(scene)], "is an input"),
-                       (["--out", str(tmp_path / "g.usda"), "--plot", str(tmp_path / "dir.usda")], "is a folder")):
+                       (["--out", str(tmp_path / "g.usda"), "--plot", str(tmp_path / "dir.usda")], "is a folder"),
+                       # synth --validate: the validation flags too, before the synthesis (not after minutes of it)
+                       (["--validate", "--friction", "-1"], "--friction must be >= 0"), (["--validate", "--noslip", "-1"], "--noslip must be in [0, 1000]"),
+                       (["--validate", "--random-rotations", "-1"], "--random-rotations"), (["--validate", "--density", "0"], "density must be positive"),
+                       (["--validate", "--protocol", "strict", "--target-ramp", "-1"], "--target-ramp must be >= 0"),
+                       # --mesh takes one mesh file: a folder or a USD stage is named as such, with the flag that reads it
+                       (["--mesh", str(tmp_path)], "is a folder; give one mesh file (a folder of meshes: bimanwarp dataset --objects"),
+                       (["--mesh", str(scene)], f"is a USD stage, not a mesh file; read its objects with --usd {scene}")):
         assert main(base + extra) == 2, extra
-        assert msg in capsys.readouterr().err, extra
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and msg in err[0], (extra, err)
     assert scene.read_bytes() == demo_scene_path().read_bytes()
+    assert not (tmp_path / "grasps.usda").exists() and not (tmp_path / "grasps.npz").exists()
+
+
+def test_validate_refuses_a_file_that_is_no_grasp_file(tmp_path, capsys):
+    import trimesh
+
+    mesh = tmp_path / "box.obj"
+    trimesh.creation.box((0.2, 0.2, 0.2)).export(mesh)
+    assert main(["validate", str(mesh)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "expected a grasp stage (.usda, .usdc, .usd) or a grasp .npz" in err[0] and "synth --mesh" in err[0]
+
+
+def test_ctrl_c_ends_with_one_line(monkeypatch, capsys):
+    """Ctrl-C (KeyboardInterrupt) anywhere in a command: one line on stderr, exit code 130, no traceback;
+    the resumable commands say they resume."""
+    import bimanwarp.cli as C
+
+    def interrupted(args):
+        raise KeyboardInterrupt
+
+    for cmd, name, argv, resumes in ((C, "cmd_info", ["info"], False), (C, "cmd_dataset", ["dataset", "--out", "x"], True)):
+        monkeypatch.setattr(cmd, name, interrupted)
+        assert main(argv) == 130
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("bimanwarp: interrupted") and ("run the same command again to resume" in err[0]) == resumes, err
+
+
+def test_inspect_picks_one_prim_of_a_stage(tmp_path, capsys):
+    """inspect --object NAME loads that prim alone, as synth does: a bad prim elsewhere does not stop it."""
+    import trimesh
+    from pxr import Sdf, Usd, UsdGeom
+
+    stage_path = tmp_path / "two.usda"
+    st = Usd.Stage.CreateNew(str(stage_path))
+    UsdGeom.SetStageMetersPerUnit(st, 1.0)
+    UsdGeom.SetStageUpAxis(st, UsdGeom.Tokens.z)
+    for name, mesh in (("good", trimesh.creation.box((0.2, 0.15, 0.25))), ("bad", trimesh.creation.box((0.2, 0.2, 0.2)))):
+        m = UsdGeom.Mesh.Define(st, f"/World/{name}")
+        v = np.asarray(mesh.vertices, float)
+        if name == "bad":
+            v[0, 0] = np.nan
+        m.CreatePointsAttr([tuple(p) for p in v])
+        m.CreateFaceVertexCountsAttr([3] * len(mesh.faces))
+        m.CreateFaceVertexIndicesAttr([int(i) for i in mesh.faces.ravel()])
+        m.GetPrim().CreateAttribute("bimanwarp:object", Sdf.ValueTypeNames.Bool).Set(True)
+    st.GetRootLayer().Save()
+    assert main(["inspect", "--usd", str(stage_path), "--batch", "4", "--device", "cpu"]) == 2
+    assert "NaN" in capsys.readouterr().err
+    assert main(["inspect", "--usd", str(stage_path), "--object", "good", "--batch", "4", "--device", "cpu"]) == 0
+    out = capsys.readouterr().out
+    assert "good" in out and "bad" not in out
 
 
 def test_validate_settings_follow_the_file_and_never_mix_files(tmp_path, hand_pair, capsys):

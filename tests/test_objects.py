@@ -126,15 +126,26 @@ def test_nan_vertices():
     s = trimesh.creation.box((0.1, 0.1, 0.1))
     v = s.vertices.copy()
     v[2, 1] = np.nan
-    with pytest.raises(ObjectError, match="NaN"):
+    with pytest.raises(ObjectError, match="has 1 vertex with NaN"):
         make_object(v, s.faces, "nan")
 
 
 def test_open_surface_cannot_be_repaired():
     s = trimesh.creation.icosphere(subdivisions=2, radius=0.1)
     keep = s.triangles_center[:, 2] < 0.05  # cut off a cap: a bowl-shaped open surface
-    with pytest.raises(ObjectError, match="not a closed surface"):
+    with pytest.raises(ObjectError, match=r"not a closed surface \([1-9]\d* open edges, 0 edges shared by more"):
         make_object(s.vertices, s.faces[keep], "open")
+
+
+def test_edge_shared_by_four_faces_is_named():
+    """Two cubes touching along one edge: no open edge, but that edge belongs to four faces (non-manifold); the
+    error counts it instead of reporting zero bad edges."""
+    a = trimesh.creation.box((0.1, 0.1, 0.1))
+    b = trimesh.creation.box((0.1, 0.1, 0.1))
+    b.apply_translation((0.1, 0.1, 0.0))
+    m = trimesh.util.concatenate([a, b])
+    with pytest.raises(ObjectError, match=r"\(0 open edges, [1-9]\d* edges? shared by more than two faces\)"):
+        make_object(m.vertices, m.faces, "edge_touch")
 
 
 def test_single_self_crossing_piece_cannot_be_repaired():

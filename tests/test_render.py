@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,9 +22,10 @@ def files(tmp_path_factory, hand_pair):
     return write_files(tmp_path_factory.mktemp("render"), hand_pair)
 
 
-def _cli(*args, timeout=300):
+def _cli(*args, timeout=300, cwd=None):
     env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
-    return subprocess.run([sys.executable, "-m", "bimanwarp.cli", *map(str, args)], capture_output=True, text=True, env=env, timeout=timeout)
+    return subprocess.run([sys.executable, "-m", "bimanwarp.cli", *map(str, args)], capture_output=True, text=True, env=env, timeout=timeout,
+                          cwd=cwd)
 
 
 def _pixels(path):
@@ -44,9 +46,11 @@ def test_render_png_differs_between_grasps(files, tmp_path):
     assert a.shape == b.shape and a.std() > 5  # not blank
     changed = np.mean(np.any(np.abs(a - b) > 8, axis=-1))
     assert changed > 0.01, f"only {changed:.2%} of the pixels differ between grasps 0 and 1"
-    grid = tmp_path / "grid.png"
-    r = _cli("render", files["validated"], "--filter", "all", "--n", 3, "--tile", "120x100", "--no-contacts", "--out", grid)
+    # without --out: <input name>_render.png in the current folder
+    grid = tmp_path / f"{Path(files['validated']).stem}_render.png"
+    r = _cli("render", Path(files["validated"]).resolve(), "--filter", "all", "--n", 3, "--tile", "120x100", "--no-contacts", cwd=tmp_path)
     assert r.returncode == 0, r.stderr[-2000:]
+    assert grid.is_file(), sorted(p.name for p in tmp_path.iterdir())
     h, w = _pixels(grid).shape[:2]
     assert w == 2 * 120 and h >= 2 * 100  # 3 tiles on a 2 x 2 grid (+ the title row)
 
@@ -63,6 +67,7 @@ def test_render_errors(files, tmp_path, capsys):
         ([files["plain"], "--filter", "success"], "not validated"),
         ([files["validated"], "--n", "0"], "at least 1"),
         ([files["validated"], "--tile", "big"], "WIDTHxHEIGHT"),
+        ([files["validated"], "--cols", "0"], "--cols must be at least 1"),
     ]
     for args, msg in cases:
         if "--out" not in map(str, args):
