@@ -251,6 +251,10 @@ def _synthesis_config(args):
                    mala=replace(DEFAULT.mala, **given("hard_penetration", "oversample", "select_by", "select_step")))
 
 
+#: --weight also takes the energy terms' names (synth's summary table, GraspSet.terms) for the weights named otherwise
+WEIGHT_ALIASES = {"objpen": "pen", "selfpen": "spen", "joint": "joints"}
+
+
 def _weight_overrides(items) -> dict:
     """``--weight NAME=VALUE`` (repeatable) -> {name: value} for EnergyWeights; one clear error for
     an unknown name, a malformed item or a negative / non-finite value."""
@@ -260,13 +264,16 @@ def _weight_overrides(items) -> dict:
 
     out = {}
     for item in items:
+        key, eq, val = item.partition("=")
+        item = f"{WEIGHT_ALIASES.get(key.strip(), key)}{eq}{val}"  # the summary table's term names work too
         try:
             one = parse_overrides(item, EnergyWeights)[0]
         except ValueError:
             one = {}
         if not one or not all(0 <= v <= float(np.finfo(np.float32).max) for v in one.values()):  # also NaN; the energy is float32
             names = ", ".join(f.name for f in fields(EnergyWeights))
-            raise BimanwarpError(f"--weight takes NAME=VALUE with NAME one of {names} and VALUE >= 0, got {item!r}")
+            raise BimanwarpError(f"--weight takes NAME=VALUE with NAME one of {names} (or the terms' names "
+                                 f"{', '.join(WEIGHT_ALIASES)}) and VALUE >= 0, got {item!r}")
         out.update(one)
     return out
 
@@ -558,7 +565,7 @@ def cmd_dataset(args) -> int:
         summary = run_dataset(args.objects, args.grasps_per_object, args.out, steps=args.steps, seed=args.seed, device=args.device,
                               validate_fn=validate_fn, batch_size=args.batch, progress=cb, cfg=cfg, diameter=args.diameter,
                               density=args.density, ray_address=args.ray, ray_workers=args.ray_workers, part=args.part)
-    con.print(f"{len(summary.names)} objects: {len(summary.done)} synthesized, {len(summary.skipped)} reused, "
+    con.print(f"{len(summary.names)} object{'s' * (len(summary.names) != 1)}: {len(summary.done)} synthesized, {len(summary.skipped)} reused, "
               f"{len(summary.redone)} redone, {len(summary.failed)} failed; {summary.grasps} grasps in {summary.seconds:.1f} s")
     if summary.clean_rate is not None:
         con.print(f"meeting the energy thresholds: {summary.clean_rate:.1%}")

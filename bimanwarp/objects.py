@@ -93,6 +93,10 @@ def make_manifold(vertices, faces, name: str = "object", cfg: ObjectConfig = DEF
 
     repairs: list[str] = []
     mesh = trimesh.Trimesh(v, f, process=True, validate=True, merge_tex=True, merge_norm=True)
+    # trimesh's validation turns inward or inconsistent faces outward without saying so: name it as a repair
+    raw = trimesh.Trimesh(v, f, process=True, validate=False, merge_tex=True, merge_norm=True)
+    if raw.is_watertight and (not raw.is_winding_consistent or float(raw.volume) < 0):
+        repairs.append("reoriented faces (normals made outward and consistent)")
     if cfg.merge_tolerance > trimesh.tol.merge:  # trimesh's processing merged to its own tolerance already
         n_before = len(mesh.vertices)
         mesh.merge_vertices(merge_tex=True, merge_norm=True, digits_vertex=trimesh.util.decimal_to_digits(cfg.merge_tolerance))

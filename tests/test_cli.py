@@ -174,6 +174,11 @@ def test_synth_weight_overrides_reach_the_energy(tmp_path):
     weight_of = {"fc": "fc", "dis": "dis", "objpen": "pen", "selfpen": "spen", "bimpen": "bimpen", "joint": "joints", "vew": "vew"}
     total = sum(w[weight_of[k]] * np.asarray(v, dtype=np.float64) for k, v in g.terms.items())
     np.testing.assert_allclose(g.energy, total, rtol=1e-4)
+    # the terms' own names (the summary table's) name the same weights
+    from bimanwarp.cli import WEIGHT_ALIASES, _weight_overrides
+
+    assert _weight_overrides(["objpen=200", "selfpen=5", "joint=2", "fc=3"]) == {"pen": 200.0, "spen": 5.0, "joints": 2.0, "fc": 3.0}
+    assert all(weight_of[k] == v for k, v in WEIGHT_ALIASES.items())
 
 
 def test_squeeze_options_reach_the_protocol():
