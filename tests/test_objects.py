@@ -59,6 +59,21 @@ def test_clean_mesh_needs_no_repair_and_keeps_volume():
     assert obj.volume == pytest.approx(s.volume, rel=1e-9)
 
 
+def test_inward_and_inconsistent_faces_are_reoriented_and_reported():
+    """A box with every face turned inward, or one face turned, comes out as the clean box (outward, positive
+    volume, the same signed distances) and its repairs say so; the clean box reports none."""
+    b = trimesh.creation.box((0.2, 0.1, 0.15))
+    clean = make_object(b.vertices, b.faces, "box")
+    one = b.faces.copy()
+    one[0] = one[0][::-1]
+    probe = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.2], [0.09, 0.0, 0.0]])
+    for faces in (b.faces[:, ::-1], one):
+        obj = make_object(b.vertices, faces, "box")
+        assert obj.repairs == ["reoriented faces (normals made outward and consistent)"]
+        assert obj.volume == pytest.approx(clean.volume, rel=1e-9)
+        np.testing.assert_allclose(obj.signed_distance(probe)[0], clean.signed_distance(probe)[0], atol=1e-6)
+
+
 def test_scale_to_diameter_mass_and_inertia():
     box = trimesh.creation.box((300.0, 200.0, 100.0))  # millimetres
     with pytest.raises(ObjectError, match="wrong units"):
