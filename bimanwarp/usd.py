@@ -247,8 +247,9 @@ def scene_object(so: SceneObject, name: str, diameter: float | None = None, dens
         o = make(so.vertices, so.faces, name=name, diameter=diameter if diameter is not None else so.diameter,
                  density=density if density is not None else so.density, friction=friction if friction is not None else so.friction,
                  cfg=cfg, source=source)
-    except ObjectError as e:
-        raise SceneError(f"{source}: {e}") from None
+    except ObjectError as e:  # "stage.usda:/World/pot: <what>", not also the object's name before it
+        msg = str(e)
+        raise SceneError(f"{source}: {msg[len(name) + 2:] if msg.startswith(f'{name}: ') else msg}") from None
     if density is None and so.density is None and so.mass is not None:
         o.density = so.mass / (o.volume / o.scale**3)
     return o
