@@ -22,3 +22,10 @@ class SceneError(BimanwarpError):
 
 class AssetError(BimanwarpError):
     """A missing or inconsistent hand asset."""
+
+
+def relabelled(err: Exception, name: str, label: str) -> str:
+    """``err``'s message with its leading ``"name: "`` (an object's name, as make_object starts its errors)
+    replaced by ``label: `` (the file or stage:/prim the user gave), so the error names the input once."""
+    msg = str(err)
+    return f"{label}: {msg[len(name) + 2:]}" if msg.startswith(f"{name}: ") else f"{label}: {msg}"

@@ -15,7 +15,7 @@ import warp as wp
 
 from .config import DEFAULT, ObjectConfig
 from .device import resolve_device
-from .errors import ObjectError
+from .errors import ObjectError, relabelled
 from .kernels import mesh_check as kcheck
 from .kernels import sdf as ksdf
 
@@ -317,5 +317,4 @@ def load_object(path: str | Path, diameter: float | None = None, density: float 
     try:
         return make_object(v, f, name=name, diameter=diameter, density=density, friction=friction, cfg=cfg, source=str(path))
     except ObjectError as e:  # name the file, as read_mesh_file's errors do, not just its stem
-        msg = str(e)
-        raise ObjectError(f"{path}: {msg[len(name) + 2:]}" if msg.startswith(f"{name}: ") else msg) from None
+        raise ObjectError(relabelled(e, name, str(path))) from None

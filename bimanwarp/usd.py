@@ -28,7 +28,7 @@ import numpy as np
 
 from .config import DEFAULT, ObjectConfig
 from .device import host_device
-from .errors import BimanwarpError, ObjectError, SceneError
+from .errors import BimanwarpError, ObjectError, SceneError, relabelled
 from .objects import Y_UP_TO_Z_UP, ObjectModel, make_object
 
 
@@ -248,8 +248,7 @@ def scene_object(so: SceneObject, name: str, diameter: float | None = None, dens
                  density=density if density is not None else so.density, friction=friction if friction is not None else so.friction,
                  cfg=cfg, source=source)
     except ObjectError as e:  # "stage.usda:/World/pot: <what>", not also the object's name before it
-        msg = str(e)
-        raise SceneError(f"{source}: {msg[len(name) + 2:] if msg.startswith(f'{name}: ') else msg}") from None
+        raise SceneError(relabelled(e, name, source)) from None
     if density is None and so.density is None and so.mass is not None:
         o.density = so.mass / (o.volume / o.scale**3)
     return o
