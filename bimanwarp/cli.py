@@ -331,6 +331,10 @@ def cmd_train_ddpm(args) -> int:
                                           ("ckpt_every", args.ckpt_every), ("seed", args.seed), ("augment", args.augment)) if v is not None}, amp=args.amp)
     if cfg.steps < 1 or cfg.batch < 1:
         raise BimanwarpError("--steps and --batch must be at least 1")
+    if cfg.n_points < 16 or cfg.ckpt_every < 1:
+        raise BimanwarpError(f"--points must be at least 16 and --ckpt-every at least 1, got {cfg.n_points} and {cfg.ckpt_every}")
+    if not (np.isfinite(cfg.lr) and cfg.lr > 0) or (cfg.lr_final is not None and not 0 <= cfg.lr_final <= cfg.lr):
+        raise BimanwarpError(f"--lr must be positive and --lr-final in [0, --lr], got {cfg.lr:g} and {cfg.lr_final}")
     if args.widths is not None:
         cfg = replace(cfg, model=replace(cfg.model, widths=parse_widths(args.widths)))
     cfg = replace(cfg, model=replace(cfg.model, kind=args.model, **{k: v for k, v in (("latent_dim", args.latent_dim), ("kl_weight", args.kl_weight))
@@ -339,9 +343,33 @@ def cmd_train_ddpm(args) -> int:
         raise BimanwarpError("--latent-dim and --kl-weight are settings of --model cvae")
     if args.max_minutes is not None and not args.max_minutes > 0:
         raise BimanwarpError(f"--max-minutes must be positive, got {args.max_minutes}")
+    if args.device is not None:
+        from .device import resolve_device
+
+        resolve_device(args.device)  # one clear error for a device that does not exist (torch and Warp name them alike)
     device = args.device or ("cuda" if __import__("torch").cuda.is_available() else "cpu")
+    last, prev = Path(args.out) / "last.pt", None
+    if not args.no_resume and last.is_file():  # say what a resumed run continues, and what it changes
+        from .ddpm.train import load_checkpoint
+
+        _, prev = load_checkpoint(last, "cpu")
+        tc = prev.get("train_config", {})
+        changed = [f"{flag} {tc[k]} -> {getattr(cfg, k)}" for flag, k in (("--batch", "batch"), ("--points", "n_points"), ("--lr", "lr"),
+                   ("--lr-final", "lr_final"), ("--ckpt-every", "ckpt_every"), ("--seed", "seed")) if k in tc and tc[k] != getattr(cfg, k)]
+        con.print(f"resuming {last} at step {int(prev['step'])}" + (f"; [yellow]settings changed: {', '.join(changed)}[/] (the flags given "
+                                                                    "now apply; give the checkpoint's to continue it exactly)" if changed else ""))
     data = load_training_data(args.data, cfg.n_points, cfg.seed)
     tr, te = split_objects([d.name for d in data], cfg.test_fraction, cfg.seed)
+    if prev is not None and int(prev["step"]) >= cfg.steps:
+        from dataclasses import asdict
+
+        from .ddpm.train import ModelConfig
+
+        same = (prev.get("train_objects") == tr and "optim" in prev and prev.get("train_config", {}).get("augment", "none") == cfg.augment
+                and asdict(ModelConfig.from_dict(prev["model_config"])) == asdict(cfg.model))
+        if same:  # else train() names what differs
+            con.print(f"nothing to train: the checkpoint is at step {int(prev['step'])} of --steps {cfg.steps} (raise --steps to train on)")
+            return 0
     n_grasps = sum(len(d.poses) for d in data if d.name in tr)
     con.print(f"{len(data)} objects with successful grasps ({data[0].source}): {len(tr)} train ({n_grasps} grasps), {len(te)} held out; device {device}")
     with Progress(TextColumn("[bold]train"), BarColumn(), TextColumn("{task.completed}/{task.total}  loss {task.fields[loss]:.4f}"),
@@ -607,6 +635,8 @@ def cmd_experiment(args) -> int:
 
         if not args.ckpt or not args.data:
             raise BimanwarpError("experiment ddpm needs --ckpt CKPT and --data DATASET (the shards it was trained on)")
+        if args.grasps_per_object < 1:
+            raise BimanwarpError(f"--grasps-per-object must be at least 1, got {args.grasps_per_object}")
         objects = None
         if args.train_objects:  # seen objects instead of the held-out ones: does the model reproduce its training data?
             from .ddpm.train import load_checkpoint
@@ -869,13 +899,13 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("train-ddpm", help="train BimanGrasp-DDPM on dataset shards (resumes from OUT/last.pt)")
     p.add_argument("--data", required=True, help="dataset folder (shards/*.npz)")
     p.add_argument("--out", required=True, help="checkpoint folder")
-    p.add_argument("--steps", type=int)
-    p.add_argument("--batch", type=int)
-    p.add_argument("--lr", type=float)
+    p.add_argument("--steps", type=int, help="training steps in all, a resumed run's included (default 20000)")
+    p.add_argument("--batch", type=int, help="grasps per step (default 256)")
+    p.add_argument("--lr", type=float, help="AdamW learning rate (default 2e-4)")
     p.add_argument("--lr-final", type=float, help="cosine-decay the learning rate from --lr to this at --steps (default: constant)")
     p.add_argument("--points", type=int, help="object surface points per cloud (default 2048)")
-    p.add_argument("--ckpt-every", type=int)
-    p.add_argument("--seed", type=int)
+    p.add_argument("--ckpt-every", type=int, help="write OUT/last.pt every N steps (default 1000; also at the end)")
+    p.add_argument("--seed", type=int, help="seed of the split, the batches and the noise (default 0)")
     p.add_argument("--amp", action="store_true", help="bfloat16 autocast on CUDA")
     p.add_argument("--augment", choices=AUGMENTS, help="turn each object drawn, with its grasps, by a random rotation "
                    "about z or in SO(3) every step (default none)")

@@ -319,7 +319,7 @@ def test_postprocess_lowers_penetration(hand_pair):
     assert np.median(moved) < 0.02
 
 
-def test_cli_train_and_sample(tmp_path, hand_pair, short_lift):
+def test_cli_train_and_sample(tmp_path, hand_pair, short_lift, capsys):
     from bimanwarp.assets import demo_scene_path
     from bimanwarp.cli import main
     from bimanwarp.grasps import GraspSet
@@ -333,8 +333,31 @@ def test_cli_train_and_sample(tmp_path, hand_pair, short_lift):
     g.save_npz(tmp_path / "ds" / "shards" / "basin.npz")
     with np.load(tmp_path / "ds" / "shards" / "basin.npz") as z:
         np.savez(tmp_path / "ds" / "shards" / "basin.npz", **{k: z[k] for k in z.files}, success=np.ones(len(g), bool))
-    assert main(["train-ddpm", "--data", str(tmp_path / "ds"), "--out", str(tmp_path / "ck"), "--steps", "4", "--batch", "4",
-                 "--points", "128", "--ckpt-every", "2", "--device", "cpu"]) == 0
+    base = ["train-ddpm", "--data", str(tmp_path / "ds"), "--out", str(tmp_path / "ck"), "--batch", "4", "--points", "128", "--device", "cpu"]
+    assert main(base + ["--steps", "4", "--ckpt-every", "2"]) == 0
+    # a rerun says what it resumes and what it changes; at --steps already reached it trains nothing and rewrites nothing
+    capsys.readouterr()
+    mtime = (tmp_path / "ck" / "last.pt").stat().st_mtime_ns
+    assert main(base + ["--steps", "4"]) == 0
+    out = capsys.readouterr().out
+    assert "at step 4" in out and "nothing to train" in out and (tmp_path / "ck" / "last.pt").stat().st_mtime_ns == mtime
+    assert main(base[:5] + ["--batch", "2"] + base[7:] + ["--steps", "5"]) == 0
+    out = " ".join(capsys.readouterr().out.split())
+    assert "resuming" in out and "settings changed: --batch 4 -> 2" in out and load_checkpoint(tmp_path / "ck")[1]["step"] == 5
+    # bad settings: one error line each, before any data is read or a step trained
+    for bad, msg in ((["--ckpt-every", "0"], "--ckpt-every at least 1"), (["--points", "0"], "--points must be at least 16"),
+                     (["--lr", "-1"], "--lr must be positive"), (["--device", "bogus"], "unknown or unavailable device 'bogus'")):
+        assert main(base + ["--steps", "9", "--no-resume"] + bad) == 2, bad
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and msg in err[0], (bad, err)
+    assert main(["train-ddpm", "--data", str(tmp_path / "nope"), "--out", str(tmp_path / "ck0"), "--device", "cpu"]) == 2
+    assert "no such folder" in capsys.readouterr().err
+    # shards without validation whose grasps miss the energy thresholds: the error says by what rule none passed and what to do
+    (tmp_path / "raw" / "shards").mkdir(parents=True)
+    g.save_npz(tmp_path / "raw" / "shards" / "basin.npz")
+    assert main(["train-ddpm", "--data", str(tmp_path / "raw"), "--out", str(tmp_path / "ck0"), "--device", "cpu", "--points", "128"]) == 2
+    err = capsys.readouterr().err
+    assert "0 of 3 pass by energy thresholds" in err and "--validate" in err, err
     # --widths: another denoiser; resuming a checkpoint of another size is refused with the difference named
     wide = ["train-ddpm", "--data", str(tmp_path / "ds"), "--out", str(tmp_path / "ckw"), "--steps", "2", "--batch", "4", "--points", "128",
             "--device", "cpu", "--widths", "96,96,96"]

@@ -149,6 +149,8 @@ def load_training_data(data_dir: str | Path, n_points: int = 2048, seed: int = 0
     from ..dataset import MANIFEST, read_manifest
 
     data_dir = Path(data_dir)
+    if not data_dir.is_dir():
+        raise BimanwarpError(f"{data_dir}: no such folder (a `bimanwarp dataset --out` folder)")
     if (data_dir / MANIFEST).is_file():
         recs = read_manifest(data_dir)["objects"]
         files = [data_dir / recs[n]["shard"] for n in sorted(recs)]
@@ -156,9 +158,11 @@ def load_training_data(data_dir: str | Path, n_points: int = 2048, seed: int = 0
         files = sorted(data_dir.glob("shards/*.npz")) or sorted(data_dir.glob("*.npz"))
     if not files:
         raise BimanwarpError(f"{data_dir}: no dataset shards (*.npz) found")
-    out, where = [], {}
+    out, where, counted = [], {}, {}
     for f in files:
         g, ok, source = _successful(f)
+        n_ok, n_all = counted.get(source, (0, 0))
+        counted[source] = (n_ok + int(ok.sum()), n_all + len(ok))
         if g.object_name in where:  # one name, two shards: the object split could put it on both sides
             raise BimanwarpError(f"{data_dir}: {f.name} and {where[g.object_name].name} both hold object {g.object_name!r}")
         where[g.object_name] = f
@@ -168,7 +172,9 @@ def load_training_data(data_dir: str | Path, n_points: int = 2048, seed: int = 0
         pts, _ = trimesh.sample.sample_surface(m, n_points, seed=seed)
         out.append(ObjectGrasps(g.object_name, np.asarray(pts, np.float32), g.pose[ok], source))
     if not out:
-        raise BimanwarpError(f"{data_dir}: the shards hold no successful grasps to train on")
+        how = "; ".join(f"{n_ok} of {n_all} pass by {src}" for src, (n_ok, n_all) in counted.items())
+        raise BimanwarpError(f"{data_dir}: the shards hold no successful grasps to train on ({how}); make the dataset with "
+                             "--validate (the lift test decides), or more --steps so that grasps meet the energy thresholds")
     return out
 
 
