@@ -841,6 +841,9 @@ def iter_shards(out_dir: str | Path, names: Iterable[str] | None = None):
     m = read_manifest(out)
     names = list(names) if names is not None else sorted(m["objects"])
     missing = [n for n in names if n not in m["objects"]]
+    if missing and not (out / MANIFEST).is_file():
+        raise BimanwarpError(f"{out}: no {MANIFEST} (not a `bimanwarp dataset --out` folder, or none of its objects finished), "
+                             f"so no object {', '.join(map(repr, missing))}")
     if missing:
         raise BimanwarpError(f"{out}: no finished object {', '.join(map(repr, missing))} in the manifest "
                              f"(finished: {', '.join(sorted(m['objects'])) or 'none'})")

@@ -258,6 +258,9 @@ def test_pack_and_export(tmp_path, reference):
     assert check_usd(paths[0]) == []
     with pytest.raises(BimanwarpError, match="no finished object"):
         D.export_usd(reference, ["nope"], tmp_path / "usd")
+    (tmp_path / "loose").mkdir()  # shards without a manifest (not a dataset folder): said so, not "finished: none"
+    with pytest.raises(BimanwarpError, match=r"no manifest\.json \(not a `bimanwarp dataset --out` folder"):
+        list(D.iter_shards(tmp_path / "loose", ["tub_000"]))
     for bad in (0, -1):  # not "nothing" or "all but the last"
         with pytest.raises(BimanwarpError, match="max-grasps must be at least 1"):
             D.export_usd(reference, ["tub_000"], tmp_path / "usd", max_grasps=bad)

@@ -276,6 +276,9 @@ def test_bad_checkpoints(tmp_path):
         torch.save({k: v for k, v in ck.items() if k != key}, tmp_path / "part.pt")
         with pytest.raises(BimanwarpError, match=f"lacks its '{key}' entry"):
             load_checkpoint(tmp_path / "part.pt")
+    with pytest.raises(BimanwarpError, match="empty: no such folder"):
+        train(tmp_path / "empty", tmp_path / "d", TrainConfig(steps=1), device="cpu")
+    (tmp_path / "empty").mkdir()
     with pytest.raises(BimanwarpError, match="no dataset shards"):
         train(tmp_path / "empty", tmp_path / "d", TrainConfig(steps=1), device="cpu")
 

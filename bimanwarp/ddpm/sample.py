@@ -121,8 +121,10 @@ def sample_grasps(obj, n: int, ckpt, device: str | None = None, sampler: str = "
 
     if n < 1:
         raise BimanwarpError(f"--n must be at least 1, got {n}")
-    if not oversample >= 1 or select_by not in SELECT_BY:  # also NaN (inf: candidate_count below)
-        raise BimanwarpError(f"--oversample must be >= 1 and --select-by one of {', '.join(SELECT_BY)}, got {oversample} and {select_by!r}")
+    if not oversample >= 1:  # also NaN (inf: candidate_count below)
+        raise BimanwarpError(f"--oversample must be >= 1, got {oversample:g}")
+    if select_by not in SELECT_BY:
+        raise BimanwarpError(f"--select-by must be one of {', '.join(SELECT_BY)}, got {select_by!r}")
     n_out, n = n, candidate_count(n, oversample)
     wdev = resolve_device(device)
     tdev = wdev if wdev.startswith("cuda") else "cpu"  # torch and Warp name CUDA devices alike ("cuda:0")
