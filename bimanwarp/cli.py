@@ -371,14 +371,16 @@ def cmd_train_ddpm(args) -> int:
             con.print(f"nothing to train: the checkpoint is at step {int(prev['step'])} of --steps {cfg.steps} (raise --steps to train on)")
             return 0
     n_grasps = sum(len(d.poses) for d in data if d.name in tr)
-    con.print(f"{len(data)} objects with successful grasps ({data[0].source}): {len(tr)} train ({n_grasps} grasps), {len(te)} held out; device {device}")
+    con.print(f"{len(data)} objects with successful grasps ({data[0].source}): {len(tr)} train ({n_grasps} grasps), {len(te)} held out"
+              f"{' (' + ', '.join(sorted(te)) + ')' if 0 < len(te) <= 12 else ''}; device {device}")
     with Progress(TextColumn("[bold]train"), BarColumn(), TextColumn("{task.completed}/{task.total}  loss {task.fields[loss]:.4f}"),
                   TimeElapsedColumn(), TimeRemainingColumn(), console=con) as bar:
         task = bar.add_task("train", total=cfg.steps, loss=float("nan"))
         ck = train(args.data, args.out, cfg, device=device, resume=not args.no_resume,
                    progress=lambda step, loss: bar.update(task, completed=step, loss=loss) if step % 10 == 0 or step == cfg.steps else None, data=data,
                    max_seconds=None if args.max_minutes is None else 60.0 * args.max_minutes)
-    con.print(f"step {ck['step']}: loss (mean of last 100) {np.mean(ck['losses'][-100:]):.4f}; wrote {args.out}/last.pt and loss.png")
+    tail = min(100, len(ck["losses"]))
+    con.print(f"step {ck['step']}: loss (mean of last {tail}) {np.mean(ck['losses'][-tail:]):.4f}; wrote {args.out}/last.pt and loss.png")
     return 0
 
 
