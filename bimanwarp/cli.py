@@ -360,16 +360,6 @@ def cmd_train_ddpm(args) -> int:
                                                                     "now apply; give the checkpoint's to continue it exactly)" if changed else ""))
     data = load_training_data(args.data, cfg.n_points, cfg.seed)
     tr, te = split_objects([d.name for d in data], cfg.test_fraction, cfg.seed)
-    if prev is not None and int(prev["step"]) >= cfg.steps:
-        from dataclasses import asdict
-
-        from .ddpm.train import ModelConfig
-
-        same = (prev.get("train_objects") == tr and "optim" in prev and prev.get("train_config", {}).get("augment", "none") == cfg.augment
-                and asdict(ModelConfig.from_dict(prev["model_config"])) == asdict(cfg.model))
-        if same:  # else train() names what differs
-            con.print(f"nothing to train: the checkpoint is at step {int(prev['step'])} of --steps {cfg.steps} (raise --steps to train on)")
-            return 0
     n_grasps = sum(len(d.poses) for d in data if d.name in tr)
     con.print(f"{len(data)} objects with successful grasps ({data[0].source}): {len(tr)} train ({n_grasps} grasps), {len(te)} held out"
               f"{' (' + ', '.join(sorted(te)) + ')' if 0 < len(te) <= 12 else ''}; device {device}")
@@ -379,6 +369,9 @@ def cmd_train_ddpm(args) -> int:
         ck = train(args.data, args.out, cfg, device=device, resume=not args.no_resume,
                    progress=lambda step, loss: bar.update(task, completed=step, loss=loss) if step % 10 == 0 or step == cfg.steps else None, data=data,
                    max_seconds=None if args.max_minutes is None else 60.0 * args.max_minutes)
+    if prev is not None and int(prev["step"]) >= cfg.steps:  # train() checked the checkpoint and left it as it was
+        con.print(f"nothing to train: the checkpoint is at step {int(prev['step'])} of --steps {cfg.steps} (raise --steps to train on)")
+        return 0
     tail = min(100, len(ck["losses"]))
     con.print(f"step {ck['step']}: loss (mean of last {tail}) {np.mean(ck['losses'][-tail:]):.4f}; wrote {args.out}/last.pt and loss.png")
     return 0

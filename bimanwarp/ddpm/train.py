@@ -262,7 +262,7 @@ def train(data_dir: str | Path, out_dir: str | Path, cfg: TrainConfig = TrainCon
         Rs = torch.from_numpy(augment_rotations(len(idx), cfg.augment, np.random.default_rng(cfg.seed + 1)))
         turned = rotate_grasps(torch.from_numpy(poses[idx]), Rs).numpy()
         model.set_normalization(turned.mean(0), turned.std(0))
-    step, losses = 0, []
+    step, losses, loaded = 0, [], None
     last = out / "last.pt"
     if resume and last.exists():
         _, ck = load_checkpoint(last, "cpu")  # RNG states must stay CPU tensors; load_state_dict moves the rest to the device
@@ -290,6 +290,7 @@ def train(data_dir: str | Path, out_dir: str | Path, cfg: TrainConfig = TrainCon
         if device.startswith("cuda") and ck.get("cuda_rng") is not None:  # timesteps and noise are drawn on the GPU there
             torch.cuda.set_rng_state(ck["cuda_rng"], device)
         rng.bit_generator.state = ck["numpy_rng"]
+        loaded = ck
     model.train()
     pts_t = torch.tensor(np.stack([d.points for d in train_set]), device=device)
     poses_t = torch.tensor(poses, device=device)
@@ -334,7 +335,8 @@ def train(data_dir: str | Path, out_dir: str | Path, cfg: TrainConfig = TrainCon
             if progress is not None:
                 progress(first + i, v)
 
-    ck = None
+    # a resumed checkpoint already at cfg.steps (its data, model and settings checked above): returned as loaded, not rewritten
+    ck = loaded if step >= cfg.steps else None
     while step < cfg.steps:
         if cfg.balance_objects:
             o = rng.integers(0, len(train_set), cfg.batch)
