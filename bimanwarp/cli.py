@@ -390,12 +390,17 @@ def cmd_sample(args) -> int:
     if out.suffix not in STAGE_SUFFIXES:
         raise BimanwarpError(f"--out must end in .usda, .usdc or .usd, got {out}")
     _check_seed(args.seed)
+    if args.ddim_steps is not None and args.sampler != "ddim":
+        raise BimanwarpError(f"--ddim-steps applies to --sampler ddim only (this run samples the full {args.sampler} chain)")
+    ddim_steps = 50 if args.ddim_steps is None else args.ddim_steps
+    if ddim_steps < 1:
+        raise BimanwarpError(f"--ddim-steps must be at least 1, got {ddim_steps}")
     _check_outputs([out, out.with_suffix(".npz")], inputs=[args.usd, args.mesh])
     device = resolve_device(args.device)
     obj = _pick_object(args)
 
     post = _post_config(args)
-    grasps, t = sample_grasps(obj, args.n, args.ckpt, device=device, sampler=args.sampler, ddim_steps=args.ddim_steps, seed=args.seed, post=post,
+    grasps, t = sample_grasps(obj, args.n, args.ckpt, device=device, sampler=args.sampler, ddim_steps=ddim_steps, seed=args.seed, post=post,
                               guide=_guide_config(args), **_sample_selection(args))
     ok = clean_mask(grasps.terms)
     sel = grasps.meta.get("selection")
@@ -600,11 +605,7 @@ def cmd_dataset(args) -> int:
 
 
 def cmd_experiment(args) -> int:
-    from rich.table import Table
-
-    from .config import DIVERSITY
-    from .dataset import iter_shards
-    from .experiments import diversity
+    from .experiments import run_diversity
 
     con = _console()
     if args.name in ("density", "friction", "baselines", "diameter"):
@@ -639,27 +640,16 @@ def cmd_experiment(args) -> int:
             objects = load_checkpoint(args.ckpt, "cpu")[1]["train_objects"][: args.train_objects]
         table = run_ddpm_eval(args.ckpt, args.data, args.grasps_per_object, device=args.device, out_dir=args.out, seed=args.seed,
                               objects=objects, post=_post_config(args), guide=_guide_config(args), max_minutes=args.max_minutes,
+                              resume=not args.no_resume,
                               **_sample_selection(args))
         con.print(table, markup=False, highlight=False)
         con.print(f"wrote {args.out}/ddpm.csv and {args.out}/ddpm.png")
         return 0
     if not args.data:
         raise BimanwarpError("--data DIR (a dataset) is required")
-    poses = []
-    for sh in iter_shards(args.data):
-        ok = sh.validation.get("success")
-        if args.successful and ok is None:
-            raise BimanwarpError(f"{sh.name}: --successful needs validated shards (dataset --validate)")
-        poses.append(sh.grasps.pose[ok.astype(bool)] if args.successful else sh.grasps.pose)
-    if not poses or sum(len(p) for p in poses) == 0:
-        raise BimanwarpError(f"{args.data}: no grasps")
-    h_mean, h_std = diversity(np.concatenate(poses))
-    t = Table(title="diversity: per-joint entropy (100 bins over each joint's range, natural log, 44 joints)")
-    for c in ("set", "grasps", "H_mean", "H_std"):
-        t.add_column(c)
-    t.add_row(str(args.data), str(sum(len(p) for p in poses)), f"{h_mean:.2f}", f"{h_std:.2f}")
-    t.add_row("paper (BimanGrasp)", "-", f"{DIVERSITY.paper[0]:.2f}", f"{DIVERSITY.paper[1]:.2f}")
-    con.print(t)
+    table = run_diversity(args.data, successful=args.successful, out_dir=args.out)
+    con.print(table, markup=False, highlight=False)
+    con.print(f"wrote {args.out}/diversity.csv and {args.out}/diversity.png")
     return 0
 
 
@@ -879,9 +869,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, help="MALA steps (default 5000, see synth --steps)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device")
-    p.add_argument("--out", default="experiments", help="folder for <name>.csv and <name>.png (sweeps keep their finished stages "
-                   "in OUT/work/: rerun the same command to resume)")
-    p.add_argument("--no-resume", action="store_true", help="sweeps: recompute every stage, overwriting OUT/work/")
+    p.add_argument("--out", default="experiments", help="folder for <name>.csv and <name>.png (sweeps and ddpm keep their finished "
+                   "stages in OUT/work/: rerun the same command to resume)")
+    p.add_argument("--no-resume", action="store_true", help="sweeps and ddpm: recompute every stage, overwriting OUT/work/")
     p.add_argument("--ckpt", help="ddpm: trained checkpoint (its held-out objects are evaluated)")
     p.add_argument("--oversample", type=float, metavar="K", help="ddpm: draw K x the samples, keep the best by --select-by (see sample)")
     p.add_argument("--train-objects", type=int, metavar="N", help="ddpm: evaluate the first N training objects instead of the held-out ones")
@@ -920,7 +910,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n", type=int, default=64)
     p.add_argument("--ckpt", required=True, help="checkpoint file or folder")
     p.add_argument("--sampler", choices=("ddpm", "ddim"), default="ddpm", help="ddpm: full chain; ddim: --ddim-steps deterministic steps")
-    p.add_argument("--ddim-steps", type=int, default=50)
+    p.add_argument("--ddim-steps", type=int, metavar="S", help="with --sampler ddim: timesteps of the DDIM chain (default 50)")
     _add_post_args(p)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device")

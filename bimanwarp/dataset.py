@@ -273,7 +273,7 @@ def make_shard(entry: ObjectEntry, run_cfg: dict, device: str | None = None, val
     t_valid = time.perf_counter()
     clean = clean_mask(grasps.terms, cfg.thresholds) if len(grasps) else np.zeros(0, bool)
     content = object_hash(obj)
-    diameter = float(obj.diameter)
+    diameter = round(float(obj.diameter), 9)  # to the nanometre: 0.3, not the mesh's 0.30000000000000004
     data = npz_bytes(shard_arrays(grasps, clean, validation, diameter, content, cfg_hash, entry.source))
     rel = f"{SHARDS}/{entry.name}.npz"
     succ = validation.get(success_key)
@@ -424,7 +424,8 @@ def existing_manifest(out_dir: str | Path, label: object = None) -> dict:
     """The manifest of a folder that must already be a dataset (BimanwarpError naming ``label``, default the folder)."""
     out = Path(out_dir)
     if not (out / MANIFEST).is_file():
-        raise BimanwarpError(f"{label if label is not None else out}: not a dataset folder (no {MANIFEST})")
+        raise BimanwarpError(f"{label if label is not None else out}: not a dataset folder (no {MANIFEST}: not a `bimanwarp dataset "
+                             "--out` folder, or none of its objects finished)")
     return read_manifest(out)
 
 
@@ -838,12 +839,9 @@ def iter_shards(out_dir: str | Path, names: Iterable[str] | None = None):
     is checked before the first shard is read: an unknown one raises (naming all of them and the
     finished objects) before any caller's work on the others."""
     out = Path(out_dir)
-    m = read_manifest(out)
+    m = existing_manifest(out)
     names = list(names) if names is not None else sorted(m["objects"])
     missing = [n for n in names if n not in m["objects"]]
-    if missing and not (out / MANIFEST).is_file():
-        raise BimanwarpError(f"{out}: no {MANIFEST} (not a `bimanwarp dataset --out` folder, or none of its objects finished), "
-                             f"so no object {', '.join(map(repr, missing))}")
     if missing:
         raise BimanwarpError(f"{out}: no finished object {', '.join(map(repr, missing))} in the manifest "
                              f"(finished: {', '.join(sorted(m['objects'])) or 'none'})")

@@ -65,14 +65,22 @@ def joint_entropy(q, lower, upper, bins: int = DIVERSITY.bins) -> tuple[float, f
     bins = int(bins)
     if bins < 1:
         raise BimanwarpError(f"joint_entropy: bins must be >= 1, got {bins}")
+    h = joint_entropies(q, lo, hi, bins)
+    return float(h.mean()), float(h.std())
+
+
+def joint_entropies(q, lower, upper, bins: int = DIVERSITY.bins) -> np.ndarray:
+    """The per-joint entropies ``H_j`` (J,) of :func:`joint_entropy` (checked input assumed)."""
+    q = np.asarray(q, dtype=np.float64)
+    lo = np.broadcast_to(np.asarray(lower, dtype=np.float64), (q.shape[1],))
+    hi = np.broadcast_to(np.asarray(upper, dtype=np.float64), (q.shape[1],))
     width = np.where(hi > lo, hi - lo, 1.0)
     k = np.clip(np.floor((q - lo) / width * bins), 0, bins - 1).astype(np.int64)  # (N, J)
     counts = np.zeros((q.shape[1], bins))
     np.add.at(counts, (np.broadcast_to(np.arange(q.shape[1]), k.shape), k), 1.0)
     p = counts / q.shape[0]
     with np.errstate(divide="ignore", invalid="ignore"):
-        h = -np.sum(np.where(p > 0, p * np.log(p), 0.0), axis=1)
-    return float(h.mean()), float(h.std())
+        return -np.sum(np.where(p > 0, p * np.log(p), 0.0), axis=1)
 
 
 def grasp_joints(pose, hand_dim: int | None = None) -> np.ndarray:
@@ -99,6 +107,73 @@ def diversity(grasps, bins: int = DIVERSITY.bins) -> tuple[float, float]:
     lo = np.concatenate([spec.joint_lower, spec.joint_lower])
     hi = np.concatenate([spec.joint_upper, spec.joint_upper])
     return joint_entropy(q, lo, hi, bins)
+
+
+def run_diversity(data_dir, successful: bool = False, out_dir="experiments", bins: int = DIVERSITY.bins) -> str:
+    """``experiment diversity``: H_mean / H_std (:func:`joint_entropy`) of a dataset's grasps --
+    every grasp, or with ``successful`` the validated successful ones -- over all objects and per
+    object. Writes ``diversity.csv`` (one row per joint: hand, joint, H_j over the whole set;
+    then one summary row per object and one for the set) and ``diversity.png`` (H_j of the 44
+    joints against the ln(bins) bound and the paper's H_mean), returns the markdown table."""
+    import csv
+    from pathlib import Path
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .assets import load_hand_spec
+    from .dataset import iter_shards
+
+    spec = load_hand_spec()
+    lo = np.concatenate([spec.joint_lower, spec.joint_lower])
+    hi = np.concatenate([spec.joint_upper, spec.joint_upper])
+    per_obj = []
+    for sh in iter_shards(data_dir):
+        pose = sh.grasps.pose
+        if successful:
+            ok = sh.validation.get("success")
+            if ok is None:
+                raise BimanwarpError(f"{sh.name}: --successful needs validated shards (dataset --validate)")
+            pose = pose[np.asarray(ok).astype(bool)]
+        per_obj.append((sh.name, grasp_joints(pose, spec.pose_dim)))
+    n = sum(len(q) for _, q in per_obj)
+    if n == 0:
+        raise BimanwarpError(f"{data_dir}: no {'successful ' if successful else ''}grasps")
+    q_all = np.concatenate([q for _, q in per_obj])
+    joint_entropy(q_all, lo, hi, bins)  # its input checks
+    h = joint_entropies(q_all, lo, hi, bins)
+    names = [f"{hand}/{j}" for hand in ("right", "left") for j in spec.joint_names]
+    rows = [{"set": name, "grasps": len(q), "H_mean": float(joint_entropies(q, lo, hi, bins).mean()),
+             "H_std": float(joint_entropies(q, lo, hi, bins).std())} for name, q in per_obj if len(q)]
+    rows.append({"set": f"all ({len(per_obj)} objects)", "grasps": n, "H_mean": float(h.mean()), "H_std": float(h.std())})
+    rows.append({"set": "paper (BimanGrasp)", "grasps": "", "H_mean": DIVERSITY.paper[0], "H_std": DIVERSITY.paper[1]})
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "diversity.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["kind", "name", "grasps", "H", "H_std", "bins", "successful_only"])
+        for name, hj in zip(names, h):
+            w.writerow(["joint", name, n, f"{hj:.6f}", "", bins, int(successful)])
+        for r in rows[:-1]:
+            w.writerow(["set", r["set"], r["grasps"], f"{r['H_mean']:.6f}", f"{r['H_std']:.6f}", bins, int(successful)])
+    fig, ax = plt.subplots(figsize=(10, 4))
+    J = len(spec.joint_names)
+    ax.bar(np.arange(J), h[:J], color="C0", label="right hand")
+    ax.bar(np.arange(J, 2 * J), h[J:], color="C1", label="left hand")
+    ax.axhline(np.log(bins), color="k", ls=":", lw=1, label=f"ln {bins} (uniform)")
+    ax.axhline(h.mean(), color="C2", lw=1, label=f"H_mean {h.mean():.2f} (bimanwarp)")
+    ax.axhline(DIVERSITY.paper[0], color="C3", ls="--", lw=1, label=f"H_mean {DIVERSITY.paper[0]:.2f} (paper)")
+    ax.set_xticks(np.arange(2 * J))
+    ax.set_xticklabels([nm.split("/")[1] for nm in names], rotation=90, fontsize=6)
+    ax.set_ylabel("entropy (nats)")
+    ax.set_title(f"per-joint entropy, {n} {'successful ' if successful else ''}grasps, {bins} bins over each joint's range")
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(out / "diversity.png", dpi=120)
+    plt.close(fig)
+    return markdown_table(rows, ("set", "grasps", "H_mean", "H_std"), ("set", "grasps", "H_mean (nats)", "H_std (nats)"))
 
 
 # ----------------------------------------------------------------------------- validation sweeps
@@ -503,7 +578,7 @@ def _protocol_key(lift: dict | None):
 def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_dir="experiments", sampler: str = "ddpm",
                   ddim_steps: int = 50, densities=(2500.0,), seed: int = 0, vcfg=None, hands=None, objects: list[str] | None = None,
                   oversample: float = 1.0, select_by: str | None = None, post="default", guide: dict | None = None,
-                  max_minutes: float | None = None) -> str:
+                  max_minutes: float | None = None, resume: bool = True) -> str:
     """Success rate, diversity and sampling speed of a trained DDPM on its held-out objects.
 
     The test objects are the checkpoint's ``test_objects`` (its object-level split); their meshes
@@ -516,15 +591,20 @@ def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_
     Objects go one at a time (sample, post-process, validate). ``max_minutes``: start no further
     object once the next one would likely end past this budget (the mean time per object so far);
     the table then covers the objects done, in order, and says how many were left out.
-    A CVAE checkpoint (``train-ddpm --model cvae``, the paper's baseline) is evaluated alike,
+    Resume as the sweeps (module doc): each object's sampled set and its validations are kept
+    under ``<out>/work/``, keyed by the checkpoint file's SHA-256 and every sampling setting, so a
+    rerun after an interruption samples only the objects not done (their grasps/s is the one
+    measured when they were sampled). A CVAE checkpoint (``train-ddpm --model cvae``, the paper's baseline) is evaluated alike,
     against the paper's 11.85 %.
     """
+    import hashlib
     import time
-
     from dataclasses import asdict
+    from pathlib import Path
 
     from .config import DEFAULT_VALIDATION
     from .dataset import iter_shards, object_seed, read_manifest
+    from .grasps import GraspSet
     from .ddpm.sample import POSTPROCESS, sample_grasps
     from .ddpm.train import load_checkpoint
     from .errors import BimanwarpError
@@ -546,6 +626,12 @@ def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_
     outcomes = {rho: [] for rho in densities}
     t_start, left_out = time.monotonic(), []
     configs = read_manifest(data_dir).get("configs", {})
+    work = _work_dir(out_dir)
+    ck_path = Path(ckpt) / "last.pt" if Path(ckpt).is_dir() else Path(ckpt)
+    ck_hash = hashlib.sha256(ck_path.read_bytes()).hexdigest()
+    sample_key = dict(ckpt=ck_hash, n=int(grasps_per_object), sampler=sampler, ddim_steps=int(ddim_steps) if sampler == "ddim" else None,
+                      seed=int(seed), oversample=float(oversample), select_by=select_by, device=str(device),
+                      post=None if post is None else asdict(post), guide=guide)
     for i, sh in enumerate(iter_shards(data_dir, names)):
         if max_minutes is not None and objs:
             spent = time.monotonic() - t_start
@@ -559,15 +645,21 @@ def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_
             lift = v.get("config", {}).get("lift") if isinstance(v, dict) else None
             mala.append((_protocol_key(lift), np.asarray(sh.validation["success"], bool)))
         obj = g0.object_model()
-        # each object its own noise (the seed of synthesis's draws for it): one shared stream would tie the objects' samples
-        gs, t = sample_grasps(obj, grasps_per_object, ckpt, device=device, sampler=sampler, ddim_steps=ddim_steps,
-                              seed=object_seed(seed, obj.name), hands=hands,
-                              oversample=oversample, select_by=select_by, post=post, guide=guide)
+        path = _work_file(work, obj, "ddpm-sample", **sample_key)
+        gs = _resumed(path, GraspSet.load_npz, resume)
+        if gs is None:
+            # each object its own noise (the seed of synthesis's draws for it): one shared stream would tie the objects' samples
+            with _stage(f"{obj.name}: sampling {grasps_per_object} grasps ({sampler}) + post-process"):
+                gs, t = sample_grasps(obj, grasps_per_object, ckpt, device=device, sampler=sampler, ddim_steps=ddim_steps,
+                                      seed=object_seed(seed, obj.name), hands=hands,
+                                      oversample=oversample, select_by=select_by, post=post, guide=guide)
+            gs.meta["eval_grasps_per_s"] = float(t["grasps_per_s"])  # kept with the set: a resumed object keeps its measured speed
+            _keep(path, gs.arrays())
         objs.append(obj)
         sets.append(gs)
-        speed.append(t["grasps_per_s"])
+        speed.append(float(gs.meta["eval_grasps_per_s"]))
         for rho in densities:
-            outcomes[rho] += _validate_sets([gs], [obj], hands, device, vbase, density=rho)
+            outcomes[rho] += _validate_sets([gs], [obj], hands, device, vbase, density=rho, work=work, resume=resume)
     note = ""
     if left_out:
         note = (f"\n\ntime budget ({max_minutes:g} min) reached after {len(objs)} of {len(names)} objects; "

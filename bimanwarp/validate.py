@@ -28,7 +28,8 @@ The scene stays in the object frame in every world; the six trials differ only i
 physics as rotating the whole scene so that world gravity points along that axis, and the
 displacement is read directly in the object frame (the hands do not move). Success of a trial:
 the object's centre of mass moved less than ``threshold`` (2 cm) after 2 s = 120 control steps
-at 60 Hz, each of ``substeps`` physics steps. The solver is ``SolverMuJoCo(separate_worlds=True)``
+at 60 Hz, each of ``substeps`` physics steps. The solver is ``SolverMuJoCo`` (each world its own
+MuJoCo world: Newton's default for a multi-world model, the one argument Newton 1.9 deprecates left out)
 on MuJoCo-Warp on the model's Warp device, CPU included (``use_mujoco_cpu=True`` would simulate
 world 0 only); ``nconmax``/``njmax`` are per world.
 
@@ -600,7 +601,7 @@ class LiftTest:
         newton_contacts = lift.contacts == "newton"
         fast_mujoco_warp_host_index()
         self.solver = newton.solvers.SolverMuJoCo(
-            m, separate_worlds=True, use_mujoco_cpu=False, nconmax=lift.nconmax, njmax=lift.njmax, cone=lift.cone,
+            m, use_mujoco_cpu=False, nconmax=lift.nconmax, njmax=lift.njmax, cone=lift.cone,
             impratio=lift.impratio, iterations=lift.iterations, ls_iterations=lift.ls_iterations, integrator=lift.integrator,
             solver=lift.solver, tolerance=lift.tolerance, ls_tolerance=lift.ls_tolerance, ccd_iterations=lift.ccd_iterations,
             jacobian=lift.jacobian, use_mujoco_contacts=not newton_contacts, enable_multiccd=bool(lift.multiccd),

@@ -1,5 +1,6 @@
 """The `bimanwarp` command: help, info, inspect, dataset (run, resume, export, pack), experiment."""
 
+import csv
 import subprocess
 import sys
 import tarfile
@@ -48,8 +49,19 @@ def test_dataset_cli_resume_export_pack_and_diversity(tmp_path, capsys):
     assert main(["dataset", "pack", str(out), str(tmp_path / "ds.tar")]) == 0
     with tarfile.open(tmp_path / "ds.tar") as t:
         assert any(n.endswith("manifest.json") for n in t.getnames())
-    assert main(["experiment", "diversity", "--data", str(out)]) == 0
-    assert "H_mean" in capsys.readouterr().out
+    assert main(["experiment", "diversity", "--data", str(out), "--out", str(tmp_path / "exp")]) == 0
+    printed = capsys.readouterr().out
+    assert "| all (2 objects) | 4 |" in printed and "H_mean" in printed
+    rows = list(csv.reader(open(tmp_path / "exp" / "diversity.csv")))
+    joints = [r for r in rows[1:] if r[0] == "joint"]
+    assert len(joints) == 44 and joints[0][1].startswith("right/") and joints[-1][1].startswith("left/")
+    from bimanwarp.experiments import diversity
+    from bimanwarp.dataset import iter_shards
+    whole = [r for r in rows if r[0] == "set" and r[1].startswith("all")][0]
+    h_mean, h_std = diversity(np.concatenate([sh.grasps.pose for sh in iter_shards(out)]))
+    assert abs(float(whole[3]) - h_mean) < 1e-5 and abs(float(whole[4]) - h_std) < 1e-5  # the CSV's set row = diversity()
+    assert abs(np.mean([float(r[3]) for r in joints]) - h_mean) < 1e-5
+    assert (tmp_path / "exp" / "diversity.png").stat().st_size > 10_000
     assert main(["dataset", "pack", str(out)]) == 2
     assert main(["experiment", "diversity", "--data", str(out), "--successful"]) == 2  # not validated
     capsys.readouterr()

@@ -259,7 +259,7 @@ def test_pack_and_export(tmp_path, reference):
     with pytest.raises(BimanwarpError, match="no finished object"):
         D.export_usd(reference, ["nope"], tmp_path / "usd")
     (tmp_path / "loose").mkdir()  # shards without a manifest (not a dataset folder): said so, not "finished: none"
-    with pytest.raises(BimanwarpError, match=r"no manifest\.json \(not a `bimanwarp dataset --out` folder"):
+    with pytest.raises(BimanwarpError, match=r"not a dataset folder \(no manifest\.json: not a `bimanwarp dataset --out` folder"):
         list(D.iter_shards(tmp_path / "loose", ["tub_000"]))
     for bad in (0, -1):  # not "nothing" or "all but the last"
         with pytest.raises(BimanwarpError, match="max-grasps must be at least 1"):

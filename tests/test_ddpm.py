@@ -414,6 +414,11 @@ def test_cli_train_and_sample(tmp_path, hand_pair, short_lift, capsys):
     for bad in ("200,20", "200,0,10", "a,b,c"):
         assert main(common + ["--n", "2", "--guide", bad, "--out", str(out)]) == 2
     assert main(["sample", "--ckpt", str(tmp_path / "nope"), "--device", "cpu", "--out", str(out)]) == 2
+    # --ddim-steps without --sampler ddim would be ignored: refused, as is a DDIM chain of no steps
+    capsys.readouterr()
+    for bad in (["--ddim-steps", "5"], ["--sampler", "ddim", "--ddim-steps", "0"]):
+        assert main(["sample", "--ckpt", str(tmp_path / "ck"), "--device", "cpu", "--out", str(out)] + bad) == 2
+        assert "--ddim-steps" in capsys.readouterr().err
 
 
 def test_bench_train_times_the_training_loop():

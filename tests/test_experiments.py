@@ -291,6 +291,32 @@ def test_ddpm_evaluation_on_held_out_objects(tmp_path, hands, capsys, monkeypatc
     X.run_ddpm_eval(tmp_path / "ck", tmp_path / "ds", grasps_per_object=1, device="cpu", out_dir=tmp_path / "two", vcfg=FAST, hands=hands,
                     objects=both, seed=5)
     assert seeds == [(n, D.object_seed(5, n)) for n in both] and seeds[0][1] != seeds[1][1]  # each object its own noise
+    # resume: a run interrupted on its second object samples only that one when rerun, and ends with the same table as
+    # an uninterrupted run; a rerun of a finished run samples and validates nothing
+    def interrupted(obj, *a, **k):
+        if obj.name == both[1]:
+            raise KeyboardInterrupt
+        return real(obj, *a, **k)
+
+    kw = dict(grasps_per_object=1, device="cpu", vcfg=FAST, hands=hands, objects=both, seed=5)
+    monkeypatch.setattr(S, "sample_grasps", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        X.run_ddpm_eval(tmp_path / "ck", tmp_path / "ds", out_dir=tmp_path / "res", **kw)
+    seeds.clear()
+    monkeypatch.setattr(S, "sample_grasps", lambda obj, *a, **k: seeds.append((obj.name, k["seed"])) or real(obj, *a, **k))
+    t_res = X.run_ddpm_eval(tmp_path / "ck", tmp_path / "ds", out_dir=tmp_path / "res", **kw)
+    assert [n for n, _ in seeds] == [both[1]]
+    t_two = X.run_ddpm_eval(tmp_path / "ck", tmp_path / "ds", out_dir=tmp_path / "two", **kw)
+    assert [n for n, _ in seeds] == [both[1]]  # "two" finished above: nothing sampled again
+    drop = ("grasps_per_s",)  # the measured speeds differ between the runs
+    assert [{k: v for k, v in r.items() if k not in drop} for r in _rows(tmp_path / "res" / "ddpm.csv")] == \
+        [{k: v for k, v in r.items() if k not in drop} for r in _rows(tmp_path / "two" / "ddpm.csv")]
+    monkeypatch.setattr(S, "sample_grasps", lambda *a, **k: pytest.fail("a finished object was sampled again"))
+    import bimanwarp.validate as V
+
+    monkeypatch.setattr(V, "validate", lambda *a, **k: pytest.fail("a finished validation was run again"))
+    assert X.run_ddpm_eval(tmp_path / "ck", tmp_path / "ds", out_dir=tmp_path / "two", **kw) == t_two
+    monkeypatch.undo()
     monkeypatch.setattr(S, "sample_grasps", real)
     table = X.run_ddpm_eval(tmp_path / "ck", tmp_path / "ds", grasps_per_object=2, device="cpu", out_dir=tmp_path, vcfg=FAST, hands=hands)
     assert "54.06" in table and "3.72" in table and "families also in training" in table
