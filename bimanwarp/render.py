@@ -2,9 +2,11 @@
 
 MuJoCo's renderer (``mujoco.Renderer``, already a dependency through newton[sim]) draws one tile
 per grasp; the tiles are laid out in a grid and labelled with matplotlib. On a machine without
-a display it runs on OSMesa (software OpenGL; Debian package ``libosmesa6``): this module sets
-``MUJOCO_GL=osmesa`` when ``MUJOCO_GL`` is unset and there is no ``DISPLAY``, which must happen
-before anything imports mujoco -- so import this module (or run the CLI) first.
+a display it runs on OSMesa (software OpenGL; Debian package ``libosmesa6``) or, where OSMesa is
+not installed, on EGL (a GPU's driver, or Mesa's software EGL: ``libegl1``): this module sets
+``MUJOCO_GL`` to ``osmesa`` (or ``egl``) when it is unset and there is no ``DISPLAY``, which must
+happen before anything imports mujoco -- so import this module (or run the CLI) first. PyOpenGL
+is a dependency of bimanwarp (MuJoCo 4 no longer brings it).
 
 The scene is one MuJoCo model: the object mesh (static), one mocap body per hand link carrying
 that link's visual meshes (the left hand's reflected, from :func:`bimanwarp.hand.visual_meshes`),
@@ -17,8 +19,19 @@ from __future__ import annotations
 import os
 import sys
 
+
+def headless_gl() -> str:
+    """The headless OpenGL backend to ask MuJoCo for: ``osmesa`` where libOSMesa is installed,
+    else ``egl`` where libEGL is (else ``osmesa``, whose missing library the error then names)."""
+    from ctypes.util import find_library
+
+    if find_library("OSMesa"):
+        return "osmesa"
+    return "egl" if find_library("EGL") else "osmesa"
+
+
 if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY") and "mujoco" not in sys.modules:
-    os.environ["MUJOCO_GL"] = "osmesa"
+    os.environ["MUJOCO_GL"] = headless_gl()
 
 from dataclasses import dataclass  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -35,12 +48,12 @@ def _mujoco():
         import mujoco
     except Exception as e:  # noqa: BLE001 - ImportError, or PyOpenGL failing to load the requested GL library
         raise BimanwarpError(f"cannot import mujoco with MUJOCO_GL={os.environ.get('MUJOCO_GL', '')!r} ({type(e).__name__}: {e}); "
-                             "headless machines need OSMesa: apt-get install libosmesa6") from None
+                             "headless machines need OSMesa or EGL: apt-get install libosmesa6 (or libegl1)") from None
     if not hasattr(mujoco, "Renderer") or not hasattr(mujoco, "GLContext"):
         gl = os.environ.get("MUJOCO_GL", "")
         raise BimanwarpError(
             f"MuJoCo has no OpenGL context (MUJOCO_GL={gl!r}): on a machine without a display install OSMesa "
-            "(apt-get install libosmesa6) and set MUJOCO_GL=osmesa before mujoco is imported")
+            "(apt-get install libosmesa6) or EGL (libegl1) and set MUJOCO_GL=osmesa (or egl) before mujoco is imported")
     return mujoco
 
 
