@@ -64,6 +64,9 @@ def cmd_inspect(args) -> int:
     from .hand import HandPair
 
     con = _console()
+    if args.batch < 1:
+        raise BimanwarpError(f"--batch must be at least 1, got {args.batch}")
+    _check_seed(args.seed)
     device = resolve_device(args.device)
     objs = [_pick_object(args)] if args.object else _load_objects(args)  # --object: that prim alone (the others not repaired)
     t = Table(title="objects")
@@ -99,7 +102,8 @@ def _pick_object(args):
         return _load_objects(args, select=args.object)[0]
     objs = _load_objects(args)
     if args.object and objs[0].name != args.object:
-        raise BimanwarpError(f"no object named {args.object!r} (have: {objs[0].name})")
+        raise BimanwarpError(f"{args.mesh}: no object named {args.object!r} (have: {objs[0].name}; a mesh file holds one object, "
+                             "--object picks one prim of a --usd stage)")
     if len(objs) > 1:
         _console().print(f"[yellow]{len(objs)} objects in the stage; using {objs[0].name!r} (choose with --object)[/]")
     return objs[0]
@@ -130,6 +134,39 @@ def _check_outputs(paths, inputs=()) -> None:
             parent = parent.parent
         if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
             raise BimanwarpError(f"{p}: cannot write there ({parent} is not a writable folder)")
+
+
+_SWEEP_FLAGS = {"out", "seed", "device", "objects", "grasps_per_object", "steps", "no_resume"}
+#: the flags each `experiment NAME` reads (the others are refused when given, not ignored)
+EXPERIMENT_FLAGS = {
+    "diversity": {"data", "successful", "out"},
+    **{n: _SWEEP_FLAGS for n in ("density", "friction", "baselines", "diameter")},
+    "ddpm": {"out", "seed", "device", "data", "grasps_per_object", "no_resume", "ckpt", "oversample", "select_by", "train_objects",
+             "max_minutes", "post_steps", "post_temperature", "guide"},
+}
+
+
+#: the flags each `dataset ACTION` reads (the building run's flags are refused there, not ignored)
+DATASET_ACTION_FLAGS = {"export": {"out", "usd", "names", "max_grasps", "layout"}, "pack": set(), "verify": set(), "merge": {"out"}}
+
+
+def _refuse_unused(args, argv: list[str], uses: set, what: str, others: dict | None = None) -> None:
+    """One error naming the flags given to ``what`` that it does not use (a flag counts as given
+    when its value differs from the parser's default), instead of ignoring them; ``others``
+    (name -> label, keys of EXPERIMENT_FLAGS) says which commands do use them."""
+    defaults = vars(build_parser().parse_args(argv))
+    unused = [k for k, v in vars(args).items() if k not in uses and k in defaults and k not in ("func", "name", "action", "paths")
+              and v != defaults[k]]
+    if unused:
+        flags = ", ".join(f"--{k.replace('_', '-')}" for k in unused)
+        users = [label for n, label in (others or {}).items() if all(k in EXPERIMENT_FLAGS[n] for k in unused)]
+        raise BimanwarpError(f"{what} does not use {flags}" + (f" (they apply to {' / '.join(users)})" if users else ""))
+
+
+def _check_folder(path, flag: str) -> None:
+    """An output folder (made if missing) that is a file already: one clear error before any work."""
+    if path is not None and Path(path).exists() and not Path(path).is_dir():
+        raise BimanwarpError(f"{flag} {path}: is a file; give a folder")
 
 
 def _default_batch(device: str) -> int:
@@ -511,10 +548,15 @@ def cmd_validate(args) -> int:
     from .usd import STAGE_SUFFIXES, read_grasps
 
     con = _console()
+    _check_seed(args.seed)
     path = Path(args.grasps)
     if path.suffix not in STAGE_SUFFIXES + (".npz",):
         raise BimanwarpError(f"{path}: expected a grasp stage (.usda, .usdc, .usd) or a grasp .npz, as synth / sample / dataset export "
                              "write them (an object mesh is synthesized first: bimanwarp synth --mesh FILE --validate)")
+    if path.suffix == ".npz" and path.parent.name == "shards" and (path.parent.parent / "manifest.json").is_file():
+        raise BimanwarpError(f"{path}: a shard of the dataset {path.parent.parent}, whose manifest records its sha256: validating it "
+                             "in place would break the dataset (dataset verify); rerun the dataset command with --validate, or "
+                             "validate a copy of the shard outside the dataset folder")
     if path.suffix == ".npz":
         grasps, usd_path, npz_path = GraspSet.load_npz(path), None, path
     else:
@@ -535,7 +577,7 @@ def cmd_validate(args) -> int:
         _check_outputs([args.record[1]], inputs=[path, npz_path])
         traj, labels = record_grasp(obj, grasps, index, cfg, device=args.device)
         out = write_recording(args.record[1], grasps, index, traj, labels, directions=cfg.lift.directions)
-        con.print(f"wrote {out}: grasp {index}, {len(cfg.lift.directions)} trials side by side, {traj.shape[0] - 1} time codes at 60 per second")
+        con.print(f"wrote {out}: grasp {index}, {len(cfg.lift.directions)} trials side by side, {traj.shape[0]} time samples (codes 0 to {traj.shape[0] - 1}) at 60 per second")
         return 0
     _run_validation(con, obj, grasps, args, usd_path, npz_path)
     return 0
@@ -546,6 +588,11 @@ def cmd_dataset(args) -> int:
     from .dataset import RichProgress, export_usd, lift_validator, merge, pack, run_dataset
 
     con = _console()
+    export_only = {"usd", "names", "max_grasps", "layout"}
+    if args.action:
+        _refuse_unused(args, ["dataset", args.action], DATASET_ACTION_FLAGS[args.action], f"dataset {args.action}")
+    else:
+        _refuse_unused(args, ["dataset"], set(vars(args)) - export_only, "dataset (building)")
     if args.action == "merge":
         if not args.paths or not args.out:
             raise BimanwarpError("usage: bimanwarp dataset merge SRC [SRC ...] --out DIR  (SRC: dataset folders or `dataset pack` archives)")
@@ -556,6 +603,7 @@ def cmd_dataset(args) -> int:
     if args.action == "pack":
         if len(args.paths) != 2:
             raise BimanwarpError("usage: bimanwarp dataset pack DIR OUT.tar")
+        _check_outputs([args.paths[1]], inputs=[args.paths[0]])
         con.print(f"wrote {pack(args.paths[0], args.paths[1])}")
         return 0
     if args.action == "verify":
@@ -576,7 +624,12 @@ def cmd_dataset(args) -> int:
             raise BimanwarpError("usage: bimanwarp dataset export DIR --usd [--names a,b] [--max-grasps N] [--out DEST]")
         if not args.usd:
             raise BimanwarpError("dataset export writes USD, its only format: add --usd")
-        names = args.names.split(",") if args.names else None
+        _check_folder(args.out, "--out")
+        names = None
+        if args.names is not None:
+            names = list(dict.fromkeys(n.strip() for n in args.names.split(",") if n.strip()))
+            if not names:
+                raise BimanwarpError("--names names no object (e.g. --names basin_000,tub_000; leave it out for all)")
         for p in export_usd(args.paths[0], names, dest=args.out, layout=args.layout, max_grasps=args.max_grasps):
             con.print(f"wrote {p}")
         return 0
@@ -586,6 +639,12 @@ def cmd_dataset(args) -> int:
         raise BimanwarpError("--out DIR is required")
     if args.grasps_per_object < 1:
         raise BimanwarpError(f"--grasps-per-object must be at least 1, got {args.grasps_per_object}")
+    if args.steps is not None and args.steps < 0:
+        raise BimanwarpError(f"--steps must be >= 0, got {args.steps}")
+    if args.batch is not None and args.batch < 1:
+        raise BimanwarpError(f"--batch must be at least 1, got {args.batch}")
+    _check_seed(args.seed)
+    _check_folder(args.out, "--out")
     cfg = _synthesis_config(args)
     # without --density every object is lifted at its own (a stage prim's physics:density, else 2500), as synth / validate do
     validate_fn = lift_validator(_validation_config(args), device=args.device, object_density=args.density is None) if args.validate else None
@@ -608,15 +667,14 @@ def cmd_experiment(args) -> int:
     from .experiments import run_diversity
 
     con = _console()
+    _check_folder(args.out, "--out")
+    _refuse_unused(args, ["experiment", args.name], EXPERIMENT_FLAGS[args.name], f"experiment {args.name}",
+                   {n: f"experiment {n}" for n in EXPERIMENT_FLAGS})
     if args.name in ("density", "friction", "baselines", "diameter"):
         from . import experiments as ex
 
         if args.grasps_per_object < 1:
             raise BimanwarpError(f"--grasps-per-object must be at least 1, got {args.grasps_per_object}")
-        given = [f"--{k.replace('_', '-')}" for k in ("ckpt", "oversample", "select_by", "train_objects", "max_minutes", "guide")
-                 if getattr(args, k, None) is not None]
-        if given:  # these shape the DDPM evaluation; the sweeps synthesize with the default (K = 2 chains by E_fc)
-            raise BimanwarpError(f"experiment {args.name}: {', '.join(given)} apply to experiment ddpm only")
         t_start = time.perf_counter()
         ex.set_reporter(lambda msg: con.print(f"[dim]{time.perf_counter() - t_start:7.1f} s[/]  {msg}", highlight=False, soft_wrap=True))
         run = {"density": ex.run_density_sweep, "friction": ex.run_friction_sweep, "baselines": ex.run_baselines,
@@ -670,11 +728,16 @@ def cmd_render(args) -> int:
     from .render import render_grid  # first: it picks MuJoCo's OpenGL backend (OSMesa when headless) before mujoco loads
 
     indices = None
-    if args.grasps:
+    if args.grasps is not None:
+        if args.n is not None:
+            raise BimanwarpError("--grasps picks the grasps by index and --n the first N: give one of them")
         try:
             indices = [int(x) for x in args.grasps.split(",") if x.strip()]
         except ValueError:
             raise BimanwarpError(f"--grasps must be comma-separated grasp indices, got {args.grasps!r}") from None
+        if not indices:
+            raise BimanwarpError("--grasps names no grasp index (e.g. --grasps 0,3)")
+        indices = list(dict.fromkeys(indices))  # each grasp once
 
     from .config import RENDER
 
@@ -690,6 +753,7 @@ def cmd_render(args) -> int:
     if args.cols is not None and args.cols < 1:
         raise BimanwarpError(f"--cols must be at least 1, got {args.cols}")
     dest = args.out or f"{Path(args.path).resolve().stem or 'grasps'}_render.png"  # grasps.usda -> grasps_render.png, here
+    _check_outputs([dest], inputs=[args.path])
     out, idx = render_grid(args.path, dest, n=args.n, indices=indices, result=args.filter, object_name=args.object, cols=args.cols,
                            cfg=cfg, contacts=not args.no_contacts)
     _console().print(f"wrote {out}: grasps {', '.join(str(int(i)) for i in idx)}")
@@ -790,8 +854,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("inspect", help="load objects (USD scene or mesh) and run the batched two-hand model on them")
     _add_object_args(p)
-    p.add_argument("--batch", type=int, default=1024)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--batch", type=int, default=1024, help="random two-hand poses per object (default 1024)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random poses")
     p.add_argument("--device", help='"cpu", "cuda", "cuda:1" (default: CUDA if present)')
     p.set_defaults(func=cmd_inspect)
 
@@ -831,7 +895,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_validate)
 
     p = sub.add_parser("dataset", help="many objects x many grasps into resumable shards; `dataset export DIR`, `dataset pack DIR OUT.tar`, "
-                                       "`dataset merge SRC... --out DIR`")
+                                       "`dataset merge SRC... --out DIR`, `dataset verify DIR`")
     p.add_argument("action", nargs="?", choices=("export", "pack", "merge", "verify"), help="omit to build or resume a dataset; "
                    "verify DIR: every shard against the manifest (hash, count, config), rc 1 if one is bad")
     p.add_argument("paths", nargs="*")
@@ -869,7 +933,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--steps", type=int, help="MALA steps (default 5000, see synth --steps)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device")
-    p.add_argument("--out", default="experiments", help="folder for <name>.csv and <name>.png (sweeps and ddpm keep their finished "
+    p.add_argument("--out", default="experiments", help="folder for <name>.csv and <name>.png (default ./experiments; sweeps and ddpm keep their finished "
                    "stages in OUT/work/: rerun the same command to resume)")
     p.add_argument("--no-resume", action="store_true", help="sweeps and ddpm: recompute every stage, overwriting OUT/work/")
     p.add_argument("--ckpt", help="ddpm: trained checkpoint (its held-out objects are evaluated)")
@@ -924,7 +988,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("view", help="browse grasps in a local web viewer (viser): grasp file, dataset folder or recording")
     p.add_argument("path", help="grasps.usda/.usdc/.npz, a dataset folder, or a recording from `validate --record`")
-    p.add_argument("--port", type=int, default=8080)
+    p.add_argument("--port", type=int, default=8080, help="port to serve on (default 8080; the next free one if taken)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1: this machine only)")
     p.add_argument("--recording", help="a recording (validate --record N OUT) to play back beside the grasps")
     p.add_argument("--filter", choices=("all", "success", "penetration", "no contact", "slipped"), default="all",

@@ -837,7 +837,8 @@ def verify_dataset(out_dir: str | Path, full: bool = True) -> dict[str, str | No
 def iter_shards(out_dir: str | Path, names: Iterable[str] | None = None):
     """Yield the :class:`Shard` of each finished object (manifest order, or ``names``). Every name
     is checked before the first shard is read: an unknown one raises (naming all of them and the
-    finished objects) before any caller's work on the others."""
+    finished objects) before any caller's work on the others. A shard that is not the one the
+    manifest recorded (sha256) raises when its turn comes, rather than being read as that object's."""
     out = Path(out_dir)
     m = existing_manifest(out)
     names = list(names) if names is not None else sorted(m["objects"])
@@ -846,7 +847,13 @@ def iter_shards(out_dir: str | Path, names: Iterable[str] | None = None):
         raise BimanwarpError(f"{out}: no finished object {', '.join(map(repr, missing))} in the manifest "
                              f"(finished: {', '.join(sorted(m['objects'])) or 'none'})")
     for name in names:
-        yield load_shard(out / m["objects"][name]["shard"])
+        entry = m["objects"][name]
+        path = out / entry["shard"]
+        if path.is_file() and entry.get("shard_sha256") and sha256_file(path) != entry["shard_sha256"]:
+            raise BimanwarpError(f"{path}: not the shard the manifest recorded for {name} (sha256 mismatch: changed or replaced "
+                                 "since it was written); `bimanwarp dataset verify` lists every such shard, rerunning the dataset "
+                                 "command redoes them")
+        yield load_shard(path)
 
 
 def pack(out_dir: str | Path, tar_path: str | Path) -> Path:

@@ -169,7 +169,8 @@ def run_diversity(data_dir, successful: bool = False, out_dir="experiments", bin
     ax.set_xticklabels([nm.split("/")[1] for nm in names], rotation=90, fontsize=6)
     ax.set_ylabel("entropy (nats)")
     ax.set_title(f"per-joint entropy, {n} {'successful ' if successful else ''}grasps, {bins} bins over each joint's range")
-    ax.legend(fontsize=7, loc="lower right")
+    ax.set_ylim(0, np.log(bins) * 1.3)  # room above the bars for the legend
+    ax.legend(fontsize=7, loc="upper center", ncol=5)
     fig.tight_layout()
     fig.savefig(out / "diversity.png", dpi=120)
     plt.close(fig)

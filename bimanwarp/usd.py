@@ -128,6 +128,8 @@ def _earclip(p: np.ndarray, ids: np.ndarray, path: str) -> np.ndarray:
 def _open_stage(path: Path):
     """Open a USD stage or raise one clear SceneError."""
     Usd = _pxr()[0]
+    if path.is_dir():
+        raise SceneError(f"{path}: is a folder, not a USD file (a folder of meshes: dataset --objects DIR)")
     if not path.is_file():
         raise SceneError(f"{path}: no such USD file")
     try:

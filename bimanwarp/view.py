@@ -620,11 +620,33 @@ class GraspViewer:
         return sorted(self.server.scene._handle_from_node_name)  # noqa: SLF001
 
 
+def check_host(host: str) -> None:
+    """``host`` names an address of this machine that a server can bind (viser retries a bad one
+    without end): BimanwarpError otherwise."""
+    import socket
+
+    try:
+        infos = socket.getaddrinfo(host, 0, type=socket.SOCK_STREAM)
+    except (socket.gaierror, UnicodeError) as e:
+        raise BimanwarpError(f"--host {host}: not an address or a host name this machine resolves ({e})") from None
+    errors = []
+    for family, kind, proto, _, addr in infos:
+        try:
+            with socket.socket(family, kind, proto) as sock:
+                sock.bind(addr)
+            return
+        except OSError as e:
+            errors.append(e.strerror or str(e))
+    raise BimanwarpError(f"--host {host}: cannot serve there ({'; '.join(dict.fromkeys(errors))}): give an address of this machine, "
+                         "e.g. 127.0.0.1 (this machine only) or 0.0.0.0 (every interface)")
+
+
 def serve(path: str | Path, host: str = VIEW.host, port: int = VIEW.port, recording: str | Path | None = None,
           result: str = "all") -> GraspViewer:
     """Load ``path`` (and an optional recording) and start the viewer (returns at once; ``.wait()`` blocks)."""
     if not 0 <= int(port) <= 65535:
         raise BimanwarpError(f"--port must be in [0, 65535], got {port}")
+    check_host(host)
     sources = Sources(path)
     if recording is not None:
         sources.attach_recording(recording)

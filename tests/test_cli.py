@@ -67,7 +67,13 @@ def test_dataset_cli_resume_export_pack_and_diversity(tmp_path, capsys):
     capsys.readouterr()
     assert main(["dataset", "verify", str(out)]) == 0
     assert "2 of 2 shards check out" in " ".join(capsys.readouterr().out.split())  # rich wraps lines
-    shard = sorted((out / "shards").glob("*.npz"))[0]
+    shards = sorted((out / "shards").glob("*.npz"))
+    keep = shards[1].read_bytes()
+    shards[1].write_bytes(shards[0].read_bytes())  # one object's shard copied over another's: not read as that object's
+    assert main(["experiment", "diversity", "--data", str(out), "--out", str(tmp_path / "exp")]) == 2
+    assert f"not the shard the manifest recorded for {shards[1].stem}" in " ".join(capsys.readouterr().err.split())
+    shards[1].write_bytes(keep)
+    shard = shards[0]
     shard.write_bytes(shard.read_bytes()[:-10])  # a damaged shard
     assert main(["dataset", "verify", str(out)]) == 1
     assert shard.stem in " ".join(capsys.readouterr().out.split())
@@ -133,7 +139,7 @@ def test_experiment_cli_arguments(capsys):
     assert main(["experiment", "diversity"]) == 2  # needs --data
     # the DDPM evaluation's options are refused by the sweeps, which would ignore them
     assert main(["experiment", "baselines", "--oversample", "4", "--select-by", "check", "--device", "cpu"]) == 2
-    assert "--oversample, --select-by apply to experiment ddpm only" in capsys.readouterr().err
+    assert "does not use --oversample, --select-by (they apply to experiment ddpm)" in capsys.readouterr().err
 
 
 def test_experiment_sweeps_resume_unless_told(monkeypatch, tmp_path):
@@ -382,3 +388,45 @@ def test_validate_settings_follow_the_file_and_never_mix_files(tmp_path, hand_pa
         V.validate = orig
     assert (tmp_path / "g.npz").read_bytes() == before
     assert "holds other grasps" in " ".join(capsys.readouterr().out.split())
+
+
+def test_bad_flags_and_outputs_are_refused_before_any_work(tmp_path, capsys):
+    """A new user's walkthrough (inspect / validate / dataset / render / experiment): each bad value,
+    ignored flag or unusable output path gives one error line and exit 2, before any work."""
+    f = tmp_path / "file.txt"
+    f.write_text("x")
+    (tmp_path / "dir.png").mkdir()
+    ds = tmp_path / "ds"  # a dataset folder's shard: validating it in place would break its manifest's sha256
+    (ds / "shards").mkdir(parents=True)
+    (ds / "manifest.json").write_text("{}")
+    (ds / "shards" / "basin_000.npz").write_bytes(b"")
+    cases = [
+        (["inspect", "--batch", "0", "--device", "cpu"], "--batch must be at least 1"),
+        (["inspect", "--seed", "-1", "--device", "cpu"], "--seed must be in"),
+        (["inspect", "--usd", str(tmp_path), "--device", "cpu"], "is a folder, not a USD file"),
+        (["validate", str(tmp_path / "g.usda"), "--seed", "-4", "--random-rotations", "1", "--device", "cpu"], "--seed must be in"),
+        (["validate", str(ds / "shards" / "basin_000.npz"), "--device", "cpu"], "a shard of the dataset"),
+        (["dataset", "--objects", "library:2", "--steps", "-5", "--device", "cpu", "--out", str(tmp_path / "x1")], "--steps must be >= 0"),
+        (["dataset", "--objects", "library:2", "--batch", "0", "--device", "cpu", "--out", str(tmp_path / "x1")], "--batch must be at least 1"),
+        (["dataset", "--objects", "library:2", "--device", "cpu", "--out", str(f)], "is a file; give a folder"),
+        (["dataset", "--objects", "library:2", "--device", "cpu", "--out", str(tmp_path / "x1"), "--names", "a"], "does not use --names"),
+        (["dataset", "export", str(ds), "--usd", "--out", str(f)], "is a file; give a folder"),
+        (["dataset", "export", str(ds), "--usd", "--names", ""], "--names names no object"),
+        (["dataset", "export", str(ds), "--usd", "--validate", "--steps", "9"], "dataset export does not use --steps, --validate"),
+        (["dataset", "pack", str(ds), str(tmp_path / "dir.png")], "is a folder; give a file name"),
+        (["experiment", "diversity", "--data", str(ds), "--out", str(f)], "is a file; give a folder"),
+        (["experiment", "diversity", "--data", str(ds), "--objects", "library:9"], "experiment diversity does not use --objects (they apply to "
+                                                                               "experiment density / experiment friction"),
+        (["experiment", "ddpm", "--successful"], "does not use --successful (they apply to experiment diversity)"),
+        (["render", str(tmp_path / "g.usda"), "--out", str(tmp_path / "dir.png")], "is a folder; give a file name"),
+        (["render", str(tmp_path / "g.usda"), "--grasps", ""], "--grasps names no grasp index"),
+        (["render", str(tmp_path / "g.usda"), "--grasps", "1", "--n", "2"], "give one of them"),
+        (["view", str(tmp_path / "g.usda"), "--host", "999.1.1.1"], "--host 999.1.1.1: not an address"),
+    ]
+    capsys.readouterr()
+    for argv, msg in cases:
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert err.count("bimanwarp: error:") == 1 and msg in " ".join(err.split()), (argv, err)
+    assert not (tmp_path / "x1").exists()  # refused before the dataset folder (and its lock) was made
+    assert (ds / "shards" / "basin_000.npz").read_bytes() == b""
