@@ -189,9 +189,22 @@ class Sources:
         return self._cache[name]
 
     def attach_recording(self, path: str | Path) -> None:
+        """Play ``path`` back beside these grasps: it must be a recording of one of them (its object,
+        and the pose of the grasp it names), else BimanwarpError."""
         from .usd import read_recording
 
-        self.recording = read_recording(path)
+        if self.recording is not None:
+            raise BimanwarpError(f"{self.path}: is a recording already (view it alone, or give the grasp file it was made from)")
+        rec = read_recording(path)
+        if rec.object_name not in self.names:
+            raise BimanwarpError(f"{path}: a recording of {rec.object_name!r}, not of an object of {self.path} "
+                                 f"(have: {', '.join(self.names)})")
+        g = self.get(rec.object_name).grasps
+        i = int(rec.grasp_index)
+        if not (0 <= i < len(g) and np.allclose(g.pose[i], rec.pose, atol=1e-5)):
+            raise BimanwarpError(f"{path}: a recording of grasp {i} of {rec.object_name!r}, which is not grasp {i} of {self.path} "
+                                 "(record it from this file: validate FILE --record N OUT)")
+        self.recording = rec
 
 
 # ----------------------------------------------------------------------------- posing

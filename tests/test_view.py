@@ -44,7 +44,7 @@ def _palm(v, side="right"):
 
 
 # ----------------------------------------------------------------------------- inputs
-def test_inputs_and_validation_results(files):
+def test_inputs_and_validation_results(files, tmp_path):
     from bimanwarp.view import Sources, load_grasp_file
 
     src = load_grasp_file(files["validated"])
@@ -58,6 +58,23 @@ def test_inputs_and_validation_results(files):
     rec = Sources(files["recording"])
     assert rec.recording is not None and rec.recording.grasp_index == 0 and rec.recording.body_tf.shape[:3] == (5, 6, 2)
     assert not rec.get().has_contacts
+    # --recording beside grasps: only a recording of one of these grasps (its object, the pose of the grasp it names)
+    both = Sources(files["validated"])
+    both.attach_recording(files["recording"])
+    assert both.recording.grasp_index == 0
+    with pytest.raises(BimanwarpError, match="is a recording already"):
+        Sources(files["recording"]).attach_recording(files["recording"])
+    from bimanwarp.grasps import GraspSet
+
+    g = GraspSet.load_npz(files["npz"])
+    swapped = g.select([1, 0, 2]).save_npz(tmp_path / "swapped.npz")
+    with pytest.raises(BimanwarpError, match="a recording of grasp 0 of 'box', which is not grasp 0 of"):
+        Sources(swapped).attach_recording(files["recording"])
+    other = GraspSet(**{**{k: getattr(g, k) for k in ("pose", "contacts", "energy", "terms", "object_vertices", "object_faces",
+                                                       "object_density", "object_friction", "object_scale", "meta")},
+                        "object_name": "crate"}).save_npz(tmp_path / "crate.npz")
+    with pytest.raises(BimanwarpError, match="a recording of 'box', not of an object of"):
+        Sources(other).attach_recording(files["recording"])
 
 
 def test_recording_alone_starts_in_playback(files):
