@@ -26,6 +26,9 @@ def _load_objects(args, select: str | None = None):
     from .objects import load_object
     from .usd import load_scene_objects
 
+    for flag, v in (("--diameter", args.diameter), ("--density", args.density)):
+        if v is not None and not (np.isfinite(v) and v > 0):  # the flag named, not the prim it would be applied to
+            raise BimanwarpError(f"{flag} must be positive, got {v}")
     if args.mesh:
         return [load_object(args.mesh, diameter=args.diameter, density=args.density)]
     return load_scene_objects(args.usd or demo_scene_path(), diameter=args.diameter, density=args.density, select=select)

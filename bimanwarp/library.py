@@ -846,6 +846,8 @@ def list_objects(source, diameter: float | None = None, density: float | None = 
         if rest and not rest.startswith(":"):
             raise BimanwarpError(f"object source {src!r}: expected library, library:N, library:N:SEED or library:NAME,NAME,...")
         parts = [p for p in rest[1:].split(":")] if rest else []
+        if parts and parts[0].lstrip("-").isdigit() and int(parts[0]) < 1:
+            raise BimanwarpError(f"object source {src!r}: no objects (library:N needs N >= 1)")
         if parts and parts[0] and not parts[0].isdigit():
             if len(parts) != 1:
                 raise BimanwarpError(f"object source {src!r}: give names as library:NAME,NAME,...")

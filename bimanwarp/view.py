@@ -66,8 +66,9 @@ class GraspSource:
             return np.arange(n)
         res = self.results()
         if res is None:
+            shard = self.path is not None and Path(self.path).parent.name == "shards"
             raise BimanwarpError(f"{self.path or self.name}: the grasps are not validated, so they cannot be filtered by {result!r} "
-                                 "(run `bimanwarp validate` first)")
+                                 + ("(build the dataset with `bimanwarp dataset ... --validate`)" if shard else "(run `bimanwarp validate` first)"))
         return np.flatnonzero(res == result)
 
 

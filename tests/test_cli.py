@@ -404,6 +404,9 @@ def test_bad_flags_and_outputs_are_refused_before_any_work(tmp_path, capsys):
         (["inspect", "--batch", "0", "--device", "cpu"], "--batch must be at least 1"),
         (["inspect", "--seed", "-1", "--device", "cpu"], "--seed must be in"),
         (["inspect", "--usd", str(tmp_path), "--device", "cpu"], "is a folder, not a USD file"),
+        (["inspect", "--density", "inf", "--device", "cpu"], "--density must be positive, got inf"),  # the flag, not the prim
+        (["inspect", "--diameter", "-1", "--device", "cpu"], "--diameter must be positive, got -1.0"),
+        (["dataset", "--objects", "library:-1", "--device", "cpu", "--out", str(tmp_path / "x1")], "library:N needs N >= 1"),
         (["validate", str(tmp_path / "g.usda"), "--seed", "-4", "--random-rotations", "1", "--device", "cpu"], "--seed must be in"),
         (["validate", str(ds / "shards" / "basin_000.npz"), "--device", "cpu"], "a shard of the dataset"),
         (["dataset", "--objects", "library:2", "--steps", "-5", "--device", "cpu", "--out", str(tmp_path / "x1")], "--steps must be >= 0"),
