@@ -222,6 +222,11 @@ def render_tiles(src, indices, cfg: RenderConfig = RENDER, look: SceneLook = LOO
 
 
 def _label(src, i: int) -> str:
+    meta = src.grasps.meta
+    if "recording" in meta:  # a recording's one grasp: the index it had in its grasp file, and how far the object moved
+        moved = src.validation.get("max_displacement") if src.validation else None
+        return "  ·  ".join([f"grasp {meta.get('grasp_index', i)} (recording)"]
+                            + ([f"moved {float(moved[0]) * 1e3:.1f} mm"] if moved is not None else []))
     parts = [f"grasp {i}"]
     if np.isfinite(src.grasps.energy[i]):
         parts.append(f"E {src.grasps.energy[i]:.3g}")

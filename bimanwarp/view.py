@@ -127,7 +127,8 @@ def recording_source(rec) -> GraspSource:
 
     g = GraspSet(pose=rec.pose[None], contacts=np.zeros((1, 8), np.int32), energy=np.full(1, np.nan, np.float32), terms={},
                  object_name=rec.object_name, object_vertices=rec.object_vertices, object_faces=rec.object_faces,
-                 object_density=float("nan"), object_friction=float("nan"), object_scale=1.0, meta={"recording": str(rec.path)})
+                 object_density=float("nan"), object_friction=float("nan"), object_scale=1.0,
+                 meta={"recording": str(rec.path), "grasp_index": int(rec.grasp_index)})
     moved = rec.displacement.max()
     return GraspSource(name=rec.object_name, grasps=g, path=rec.path, has_contacts=False,
                        validation={"displacement": rec.displacement[None], "max_displacement": np.array([moved])})

@@ -99,3 +99,15 @@ def test_single_hand_grasp_is_framed_without_its_parked_hand(hand_pair):
     g.meta["hand_mode"] = "both"  # the same poses as a bimanual grasp: the far hand is framed too
     centre, radius = pose_scene(scene, pose_grasps(hand_pair, GraspSource(name="box", grasps=g), [0])[0])
     assert radius > 10
+
+
+def test_a_recordings_tile_names_the_recorded_grasp(files):
+    """A recording's one grasp is labelled with the index it had in its grasp file and how far the object moved."""
+    from bimanwarp.render import _label
+    from bimanwarp.view import Sources
+
+    src = Sources(files["recording"]).get()
+    rec = Sources(files["recording"]).recording
+    moved = float(rec.displacement.max()) * 1e3
+    assert _label(src, 0) == f"grasp {rec.grasp_index} (recording)  ·  moved {moved:.1f} mm"
+    assert moved > 1.0  # the synthetic recording's object slides 1 cm per step
