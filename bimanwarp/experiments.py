@@ -430,7 +430,8 @@ def _validate_sets(sets_per_obj, objs, hands, device, vbase, density=None, frict
         r = _resumed(path, _Outcome.load, resume)
         if r is None:
             with _stage(f"{o.name}: validating {len(g)} grasps (density {cfg.lift.density:g}, friction {cfg.lift.friction:g})"):
-                v = validate(o, g, hands=hands, cfg=cfg, device=device)
+                # only the verdicts are kept: a grasp failing the penetration check needs no lift test (same verdict)
+                v = validate(o, g, hands=hands, cfg=cfg, device=device, skip_penetrating=True)
             r = _Outcome(v.success, v.reason)
             _keep(path, {"success": r.success, "reason": r.reason})
         out.append(r)

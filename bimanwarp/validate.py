@@ -971,7 +971,7 @@ def classify(held: np.ndarray, pen: PenetrationDepths, cfg: ValidationConfig) ->
 
 
 def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig = DEFAULT_VALIDATION, device: str | None = None,
-             lift_test: LiftTest | None = None, callback=None) -> ValidationResult:
+             lift_test: LiftTest | None = None, callback=None, skip_penetrating: bool = False) -> ValidationResult:
     """Penetration check and lift test of every grasp (chunks of ``max_worlds / 6`` grasps).
 
     ``cfg``: :data:`~bimanwarp.config.DEFAULT_VALIDATION` (the paper protocol) or
@@ -980,6 +980,12 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
 
     ``lift_test``: a prebuilt :class:`LiftTest` of this object to reuse (its size is the chunk).
     ``callback(done, total)`` after each chunk.
+
+    ``skip_penetrating``: grasps that fail the penetration check are not simulated (their verdict
+    is "penetration" whatever the lift test says: ``success`` and ``reason`` are the same as
+    without it); their ``displacement`` / ``rotation`` are NaN and ``held`` False, and
+    ``meta["not_simulated"]`` counts them. For callers that keep only the verdicts (the
+    experiments), not for files that record every grasp's motion.
     """
     if lift_test is not None and lift_test.cfg != cfg:
         raise BimanwarpError("validate: lift_test was built with another ValidationConfig than cfg")
@@ -990,24 +996,32 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
     pen = checker(pose) if B else PenetrationDepths(*(np.zeros(0, np.float32) for _ in range(5)))
     T = len(cfg.lift.directions)
     disp, rot = np.zeros((B, T)), np.zeros((B, T))
-    chunk = lift_test.n_grasps if lift_test is not None else max(1, min(B, cfg.lift.max_worlds // T))
+    sim = np.flatnonzero(~pen.penetrating(cfg.penetration)) if skip_penetrating else np.arange(B)
+    S = len(sim)
+    chunk = lift_test.n_grasps if lift_test is not None else max(1, min(max(S, 1), cfg.lift.max_worlds // T))
     t_sim, rebuilds = 0.0, 0
     t0 = time.perf_counter()
-    for s in range(0, B, chunk):
-        part = pose[s : s + chunk]
+    for s in range(0, S, chunk):
+        rows = sim[s : s + chunk]
+        part = pose[rows]
         if lift_test is None or lift_test.n_grasps < len(part):
             lift_test = LiftTest(obj, hands, len(part), cfg, device=hands.device)
         targets = closed_targets(checker, part, cfg.lift) if cfg.lift.close_fingers > 0 else None
         r, lift_test, rebuilds = _run_with_capacity(lift_test, part, targets, rebuilds)
-        disp[s : s + len(part)], rot[s : s + len(part)] = r["displacement"], r["rotation"]
+        disp[rows], rot[rows] = r["displacement"], r["rotation"]
         t_sim += r["seconds"]
         if callback is not None:
-            callback(min(B, s + chunk), B)
+            callback(min(S, s + chunk), S)
     rot_limit = getattr(cfg.lift, "rotation_threshold", None)
     held = trials_held(disp, rot, cfg.lift.threshold, rot_limit).all(axis=1)
+    if S < B:  # not simulated: no motion to report, and never counted as held
+        skipped = np.setdiff1d(np.arange(B), sim)
+        disp[skipped], rot[skipped], held[skipped] = np.nan, np.nan, False
     ok_pen = ~pen.penetrating(cfg.penetration)
     meta = {"device": hands.device, "seconds": time.perf_counter() - t0, "sim_seconds": t_sim,
             "object_mass_kg": float(cfg.lift.density * obj.volume), "density": cfg.lift.density, "friction": cfg.lift.friction}
+    if S < B:
+        meta.update(not_simulated=int(B - S))
     if rebuilds:
         meta.update(capacity_rebuilds=rebuilds, nconmax=int(lift_test.lift.nconmax), njmax=int(lift_test.lift.njmax))
     if cfg.lift.contacts != "mujoco":  # the default pipeline is not named (every earlier file has none)

@@ -135,6 +135,20 @@ def test_penetration_5mm_fails_and_half_mm_clear_passes(box, hand_pair):
     assert list(reason) == ["penetration", "ok"]
 
 
+def test_skipping_penetrating_grasps_keeps_every_verdict(box, hand_pair):
+    """validate(skip_penetrating=True) (the experiments' validations) does not simulate a grasp failing the
+    penetration check: the same success and reason for every grasp, the others' motion as without it."""
+    pose = np.concatenate([palms_on_box(hand_pair, -0.005), palms_on_box(hand_pair, -0.001), palms_on_box(hand_pair, 0.05)])
+    short = replace(CFG, lift=replace(CFG.lift, duration=15 / CFG.lift.control_hz))
+    full = validate(box, pose, hand_pair, short, device="cpu")
+    fast = validate(box, pose, hand_pair, short, device="cpu", skip_penetrating=True)
+    assert list(full.reason) == list(fast.reason) == ["penetration", "ok", "no contact"]
+    np.testing.assert_array_equal(full.success, fast.success)
+    assert np.isfinite(full.displacement[0]).all() and np.isnan(fast.displacement[0]).all() and not fast.held[0]
+    np.testing.assert_allclose(fast.displacement[1:], full.displacement[1:], rtol=1e-5, atol=1e-7)
+    assert fast.meta["not_simulated"] == 1 and "not_simulated" not in full.meta
+
+
 def test_geometric_check_is_the_validators_penetration_and_contact_rule(box, hand_pair):
     """optimize.geometric_check (the "check" oversampling cut): a 1 mm squeeze and 0.5 mm clear pass;
     5 mm deep fails (penetration), 5 cm away fails (no contact), a NaN pose fails without an error."""
