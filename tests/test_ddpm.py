@@ -252,6 +252,11 @@ def test_training_data_follows_the_manifest(tmp_path, hand_pair):
     shutil.copy(shards[0], tmp_path / "ds" / "shards" / "zz_stale_copy.npz")
     data = load_training_data(tmp_path / "ds", n_points=32)
     assert sorted(d.name for d in data) == sorted(D.read_manifest(tmp_path / "ds")["objects"]) and len(data) == 2
+    keep = shards[1].read_bytes()
+    shards[1].write_bytes(shards[0].read_bytes())  # a listed shard replaced: refused, not trained on as the manifest's object
+    with pytest.raises(BimanwarpError, match=f"{shards[1].name} not the shard"):
+        load_training_data(tmp_path / "ds", n_points=32)
+    shards[1].write_bytes(keep)
     (tmp_path / "ds" / D.MANIFEST).unlink()
     with pytest.raises(BimanwarpError, match="both hold object"):
         load_training_data(tmp_path / "ds", n_points=32)

@@ -146,7 +146,7 @@ def load_training_data(data_dir: str | Path, n_points: int = 2048, seed: int = 0
     evaluation does not read it), or without a manifest every ``shards/*.npz`` or ``*.npz``."""
     import trimesh
 
-    from ..dataset import MANIFEST, read_manifest
+    from ..dataset import MANIFEST, read_manifest, sha256_file
 
     data_dir = Path(data_dir)
     if not data_dir.is_dir():
@@ -154,6 +154,11 @@ def load_training_data(data_dir: str | Path, n_points: int = 2048, seed: int = 0
     if (data_dir / MANIFEST).is_file():
         recs = read_manifest(data_dir)["objects"]
         files = [data_dir / recs[n]["shard"] for n in sorted(recs)]
+        bad = [f.name for n, f in zip(sorted(recs), files)
+               if f.is_file() and recs[n].get("shard_sha256") and sha256_file(f) != recs[n]["shard_sha256"]]
+        if bad:  # changed or replaced since the dataset wrote them: not trained on as what the manifest says they are
+            raise BimanwarpError(f"{data_dir}: {', '.join(bad)} not the shard(s) the manifest recorded (sha256 mismatch); "
+                                 "`bimanwarp dataset verify` lists them, rerunning the dataset command redoes them")
     else:
         files = sorted(data_dir.glob("shards/*.npz")) or sorted(data_dir.glob("*.npz"))
     if not files:
