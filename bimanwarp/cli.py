@@ -121,6 +121,15 @@ def _check_seed(seed: int) -> None:
         raise BimanwarpError(f"--seed must be in [0, 2**63), got {seed}")
 
 
+def _check_run(batch: int | None, steps: int | None, seed: int) -> None:
+    """synth / dataset: --batch, --steps (None: the default) and --seed, before any work."""
+    if batch is not None and batch < 1:
+        raise BimanwarpError(f"--batch must be at least 1, got {batch}")
+    if steps is not None and steps < 0:
+        raise BimanwarpError(f"--steps must be >= 0, got {steps}")
+    _check_seed(seed)
+
+
 def _check_outputs(paths, inputs=()) -> None:
     """Before any work: each output path is not a folder, not one of the ``inputs``, and its folder
     can be made and written (one clear error instead of a traceback after the synthesis)."""
@@ -193,11 +202,7 @@ def cmd_synth(args) -> int:
     device = resolve_device(args.device)
     batch = _default_batch(device) if args.batch is None else args.batch
     steps = DEFAULT.mala.steps if args.steps is None else args.steps
-    if batch < 1:
-        raise BimanwarpError(f"--batch must be at least 1, got {batch}")
-    if steps < 0:
-        raise BimanwarpError(f"--steps must be >= 0, got {steps}")
-    _check_seed(args.seed)
+    _check_run(batch, steps, args.seed)
     if args.report_every < 1:
         raise BimanwarpError(f"--report-every must be at least 1, got {args.report_every}")
     cfg = _synthesis_config(args)
@@ -591,11 +596,10 @@ def cmd_dataset(args) -> int:
     from .dataset import RichProgress, export_usd, lift_validator, merge, pack, run_dataset
 
     con = _console()
-    export_only = {"usd", "names", "max_grasps", "layout"}
     if args.action:
         _refuse_unused(args, ["dataset", args.action], DATASET_ACTION_FLAGS[args.action], f"dataset {args.action}")
-    else:
-        _refuse_unused(args, ["dataset"], set(vars(args)) - export_only, "dataset (building)")
+    else:  # the build reads every flag but export's own (its --out is the dataset folder)
+        _refuse_unused(args, ["dataset"], set(vars(args)) - (DATASET_ACTION_FLAGS["export"] - {"out"}), "dataset (building)")
     if args.action == "merge":
         if not args.paths or not args.out:
             raise BimanwarpError("usage: bimanwarp dataset merge SRC [SRC ...] --out DIR  (SRC: dataset folders or `dataset pack` archives)")
@@ -642,11 +646,7 @@ def cmd_dataset(args) -> int:
         raise BimanwarpError("--out DIR is required")
     if args.grasps_per_object < 1:
         raise BimanwarpError(f"--grasps-per-object must be at least 1, got {args.grasps_per_object}")
-    if args.steps is not None and args.steps < 0:
-        raise BimanwarpError(f"--steps must be >= 0, got {args.steps}")
-    if args.batch is not None and args.batch < 1:
-        raise BimanwarpError(f"--batch must be at least 1, got {args.batch}")
-    _check_seed(args.seed)
+    _check_run(args.batch, args.steps, args.seed)
     _check_folder(args.out, "--out")
     cfg = _synthesis_config(args)
     # without --density every object is lifted at its own (a stage prim's physics:density, else 2500), as synth / validate do

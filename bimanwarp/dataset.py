@@ -849,7 +849,8 @@ def iter_shards(out_dir: str | Path, names: Iterable[str] | None = None):
     for name in names:
         entry = m["objects"][name]
         path = out / entry["shard"]
-        if path.is_file() and entry.get("shard_sha256") and sha256_file(path) != entry["shard_sha256"]:
+        # a missing shard: load_shard names it; an entry recording no sha256 (written by hand): read as it is
+        if path.is_file() and entry.get("shard_sha256") and shard_problem(out, entry):
             raise BimanwarpError(f"{path}: not the shard the manifest recorded for {name} (sha256 mismatch: changed or replaced "
                                  "since it was written); `bimanwarp dataset verify` lists every such shard, rerunning the dataset "
                                  "command redoes them")

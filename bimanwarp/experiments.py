@@ -53,6 +53,12 @@ def joint_entropy(q, lower, upper, bins: int = DIVERSITY.bins) -> tuple[float, f
 
     A joint with ``upper == lower`` has every sample in one bin (H_j = 0).
     """
+    h = joint_entropies(*_checked_joints(q, lower, upper, bins))
+    return float(h.mean()), float(h.std())
+
+
+def _checked_joints(q, lower, upper, bins):
+    """:func:`joint_entropy`'s input, checked: ``(q (N, J) float64, lower (J,), upper (J,), bins)``."""
     q = np.asarray(q, dtype=np.float64)
     if q.ndim != 2 or q.shape[0] == 0 or q.shape[1] == 0:
         raise BimanwarpError(f"joint_entropy needs an (N, J) array with N, J > 0, got {q.shape}")
@@ -65,8 +71,7 @@ def joint_entropy(q, lower, upper, bins: int = DIVERSITY.bins) -> tuple[float, f
     bins = int(bins)
     if bins < 1:
         raise BimanwarpError(f"joint_entropy: bins must be >= 1, got {bins}")
-    h = joint_entropies(q, lo, hi, bins)
-    return float(h.mean()), float(h.std())
+    return q, lo, hi, bins
 
 
 def joint_entropies(q, lower, upper, bins: int = DIVERSITY.bins) -> np.ndarray:
@@ -99,14 +104,16 @@ def grasp_joints(pose, hand_dim: int | None = None) -> np.ndarray:
 def diversity(grasps, bins: int = DIVERSITY.bins) -> tuple[float, float]:
     """``(H_mean, H_std)`` of a :class:`~bimanwarp.grasps.GraspSet` (or (N, 62) poses) over the 44
     joints, with the Shadow Hand's joint limits (shared by both hands); see :func:`joint_entropy`."""
+    spec, lo, hi = _bimanual_limits()
+    return joint_entropy(grasp_joints(getattr(grasps, "pose", grasps), spec.pose_dim), lo, hi, bins)
+
+
+def _bimanual_limits():
+    """``(HandSpec, lower (44,), upper (44,))``: the Shadow Hand's joint limits, once per hand."""
     from .assets import load_hand_spec
 
     spec = load_hand_spec()
-    pose = getattr(grasps, "pose", grasps)
-    q = grasp_joints(pose, spec.pose_dim)
-    lo = np.concatenate([spec.joint_lower, spec.joint_lower])
-    hi = np.concatenate([spec.joint_upper, spec.joint_upper])
-    return joint_entropy(q, lo, hi, bins)
+    return spec, np.concatenate([spec.joint_lower, spec.joint_lower]), np.concatenate([spec.joint_upper, spec.joint_upper])
 
 
 def run_diversity(data_dir, successful: bool = False, out_dir="experiments", bins: int = DIVERSITY.bins) -> str:
@@ -123,12 +130,9 @@ def run_diversity(data_dir, successful: bool = False, out_dir="experiments", bin
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .assets import load_hand_spec
     from .dataset import iter_shards
 
-    spec = load_hand_spec()
-    lo = np.concatenate([spec.joint_lower, spec.joint_lower])
-    hi = np.concatenate([spec.joint_upper, spec.joint_upper])
+    spec, lo, hi = _bimanual_limits()
     per_obj = []
     for sh in iter_shards(data_dir):
         pose = sh.grasps.pose
@@ -141,12 +145,13 @@ def run_diversity(data_dir, successful: bool = False, out_dir="experiments", bin
     n = sum(len(q) for _, q in per_obj)
     if n == 0:
         raise BimanwarpError(f"{data_dir}: no {'successful ' if successful else ''}grasps")
-    q_all = np.concatenate([q for _, q in per_obj])
-    joint_entropy(q_all, lo, hi, bins)  # its input checks
-    h = joint_entropies(q_all, lo, hi, bins)
+    h = joint_entropies(*_checked_joints(np.concatenate([q for _, q in per_obj]), lo, hi, bins))
     names = [f"{hand}/{j}" for hand in ("right", "left") for j in spec.joint_names]
-    rows = [{"set": name, "grasps": len(q), "H_mean": float(joint_entropies(q, lo, hi, bins).mean()),
-             "H_std": float(joint_entropies(q, lo, hi, bins).std())} for name, q in per_obj if len(q)]
+    rows = []
+    for name, q in per_obj:
+        if len(q):
+            hq = joint_entropies(q, lo, hi, bins)
+            rows.append({"set": name, "grasps": len(q), "H_mean": float(hq.mean()), "H_std": float(hq.std())})
     rows.append({"set": f"all ({len(per_obj)} objects)", "grasps": n, "H_mean": float(h.mean()), "H_std": float(h.std())})
     rows.append({"set": "paper (BimanGrasp)", "grasps": "", "H_mean": DIVERSITY.paper[0], "H_std": DIVERSITY.paper[1]})
     out = Path(out_dir)
@@ -602,13 +607,12 @@ def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_
     import hashlib
     import time
     from dataclasses import asdict
-    from pathlib import Path
 
     from .config import DEFAULT_VALIDATION
     from .dataset import iter_shards, object_seed, read_manifest
     from .grasps import GraspSet
     from .ddpm.sample import POSTPROCESS, sample_grasps
-    from .ddpm.train import load_checkpoint
+    from .ddpm.train import checkpoint_file, load_checkpoint
     from .errors import BimanwarpError
 
     if isinstance(post, str):
@@ -629,8 +633,7 @@ def run_ddpm_eval(ckpt, data_dir, grasps_per_object: int = 64, device=None, out_
     t_start, left_out = time.monotonic(), []
     configs = read_manifest(data_dir).get("configs", {})
     work = _work_dir(out_dir)
-    ck_path = Path(ckpt) / "last.pt" if Path(ckpt).is_dir() else Path(ckpt)
-    ck_hash = hashlib.sha256(ck_path.read_bytes()).hexdigest()
+    ck_hash = hashlib.sha256(checkpoint_file(ckpt).read_bytes()).hexdigest()
     sample_key = dict(ckpt=ck_hash, n=int(grasps_per_object), sampler=sampler, ddim_steps=int(ddim_steps) if sampler == "ddim" else None,
                       seed=int(seed), oversample=float(oversample), select_by=select_by, device=str(device),
                       post=None if post is None else asdict(post), guide=guide)

@@ -846,9 +846,7 @@ def list_objects(source, diameter: float | None = None, density: float | None = 
         if rest and not rest.startswith(":"):
             raise BimanwarpError(f"object source {src!r}: expected library, library:N, library:N:SEED or library:NAME,NAME,...")
         parts = [p for p in rest[1:].split(":")] if rest else []
-        if parts and parts[0].lstrip("-").isdigit() and int(parts[0]) < 1:
-            raise BimanwarpError(f"object source {src!r}: no objects (library:N needs N >= 1)")
-        if parts and parts[0] and not parts[0].isdigit():
+        if parts and parts[0] and not parts[0].lstrip("-").isdigit():
             if len(parts) != 1:
                 raise BimanwarpError(f"object source {src!r}: give names as library:NAME,NAME,...")
             names = [n.strip() for n in parts[0].split(",") if n.strip()]
@@ -864,9 +862,9 @@ def list_objects(source, diameter: float | None = None, density: float | None = 
                 raise BimanwarpError(f"object source {src!r}: N and SEED must be integers") from None
             if len(parts) > 2:
                 raise BimanwarpError(f"object source {src!r}: expected library:N:SEED")
-            names = object_names(n, seed, cfg)
-            if not names:
+            if n < 1:
                 raise BimanwarpError(f"object source {src!r}: no objects (library:N needs N >= 1)")
+            names = object_names(n, seed, cfg)
         d = cfg.diameter if diameter is None else float(diameter)
         return [ObjectEntry(n, "library", n, d, **kw) for n in names]
     if path.is_dir():

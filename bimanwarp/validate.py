@@ -996,7 +996,8 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
     pen = checker(pose) if B else PenetrationDepths(*(np.zeros(0, np.float32) for _ in range(5)))
     T = len(cfg.lift.directions)
     disp, rot = np.zeros((B, T)), np.zeros((B, T))
-    sim = np.flatnonzero(~pen.penetrating(cfg.penetration)) if skip_penetrating else np.arange(B)
+    ok_pen = ~pen.penetrating(cfg.penetration)
+    sim = np.flatnonzero(ok_pen) if skip_penetrating else np.arange(B)
     S = len(sim)
     chunk = lift_test.n_grasps if lift_test is not None else max(1, min(max(S, 1), cfg.lift.max_worlds // T))
     t_sim, rebuilds = 0.0, 0
@@ -1014,10 +1015,8 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
             callback(min(S, s + chunk), S)
     rot_limit = getattr(cfg.lift, "rotation_threshold", None)
     held = trials_held(disp, rot, cfg.lift.threshold, rot_limit).all(axis=1)
-    if S < B:  # not simulated: no motion to report, and never counted as held
-        skipped = np.setdiff1d(np.arange(B), sim)
-        disp[skipped], rot[skipped], held[skipped] = np.nan, np.nan, False
-    ok_pen = ~pen.penetrating(cfg.penetration)
+    if skip_penetrating:  # not simulated: no motion to report, and never counted as held
+        disp[~ok_pen], rot[~ok_pen], held[~ok_pen] = np.nan, np.nan, False
     meta = {"device": hands.device, "seconds": time.perf_counter() - t0, "sim_seconds": t_sim,
             "object_mass_kg": float(cfg.lift.density * obj.volume), "density": cfg.lift.density, "friction": cfg.lift.friction}
     if S < B:

@@ -146,7 +146,7 @@ def load_training_data(data_dir: str | Path, n_points: int = 2048, seed: int = 0
     evaluation does not read it), or without a manifest every ``shards/*.npz`` or ``*.npz``."""
     import trimesh
 
-    from ..dataset import MANIFEST, read_manifest, sha256_file
+    from ..dataset import MANIFEST, read_manifest, shard_problem
 
     data_dir = Path(data_dir)
     if not data_dir.is_dir():
@@ -155,7 +155,7 @@ def load_training_data(data_dir: str | Path, n_points: int = 2048, seed: int = 0
         recs = read_manifest(data_dir)["objects"]
         files = [data_dir / recs[n]["shard"] for n in sorted(recs)]
         bad = [f.name for n, f in zip(sorted(recs), files)
-               if f.is_file() and recs[n].get("shard_sha256") and sha256_file(f) != recs[n]["shard_sha256"]]
+               if f.is_file() and recs[n].get("shard_sha256") and shard_problem(data_dir, recs[n])]
         if bad:  # changed or replaced since the dataset wrote them: not trained on as what the manifest says they are
             raise BimanwarpError(f"{data_dir}: {', '.join(bad)} not the shard(s) the manifest recorded (sha256 mismatch); "
                                  "`bimanwarp dataset verify` lists them, rerunning the dataset command redoes them")
@@ -197,11 +197,15 @@ def _atomic_save(obj, path: Path) -> None:
     os.replace(tmp, path)
 
 
+def checkpoint_file(ckpt: str | Path) -> Path:
+    """The checkpoint file of ``ckpt``: the file itself, or a folder's ``last.pt``."""
+    p = Path(ckpt)
+    return p / "last.pt" if p.is_dir() else p
+
+
 def load_checkpoint(ckpt: str | Path, device: str = "cpu") -> tuple[GraspModel, dict]:
     """(model, checkpoint dict) from a checkpoint file or folder (its ``last.pt``)."""
-    p = Path(ckpt)
-    if p.is_dir():
-        p = p / "last.pt"
+    p = checkpoint_file(ckpt)
     if not p.is_file():
         raise BimanwarpError(f"no checkpoint at {ckpt} (expected a .pt file or a folder with last.pt)")
     try:
