@@ -17,8 +17,8 @@
 #           experiment ddpm of both models side by side (held-out objects: default post-process and 4x oversampling, geometric check then E_fc; optional:
 #           DDPM_SEEN training objects, DDPM_GUIDE guided), and tests/gpu beside them; then, if time is left, the validation sweep
 #           (device_run.sh vsweep's VARIANTS: base / Newton contacts once per control step / every substep / dense Jacobian) alone on the GPU
-# Every call stays under the tool's 10 min; results come back under $OUT: each part's logs.tgz (+ dataset archive, demo npz,
-# model.pt) and one session.txt, at most 8 files a call (the most the tool brings back).
+# Every call stays under the tool's 10 min; results come back under $OUT: bundle.tgz (every file under 4 MB: each part's
+# logs.tgz, demo npz, experiment work files), the larger ones apart (model.pt) and session.txt.
 set -u
 step=${1:?usage: tools/device_session.sh call1|call2|call3|call4|call5}
 t0=$(date +%s)
@@ -36,6 +36,9 @@ case $step in
     cp .whl2/*.whl /root/stage/
     mkdir -p /root/site && cat /root/stage/site.part* | xz -dc | tar -x -C /root/site
     xz -dc .devstage/warp-clang.so.xz > /root/site/warp/bin/warp-clang.so
+    # mujoco >= 4 is split into mujoco-core (the bindings; .whl) and a thin mujoco: pack.sh packs a mujoco 3.x beside it
+    # (it pins the name mujoco), so the staged mujoco-core replaces that one
+    if ls /root/stage/mujoco_core-*.whl >/dev/null 2>&1; then rm -rf /root/site/mujoco /root/site/mujoco.libs /root/site/mujoco-*.dist-info; fi
     python3 -m pip install -q --no-index --no-deps --target /root/site2 /root/stage/*.whl 2>&1 | tail -2
     mkdir -p "$BIMANWARP_CACHE" && cp -r .devstage/cache/. "$BIMANWARP_CACHE"/
     for d in kernels usd_assets; do [ -e bimanwarp/$d ] || ln -s ../$d bimanwarp/$d; done
@@ -57,7 +60,10 @@ case $step in
     n=$(python3 -c "import json;print(len(json.load(open('/tmp/bw/ds/manifest.json'))['objects']))" 2>/dev/null || echo 0)
     echo "dataset objects before: $n"
     [ "$n" -lt "${DS_OBJECTS:-100}" ] && env OUT=$O/ds T_DATA=${T_DS4:-150} "${DS[@]}" tools/device_run.sh dspar pack >> $O/session.txt 2>&1
-    ( env OUT=$O/exp T_EXP=$(left 540) "${EX[@]}" tools/device_run.sh baselines density >> $O/session.txt 2>&1 ) &
+    # one device_run.sh call per sweep: each gets what is left (one call with both gave each step the whole budget, and
+    # call 4 ran past the tool's 600 s on 2026-12-21)
+    ( env OUT=$O/exp T_EXP=$(left 540) "${EX[@]}" tools/device_run.sh baselines >> $O/session.txt 2>&1
+      l=$(left 545); [ "$l" -gt 30 ] && env OUT=$O/exp2 T_EXP=$l "${EX[@]}" tools/device_run.sh density >> $O/session.txt 2>&1 ) &
     m=$(python3 -c "print(round(($(left 480)) / 60 - 1.2, 2))"); echo "train minutes: $m"
     TR=(DDPM_MIN=$m DDPM_STEPS=${NSTEPS:-13000} DDPM_BATCH=1024 DDPM_LR=1e-3 DDPM_LR_FINAL=1e-5 T_TRAIN=$(python3 -c "print(int($m * 60 + 60))"))
     # beside it, model B: the same training with DDPM_B's settings (default the 1,024-wide denoiser, which learned per step
@@ -85,4 +91,9 @@ case $step in
   *) echo "unknown step $step" >&2; exit 2 ;;
 esac
 echo "$step: $(left 0 | tr -d -) s"
+# the tool brings back at most 8 files (2026-12-21: call 4's train logs and model, call 5's work files were left out): every
+# file under 4 MB (logs, CSV, PNG, JSON, grasp sets, work files) goes into one bundle.tgz; larger ones (model .pt, a big
+# dataset archive) and session.txt stay apart
+(cd "$O" && find . -type f -size -4M ! -name session.txt ! -name bundle.tgz -print0 > /tmp/bw_bundle.lst &&
+ [ -s /tmp/bw_bundle.lst ] && tar -czf bundle.tgz --null -T /tmp/bw_bundle.lst && xargs -0 rm -f < /tmp/bw_bundle.lst)
 tail -n 60 "$O"/session.txt 2>/dev/null

@@ -19,6 +19,9 @@ sp=$(python -c "import warp, os; print(os.path.dirname(os.path.dirname(warp.__fi
 dl=(pip download -q --no-deps --only-binary=:all: --python-version 3.12 --implementation cp
     --platform manylinux_2_28_x86_64 --platform manylinux2014_x86_64)
 ls .whl/coacd-*.whl .whl/rtree-*.whl >/dev/null 2>&1 || "${dl[@]}" -d .whl "coacd==$(pip show coacd | awk '/^Version/{print $2}')" rtree==1.4.1
+# mujoco >= 4: the bindings are the mujoco-core package, which pack.sh does not know (it packs mujoco 3.x then)
+mjc=$(python -c "import importlib.metadata as m; print(m.version('mujoco-core'))" 2>/dev/null || true)
+[ -z "$mjc" ] || ls .whl/mujoco_core-"$mjc"-*.whl >/dev/null 2>&1 || "${dl[@]}" --platform manylinux_2_27_x86_64 -d .whl "mujoco-core==$mjc"
 ls .whl2/usd_core-*.whl >/dev/null 2>&1 || "${dl[@]}" -d .whl2 "usd-core==$(pip show usd-core | awk '/^Version/{print $2}')"
 # CoACD runs (one core each) beside the packing, into a cache outside .devstage/ (pack.sh empties
 # .devstage/ when its versions change), copied in at the end

@@ -293,7 +293,7 @@ def train(data_dir: str | Path, out_dir: str | Path, cfg: TrainConfig = TrainCon
             g["lr"] = cfg.lr
         if ema is not None:  # a checkpoint without an average (made before it existed, or with ema 0) starts one from its weights
             src = ck["ema"] if ck.get("ema") is not None else ck["model"]
-            ema = [src[n].detach().clone() for n, _ in model.named_parameters()]
+            ema = [src[n].detach().to(p.device, p.dtype, copy=True) for n, p in model.named_parameters()]  # loaded on the CPU: to the model's device
         step, losses = ck["step"], list(ck["losses"])
         torch.set_rng_state(ck["torch_rng"])
         if device.startswith("cuda") and ck.get("cuda_rng") is not None:  # timesteps and noise are drawn on the GPU there

@@ -32,5 +32,8 @@ def test_palm_squeeze_holds_and_far_hands_fail_under_the_graph(over):
     assert lt._graph is not None and lt._use_graph  # captured (collision passes included), no eager fallback
     assert r.held[0] and r.success[0], r.displacement[0]
     assert not r.held[1] and np.all(r.displacement[1, [0, 1, 4, 5]] > 10.0)
-    again = lt.run(grasps)  # the graph replayed from a reset: the same run
-    np.testing.assert_allclose(again["displacement"], r.displacement, atol=1e-4)
+    again = lt.run(grasps)  # the graph replayed from a reset: the same run, to the GPU's reduction order
+    # MuJoCo-Warp 4.1 on an H200 (2026-12-21): replays of a held grasp differed by up to 1.7e-4 m in a 1e-3 m
+    # displacement (3.17: below 1e-4); a state the reset missed would move the object by far more
+    np.testing.assert_allclose(again["displacement"], r.displacement, atol=5e-4)
+    assert np.array_equal(again["displacement"] < cfg.lift.success_displacement, r.displacement < cfg.lift.success_displacement)
