@@ -7,7 +7,7 @@
 #                                                                          tools/device_session.sh call3
 #           unpack + install; the lift test's contact pipelines timed alone (#4, OUT/v0); then side by side on the one GPU: the dataset (library:DS_OBJECTS x DS_GRASPS,
 #           DS_PROCS processes, merged, packed into OUT/ds/dataset.tar.xz), 1,024 demo grasps (OUT/q), and
-#           `experiment baselines` then `density` (library:EXP_OBJECTS x EXP_GRASPS at 0.2 m, OUT/exp*)
+#           `experiment density` then `baselines` (SWEEP_FIRST / SWEEP_SECOND; library:EXP_OBJECTS x EXP_GRASPS at 0.2 m, OUT/exp*)
 #   call 4  no carry                                                       tools/device_session.sh call4
 #           the dataset's remaining objects (resumes), then train-ddpm (batch 1,024, cosine 1e-3 -> 1e-5 over
 #           NSTEPS, the minutes left), twice side by side: model A (defaults) and model B (DDPM_B, default the
@@ -26,6 +26,9 @@ t0=$(date +%s)
 export PYTHONPATH=/root/site:/root/site2:$PWD WORK=/tmp/bw BIMANWARP_CACHE=/tmp/bw/cache
 DS=(DS_OBJECTS=${DS_OBJECTS:-100} DS_GRASPS=${DS_GRASPS:-128} DS_PROCS=${DS_PROCS:-8})
 EX=(EXP_OBJECTS=${EXP_OBJECTS:-8} EXP_GRASPS=${EXP_GRASPS:-128})
+# the sweeps' order (they resume and share the bimanual grasps): density first, as it needs only those (on 2026-12-21,
+# baselines first, density was cut on its last validation)
+SW1=${SWEEP_FIRST:-density} SW2=${SWEEP_SECOND:-baselines}
 # CALL_S: this call's length when the device time left is below the tool's 600 s (every budget below shrinks by the shortfall)
 CALL_S=${CALL_S:-600}
 left() { echo $(( $1 - (600 - CALL_S) - ($(date +%s) - t0) )); }
@@ -52,8 +55,8 @@ case $step in
     cap() { l=$(left $1); [ "$l" -lt "$2" ] || l=$2; echo "$l"; }
     tq=$(cap 480 200); te=$(cap 420 330); td=$(left 520)
     [ "$tq" -gt 30 ] && ( env OUT=$O/q T_QUALITY=$tq tools/device_run.sh quality >> $O/session.txt 2>&1 ) &
-    [ "$te" -gt 30 ] && ( env OUT=$O/exp T_EXP=$te "${EX[@]}" tools/device_run.sh baselines >> $O/session.txt 2>&1
-      l=$(left 545); [ "$l" -gt 30 ] && env OUT=$O/exp2 T_EXP=$l "${EX[@]}" tools/device_run.sh density >> $O/session.txt 2>&1 ) &
+    [ "$te" -gt 30 ] && ( env OUT=$O/exp T_EXP=$te "${EX[@]}" tools/device_run.sh $SW1 >> $O/session.txt 2>&1
+      l=$(left 545); [ "$l" -gt 30 ] && env OUT=$O/exp2 T_EXP=$l "${EX[@]}" tools/device_run.sh $SW2 >> $O/session.txt 2>&1 ) &
     [ "$td" -gt 30 ] && env OUT=$O/ds T_DATA=$td "${DS[@]}" tools/device_run.sh dspar pack >> $O/session.txt 2>&1
     wait ;;
   call4)
@@ -62,15 +65,16 @@ case $step in
     [ "$n" -lt "${DS_OBJECTS:-100}" ] && env OUT=$O/ds T_DATA=${T_DS4:-150} "${DS[@]}" tools/device_run.sh dspar pack >> $O/session.txt 2>&1
     # one device_run.sh call per sweep: each gets what is left (one call with both gave each step the whole budget, and
     # call 4 ran past the tool's 600 s on 2026-12-21)
-    ( env OUT=$O/exp T_EXP=$(left 540) "${EX[@]}" tools/device_run.sh baselines >> $O/session.txt 2>&1
-      l=$(left 545); [ "$l" -gt 30 ] && env OUT=$O/exp2 T_EXP=$l "${EX[@]}" tools/device_run.sh density >> $O/session.txt 2>&1 ) &
+    ( env OUT=$O/exp T_EXP=$(left 540) "${EX[@]}" tools/device_run.sh $SW1 >> $O/session.txt 2>&1
+      l=$(left 545); [ "$l" -gt 30 ] && env OUT=$O/exp2 T_EXP=$l "${EX[@]}" tools/device_run.sh $SW2 >> $O/session.txt 2>&1 ) &
     m=$(python3 -c "print(round(($(left 480)) / 60 - 1.2, 2))"); echo "train minutes: $m"
     TR=(DDPM_MIN=$m DDPM_STEPS=${NSTEPS:-13000} DDPM_BATCH=1024 DDPM_LR=1e-3 DDPM_LR_FINAL=1e-5 T_TRAIN=$(python3 -c "print(int($m * 60 + 60))"))
     # beside it, model B: the same training with DDPM_B's settings (default the 1,024-wide denoiser, which learned per step
     # as the default does in ~2.7x the steps on the CPU, README "The chain works once the network fits"; "" = none):
     # an A/B of the two on held-out objects in call 5
+    # (its weights come back too, t2/model.pt: the better model on 2026-12-21, whose checkpoint stayed on the machine)
     [ -n "${DDPM_B-DDPM_WIDTHS=1024,1024,1024}" ] && ( env OUT=$O/t2 "${TR[@]}" DDPM_CKPT=/tmp/bw/ckpt_b ${DDPM_B-DDPM_WIDTHS=1024,1024,1024} \
-      DDPM_MODEL_OUT=0 tools/device_run.sh train >> $O/session.txt 2>&1 ) &
+      tools/device_run.sh train >> $O/session.txt 2>&1 ) &
     # and model C, the paper's CVAE baseline (DDPM_C, default DDPM_MODEL=cvae; "" = none) on the same data and split
     [ -n "${DDPM_C-DDPM_MODEL=cvae}" ] && ( env OUT=$O/t3 "${TR[@]}" DDPM_CKPT=/tmp/bw/ckpt_c ${DDPM_C-DDPM_MODEL=cvae} \
       DDPM_MODEL_OUT=0 tools/device_run.sh train >> $O/session.txt 2>&1 ) &
