@@ -36,4 +36,4 @@ def test_palm_squeeze_holds_and_far_hands_fail_under_the_graph(over):
     # MuJoCo-Warp 4.1 on an H200 (2026-12-21): replays of a held grasp differed by up to 1.7e-4 m in a 1e-3 m
     # displacement (3.17: below 1e-4); a state the reset missed would move the object by far more
     np.testing.assert_allclose(again["displacement"], r.displacement, atol=5e-4)
-    assert np.array_equal(again["displacement"] < cfg.lift.success_displacement, r.displacement < cfg.lift.success_displacement)
+    assert np.array_equal(again["displacement"] < cfg.lift.threshold, r.displacement < cfg.lift.threshold)
