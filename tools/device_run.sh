@@ -132,7 +132,8 @@ PYEOF
                # the default post-process on DDPM_SEEN (5) training objects: does the model reproduce what it was trained on?
                [ "${DDPM_SEEN:-5}" -gt 0 ] && timeout ${T_DDPM:-120} $PY -m bimanwarp.cli experiment ddpm --max-minutes $mm --ckpt "$ck" --data "$work/ds" --train-objects ${DDPM_SEEN:-5} --grasps-per-object ${DDPM_EVAL_GRASPS:-64} --device cuda --out "$out/exp_seen" > "$out/exp_ddpm_seen.log" 2>&1 ;;
     btrain)    timeout ${T_BTRAIN:-150} $PY tools/bench_train.py --amp --batch ${BTRAIN_BATCHES:-1024,4096,16384} --widths "${BTRAIN_WIDTHS:-512,256,128;1024,1024,1024}" > "$out/bench_train.json" 2> "$out/bench_train.err" ;;
-    sample)    c=$work/ckpt; [ -f "$c/last.pt" ] && c="--ckpt $c" || c=""
+    sample)    c=${DDPM_CKPT:-$work/ckpt};  # DDPM_CKPT: another checkpoint folder (call 5: model B)
+               [ -f "$c/last.pt" ] && c="--ckpt $c" || c=""
                timeout ${T_SAMPLE:-150} $PY tools/bench_sample.py $c > "$out/bench_sample.json" 2> "$out/bench_sample.err" ;;
     density|baselines|friction|diameter)
                # into $work/exp, which resumes (OUT/work/): a step cut by its timeout goes on in the next call, and the

@@ -15,7 +15,8 @@
 #           rest of baselines/density (they resume)
 #   call 5  no carry                                                       tools/device_session.sh call5
 #           experiment ddpm of both models side by side (held-out objects: default post-process and 4x oversampling, geometric check then E_fc; optional:
-#           DDPM_SEEN training objects, DDPM_GUIDE guided), and tests/gpu beside them; then, if time is left, the validation sweep
+#           DDPM_SEEN training objects, DDPM_GUIDE guided), and tests/gpu beside them; then bench_sample.py with model B (OUT/s)
+#           and, if time is left, the validation sweep
 #           (device_run.sh vsweep's VARIANTS: base / Newton contacts once per control step / every substep / dense Jacobian) alone on the GPU
 # Every call stays under the tool's 10 min; results come back under $OUT: bundle.tgz (every file under 4 MB: each part's
 # logs.tgz, demo npz, experiment work files), the larger ones apart (model.pt) and session.txt.
@@ -32,6 +33,8 @@ SW1=${SWEEP_FIRST:-density} SW2=${SWEEP_SECOND:-baselines}
 # CALL_S: this call's length when the device time left is below the tool's 600 s (every budget below shrinks by the shortfall)
 CALL_S=${CALL_S:-600}
 left() { echo $(( $1 - (600 - CALL_S) - ($(date +%s) - t0) )); }
+# a fixed budget cut to what the call has left; a job with 30 s or less is skipped (timeout 0 would not stop it)
+cap() { l=$(left $1); [ "$l" -lt "$2" ] || l=$2; echo "$l"; }
 case $step in
   call1) mkdir -p /root/stage && cp .devstage/site.part00 /root/stage/ && ls -la /root/stage ;;
   call2) cp .devstage/site.part01 .whl/*.whl /root/stage/ && ls -la /root/stage ;;
@@ -51,8 +54,6 @@ case $step in
     # MuJoCo-Warp's kernels for the jobs below.
     [ "${VS_FIRST:-1}" = 1 ] && env OUT=$O/v0 VSUB_BATCH=1000 T_BVAL=${T_VS:-240} VPROF=0 \
       VARIANTS="${VS_VARIANTS:-base;contacts=newton,collide_every=8,contact_gap=0.002;noslip_iterations=10}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
-    # a fixed budget cut to what the call has left; a job with 30 s or less is skipped (timeout 0 would not stop it)
-    cap() { l=$(left $1); [ "$l" -lt "$2" ] || l=$2; echo "$l"; }
     tq=$(cap 480 200); te=$(cap 420 330); td=$(left 520)
     [ "$tq" -gt 30 ] && ( env OUT=$O/q T_QUALITY=$tq tools/device_run.sh quality >> $O/session.txt 2>&1 ) &
     [ "$te" -gt 30 ] && ( env OUT=$O/exp T_EXP=$te "${EX[@]}" tools/device_run.sh $SW1 >> $O/session.txt 2>&1
@@ -91,6 +92,8 @@ case $step in
     ( env OUT=$O/gt T_TESTS=${T_TESTS:-200} tools/device_run.sh tests >> $O/session.txt 2>&1 ) &
     env OUT=$O/d "${D[@]}" DDPM_GUIDE=${DDPM_GUIDE:-} tools/device_run.sh ddpm >> $O/session.txt 2>&1
     wait
+    # sampling speed with the better model (B; #6's bench_sample was last timed with the library:20 model), then the sweep
+    l=$(cap 560 120); [ -f /tmp/bw/ckpt_b/last.pt ] && [ "$l" -gt 60 ] && env OUT=$O/s DDPM_CKPT=/tmp/bw/ckpt_b T_SAMPLE=$l tools/device_run.sh sample >> $O/session.txt 2>&1
     l=$(left 560); [ "$l" -gt 90 ] && env OUT=$O/v VSUB_BATCH=1000 T_BVAL=$l VPROF=2 tools/device_run.sh vsweep >> $O/session.txt 2>&1 ;;
   *) echo "unknown step $step" >&2; exit 2 ;;
 esac
