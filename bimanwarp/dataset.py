@@ -420,6 +420,14 @@ def shard_problem(out_dir: str | Path, entry: dict | None, cfg_hash: str | None 
     return None
 
 
+def shard_replaced(out_dir: str | Path, entry: dict) -> bool:
+    """The shard of a manifest entry is on disk but is not the one the manifest recorded (sha256
+    mismatch: changed or replaced since it was written). A missing shard is not (its reader names
+    it), nor one of an entry recording no sha256 (written by hand: read as it is)."""
+    path = Path(out_dir) / entry["shard"]
+    return path.is_file() and bool(entry.get("shard_sha256")) and shard_problem(out_dir, entry) is not None
+
+
 def existing_manifest(out_dir: str | Path, label: object = None) -> dict:
     """The manifest of a folder that must already be a dataset (BimanwarpError naming ``label``, default the folder)."""
     out = Path(out_dir)
@@ -849,8 +857,7 @@ def iter_shards(out_dir: str | Path, names: Iterable[str] | None = None):
     for name in names:
         entry = m["objects"][name]
         path = out / entry["shard"]
-        # a missing shard: load_shard names it; an entry recording no sha256 (written by hand): read as it is
-        if path.is_file() and entry.get("shard_sha256") and shard_problem(out, entry):
+        if shard_replaced(out, entry):  # a missing one: load_shard names it
             raise BimanwarpError(f"{path}: not the shard the manifest recorded for {name} (sha256 mismatch: changed or replaced "
                                  "since it was written); `bimanwarp dataset verify` lists every such shard, rerunning the dataset "
                                  "command redoes them")

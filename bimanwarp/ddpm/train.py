@@ -146,7 +146,7 @@ def load_training_data(data_dir: str | Path, n_points: int = 2048, seed: int = 0
     evaluation does not read it), or without a manifest every ``shards/*.npz`` or ``*.npz``."""
     import trimesh
 
-    from ..dataset import MANIFEST, read_manifest, shard_problem
+    from ..dataset import MANIFEST, read_manifest, shard_replaced
 
     data_dir = Path(data_dir)
     if not data_dir.is_dir():
@@ -154,8 +154,7 @@ def load_training_data(data_dir: str | Path, n_points: int = 2048, seed: int = 0
     if (data_dir / MANIFEST).is_file():
         recs = read_manifest(data_dir)["objects"]
         files = [data_dir / recs[n]["shard"] for n in sorted(recs)]
-        bad = [f.name for n, f in zip(sorted(recs), files)
-               if f.is_file() and recs[n].get("shard_sha256") and shard_problem(data_dir, recs[n])]
+        bad = [f.name for n, f in zip(sorted(recs), files) if shard_replaced(data_dir, recs[n])]
         if bad:  # changed or replaced since the dataset wrote them: not trained on as what the manifest says they are
             raise BimanwarpError(f"{data_dir}: {', '.join(bad)} not the shard(s) the manifest recorded (sha256 mismatch); "
                                  "`bimanwarp dataset verify` lists them, rerunning the dataset command redoes them")
