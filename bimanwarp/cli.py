@@ -481,6 +481,8 @@ def _validation_config(args, obj=None):
             raise BimanwarpError(f"--{k.replace('_', '-')} must be {'positive' if k == 'density' else '>= 0'}, got {v}")
     if getattr(args, "squeeze_rule", None):
         over["squeeze_rule"] = args.squeeze_rule
+    if getattr(args, "damping", None):
+        over["damping"] = args.damping
     if getattr(args, "contacts", None) == "newton":  # one collision pass per control step (README "Collision pipeline")
         over.update(contacts="newton", collide_every=lift.substeps, contact_gap=NEWTON_CONTACT_GAP)
     if getattr(args, "noslip", None) is not None:
@@ -828,7 +830,7 @@ def _add_weight_arg(p) -> None:
 
 
 def _add_validation_args(p) -> None:
-    from .config import CONTACT_PIPELINES, SQUEEZE_RULES
+    from .config import CONTACT_PIPELINES, DAMPING_MODES, SQUEEZE_RULES
 
     p.add_argument("--protocol", choices=("paper", "strict"), default="paper",
                    help="paper: lift test mu 3, gravity along 6 axes; strict: mu 0.6, squeeze + 10 N/kg external force, < 5 cm and < 15 deg")
@@ -842,6 +844,9 @@ def _add_validation_args(p) -> None:
     p.add_argument("--contacts", choices=CONTACT_PIPELINES, default="mujoco",
                    help="collision detection of the lift test: mujoco (default, every published figure) or newton (Newton's "
                         "pipeline, one pass per control step, 2 mm gap: holds many more grasps; README 'Collision pipeline')")
+    p.add_argument("--damping", choices=DAMPING_MODES,
+                   help="where the drives' Kd 10 acts: joint = viscous joint damping, outside the 5 N m clamp (default), drive = "
+                        "in the drive, clamped with P (README 'Validation in Newton': unconverged at 8 substeps under MuJoCo-Warp 4)")
     p.add_argument("--noslip", type=int, metavar="N",
                    help="N noslip sweeps per substep: contact friction re-solved without the soft model's creep (default 0, every "
                         "published figure; 10 holds many more grasps; README 'Friction creep')")

@@ -172,6 +172,7 @@ SQUEEZE_RULES = ("joint", "contact")  #: the choices of ``LiftProtocol.squeeze_r
 NEWTON_CONTACT_GAP = 0.002
 BROAD_PHASES = ("explicit", "sap", "nxn")  #: the choices of ``LiftProtocol.broad_phase`` (Newton's modes)
 CONTACT_PIPELINES = ("mujoco", "newton")  #: the choices of ``LiftProtocol.contacts``
+DAMPING_MODES = ("drive", "joint")  #: the choices of ``LiftProtocol.damping``
 
 
 @dataclass(frozen=True)
@@ -229,11 +230,21 @@ class LiftProtocol:
 
     kp: float = 1000.0  #: PD stiffness, N m / rad
     kd: float = 10.0  #: PD damping, N m s / rad
-    #: Torque limit of every PD drive (N m), clamping P + D together. Chosen as about twice
+    #: Torque limit of every PD drive (N m), clamping its P term (``damping`` "joint"; P + D with "drive"). Chosen as about twice
     #: the strongest Shadow Hand actuator of the asset (THJ4, 2.37 N m; the fingers' are
     #: 0.72-0.9 N m): strong enough that the drive, not the limit, holds a grasp that is
     #: geometrically sound, weak enough that a finger cannot hold kilograms by itself.
     torque_limit: float = 5.0
+    #: Where Kd acts (one of ``DAMPING_MODES``): "joint" (default since 2026-12-23) = as the joint's viscous
+    #: damping (MuJoCo ``dof_damping``), outside the clamp, so ``torque_limit`` bounds the P term only;
+    #: "drive" = in the PD drive, P + D clamped together (MuJoCo's position actuator with kv, Newton's
+    #: target_kd; every figure before 2026-12-23). The same static holding torque either way (D vanishes at
+    #: rest); they differ while a drive is saturated: MuJoCo-Warp >= 4 drops a clamped actuator's velocity
+    #: derivative from the implicit integrator, so a saturated "drive" is damped explicitly (Kd dt / armature
+    #: = 20 at 8 substeps) and chatters: the strict protocol's verdicts then change with the substeps (8 -> 32:
+    #: 1 -> 8 of 9 grasps) while "joint" damping, always implicit, gives the 32-substep verdicts at 8
+    #: (README "Validation in Newton", strict protocol). The paper protocol's verdicts are the same.
+    damping: str = "joint"
     #: Joint armature (kg m^2): the asset's own value for every hinge (robot0:asset_class).
     armature: float = 0.001
     gravity: float = 9.8  #: m/s^2

@@ -92,7 +92,7 @@ import numpy as np
 import warp as wp
 
 from .assets import MIRROR, HandSpec
-from .config import BROAD_PHASES, CONTACT_PIPELINES, DEFAULT_VALIDATION, SQUEEZE_RULES, DecompositionConfig, LiftProtocol, PenetrationCheck, ValidationConfig
+from .config import BROAD_PHASES, CONTACT_PIPELINES, DAMPING_MODES, DEFAULT_VALIDATION, SQUEEZE_RULES, DecompositionConfig, LiftProtocol, PenetrationCheck, ValidationConfig
 from .device import resolve_device
 from .errors import BimanwarpError
 from .hand import HandPair, fk_numpy, matrix_from_rot6d, quat_to_matrix
@@ -494,6 +494,8 @@ def _peak(count: wp.array(dtype=wp.int32), peak: wp.array(dtype=int)):
 def check_contact_settings(lift: LiftProtocol) -> None:
     """One clear error for LiftProtocol's collision settings (``contacts``, ``collide_every``, ``contact_gap``, ``broad_phase``,
     ``hull_vertices``, ``contact_timeconst``, ``noslip_iterations``)."""
+    if lift.damping not in DAMPING_MODES:
+        raise BimanwarpError(f"LiftProtocol.damping must be one of {', '.join(DAMPING_MODES)}, got {lift.damping!r}")
     if lift.contacts not in CONTACT_PIPELINES:
         raise BimanwarpError(f"LiftProtocol.contacts must be one of {', '.join(CONTACT_PIPELINES)}, got {lift.contacts!r}")
     if lift.broad_phase not in BROAD_PHASES:
@@ -674,8 +676,8 @@ class LiftTest:
             joints.append(tb.add_joint_revolute(
                 links[p], links[k], parent_xform=X_p, child_xform=wp.transform(wp.vec3(*a), wp.quat_identity()),
                 axis=wp.vec3(*spec.joint_axis[k]), limit_lower=float(spec.joint_lower[j]), limit_upper=float(spec.joint_upper[j]),
-                target_ke=lift.kp, target_kd=lift.kd, effort_limit=lift.torque_limit, armature=lift.armature,
-                damping=0.0, friction=0.0, actuator_mode=newton.JointTargetMode.POSITION, label=f"{label}/{spec.joint_names[j]}",
+                target_ke=lift.kp, target_kd=lift.kd if lift.damping == "drive" else 0.0, effort_limit=lift.torque_limit,
+                armature=lift.armature, damping=lift.kd if lift.damping == "joint" else 0.0, friction=0.0, actuator_mode=newton.JointTargetMode.POSITION, label=f"{label}/{spec.joint_names[j]}",
             ))
         scfg = self._shape_cfg(group)
         for g in spec.collision:

@@ -375,6 +375,7 @@ def test_noslip_reaches_mujoco_warp_and_stops_the_soft_models_friction_creep(box
 
 @pytest.mark.parametrize("over, match", [
     (dict(contacts="physx"), "contacts must be one of mujoco, newton"),
+    (dict(damping="passive"), "damping must be one of drive, joint"),
     (dict(contacts="newton", broad_phase="bvh"), "broad_phase must be one of"),
     (dict(contacts="newton", collide_every=3), "divisor of substeps"),
     (dict(contacts="newton", contact_gap=-0.001), "contact_gap must be in"),
@@ -393,6 +394,25 @@ def test_contact_settings_refused_before_any_model_is_built(box, hand_pair, over
 
     with pytest.raises(BimanwarpError, match=match):
         LiftTest(box, hand_pair, 1, replace(CFG, lift=replace(CFG.lift, **over)), device="cpu")
+
+
+def test_damping_mode_puts_kd_in_the_drive_or_in_the_joint(box, hand_pair):
+    """LiftProtocol.damping: "drive" = MuJoCo position actuators with kv = Kd (P + D clamped together by the joint's
+    actuator force range); "joint" = kv 0 and Kd as the hand joints' dof_damping (outside the clamp); the clamp and
+    Kp are the same in both."""
+    lift = CFG.lift
+    models = {m: LiftTest(box, hand_pair, 1, replace(CFG, lift=replace(lift, damping=m)), device="cpu").solver.mjw_model
+              for m in ("drive", "joint")}
+    for mode, m in models.items():
+        assert m.nu == 44
+        bias = m.actuator_biasprm.numpy().reshape(-1, m.nu, 10)  # (worlds or 1, nu, 10)
+        assert np.allclose(bias[..., 1], -lift.kp) and np.allclose(bias[..., 2], -lift.kd if mode == "drive" else 0.0)
+        damping = m.dof_damping.numpy().reshape(-1, m.nv)
+        hinge = m.dof_armature.numpy().reshape(-1, m.nv)[0] > 0  # the 44 hand hinges (the object's free joint has no armature)
+        assert hinge.sum() == 44 and np.allclose(damping[:, ~hinge], 0.0)
+        assert np.allclose(damping[:, hinge], lift.kd if mode == "joint" else 0.0)
+        rng = m.jnt_actfrcrange.numpy().reshape(-1, m.njnt, 2)[0]
+        assert np.isclose(rng[:, 1], lift.torque_limit).sum() == 44
 
 
 def test_bench_validate_tool_runs_on_cpu(tmp_path, hand_pair, box):

@@ -211,3 +211,29 @@ def test_contact_squeeze_per_link_moments_equal_the_sum_over_points(box, hand_pa
         rhs = (-lift.squeeze_depth * n.reshape(2, P, 3)[h][near[h]]).reshape(-1)
         dq = np.linalg.solve(Jk.T @ Jk + lift.squeeze_damping * np.eye(J), Jk.T @ rhs)
         np.testing.assert_allclose(fast[0, h], np.clip(q[h] + dq, hand_pair.joint_lower, hand_pair.joint_upper), atol=1e-6)
+
+
+def test_strict_ab_tool_runs_on_cpu(tmp_path, hand_pair, box, box_grasps):
+    """tools/strict_ab.py (the simulator-stack A/B of README "Validation in Newton"): one JSON line with the stack's
+    versions, the overrides applied (StrictProtocol's own fields too), a verdict per grasp of the first N, and the first
+    grasp's drive tracking after each settle step (mean / largest |q - target| of the 44 hand joints, drives at the limit)."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from bimanwarp.grasps import ENERGY_TERMS, GraspSet
+
+    gs = GraspSet.from_object(box, box_grasps, np.tile(np.arange(8), (2, 1)), np.ones(2), {k: np.zeros(2) for k in ENERGY_TERMS}, {})
+    f = gs.save_npz(tmp_path / "box.npz")
+    tool = Path(__file__).resolve().parents[1] / "tools" / "strict_ab.py"
+    out = subprocess.run([sys.executable, str(tool), str(f), "--n", "1", "--device", "cpu", "--track",
+                          "--variant", "settle=0.05,duration=0.05,damping=joint"], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    assert res["protocol"] == "strict" and res["newton"] and res["mujoco_warp"]
+    assert res["variant"] == {"settle": 0.05, "duration": 0.05, "damping": "joint"}
+    assert res["n"] == 1 and len(res["success"]) == 1 and len(res["max_displacement_mm"]) == 1
+    t = res["tracking"]
+    assert len(t["mean_abs_err"]) == len(t["max_abs_err"]) == len(t["at_torque_limit"]) == 3  # 0.05 s at 60 Hz
+    assert all(0 <= a <= b < 0.5 for a, b in zip(t["mean_abs_err"], t["max_abs_err"]))

@@ -9,6 +9,7 @@
 #           DS_PROCS processes, merged, packed into OUT/ds/dataset.tar.xz), 1,024 demo grasps (OUT/q), and
 #           `experiment density` then `baselines` (SWEEP_FIRST / SWEEP_SECOND; library:EXP_OBJECTS x EXP_GRASPS at 0.2 m, OUT/exp*)
 #   call 4  no carry                                                       tools/device_session.sh call4
+#           (TRAIN=0: only the sweeps, which resume, with tests/gpu beside them)
 #           the dataset's remaining objects (resumes), then train-ddpm (batch 1,024, cosine 1e-3 -> 1e-5 over
 #           NSTEPS, the minutes left), twice side by side: model A (defaults) and model B (DDPM_B, default the
 #           1,024-wide denoiser; "" = none), and model C, the CVAE baseline (DDPM_C), beside the
@@ -52,13 +53,16 @@ case $step in
     # #4 first, alone on the GPU (timings): MuJoCo-Warp's contacts against Newton's, one collision pass per control
     # step, and against 10 noslip sweeps per substep (no friction creep), on 1,000 demo grasps (.devstage/run/demo_grasps.npz, carried; VS_FIRST=0 skips it). It also compiles
     # MuJoCo-Warp's kernels for the jobs below.
-    [ "${VS_FIRST:-1}" = 1 ] && env OUT=$O/v0 VSUB_BATCH=1000 T_BVAL=${T_VS:-240} VPROF=0 \
+    # VS_BATCH: the grasp counts timed (comma-separated; "1000,8000" with VS_VARIANTS=base: #4's two figures)
+    [ "${VS_FIRST:-1}" = 1 ] && env OUT=$O/v0 VSUB_BATCH=${VS_BATCH:-1000} T_BVAL=${T_VS:-240} VPROF=0 \
       VARIANTS="${VS_VARIANTS:-base;contacts=newton,collide_every=8,contact_gap=0.002;noslip_iterations=10}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
     tq=$(cap 480 200); te=$(cap 420 330); td=$(left 520)
-    [ "$tq" -gt 30 ] && ( env OUT=$O/q T_QUALITY=$tq tools/device_run.sh quality >> $O/session.txt 2>&1 ) &
+    # Q_STEP: which 1,024 demo grasps (device_run.sh quality = the defaults; q4 = --oversample 4, both protocols)
+    [ "$tq" -gt 30 ] && ( env OUT=$O/q T_QUALITY=$tq tools/device_run.sh ${Q_STEP:-quality} >> $O/session.txt 2>&1 ) &
     [ "$te" -gt 30 ] && ( env OUT=$O/exp T_EXP=$te "${EX[@]}" tools/device_run.sh $SW1 >> $O/session.txt 2>&1
       l=$(left 545); [ "$l" -gt 30 ] && env OUT=$O/exp2 T_EXP=$l "${EX[@]}" tools/device_run.sh $SW2 >> $O/session.txt 2>&1 ) &
-    [ "$td" -gt 30 ] && env OUT=$O/ds T_DATA=$td "${DS[@]}" tools/device_run.sh dspar pack >> $O/session.txt 2>&1
+    # DS_OBJECTS=0: no dataset this session
+    [ "$td" -gt 30 ] && [ "${DS_OBJECTS:-100}" -gt 0 ] && env OUT=$O/ds T_DATA=$td "${DS[@]}" tools/device_run.sh dspar pack >> $O/session.txt 2>&1
     wait ;;
   call4)
     n=$(python3 -c "import json;print(len(json.load(open('/tmp/bw/ds/manifest.json'))['objects']))" 2>/dev/null || echo 0)
@@ -68,6 +72,10 @@ case $step in
     # call 4 ran past the tool's 600 s on 2026-12-21)
     ( env OUT=$O/exp T_EXP=$(left 540) "${EX[@]}" tools/device_run.sh $SW1 >> $O/session.txt 2>&1
       l=$(left 545); [ "$l" -gt 30 ] && env OUT=$O/exp2 T_EXP=$l "${EX[@]}" tools/device_run.sh $SW2 >> $O/session.txt 2>&1 ) &
+    # TRAIN=0: no DDPM training (a session without a new dataset): tests/gpu beside the sweeps instead
+    if [ "${TRAIN:-1}" = 0 ]; then
+      env OUT=$O/gt T_TESTS=${T_TESTS:-240} tools/device_run.sh tests >> $O/session.txt 2>&1; wait
+    else
     m=$(python3 -c "print(round(($(left 480)) / 60 - 1.2, 2))"); echo "train minutes: $m"
     TR=(DDPM_MIN=$m DDPM_STEPS=${NSTEPS:-13000} DDPM_BATCH=1024 DDPM_LR=1e-3 DDPM_LR_FINAL=1e-5 T_TRAIN=$(python3 -c "print(int($m * 60 + 60))"))
     # beside it, model B: the same training with DDPM_B's settings (default the 1,024-wide denoiser, which learned per step
@@ -80,7 +88,8 @@ case $step in
     [ -n "${DDPM_C-DDPM_MODEL=cvae}" ] && ( env OUT=$O/t3 "${TR[@]}" DDPM_CKPT=/tmp/bw/ckpt_c ${DDPM_C-DDPM_MODEL=cvae} \
       DDPM_MODEL_OUT=0 tools/device_run.sh train >> $O/session.txt 2>&1 ) &
     env OUT=$O/t "${TR[@]}" tools/device_run.sh train >> $O/session.txt 2>&1
-    wait ;;
+    wait
+    fi ;;
   call5)
     # 25 held-out objects x 32 samples: ~6 s an object (sampling, post-process, a small lift test). Both models (plain; the
     # model B and the CVAE C of call 4, if trained) side by side: held-out, then 4x oversampled, T_DDPM s a piece. DDPM_PREC=1 adds the
