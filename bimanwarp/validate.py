@@ -8,9 +8,10 @@ the penetration check (../shared/REFERENCE.md, "Validation protocol").
   mirrored right hand, exactly as :class:`~bimanwarp.hand.HandPair` evaluates it): 23 links
   each, the palm welded to the world at the grasp's root pose (a MuJoCo mocap body, posed per
   world), 22 hinges each with their limits, link masses/inertias and joint armature from the
-  asset's MJCF (mirrored for the left hand), no tendons, no actuators of the asset, no passive
-  damping; every hinge is a PD drive (MuJoCo position actuator: Kp, Kd, torque limit of
-  :class:`~bimanwarp.config.LiftProtocol`) toward its grasp value. Collision shapes are exactly
+  asset's MJCF (mirrored for the left hand), no tendons, no actuators of the asset; every hinge
+  is a PD drive toward its grasp value (MuJoCo position actuator with Kp, clamped by the torque
+  limit of :class:`~bimanwarp.config.LiftProtocol`; Kd as the joint's viscous damping, or inside
+  the drive with ``LiftProtocol.damping = "drive"``). Collision shapes are exactly
   the spec's capsules and boxes; shapes of one hand do not collide with each other, the two
   hands collide with each other and with the object;
 * the object: a free body, mass = density x mesh volume and the mesh's inertia tensor (not
