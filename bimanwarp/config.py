@@ -570,7 +570,7 @@ def parse_overrides(text: str, *classes) -> tuple[dict, ...]:
 HASH_NEUTRAL = {
     "LiftProtocol": {"contacts": "mujoco", "collide_every": 1, "contact_gap": 0.0, "broad_phase": "explicit",
                      "hull_vertices": 64, "multiccd": False, "contact_timeconst": None,
-                     "noslip_iterations": 0},
+                     "noslip_iterations": 0, "damping": "drive"},
 }
 
 

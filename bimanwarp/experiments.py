@@ -568,7 +568,7 @@ PAPER_CVAE = {2500.0: 11.85}  #: the paper's CVAE baseline on the same unseen ob
 #: outcomes are a reference for the DDPM's only when validated with the same ones)
 PROTOCOL_KEYS = ("density", "friction", "gravity", "threshold", "rotation_threshold", "force_per_kg", "duration", "kp", "kd",
                  "contacts", "collide_every", "contact_gap", "hull_vertices", "multiccd", "contact_timeconst",
-                 "noslip_iterations")
+                 "noslip_iterations", "damping")
 
 
 def _protocol_key(lift: dict | None):
