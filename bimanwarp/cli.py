@@ -516,7 +516,9 @@ def _run_validation(con, obj, grasps, args, usd_path, npz_path):
               f"({cfg.lift.density * obj.volume:.3f} kg), friction {cfg.lift.friction:g}, {cfg.lift.steps} steps x {cfg.lift.substeps} substeps, "
               + ("MuJoCo-Warp contacts" if cfg.lift.contacts == "mujoco" else
                  f"[bold]{cfg.lift.contacts} contacts[/] (a collision pass every {cfg.lift.collide_every} substeps; not comparable with the default's figures)")
-              + (f", [bold]noslip {cfg.lift.noslip_iterations}[/] (no friction creep; not comparable with the default's figures)" if cfg.lift.noslip_iterations else ""))
+              + (f", [bold]noslip {cfg.lift.noslip_iterations}[/] (no friction creep; not comparable with the default's figures)" if cfg.lift.noslip_iterations else "")
+              + (", Kd as joint damping" if cfg.lift.damping == "joint" else
+                 ", [bold]Kd inside the drives[/] (clamped with P, the figures before 2026-12-23: unconverged at 8 substeps when drives saturate)"))
     res = validate(obj, grasps, cfg=cfg, device=args.device)
     s = res.summary()
     t = Table(title=f"lift test + penetration check ({s['seconds']:.1f} s on {s['device']})")
@@ -530,9 +532,10 @@ def _run_validation(con, obj, grasps, args, usd_path, npz_path):
     names = ["-x", "+x", "-y", "+y", "-z", "+z"] + [f"r{i}" for i in range(len(s["trial_success_rate"]) - 6)]
     con.print("per-trial hold rate (" + ", ".join(names) + "): " + ", ".join(f"{x:.0%}" for x in s["trial_success_rate"]))
     # which collision pipeline made these verdicts (README "Collision pipeline"; a file without it: MuJoCo-Warp's)
-    # and whether the noslip solver did (0: off, every file without it)
+    # and whether the noslip solver did (0: off, every file without it); where the drives' Kd acted (a file without it: drive)
     arrays = {**res.as_arrays(), "valid_contacts": np.full(len(grasps), cfg.lift.contacts),
-              "valid_noslip": np.full(len(grasps), int(cfg.lift.noslip_iterations), dtype=np.int32)}
+              "valid_noslip": np.full(len(grasps), int(cfg.lift.noslip_iterations), dtype=np.int32),
+              "valid_damping": np.full(len(grasps), cfg.lift.damping)}
     if usd_path is not None:
         write_grasp_arrays(usd_path, {k.replace("valid_", "valid:", 1): v for k, v in arrays.items()})
     if npz_path is not None and npz_path.exists():

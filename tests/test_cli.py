@@ -96,7 +96,8 @@ def test_synth_validate_and_validate_cli(tmp_path, capsys, short_lift):
         assert z["valid_success"].shape == (1,) and z["valid_displacement"].shape == (1, 6)
         assert z["valid_contacts"].tolist() == ["mujoco"]  # the pipeline that made the verdicts
         assert z["valid_noslip"].tolist() == [0]  # and the noslip sweeps (off)
-    assert "MuJoCo-Warp contacts" in " ".join(text.split())
+        assert z["valid_damping"].tolist() == ["joint"]  # and where Kd acted
+    assert "MuJoCo-Warp contacts" in " ".join(text.split()) and "Kd as joint damping" in " ".join(text.split())
     stage = Usd.Stage.Open(str(out))
     prim = stage.GetPrimAtPath(GRASPS_PATH)
     assert len(prim.GetAttribute("bimanwarp:valid:success").Get()) == 1
@@ -119,6 +120,11 @@ def test_synth_validate_and_validate_cli(tmp_path, capsys, short_lift):
     with np.load(out.with_suffix(".npz")) as z:
         assert z["valid_noslip"].tolist() == [10] and z["valid_contacts"].tolist() == ["mujoco"]
     assert main(["validate", str(out), "--noslip", "-1", "--device", "cpu"]) == 2
+    assert main(["validate", str(out), "--damping", "drive", "--device", "cpu"]) == 0  # the old drives: said and recorded
+    assert "Kd inside the drives" in " ".join(capsys.readouterr().out.split())
+    with np.load(out.with_suffix(".npz")) as z:
+        assert z["valid_damping"].tolist() == ["drive"]
+    assert list(Usd.Stage.Open(str(out)).GetPrimAtPath(GRASPS_PATH).GetAttribute("bimanwarp:valid:damping").Get()) == ["drive"]
     # --record N OUT: grasp 0's six trials as time samples (one per control step), the grasp file untouched
     before = out.read_bytes()
     assert main(["validate", str(out), "--record", "0", str(tmp_path / "r.usda"), "--device", "cpu"]) == 0
