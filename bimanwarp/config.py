@@ -242,8 +242,9 @@ class LiftProtocol:
     #: rest); they differ while a drive is saturated: MuJoCo-Warp >= 4 drops a clamped actuator's velocity
     #: derivative from the implicit integrator, so a saturated "drive" is damped explicitly (Kd dt / armature
     #: = 20 at 8 substeps) and chatters: the strict protocol's verdicts then change with the substeps (8 -> 32:
-    #: 1 -> 8 of 9 grasps) while "joint" damping, always implicit, gives the 32-substep verdicts at 8
-    #: (README "Validation in Newton", strict protocol). The paper protocol's verdicts are the same.
+    #: 1 -> 8 of 9 grasps) while "joint" damping, always implicit, gives the 32-substep verdicts at 8, and the
+    #: same verdicts under MuJoCo-Warp 3.17 and 4.1 (README "Validation in Newton", strict protocol). The paper
+    #: protocol's verdicts are the same with either.
     damping: str = "joint"
     #: Joint armature (kg m^2): the asset's own value for every hinge (robot0:asset_class).
     armature: float = 0.001

@@ -493,7 +493,7 @@ def _peak(count: wp.array(dtype=wp.int32), peak: wp.array(dtype=int)):
 
 
 def check_contact_settings(lift: LiftProtocol) -> None:
-    """One clear error for LiftProtocol's collision settings (``contacts``, ``collide_every``, ``contact_gap``, ``broad_phase``,
+    """One clear error for LiftProtocol's drive damping (``damping``) and collision settings (``contacts``, ``collide_every``, ``contact_gap``, ``broad_phase``,
     ``hull_vertices``, ``contact_timeconst``, ``noslip_iterations``)."""
     if lift.damping not in DAMPING_MODES:
         raise BimanwarpError(f"LiftProtocol.damping must be one of {', '.join(DAMPING_MODES)}, got {lift.damping!r}")
