@@ -652,6 +652,8 @@ class LiftTest:
 
     def _add_hand(self, tb, spec: HandSpec, inert: HandInertials, group: int, label: str, park_x: float = 0.0) -> None:
         newton, lift = self.newton, self.lift
+        # Kd inside the drive (MuJoCo kv, clamped with P) or as the joint's viscous damping (LiftProtocol.damping)
+        drive_kd, joint_damping = (lift.kd, 0.0) if lift.damping == "drive" else (0.0, lift.kd)
         R, t = fk_numpy(spec, np.zeros(spec.n_joints))
         park = np.array([park_x, 0.0, 0.0])  # the template's root pose; run() sets every world's own
         links = [
@@ -677,8 +679,8 @@ class LiftTest:
             joints.append(tb.add_joint_revolute(
                 links[p], links[k], parent_xform=X_p, child_xform=wp.transform(wp.vec3(*a), wp.quat_identity()),
                 axis=wp.vec3(*spec.joint_axis[k]), limit_lower=float(spec.joint_lower[j]), limit_upper=float(spec.joint_upper[j]),
-                target_ke=lift.kp, target_kd=lift.kd if lift.damping == "drive" else 0.0, effort_limit=lift.torque_limit,
-                armature=lift.armature, damping=lift.kd if lift.damping == "joint" else 0.0, friction=0.0, actuator_mode=newton.JointTargetMode.POSITION, label=f"{label}/{spec.joint_names[j]}",
+                target_ke=lift.kp, target_kd=drive_kd, effort_limit=lift.torque_limit, armature=lift.armature,
+                damping=joint_damping, friction=0.0, actuator_mode=newton.JointTargetMode.POSITION, label=f"{label}/{spec.joint_names[j]}",
             ))
         scfg = self._shape_cfg(group)
         for g in spec.collision:

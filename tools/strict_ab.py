@@ -40,7 +40,7 @@ def main(argv=None) -> int:
 
     wp.config.quiet = True
     base = STRICT_VALIDATION if args.protocol == "strict" else DEFAULT_VALIDATION
-    over, = parse_overrides(args.variant, type(base.lift)) if args.variant != "base" else ({},)
+    over, = parse_overrides(args.variant, type(base.lift))  # "base": none
     cfg = dataclasses.replace(base, lift=dataclasses.replace(base.lift, **over))
     gs = GraspSet.load_npz(args.grasps)
     obj = gs.object_model()
@@ -64,7 +64,7 @@ def tracking(obj, grasps, cfg, device) -> dict:
     import warp as wp
 
     from bimanwarp.hand import HandPair
-    from bimanwarp.validate import LiftTest, PenetrationChecker, _pose_array, contact_squeeze_targets
+    from bimanwarp.validate import LiftTest, PenetrationChecker, _pose_array, closed_targets
 
     hands = HandPair(device=device)
     one = grasps.select(np.arange(1))
@@ -73,13 +73,16 @@ def tracking(obj, grasps, cfg, device) -> dict:
     lift = cfg.lift
     targets = None
     if lift.close_fingers > 0:
-        targets = contact_squeeze_targets(PenetrationChecker(obj, hands, cfg.penetration), pose, lift)
+        targets = closed_targets(PenetrationChecker(obj, hands, cfg.penetration), pose, lift)  # validate()'s squeeze rule dispatch
     cols = np.concatenate(lt.hand_joint_coords)
     steps = max(1, lt.settle_steps) if lt._force is not None else 15
     err_mean, err_max, sat = [], [], []
     # step by step: run() with one control step at a time is not possible (it resets), so re-run growing prefixes
     for k in range(1, steps + 1):
-        lt.run(one, targets=targets, steps=0, settle_steps=k) if lt._force is not None else lt.run(one, targets=targets, steps=k)
+        if lt._force is not None:
+            lt.run(one, targets=targets, steps=0, settle_steps=k)
+        else:
+            lt.run(one, targets=targets, steps=k)
         q = lt.state_0.joint_q.numpy().reshape(lt.n_worlds, -1)[:, cols]
         tq = lt.control.joint_target_q.numpy().reshape(lt.n_worlds, -1)[:, cols]
         e = np.abs(q - tq)
