@@ -483,8 +483,12 @@ def _validation_config(args, obj=None):
         over["squeeze_rule"] = args.squeeze_rule
     if getattr(args, "damping", None):
         over["damping"] = args.damping
+    if getattr(args, "substeps", None) is not None:
+        if not 1 <= args.substeps <= 256:
+            raise BimanwarpError(f"--substeps must be in [1, 256] physics steps per control step, got {args.substeps}")
+        over["substeps"] = args.substeps
     if getattr(args, "contacts", None) == "newton":  # one collision pass per control step (README "Collision pipeline")
-        over.update(contacts="newton", collide_every=lift.substeps, contact_gap=NEWTON_CONTACT_GAP)
+        over.update(contacts="newton", collide_every=over.get("substeps", lift.substeps), contact_gap=NEWTON_CONTACT_GAP)
     if getattr(args, "noslip", None) is not None:
         if not 0 <= args.noslip <= 1000:
             raise BimanwarpError(f"--noslip must be in [0, 1000] sweeps, got {args.noslip}")
@@ -532,10 +536,12 @@ def _run_validation(con, obj, grasps, args, usd_path, npz_path):
     names = ["-x", "+x", "-y", "+y", "-z", "+z"] + [f"r{i}" for i in range(len(s["trial_success_rate"]) - 6)]
     con.print("per-trial hold rate (" + ", ".join(names) + "): " + ", ".join(f"{x:.0%}" for x in s["trial_success_rate"]))
     # which collision pipeline made these verdicts (README "Collision pipeline"; a file without it: MuJoCo-Warp's)
-    # and whether the noslip solver did (0: off, every file without it); where the drives' Kd acted (a file without it: drive)
+    # and whether the noslip solver did (0: off, every file without it); where the drives' Kd acted (a file without it: drive);
+    # the physics substeps per control step (a file without it: 8)
     arrays = {**res.as_arrays(), "valid_contacts": np.full(len(grasps), cfg.lift.contacts),
               "valid_noslip": np.full(len(grasps), int(cfg.lift.noslip_iterations), dtype=np.int32),
-              "valid_damping": np.full(len(grasps), cfg.lift.damping)}
+              "valid_damping": np.full(len(grasps), cfg.lift.damping),
+              "valid_substeps": np.full(len(grasps), int(cfg.lift.substeps), dtype=np.int32)}
     if usd_path is not None:
         write_grasp_arrays(usd_path, {k.replace("valid_", "valid:", 1): v for k, v in arrays.items()})
     if npz_path is not None and npz_path.exists():
@@ -850,6 +856,9 @@ def _add_validation_args(p) -> None:
     p.add_argument("--damping", choices=DAMPING_MODES,
                    help="where the drives' Kd 10 acts: joint = viscous joint damping, outside the 5 N m clamp (default), drive = "
                         "in the drive, clamped with P (README 'Validation in Newton': unconverged at 8 substeps under MuJoCo-Warp 4)")
+    p.add_argument("--substeps", type=int, metavar="N",
+                   help="physics steps per 60 Hz control step (default 16, dt 1.04 ms; 8 = the figures before 2026-12-23, twice as fast "
+                        "but not converged: marginal grasps slide off; README 'Validation in Newton')")
     p.add_argument("--noslip", type=int, metavar="N",
                    help="N noslip sweeps per substep: contact friction re-solved without the soft model's creep (default 0, every "
                         "published figure; 10 holds many more grasps; README 'Friction creep')")

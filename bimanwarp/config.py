@@ -251,11 +251,14 @@ class LiftProtocol:
     gravity: float = 9.8  #: m/s^2
     duration: float = 2.0  #: s (120 control steps at 60 Hz)
     control_hz: float = 60.0
-    #: Physics substeps per control step: dt = 1 / (60 * 8) = 2.08 ms, about MuJoCo's default
-    #: 2 ms; PD with Kp 1000 on the 0.001 kg m^2 armature is stable well beyond this
-    #: (implicitfast integrates the Kd term implicitly). Converged: 8 and 16 substeps agree on
-    #: 97.9 % of 96 demo grasps' verdicts, 4 and 16 on 90.6 % (README, "Validation in Newton").
-    substeps: int = 8
+    #: Physics substeps per control step: dt = 1 / (60 * 16) = 1.04 ms (16 since 2026-12-23; 8 = 2.08 ms
+    #: before, every earlier figure). PD with Kp 1000 on the 0.001 kg m^2 armature is stable at either
+    #: (implicitfast integrates Kd implicitly), but the verdicts are not converged at 8: on the 48 default
+    #: demo grasps (paper protocol) 8 / 16 / 32 substeps pass 31 / 35 / 36, 8 and 32 agree on 89.6 % of the
+    #: verdicts and 16 and 32 on 97.9 %; every grasp that flips holds at the finer step (stick-slip under
+    #: soft contacts: a slow creep turns into a slide at 8), with either damping mode and with multiccd
+    #: contacts too (README "Validation in Newton").
+    substeps: int = 16
     #: Success: object displacement relative to the hands (object frame) below this in every trial (m).
     threshold: float = 0.02
     friction: float = 3.0  #: hands and object (the object's own value is ignored by the protocol)

@@ -567,6 +567,7 @@ PAPER_CVAE = {2500.0: 11.85}  #: the paper's CVAE baseline on the same unseen ob
 #: the LiftProtocol / StrictProtocol fields that decide a verdict's meaning (a dataset's MALA
 #: outcomes are a reference for the DDPM's only when validated with the same ones)
 PROTOCOL_KEYS = ("density", "friction", "gravity", "threshold", "rotation_threshold", "force_per_kg", "duration", "kp", "kd",
+                 "substeps", "control_hz",
                  "contacts", "collide_every", "contact_gap", "hull_vertices", "multiccd", "contact_timeconst",
                  "noslip_iterations", "damping")
 

@@ -34,10 +34,10 @@ MuJoCo world: Newton's default for a multi-world model, the one argument Newton 
 on MuJoCo-Warp on the model's Warp device, CPU included (``use_mujoco_cpu=True`` would simulate
 world 0 only); ``nconmax``/``njmax`` are per world.
 
-Solver choices (numbers in :class:`~bimanwarp.config.LiftProtocol`): 8 substeps per control
-step (dt = 2.08 ms, about MuJoCo's default; on marginal grasps 4 substeps changed the outcome of
-single trials), implicitfast integration, **elliptic** friction cones with ``impratio`` 10 and
-MuJoCo's default contact softness (solref 0.02 s, damping ratio 1). With pyramidal cones and
+Solver choices (numbers in :class:`~bimanwarp.config.LiftProtocol`): 16 substeps per control
+step (dt = 1.04 ms; at 8, about MuJoCo's default 2 ms, marginal grasps slide off that hold at 16
+and 32: the verdicts converge at 16, not at 8), implicitfast integration, **elliptic** friction
+cones with ``impratio`` 10 and MuJoCo's default contact softness (solref 0.02 s, damping ratio 1). With pyramidal cones and
 impratio 1, MuJoCo's soft friction lets a box squeezed 1 mm between two fixed palms (mu = 3)
 creep 9 cm and turn 60 deg in 2 s, which rigid Coulomb friction (and PhysX, the paper's
 simulator) does not do. The hand links feel gravity too (their weight deflects a PD-held
@@ -493,8 +493,10 @@ def _peak(count: wp.array(dtype=wp.int32), peak: wp.array(dtype=int)):
 
 
 def check_contact_settings(lift: LiftProtocol) -> None:
-    """One clear error for LiftProtocol's drive damping (``damping``) and collision settings (``contacts``, ``collide_every``, ``contact_gap``, ``broad_phase``,
-    ``hull_vertices``, ``contact_timeconst``, ``noslip_iterations``)."""
+    """One clear error for LiftProtocol's time step (``substeps``), drive damping (``damping``) and collision settings
+    (``contacts``, ``collide_every``, ``contact_gap``, ``broad_phase``, ``hull_vertices``, ``contact_timeconst``, ``noslip_iterations``)."""
+    if not (isinstance(lift.substeps, int) and 1 <= lift.substeps <= 256):
+        raise BimanwarpError(f"LiftProtocol.substeps must be an integer in [1, 256] physics steps per control step, got {lift.substeps!r}")
     if lift.damping not in DAMPING_MODES:
         raise BimanwarpError(f"LiftProtocol.damping must be one of {', '.join(DAMPING_MODES)}, got {lift.damping!r}")
     if lift.contacts not in CONTACT_PIPELINES:

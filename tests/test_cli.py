@@ -8,6 +8,7 @@ import tarfile
 import numpy as np
 
 from bimanwarp.cli import main
+from bimanwarp.config import DEFAULT_VALIDATION
 
 
 def test_help_and_info(capsys):
@@ -97,6 +98,7 @@ def test_synth_validate_and_validate_cli(tmp_path, capsys, short_lift):
         assert z["valid_contacts"].tolist() == ["mujoco"]  # the pipeline that made the verdicts
         assert z["valid_noslip"].tolist() == [0]  # and the noslip sweeps (off)
         assert z["valid_damping"].tolist() == ["joint"]  # and where Kd acted
+        assert z["valid_substeps"].tolist() == [DEFAULT_VALIDATION.lift.substeps]  # and the time step
     assert "MuJoCo-Warp contacts" in " ".join(text.split()) and "Kd as joint damping" in " ".join(text.split())
     stage = Usd.Stage.Open(str(out))
     prim = stage.GetPrimAtPath(GRASPS_PATH)
@@ -111,7 +113,7 @@ def test_synth_validate_and_validate_cli(tmp_path, capsys, short_lift):
     assert main(["validate", str(out), "--protocol", "strict", "--device", "cpu"]) == 0
     assert "strict protocol" in " ".join(capsys.readouterr().out.split())
     assert main(["validate", str(out), "--contacts", "newton", "--device", "cpu"]) == 0  # Newton's pipeline, said and recorded
-    assert "newton contacts (a collision pass every 8 substeps" in " ".join(capsys.readouterr().out.split())
+    assert f"newton contacts (a collision pass every {DEFAULT_VALIDATION.lift.substeps} substeps" in " ".join(capsys.readouterr().out.split())
     with np.load(out.with_suffix(".npz")) as z:
         assert z["valid_contacts"].tolist() == ["newton"]
     assert list(Usd.Stage.Open(str(out)).GetPrimAtPath(GRASPS_PATH).GetAttribute("bimanwarp:valid:contacts").Get()) == ["newton"]
@@ -125,6 +127,13 @@ def test_synth_validate_and_validate_cli(tmp_path, capsys, short_lift):
     with np.load(out.with_suffix(".npz")) as z:
         assert z["valid_damping"].tolist() == ["drive"]
     assert list(Usd.Stage.Open(str(out)).GetPrimAtPath(GRASPS_PATH).GetAttribute("bimanwarp:valid:damping").Get()) == ["drive"]
+    assert main(["validate", str(out), "--substeps", "8", "--contacts", "newton", "--device", "cpu"]) == 0  # the old time step
+    said = " ".join(capsys.readouterr().out.split())
+    assert "x 8 substeps" in said and "a collision pass every 8 substeps" in said  # said; Newton's pass once per control step
+    with np.load(out.with_suffix(".npz")) as z:
+        assert z["valid_substeps"].tolist() == [8]
+    assert list(Usd.Stage.Open(str(out)).GetPrimAtPath(GRASPS_PATH).GetAttribute("bimanwarp:valid:substeps").Get()) == [8]
+    assert main(["validate", str(out), "--substeps", "0", "--device", "cpu"]) == 2
     # --record N OUT: grasp 0's six trials as time samples (one per control step), the grasp file untouched
     before = out.read_bytes()
     assert main(["validate", str(out), "--record", "0", str(tmp_path / "r.usda"), "--device", "cpu"]) == 0
@@ -235,6 +244,11 @@ def test_contacts_flag_reaches_the_protocol():
     assert (newton.contacts, newton.collide_every, newton.contact_gap, newton.force_per_kg) == ("newton", newton.substeps, 0.002, 10.0)
     synth = _validation_config(build_parser().parse_args(["synth", "--validate", "--contacts", "newton"])).lift
     assert synth.contacts == "newton"
+    # --substeps: the time step, and Newton's one pass per control step follows it (default 16)
+    assert base.substeps == 16 and (cfg("--substeps", "8").substeps, cfg("--substeps", "8").collide_every) == (8, 1)
+    assert (cfg("--substeps", "8", "--contacts", "newton").collide_every, newton.collide_every) == (8, 16)
+    ds = _validation_config(build_parser().parse_args(["dataset", "--validate", "--substeps", "32"])).lift
+    assert ds.substeps == 32
 
 
 def test_record_checks_its_output_before_simulating(tmp_path, monkeypatch, hand_pair):

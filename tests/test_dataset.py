@@ -520,13 +520,15 @@ def test_config_hash_survives_fields_added_at_their_neutral_value():
     def h(v, n=8, bs=None):
         return config_hash(run_config(n, None, 0, bs, DEFAULT, v))
 
-    def drive(v):  # the drives of every dataset before 2026-12-23 (LiftProtocol.damping "drive", its neutral value)
-        return replace(v, lift=replace(v.lift, damping="drive"))
+    def drive(v):  # every dataset before 2026-12-23: drive damping (LiftProtocol.damping's neutral value), 8 substeps
+        return replace(v, lift=replace(v.lift, damping="drive", substeps=8))
 
     assert h(lift_validator(drive(DEFAULT_VALIDATION))) == "af01363ece26afef7e77666addcebb253263009167453c1ea6673454943e0ffe"  # as at b8f3917
     assert h(lift_validator(drive(STRICT_VALIDATION)), 500, 128) == "421888be197dd01324f37bca8564cf2e6f4dc7eec2f6970f7f3cb60e697771fe"
-    # the default's joint damping is another validator: its shards are not those of an older run
+    # the default's joint damping and 16 substeps are other validators: their shards are not those of an older run
     assert h(lift_validator()) != h(lift_validator(drive(DEFAULT_VALIDATION)))
+    eight = replace(DEFAULT_VALIDATION, lift=replace(DEFAULT_VALIDATION.lift, substeps=8))
+    assert len({h(lift_validator()), h(lift_validator(eight)), h(lift_validator(drive(DEFAULT_VALIDATION)))}) == 3
     assert h(None) == "dbec51505bc88339aed25506db0c5f28b6505697df130a061c0845f0a3bf595a"
     for over in (dict(contacts="newton"), dict(hull_vertices=0), dict(multiccd=True), dict(contact_timeconst=0.005),
                  dict(noslip_iterations=10)):
@@ -537,6 +539,7 @@ def test_config_hash_survives_fields_added_at_their_neutral_value():
     assert _protocol_key(old) == _protocol_key(new) != _protocol_key({**new, "contacts": "newton"})
     no_damping = {k: v for k, v in new.items() if k != "damping"}  # a record from before the field: drive damping
     assert _protocol_key(no_damping) == _protocol_key({**new, "damping": "drive"}) != _protocol_key(new)
+    assert _protocol_key({**new, "substeps": 8}) != _protocol_key(new)  # the time step decides verdicts too
 
 
 def test_object_density_validator_lifts_each_object_at_its_own_density(monkeypatch):

@@ -297,11 +297,11 @@ def test_overflow_rebuilds_with_doubled_capacity(box, hand_pair, box_grasps, lif
 
 
 # ----------------------------------------------------------------------------- Newton's collision pipeline
-NEWTON_CONTACTS = replace(CFG, lift=replace(CFG.lift, contacts="newton", collide_every=8, contact_gap=0.002))
+NEWTON_CONTACTS = replace(CFG, lift=replace(CFG.lift, contacts="newton", collide_every=CFG.lift.substeps, contact_gap=0.002))
 
 
 def test_newton_contacts_reused_over_substeps_hold_the_squeeze_and_drop_the_far_hands(box, hand_pair, box_grasps):
-    """contacts="newton", one collision pass per control step (8 substeps): the same verdicts as
+    """contacts="newton", one collision pass per control step (every CFG.lift.substeps substeps): the same verdicts as
     MuJoCo-Warp's own contacts on the two hand-built grasps; the pool's peak is tracked."""
     lt = LiftTest(box, hand_pair, 2, NEWTON_CONTACTS, device="cpu")
     assert lt.pipeline is not None and not lt.solver._use_mujoco_contacts
@@ -309,7 +309,8 @@ def test_newton_contacts_reused_over_substeps_hold_the_squeeze_and_drop_the_far_
     assert r.held[0] and r.success[0] and np.all(r.displacement[0] < CFG.lift.threshold), r.displacement[0]
     assert not r.held[1] and r.reason[1] == "no contact" and np.all(r.displacement[1, [0, 1, 4, 5]] > 10.0)
     assert 0 < int(lt._ncontact_peak.numpy()[0]) < CFG.lift.nconmax * lt.n_worlds
-    assert (r.meta["contacts"], r.meta["collide_every"]) == ("newton", 8) and str(r).endswith("newton contacts (a collision pass every 8 substeps)")
+    assert (r.meta["contacts"], r.meta["collide_every"]) == ("newton", CFG.lift.substeps) and str(r).endswith(
+        f"newton contacts (a collision pass every {CFG.lift.substeps} substeps)")
 
 
 def test_newton_contact_pool_overflow_rebuilds(box, hand_pair, box_grasps):
@@ -376,6 +377,8 @@ def test_noslip_reaches_mujoco_warp_and_stops_the_soft_models_friction_creep(box
 @pytest.mark.parametrize("over, match", [
     (dict(contacts="physx"), "contacts must be one of mujoco, newton"),
     (dict(damping="passive"), "damping must be one of drive, joint"),
+    (dict(substeps=0), "substeps must be an integer in"),
+    (dict(substeps=4.5), "substeps must be an integer in"),
     (dict(contacts="newton", broad_phase="bvh"), "broad_phase must be one of"),
     (dict(contacts="newton", collide_every=3), "divisor of substeps"),
     (dict(contacts="newton", contact_gap=-0.001), "contact_gap must be in"),

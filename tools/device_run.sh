@@ -7,7 +7,7 @@
 #   quality2                   -> 1024 demo grasps of the paper's plain run (--steps 10000 --oversample 1)
 #   fc2                        -> 1024 demo grasps with --weight fc=2 (defaults otherwise), both protocols: README item 7
 #   validate                   -> #4 figures (paper + strict protocol on the demo grasps, bench_validate)
-#   vsub4                      -> bench_validate on the demo grasps with 4 physics substeps instead of 8 (speed vs outcome)
+#   vsub4                      -> bench_validate on the demo grasps with 4 physics substeps instead of the default 16 (speed vs outcome)
 #   vfast                      -> bench_validate with 20 / 10 solver (line-search) iterations instead of 50 / 25 (same 48 CPU verdicts)
 #   q4                         -> 1024 demo grasps with --oversample 4 (best 1024 of 4096 chains), both protocols
 #   strictq4                   -> strict protocol (current squeeze rule) on the 1,024 --oversample 4 demo grasps
@@ -68,7 +68,7 @@ for what in "$@"; do
                timeout ${T_VAL0:-240} $PY -m bimanwarp.cli validate "$work/q4_strict.npz" --device cuda --protocol strict > "$out/validate_strict_q4_contact.log" 2>&1
                timeout ${T_VAL:-150} $PY -m bimanwarp.cli validate "$work/q4_strict_old.npz" --device cuda --protocol strict --squeeze-rule joint --target-ramp 0 > "$out/validate_strict_q4_joint.log" 2>&1 ;;
     vsweep)    g=$work/demo/demo_grasps.npz; [ -f "$g" ] || g=$(ls $PWD/.devstage/run/demo_grasps.npz 2>/dev/null)
-               v=(); IFS=";" read -ra vs <<< "${VARIANTS:-base;contacts=newton,collide_every=8,contact_gap=0.002;noslip_iterations=10;contacts=newton;jacobian=dense}"
+               v=(); IFS=";" read -ra vs <<< "${VARIANTS:-base;contacts=newton,collide_every=16,contact_gap=0.002;noslip_iterations=10;contacts=newton;jacobian=dense}"
                for x in "${vs[@]}"; do v+=(--variant "$x"); done
                timeout ${T_BVAL:-240} $PY tools/bench_validate.py --grasps "$g" --batch ${VSUB_BATCH:-2000} "${v[@]}" --profile ${VPROF:-2} 2> "$out/bench_validate_sweep.err" | tail -n 1 > "$out/bench_validate_sweep.json" ;;  # stdout also holds MuJoCo-Warp's overflow prints
     fc2)       timeout ${T_QUALITY:-150} $PY -m bimanwarp.cli synth --batch "${QUALITY_BATCH:-1024}" --device cuda --weight fc=2 --validate --out "$work/demo_$what/demo_grasps.usdc" > "$out/quality_$what.log" 2>&1

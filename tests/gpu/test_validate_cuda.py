@@ -12,7 +12,7 @@ import warp as wp
 pytestmark = pytest.mark.skipif(wp.get_cuda_device_count() == 0, reason="needs a CUDA device")
 
 
-@pytest.mark.parametrize("over", [dict(), dict(contacts="newton", collide_every=8, contact_gap=0.002), dict(noslip_iterations=10)])
+@pytest.mark.parametrize("over", [dict(), dict(contacts="newton", collide_every=16, contact_gap=0.002), dict(noslip_iterations=10)])
 def test_palm_squeeze_holds_and_far_hands_fail_under_the_graph(over):
     import trimesh
 
