@@ -304,7 +304,7 @@ def test_ddpm_evaluation_on_held_out_objects(tmp_path, hands, capsys, monkeypatc
         X.run_ddpm_eval(tmp_path / "ck", tmp_path / "ds", out_dir=tmp_path / "res", **kw)
     seeds.clear()
     monkeypatch.setattr(S, "sample_grasps", lambda obj, *a, **k: seeds.append((obj.name, k["seed"])) or real(obj, *a, **k))
-    t_res = X.run_ddpm_eval(tmp_path / "ck", tmp_path / "ds", out_dir=tmp_path / "res", **kw)
+    X.run_ddpm_eval(tmp_path / "ck", tmp_path / "ds", out_dir=tmp_path / "res", **kw)
     assert [n for n, _ in seeds] == [both[1]]
     t_two = X.run_ddpm_eval(tmp_path / "ck", tmp_path / "ds", out_dir=tmp_path / "two", **kw)
     assert [n for n, _ in seeds] == [both[1]]  # "two" finished above: nothing sampled again
