@@ -237,3 +237,6 @@ def test_strict_ab_tool_runs_on_cpu(tmp_path, hand_pair, box, box_grasps):
     t = res["tracking"]
     assert len(t["mean_abs_err"]) == len(t["max_abs_err"]) == len(t["at_torque_limit"]) == 3  # 0.05 s at 60 Hz
     assert all(0 <= a <= b < 0.5 for a, b in zip(t["mean_abs_err"], t["max_abs_err"]))
+    assert res["start"] == 0
+    bad = subprocess.run([sys.executable, str(tool), str(f), "--start", "2", "--device", "cpu"], capture_output=True, text=True, timeout=600)
+    assert bad.returncode != 0 and "--start must be in [0, 2)" in bad.stderr

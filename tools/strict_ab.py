@@ -22,6 +22,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("grasps", help="a .npz written by synth/sample")
     ap.add_argument("--n", type=int, default=24, help="the first N grasps (default 24)")
+    ap.add_argument("--start", type=int, default=0, help="skip the first START grasps (then --n of the rest)")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--protocol", choices=("paper", "strict"), default="strict")
     ap.add_argument("--variant", default="base", metavar="KEY=VALUE[,KEY=VALUE]", help="LiftProtocol overrides")
@@ -44,12 +45,14 @@ def main(argv=None) -> int:
     cfg = dataclasses.replace(base, lift=dataclasses.replace(base.lift, **over))
     gs = GraspSet.load_npz(args.grasps)
     obj = gs.object_model()
-    sub = gs.select(np.arange(min(args.n, len(gs))))
+    if not 0 <= args.start < len(gs):
+        raise SystemExit(f"--start must be in [0, {len(gs)}), got {args.start}")
+    sub = gs.select(np.arange(args.start, min(args.start + args.n, len(gs))))
     t0 = time.perf_counter()
     res = validate(obj, sub, cfg=cfg, device=args.device)
     out = {
         "newton": newton.__version__, "mujoco_warp": getattr(mujoco_warp, "__version__", "?"), "protocol": args.protocol,
-        "variant": over, "n": len(sub), "passed": int(res.success.sum()), "success": res.success.astype(int).tolist(),
+        "variant": over, "start": args.start, "n": len(sub), "passed": int(res.success.sum()), "success": res.success.astype(int).tolist(),
         "failures": res.summary()["failures"], "seconds": round(time.perf_counter() - t0, 1),
         "max_displacement_mm": np.round(1000 * res.displacement.max(axis=1), 1).tolist(),
     }
