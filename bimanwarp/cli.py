@@ -483,9 +483,7 @@ def _validation_config(args, obj=None):
         over["squeeze_rule"] = args.squeeze_rule
     if getattr(args, "damping", None):
         over["damping"] = args.damping
-    if getattr(args, "substeps", None) is not None:
-        if not 1 <= args.substeps <= 256:
-            raise BimanwarpError(f"--substeps must be in [1, 256] physics steps per control step, got {args.substeps}")
+    if getattr(args, "substeps", None) is not None:  # its bounds: check_contact_settings below
         over["substeps"] = args.substeps
     if getattr(args, "contacts", None) == "newton":  # one collision pass per control step (README "Collision pipeline")
         over.update(contacts="newton", collide_every=over.get("substeps", lift.substeps), contact_gap=NEWTON_CONTACT_GAP)

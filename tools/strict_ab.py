@@ -1,4 +1,4 @@
-"""Strict (or paper) protocol on the first N grasps of a file, with LiftProtocol overrides: prints one JSON line.
+"""Strict (or paper) protocol on N grasps of a file (the first, or from --start), with LiftProtocol overrides: prints one JSON line.
 
 Used for A/B runs across simulator stacks: run the same command under two PYTHONPATHs (e.g. an older
 newton / mujoco-warp installed with ``pip install --no-deps --target DIR``) and compare the per-grasp
@@ -64,8 +64,6 @@ def main(argv=None) -> int:
 
 def tracking(obj, grasps, cfg, device) -> dict:
     """The first grasp's six worlds: |q - target| of the hand joints after each of the settle steps."""
-    import warp as wp
-
     from bimanwarp.hand import HandPair
     from bimanwarp.validate import LiftTest, PenetrationChecker, _pose_array, closed_targets
 
@@ -93,7 +91,6 @@ def tracking(obj, grasps, cfg, device) -> dict:
         err_mean.append(float(e.mean()))
         err_max.append(float(e.max()))
         sat.append(int((np.abs(f) >= lift.torque_limit * 0.999).sum()))
-    wp.synchronize()
     return {"mean_abs_err": np.round(err_mean, 5).tolist(), "max_abs_err": np.round(err_max, 4).tolist(), "at_torque_limit": sat}
 
 
