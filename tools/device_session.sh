@@ -9,7 +9,9 @@
 #           DS_PROCS processes, merged, packed into OUT/ds/dataset.tar.xz), 1,024 demo grasps (OUT/q), and
 #           `experiment density` then `baselines` (SWEEP_FIRST / SWEEP_SECOND; library:EXP_OBJECTS x EXP_GRASPS at 0.2 m, OUT/exp*)
 #   call 4  no carry                                                       tools/device_session.sh call4
-#           (TRAIN=0: only the sweeps, which resume, with tests/gpu beside them)
+#           (TRAIN=0: only the sweeps, which resume, with tests/gpu beside them; VS4_BATCH=8000: the lift test timed
+#           first, alone, at those grasp counts, T_VS4 s, VS4_VARIANTS)
+#           call 3's options: VS_FIRST=0 skips its timing; Q_MAX / EXP_MAX cap the quality run / first sweep (200 / 330 s)
 #           the dataset's remaining objects (resumes), then train-ddpm (batch 1,024, cosine 1e-3 -> 1e-5 over
 #           NSTEPS, the minutes left), twice side by side: model A (defaults) and model B (DDPM_B, default the
 #           1,024-wide denoiser; "" = none), and model C, the CVAE baseline (DDPM_C), beside the
@@ -56,7 +58,7 @@ case $step in
     # VS_BATCH: the grasp counts timed (comma-separated; "1000,8000" with VS_VARIANTS=base: #4's two figures)
     [ "${VS_FIRST:-1}" = 1 ] && env OUT=$O/v0 VSUB_BATCH=${VS_BATCH:-1000} T_BVAL=${T_VS:-240} VPROF=0 \
       VARIANTS="${VS_VARIANTS:-base;substeps=8;contacts=newton,collide_every=16,contact_gap=0.002}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
-    tq=$(cap 480 200); te=$(cap 420 330); td=$(left 520)
+    tq=$(cap 480 ${Q_MAX:-200}); te=$(cap 420 ${EXP_MAX:-330}); td=$(left 520)
     # Q_STEP: which 1,024 demo grasps (device_run.sh quality = the defaults; q4 = --oversample 4, both protocols)
     [ "$tq" -gt 30 ] && ( env OUT=$O/q T_QUALITY=$tq tools/device_run.sh ${Q_STEP:-quality} >> $O/session.txt 2>&1 ) &
     [ "$te" -gt 30 ] && ( env OUT=$O/exp T_EXP=$te "${EX[@]}" tools/device_run.sh $SW1 >> $O/session.txt 2>&1
@@ -67,6 +69,9 @@ case $step in
   call4)
     n=$(python3 -c "import json;print(len(json.load(open('/tmp/bw/ds/manifest.json'))['objects']))" 2>/dev/null || echo 0)
     echo "dataset objects before: $n"
+    # VS4_BATCH: the lift test timed first, alone on the GPU, at these grasp counts (the kernels call 3 compiled are cached)
+    [ -n "${VS4_BATCH:-}" ] && env OUT=$O/v4 VSUB_BATCH=$VS4_BATCH T_BVAL=${T_VS4:-200} VPROF=0 \
+      VARIANTS="${VS4_VARIANTS:-base}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
     [ "$n" -lt "${DS_OBJECTS:-100}" ] && env OUT=$O/ds T_DATA=${T_DS4:-150} "${DS[@]}" tools/device_run.sh dspar pack >> $O/session.txt 2>&1
     # one device_run.sh call per sweep: each gets what is left (one call with both gave each step the whole budget, and
     # call 4 ran past the tool's 600 s on 2026-12-21)
