@@ -70,8 +70,8 @@ captured CUDA graph reads the same buffers). Success of a trial: displacement < 
 **Capacities**: contacts and constraint rows beyond ``LiftProtocol.nconmax`` / ``njmax`` per
 world are dropped by MuJoCo-Warp without an error (it only prints). :meth:`LiftTest.run` reads
 the solver's per-world overflow bits (``["overflow"]``, :data:`CAPACITY_OVERFLOW`) and
-:func:`validate` rebuilds that chunk's model with both doubled (at most
-:data:`MAX_CAPACITY_REBUILDS` times; ``meta["capacity_rebuilds"]``) or raises, so no verdict
+:func:`validate` re-runs the grasps that overflowed, only those, in a model with both doubled (at most
+:data:`MAX_CAPACITY_REBUILDS` doublings; ``meta["capacity_rebuilds"]``, ``["capacity_reruns"]``) or raises, so no verdict
 comes from a world that lost contacts. MuJoCo-Warp sizes its buffers to at least the
 template world's own contacts, so the template parks the hands away from the object
 (:data:`TEMPLATE_PARK_X`). (It also floors the solver tolerance at 1e-6 in float32.)
@@ -869,23 +869,47 @@ class LiftTest:
         return out
 
 
+#: :meth:`LiftTest.run`'s outputs with one row per grasp (what a re-run of some grasps replaces)
+_PER_GRASP_KEYS = ("displacement", "rotation", "final_q", "overflow", "settle_displacement", "settle_rotation")
+
+
 def _run_with_capacity(lift_test: LiftTest, part, targets, rebuilds: int = 0, **run_kw) -> tuple[dict, LiftTest, int]:
-    """``lift_test.run``, rebuilt with nconmax and njmax doubled while the solver reports dropped
-    contacts or rows (:data:`CAPACITY_OVERFLOW`), at most :data:`MAX_CAPACITY_REBUILDS` doublings
-    counted in ``rebuilds`` over the caller's runs. Returns (result, the LiftTest that made it, rebuilds)."""
+    """``lift_test.run``, then the grasps whose worlds report dropped contacts or rows
+    (:data:`CAPACITY_OVERFLOW`) run again -- only those, in a model of their own with nconmax and
+    njmax doubled, at most :data:`MAX_CAPACITY_REBUILDS` doublings -- and their results replace
+    the first run's (one world of 48,000 that overflows costs a small re-run, not the chunk).
+    Returns (result, ``lift_test`` itself for the next chunk, ``rebuilds`` + the re-runs made);
+    the result's ``"capacity"`` is the largest (nconmax, njmax) used and ``"reruns"`` the grasps
+    re-run, where any were."""
     r = lift_test.run(part, targets=targets, **run_kw)
-    while r["overflow"].any():  # dropped contacts or rows: the verdicts would be wrong
-        lt = lift_test.lift
-        if rebuilds == MAX_CAPACITY_REBUILDS:
+    lt, level, record = lift_test.lift, lift_test, run_kw.pop("record", None)
+    bad = r["overflow"].any(axis=1)
+    while bad.any():  # dropped contacts or rows: those grasps' verdicts would be wrong
+        if level.lift.nconmax >= lt.nconmax << MAX_CAPACITY_REBUILDS:
             pool = "Newton's contact pool or " if lt.contacts == "newton" else ""
             raise BimanwarpError(
                 f"lift test: {pool}MuJoCo-Warp's contact/constraint buffers overflowed (OverflowType bits {int(np.bitwise_or.reduce(r['overflow'].ravel()))}) "
-                f"in {int((r['overflow'] != 0).any(axis=1).sum())} of {len(r['overflow'])} grasps even at nconmax {lt.nconmax} / njmax {lt.njmax} per world; "
+                f"in {int(bad.sum())} of {len(bad)} grasps even at nconmax {level.lift.nconmax} / njmax {level.lift.njmax} per world; "
                 "raise LiftProtocol.nconmax / njmax")
         rebuilds += 1
-        bigger = replace(lift_test.cfg, lift=replace(lt, nconmax=2 * lt.nconmax, njmax=2 * lt.njmax))
-        lift_test = LiftTest(lift_test.obj, lift_test.hands, lift_test.n_grasps, bigger, device=lift_test.device, parts=lift_test.parts)
-        r = lift_test.run(part, targets=targets, **run_kw)
+        idx = np.flatnonzero(bad)
+        bigger = replace(level.cfg, lift=replace(level.lift, nconmax=2 * level.lift.nconmax, njmax=2 * level.lift.njmax))
+        level = LiftTest(lift_test.obj, lift_test.hands, len(idx), bigger, device=lift_test.device, parts=lift_test.parts)
+        kw = dict(run_kw)
+        if record is not None:  # the recorded grasps among those re-run, by their place in idx
+            rec = np.asarray(record, dtype=np.int64).reshape(-1)
+            again = np.flatnonzero(bad[rec])
+            kw["record"] = np.searchsorted(idx, rec[again])
+        rr = level.run(np.asarray(part)[idx], targets=None if targets is None else np.asarray(targets)[idx], **kw)
+        for k in _PER_GRASP_KEYS:
+            if k in r:
+                r[k][idx] = rr[k]
+        if record is not None and len(again):
+            r["trajectory"][:, again] = rr["trajectory"]
+        r["seconds"] += rr["seconds"]
+        r["capacity"] = (int(level.lift.nconmax), int(level.lift.njmax))
+        r["reruns"] = r.get("reruns", 0) + len(idx)
+        bad = r["overflow"].any(axis=1)
     return r, lift_test, rebuilds
 
 
@@ -947,8 +971,8 @@ class ValidationResult:
     def __str__(self) -> str:
         s = self.summary()
         f = s["failures"]
-        grown = (f"; solver buffers grown to nconmax {s['nconmax']} / njmax {s['njmax']} per world after an overflow"
-                 if s.get("capacity_rebuilds") else "")
+        grown = (f"; {s['capacity_reruns']} grasp{'' if s.get('capacity_reruns') == 1 else 's'} re-run with solver buffers grown to nconmax {s['nconmax']} / njmax {s['njmax']} "
+                 "per world after an overflow" if s.get("capacity_rebuilds") else "")
         # a pipeline other than the default: not comparable with the default's figures, so say so
         pipeline = f"; {s['contacts']} contacts (a collision pass every {s['collide_every']} substeps)" if "contacts" in s else ""
         pipeline += f"; noslip {s['noslip_iterations']} (no friction creep)" if "noslip_iterations" in s else ""
@@ -1007,7 +1031,7 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
     sim = np.flatnonzero(ok_pen) if skip_penetrating else np.arange(B)
     S = len(sim)
     chunk = lift_test.n_grasps if lift_test is not None else max(1, min(max(S, 1), cfg.lift.max_worlds // T))
-    t_sim, rebuilds = 0.0, 0
+    t_sim, rebuilds, reruns, capacity = 0.0, 0, 0, (0, 0)
     t0 = time.perf_counter()
     for s in range(0, S, chunk):
         rows = sim[s : s + chunk]
@@ -1016,6 +1040,9 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
             lift_test = LiftTest(obj, hands, len(part), cfg, device=hands.device)
         targets = closed_targets(checker, part, cfg.lift) if cfg.lift.close_fingers > 0 else None
         r, lift_test, rebuilds = _run_with_capacity(lift_test, part, targets, rebuilds)
+        if "capacity" in r:
+            capacity = max(capacity, r["capacity"])
+            reruns += r["reruns"]
         disp[rows], rot[rows] = r["displacement"], r["rotation"]
         t_sim += r["seconds"]
         if callback is not None:
@@ -1029,7 +1056,7 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
     if S < B:
         meta.update(not_simulated=int(B - S))
     if rebuilds:
-        meta.update(capacity_rebuilds=rebuilds, nconmax=int(lift_test.lift.nconmax), njmax=int(lift_test.lift.njmax))
+        meta.update(capacity_rebuilds=rebuilds, capacity_reruns=reruns, nconmax=capacity[0], njmax=capacity[1])
     if cfg.lift.contacts != "mujoco":  # the default pipeline is not named (every earlier file has none)
         meta.update(contacts=cfg.lift.contacts, collide_every=int(cfg.lift.collide_every), contact_gap_m=float(cfg.lift.contact_gap))
     if cfg.lift.noslip_iterations:  # likewise: off in every earlier file

@@ -282,8 +282,8 @@ def test_overflow_rebuilds_with_doubled_capacity(box, hand_pair, box_grasps, lif
     assert "capacity_rebuilds" not in clean.meta
     small = replace(short, lift=replace(short.lift, nconmax=8, njmax=40))  # contacts and rows dropped
     r = validate(box, box_grasps, hand_pair, small, device="cpu")
-    assert (r.meta["capacity_rebuilds"], r.meta["nconmax"], r.meta["njmax"]) == (1, 16, 80)
-    assert str(r).endswith("solver buffers grown to nconmax 16 / njmax 80 per world after an overflow")
+    assert (r.meta["capacity_rebuilds"], r.meta["capacity_reruns"], r.meta["nconmax"], r.meta["njmax"]) == (1, 1, 16, 80)
+    assert str(r).endswith("1 grasp re-run with solver buffers grown to nconmax 16 / njmax 80 per world after an overflow")
     assert "grown" not in str(clean)
     np.testing.assert_allclose(r.displacement, clean.displacement, atol=1e-6)  # the rebuilt model's physics
     from bimanwarp.validate import record_grasp  # the recorder runs through the same check
@@ -294,6 +294,25 @@ def test_overflow_rebuilds_with_doubled_capacity(box, hand_pair, box_grasps, lif
     tiny = replace(short, lift=replace(short.lift, nconmax=1, njmax=4))  # still too small after two doublings
     with pytest.raises(BimanwarpError, match="overflowed .* in 2 of 2 grasps even at nconmax 4 / njmax 16"):
         validate(box, box_grasps, hand_pair, tiny, device="cpu")
+
+
+def test_overflow_reruns_only_the_grasps_that_overflowed(box, hand_pair, box_grasps):
+    """The squeeze grasp (0) overflows nconmax 8 / njmax 40, the far hands (1) do not: only grasp 0 runs again, at
+    16 / 80, and both grasps' motion -- recorded trajectories included -- is a clean run's."""
+    from bimanwarp.validate import _run_with_capacity
+
+    short = replace(CFG, lift=replace(CFG.lift, duration=3 / CFG.lift.control_hz))
+    small = replace(short, lift=replace(short.lift, nconmax=8, njmax=40))
+    clean = LiftTest(box, hand_pair, 2, short, device="cpu").run(box_grasps, record=[1, 0])
+    lt = LiftTest(box, hand_pair, 2, small, device="cpu")
+    r, same, rebuilds = _run_with_capacity(lt, box_grasps, None, record=[1, 0])
+    assert same is lt and rebuilds == 1 and r["reruns"] == 1 and r["capacity"] == (16, 80)
+    assert not r["overflow"].any()
+    np.testing.assert_allclose(r["displacement"], clean["displacement"], atol=1e-6)
+    np.testing.assert_allclose(r["trajectory"], clean["trajectory"], atol=1e-6)
+    first = lt.run(box_grasps, record=[1, 0])  # the small model's own run: grasp 1 as clean, grasp 0 not
+    assert first["overflow"][0].any() and not first["overflow"][1].any()
+    np.testing.assert_array_equal(r["trajectory"][:, 0], first["trajectory"][:, 0])
 
 
 # ----------------------------------------------------------------------------- Newton's collision pipeline
