@@ -57,7 +57,7 @@ case $step in
     # MuJoCo-Warp's kernels for the jobs below.
     # VS_BATCH: the grasp counts timed (comma-separated; "1000,8000" with VS_VARIANTS=base: #4's two figures)
     [ "${VS_FIRST:-1}" = 1 ] && env OUT=$O/v0 VSUB_BATCH=${VS_BATCH:-1000} T_BVAL=${T_VS:-240} VPROF=0 \
-      VARIANTS="${VS_VARIANTS:-base;njmax=128,nconmax=64;njmax=96,nconmax=48;contacts=newton,collide_every=16,contact_gap=0.002}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
+      VARIANTS="${VS_VARIANTS:-base;njmax=128,nconmax=64;njmax=96,nconmax=64;contacts=newton,collide_every=16,contact_gap=0.002}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
     tq=$(cap 480 ${Q_MAX:-200}); te=$(cap 420 ${EXP_MAX:-330}); td=$(left 520)
     # Q_STEP: which 1,024 demo grasps (device_run.sh quality = the defaults; q4 = --oversample 4, both protocols)
     [ "$tq" -gt 30 ] && ( env OUT=$O/q T_QUALITY=$tq tools/device_run.sh ${Q_STEP:-quality} >> $O/session.txt 2>&1 ) &
