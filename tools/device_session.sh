@@ -3,6 +3,10 @@
 # 30 s after a call ends). Prepare on the CPU machine first: tools/device_stage.sh. Then:
 #   call 1  carry [".devstage/site.part00"]                               tools/device_session.sh call1
 #   call 2  carry [".devstage/site.part01", ".whl"]                       tools/device_session.sh call2
+#   call wc carry [".devstage/wcache"]   (only if an earlier session brought Warp's kernel cache back; any time before call 3)
+#                                                                          tools/device_session.sh callwc
+#           puts the CUDA kernels an earlier machine compiled (MuJoCo-Warp's, Newton's, ours: ~200 s of compilation on a
+#           fresh machine) into Warp's cache; Warp checks each module's hash, so a stale entry is only recompiled
 #   call 3  carry [".whl2", ".devstage/warp-clang.so.xz", ".devstage/cache", ".devstage/run"]
 #                                                                          tools/device_session.sh call3
 #           unpack + install; the lift test's contact pipelines timed alone (#4, OUT/v0); then side by side on the one GPU: the dataset (library:DS_OBJECTS x DS_GRASPS,
@@ -109,12 +113,21 @@ case $step in
     # sampling speed with the better model (B; #6's bench_sample was last timed with the library:20 model), then the sweep
     l=$(cap 560 120); [ -f /tmp/bw/ckpt_b/last.pt ] && [ "$l" -gt 60 ] && env OUT=$O/s DDPM_CKPT=/tmp/bw/ckpt_b T_SAMPLE=$l tools/device_run.sh sample >> $O/session.txt 2>&1
     l=$(left 560); [ "$l" -gt 90 ] && env OUT=$O/v VSUB_BATCH=1000 T_BVAL=$l VPROF=2 tools/device_run.sh vsweep >> $O/session.txt 2>&1 ;;
+  callwc)
+    mkdir -p /root/.cache/warp && cat .devstage/wcache/wcache.tar.xz.part* | xz -dc | tar -x -C /root/.cache/warp && du -sh /root/.cache/warp ;;
   *) echo "unknown step $step" >&2; exit 2 ;;
 esac
+# WCACHE=1 (call 4's default): Warp's kernel cache back as <= 3 parts of 15 MB (OUT/wc/; the tool's files are at most
+# 16 MiB each); here: mkdir -p .devstage/wcache && cp <files_at>/wc/wcache.tar.xz.part* .devstage/wcache/, then `callwc`
+if [ "${WCACHE:-$([ "$step" = call4 ] && echo 1 || echo 0)}" = 1 ] && [ -d /root/.cache/warp ] && [ "$(left 570)" -gt 0 ]; then
+  tar -C /root/.cache/warp -cf - . | xz -T0 -6 > /tmp/wcache.tar.xz
+  sz=$(stat -c %s /tmp/wcache.tar.xz); echo "warp kernel cache: $(du -sh /root/.cache/warp | cut -f1) -> $sz bytes (xz)"
+  if [ "$sz" -le 45000000 ]; then mkdir -p "$O/wc" && split -b 15000000 -d /tmp/wcache.tar.xz "$O/wc/wcache.tar.xz.part"; fi
+fi
 echo "$step: $(left 0 | tr -d -) s"
 # the tool brings back at most 8 files (2026-12-21: call 4's train logs and model, call 5's work files were left out): every
 # file under 4 MB (logs, CSV, PNG, JSON, grasp sets, work files) goes into one bundle.tgz; larger ones (model .pt, a big
 # dataset archive) and session.txt stay apart
-(cd "$O" && find . -type f -size -4M ! -name session.txt ! -name bundle.tgz -print0 > /tmp/bw_bundle.lst &&
+(cd "$O" && find . -type f -size -4M ! -name session.txt ! -name bundle.tgz ! -path './wc/*' -print0 > /tmp/bw_bundle.lst &&
  [ -s /tmp/bw_bundle.lst ] && tar -czf bundle.tgz --null -T /tmp/bw_bundle.lst && xargs -0 rm -f < /tmp/bw_bundle.lst)
 tail -n 60 "$O"/session.txt 2>/dev/null
