@@ -878,11 +878,12 @@ def _run_with_capacity(lift_test: LiftTest, part, targets, rebuilds: int = 0, **
     (:data:`CAPACITY_OVERFLOW`) run again -- only those, in a model of their own with nconmax and
     njmax doubled, at most :data:`MAX_CAPACITY_REBUILDS` doublings -- and their results replace
     the first run's (one world of 48,000 that overflows costs a small re-run, not the chunk).
-    Returns (result, ``lift_test`` itself for the next chunk, ``rebuilds`` + the re-runs made);
-    the result's ``"capacity"`` is the largest (nconmax, njmax) used and ``"reruns"`` the grasps
-    re-run, where any were."""
+    Where most of the grasps overflowed, the bigger model is built at ``lift_test``'s full size and
+    returned for the next chunks (their grasps would overflow the same); else ``lift_test`` itself.
+    Returns (result, that LiftTest, ``rebuilds`` + the re-runs made); the result's ``"capacity"`` is
+    the largest (nconmax, njmax) used and ``"reruns"`` the grasps re-run, where any were."""
     r = lift_test.run(part, targets=targets, **run_kw)
-    lt, level, record = lift_test.lift, lift_test, run_kw.pop("record", None)
+    lt, level, keep, record = lift_test.lift, lift_test, lift_test, run_kw.pop("record", None)
     bad = r["overflow"].any(axis=1)
     while bad.any():  # dropped contacts or rows: those grasps' verdicts would be wrong
         if level.lift.nconmax >= lt.nconmax << MAX_CAPACITY_REBUILDS:
@@ -894,7 +895,11 @@ def _run_with_capacity(lift_test: LiftTest, part, targets, rebuilds: int = 0, **
         rebuilds += 1
         idx = np.flatnonzero(bad)
         bigger = replace(level.cfg, lift=replace(level.lift, nconmax=2 * level.lift.nconmax, njmax=2 * level.lift.njmax))
-        level = LiftTest(lift_test.obj, lift_test.hands, len(idx), bigger, device=lift_test.device, parts=lift_test.parts)
+        full = 2 * len(idx) > lift_test.n_grasps
+        level = LiftTest(lift_test.obj, lift_test.hands, lift_test.n_grasps if full else len(idx), bigger,
+                         device=lift_test.device, parts=lift_test.parts)
+        if full:
+            keep = level
         kw = dict(run_kw)
         if record is not None:  # the recorded grasps among those re-run, by their place in idx
             rec = np.asarray(record, dtype=np.int64).reshape(-1)
@@ -910,7 +915,7 @@ def _run_with_capacity(lift_test: LiftTest, part, targets, rebuilds: int = 0, **
         r["capacity"] = (int(level.lift.nconmax), int(level.lift.njmax))
         r["reruns"] = r.get("reruns", 0) + len(idx)
         bad = r["overflow"].any(axis=1)
-    return r, lift_test, rebuilds
+    return r, keep, rebuilds
 
 
 # ----------------------------------------------------------------------------- results

@@ -313,6 +313,11 @@ def test_overflow_reruns_only_the_grasps_that_overflowed(box, hand_pair, box_gra
     first = lt.run(box_grasps, record=[1, 0])  # the small model's own run: grasp 1 as clean, grasp 0 not
     assert first["overflow"][0].any() and not first["overflow"][1].any()
     np.testing.assert_array_equal(r["trajectory"][:, 0], first["trajectory"][:, 0])
+    # all of a chunk overflowed: the bigger model, at the full size, serves the next chunks
+    one = LiftTest(box, hand_pair, 1, small, device="cpu")
+    r1, kept, _ = _run_with_capacity(one, box_grasps[:1], None)
+    assert kept is not one and kept.n_grasps == 1 and (kept.lift.nconmax, kept.lift.njmax) == (16, 80)
+    np.testing.assert_allclose(r1["displacement"], clean["displacement"][:1], atol=1e-6)
 
 
 # ----------------------------------------------------------------------------- Newton's collision pipeline
