@@ -471,3 +471,10 @@ def test_bench_validate_tool_runs_on_cpu(tmp_path, hand_pair, box):
     bad = subprocess.run([sys.executable, str(tool), "--device", "cpu", "--grasps", str(f), "--variant", "threshold=0.1"],
                          capture_output=True, text=True, timeout=300)
     assert bad.returncode != 0 and "DecompositionConfig.threshold" in bad.stderr  # two classes' field: named which
+    # --chunk: one model of 2 grasps reused for a batch of 3 (two chunks); the world-steps count all 3 grasps' worlds
+    out = subprocess.run([sys.executable, str(tool), "--device", "cpu", "--grasps", str(f), "--batch", "3", "--chunk", "2",
+                          "--steps", "2"], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    (c,) = json.loads(out.stdout.strip().splitlines()[-1])["results"]
+    assert (c["batch"], c["chunk"], c["worlds"]) == (3, 2, 12) and c["success_rate"] == a["success_rate"]
+    assert c["world_steps_per_s"] == pytest.approx(3 * 6 * 2 * CFG.lift.substeps / c["sim_s"])

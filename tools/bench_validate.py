@@ -66,8 +66,13 @@ def main(argv=None) -> int:
     ap.add_argument("--close-fingers", type=float, default=None, help="override LiftProtocol.close_fingers (rad)")
     ap.add_argument("--variant", action="append", default=None, metavar="KEY=VALUE[,KEY=VALUE]",
                     help="LiftProtocol / DecompositionConfig overrides to time in turn ('base' = none); repeatable")
+    ap.add_argument("--chunk", type=int, default=None, metavar="N",
+                    help="one model of N grasps (6N worlds), reused over the batch in chunks of N (default: the whole batch in one); "
+                         "grasps_per_s_incl_build then tells what one build over several chunks gives")
     ap.add_argument("--profile", type=int, default=0, metavar="N", help="CUDA: per-kernel ms per control step over N steps")
     args = ap.parse_args(argv)
+    if args.chunk is not None and args.chunk < 1:
+        raise SystemExit(f"--chunk must be >= 1, got {args.chunk}")
 
     from bimanwarp.device import quiet_warp, resolve_device
 
@@ -133,10 +138,10 @@ def main(argv=None) -> int:
                 pieces[key] = convex_decomposition(obj, vcfg.decomposition)
                 print(json.dumps({"decomposition": dover, "convex_parts": len(pieces[key]), "s": time.perf_counter() - t0}), file=sys.stderr, flush=True)
             t0 = time.perf_counter()
-            lift = LiftTest(obj, hands, B, vcfg, device=device, parts=pieces[key])
+            lift = LiftTest(obj, hands, min(B, args.chunk or B), vcfg, device=device, parts=pieces[key])
             build_s = time.perf_counter() - t0
             t0 = time.perf_counter()
-            lift.run(pose, steps=2)  # loads/compiles every kernel and captures the CUDA graph
+            lift.run(pose[: lift.n_grasps], steps=2)  # loads/compiles every kernel and captures the CUDA graph
             warm_s = time.perf_counter() - t0
             checker = PenetrationChecker(obj, hands, vcfg.penetration)
             checker(pose[: min(B, 8)])
@@ -145,9 +150,9 @@ def main(argv=None) -> int:
             wp.synchronize_device(device)
             total_s = time.perf_counter() - t0
             sim_s = res.meta["sim_seconds"]
-            world_steps = lift.n_worlds * vcfg.lift.steps * vcfg.lift.substeps
+            world_steps = B * lift.n_trials * vcfg.lift.steps * vcfg.lift.substeps  # over all chunks
             rec = {
-                "batch": B, "variant": over, "decomposition": dover, "convex_parts": len(pieces[key]), "worlds": lift.n_worlds, "grasps_per_s": B / total_s, "grasps_per_s_sim_only": B / sim_s,
+                "batch": B, "chunk": lift.n_grasps, "variant": over, "decomposition": dover, "convex_parts": len(pieces[key]), "worlds": lift.n_worlds, "grasps_per_s": B / total_s, "grasps_per_s_sim_only": B / sim_s,
                 "grasps_per_s_incl_build": B / (total_s + build_s),
                 "world_steps_per_s": world_steps / sim_s, "validate_s": total_s, "sim_s": sim_s, "build_s": build_s,
                 "warmup_s": warm_s, "success_rate": res.success_rate, "held_rate": float(np.mean(res.held)),

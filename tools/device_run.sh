@@ -13,7 +13,8 @@
 #   strictq4                   -> strict protocol (current squeeze rule) on the 1,024 --oversample 4 demo grasps
 #                                 (.devstage/run/demo_grasps_q4.npz, carried; or q4's output) and, for comparison,
 #                                 the first squeeze rule (--squeeze-rule joint --target-ramp 0)
-#   vsweep                     -> bench_validate: solver settings (VARIANTS, ';'-separated) on the same 2000 grasps, verdict
+#   vsweep                     -> bench_validate: solver settings (VARIANTS, ';'-separated) on the same 2000 grasps (VSUB_BATCH;
+#                                 VSUB_CHUNK: one model of that many grasps reused over the batch), verdict
 #                                 agreement with the first, per-kernel profile (VPROF control steps)
 #   dataset                    -> #5: library:20 x 500 grasps, validated; resumable (rerun continues)
 #   dspar                      -> library:DS_OBJECTS (20) x DS_GRASPS (500) at DS_DIAMETER (0.2 m, the paper's main table; the
@@ -70,7 +71,7 @@ for what in "$@"; do
     vsweep)    g=$work/demo/demo_grasps.npz; [ -f "$g" ] || g=$(ls $PWD/.devstage/run/demo_grasps.npz 2>/dev/null)
                v=(); IFS=";" read -ra vs <<< "${VARIANTS:-base;contacts=newton,collide_every=16,contact_gap=0.002;noslip_iterations=10;contacts=newton;jacobian=dense}"
                for x in "${vs[@]}"; do v+=(--variant "$x"); done
-               timeout ${T_BVAL:-240} $PY tools/bench_validate.py --grasps "$g" --batch ${VSUB_BATCH:-2000} "${v[@]}" --profile ${VPROF:-2} 2> "$out/bench_validate_sweep.err" | tail -n 1 > "$out/bench_validate_sweep.json" ;;  # stdout also holds MuJoCo-Warp's overflow prints
+               timeout ${T_BVAL:-240} $PY tools/bench_validate.py --grasps "$g" --batch ${VSUB_BATCH:-2000} ${VSUB_CHUNK:+--chunk $VSUB_CHUNK} "${v[@]}" --profile ${VPROF:-2} 2> "$out/bench_validate_sweep.err" | tail -n 1 > "$out/bench_validate_sweep.json" ;;  # stdout also holds MuJoCo-Warp's overflow prints
     fc2)       timeout ${T_QUALITY:-150} $PY -m bimanwarp.cli synth --batch "${QUALITY_BATCH:-1024}" --device cuda --weight fc=2 --validate --out "$work/demo_$what/demo_grasps.usdc" > "$out/quality_$what.log" 2>&1
                timeout ${T_VAL:-150} $PY -m bimanwarp.cli validate "$work/demo_$what/demo_grasps.npz" --device cuda --protocol strict > "$out/validate_strict_$what.log" 2>&1 ;;
     validate)  g=$work/demo/demo_grasps.npz; [ -f "$g" ] || g=$(ls $PWD/.devstage/run/demo_grasps.npz 2>/dev/null)

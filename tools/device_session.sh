@@ -74,7 +74,8 @@ case $step in
     n=$(python3 -c "import json;print(len(json.load(open('/tmp/bw/ds/manifest.json'))['objects']))" 2>/dev/null || echo 0)
     echo "dataset objects before: $n"
     # VS4_BATCH: the lift test timed first, alone on the GPU, at these grasp counts (the kernels call 3 compiled are cached)
-    [ -n "${VS4_BATCH:-}" ] && env OUT=$O/v4 VSUB_BATCH=$VS4_BATCH T_BVAL=${T_VS4:-200} VPROF=0 \
+    # (VS4_CHUNK: one model of that many grasps reused over the batch: the build against the world-step rate)
+    [ -n "${VS4_BATCH:-}" ] && env OUT=$O/v4 VSUB_BATCH=$VS4_BATCH VSUB_CHUNK=${VS4_CHUNK:-} T_BVAL=${T_VS4:-200} VPROF=0 \
       VARIANTS="${VS4_VARIANTS:-base}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
     [ "$n" -lt "${DS_OBJECTS:-100}" ] && env OUT=$O/ds T_DATA=${T_DS4:-150} "${DS[@]}" tools/device_run.sh dspar pack >> $O/session.txt 2>&1
     # one device_run.sh call per sweep: each gets what is left (one call with both gave each step the whole budget, and
