@@ -873,20 +873,23 @@ class LiftTest:
 _PER_GRASP_KEYS = ("displacement", "rotation", "final_q", "overflow", "settle_displacement", "settle_rotation")
 
 
-def _run_with_capacity(lift_test: LiftTest, part, targets, rebuilds: int = 0, **run_kw) -> tuple[dict, LiftTest, int]:
+def _run_with_capacity(lift_test: LiftTest, part, targets, rebuilds: int = 0, *, base_nconmax: int | None = None,
+                       **run_kw) -> tuple[dict, LiftTest, int]:
     """``lift_test.run``, then the grasps whose worlds report dropped contacts or rows
     (:data:`CAPACITY_OVERFLOW`) run again -- only those, in a model of their own with nconmax and
     njmax doubled, at most :data:`MAX_CAPACITY_REBUILDS` doublings -- and their results replace
     the first run's (one world of 48,000 that overflows costs a small re-run, not the chunk).
     Where most of the grasps overflowed, the bigger model is built at ``lift_test``'s full size and
     returned for the next chunks (their grasps would overflow the same); else ``lift_test`` itself.
+    The doublings count from ``base_nconmax`` (the protocol's; default ``lift_test``'s own), so a
+    grown model kept over chunks does not grow past the bound either.
     Returns (result, that LiftTest, ``rebuilds`` + the re-runs made); the result's ``"capacity"`` is
     the largest (nconmax, njmax) used and ``"reruns"`` the grasps re-run, where any were."""
     r = lift_test.run(part, targets=targets, **run_kw)
     lt, level, keep, record = lift_test.lift, lift_test, lift_test, run_kw.pop("record", None)
     bad = r["overflow"].any(axis=1)
     while bad.any():  # dropped contacts or rows: those grasps' verdicts would be wrong
-        if level.lift.nconmax >= lt.nconmax << MAX_CAPACITY_REBUILDS:
+        if level.lift.nconmax >= (lt.nconmax if base_nconmax is None else base_nconmax) << MAX_CAPACITY_REBUILDS:
             pool = "Newton's contact pool or " if lt.contacts == "newton" else ""
             raise BimanwarpError(
                 f"lift test: {pool}MuJoCo-Warp's contact/constraint buffers overflowed (OverflowType bits {int(np.bitwise_or.reduce(r['overflow'].ravel()))}) "
@@ -1044,7 +1047,7 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
         if lift_test is None or lift_test.n_grasps < len(part):
             lift_test = LiftTest(obj, hands, len(part), cfg, device=hands.device)
         targets = closed_targets(checker, part, cfg.lift) if cfg.lift.close_fingers > 0 else None
-        r, lift_test, rebuilds = _run_with_capacity(lift_test, part, targets, rebuilds)
+        r, lift_test, rebuilds = _run_with_capacity(lift_test, part, targets, rebuilds, base_nconmax=cfg.lift.nconmax)
         if "capacity" in r:
             capacity = max(capacity, r["capacity"])
             reruns += r["reruns"]

@@ -318,6 +318,12 @@ def test_overflow_reruns_only_the_grasps_that_overflowed(box, hand_pair, box_gra
     r1, kept, _ = _run_with_capacity(one, box_grasps[:1], None)
     assert kept is not one and kept.n_grasps == 1 and (kept.lift.nconmax, kept.lift.njmax) == (16, 80)
     np.testing.assert_allclose(r1["displacement"], clean["displacement"][:1], atol=1e-6)
+    # the doublings count from the protocol's capacity: an 8 / 40 model already grown twice from a protocol's 2 / 10
+    # (a model kept over chunks) stops at its overflow instead of growing on to 16 / 80
+    from bimanwarp.errors import BimanwarpError
+
+    with pytest.raises(BimanwarpError, match="in 1 of 1 grasps even at nconmax 8 / njmax 40"):
+        _run_with_capacity(LiftTest(box, hand_pair, 1, small, device="cpu"), box_grasps[:1], None, base_nconmax=2)
 
 
 # ----------------------------------------------------------------------------- Newton's collision pipeline
