@@ -316,8 +316,13 @@ class LiftProtocol:
     #: friction cone sticks instead of creeping at the soft model's slip velocity; 0 = off (MuJoCo's default, every
     #: published figure). 10 holds 46 instead of 35 of the 48 demo grasps (README "Friction creep")
     noslip_iterations: int = 0
-    collide_every: int = 1  #: substeps per collision pass (contacts="newton"; divides ``substeps``)
-    contact_gap: float = 0.0  #: m, detection distance of a pair beyond touching (contacts="newton"; half on each shape)
+    #: Substeps per collision pass (divides ``substeps``). contacts="newton": Newton's pipeline runs every K substeps;
+    #: contacts="mujoco": MuJoCo-Warp's own detection runs every K substeps and its contacts are refreshed in between
+    #: (distance along the normal and midpoint from witness points that move with their geoms; validate._ContactReuse)
+    collide_every: int = 1
+    #: m, detection distance of a pair beyond touching (half on each shape; with contacts="mujoco" only for collide_every > 1,
+    #: as every geom's gap: such a contact's row stays inactive until it touches)
+    contact_gap: float = 0.0
     broad_phase: str = "explicit"  #: contacts="newton": Newton's broad phase, "explicit" (the model's filtered pairs), "sap" or "nxn"
     #: Contact and constraint capacities **per world** (Newton 1.8 semantics; the contact pool,
     #: nconmax x worlds, is shared). Measured on the demo basin (16 convex pieces), 16 synthesized

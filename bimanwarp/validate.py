@@ -516,9 +516,74 @@ def check_contact_settings(lift: LiftProtocol) -> None:
     if lift.noslip_iterations > 0 and lift.integrator == "discrete":
         raise BimanwarpError("LiftProtocol.noslip_iterations needs integrator 'euler', 'implicitfast' or 'implicit' "
                              "(MuJoCo-Warp has no noslip solver for the discrete integrator)")
-    if lift.contacts == "mujoco" and (lift.collide_every != 1 or lift.contact_gap != 0.0):
-        raise BimanwarpError("LiftProtocol.collide_every and contact_gap apply to contacts='newton' only "
-                             "(MuJoCo-Warp detects contacts every substep, at zero margin)")
+    if lift.contacts == "mujoco" and lift.collide_every == 1 and lift.contact_gap != 0.0:
+        raise BimanwarpError("LiftProtocol.contact_gap with contacts='mujoco' needs collide_every > 1 "
+                             "(detected every substep, MuJoCo-Warp's contacts are taken at zero margin)")
+
+
+class _ContactReuse:
+    """MuJoCo-Warp's contacts reused between collision passes (``contacts="mujoco"``, ``collide_every`` K > 1).
+
+    MuJoCo-Warp detects contacts in ``fwd_position`` (``collision_driver.collision``) every substep. With
+    reuse, :func:`install_contact_reuse_hook` makes that call run the real detection only when ``detect``
+    is set (the first substep of every K), then anchor each contact's two witness points in its geoms'
+    frames (:mod:`bimanwarp.kernels.contact_reuse`); on the other substeps it moves the anchors with the
+    geoms (``geom_xpos``/``geom_xquat``, already at this substep's pose) and writes each contact's new
+    distance along its normal and its midpoint: Newton's contact fast path on MuJoCo-Warp's own contacts.
+    Every geom's gap is half of ``contact_gap`` (margin 0), so a pair closer than the gap at a pass is a
+    contact whose row stays inactive until it touches (MuJoCo-Warp >= 4 detects below margin + gap and makes
+    a row below the margin, ``includemargin``).
+    """
+
+    def __init__(self, solver, contact_gap: float):
+        from .kernels import contact_reuse as kreuse
+
+        self.k = kreuse
+        self.m, self.d = solver.mjw_model, solver.mjw_data
+        self.m.geom_gap.fill_(0.5 * float(contact_gap))  # pair gap = the sum; margin stays 0 (rows active below it)
+        n, dev = self.d.naconmax, self.d.contact.dist.device
+        self.local0 = wp.zeros(n, dtype=wp.vec3, device=dev)
+        self.local1 = wp.zeros(n, dtype=wp.vec3, device=dev)
+        self.detect = True
+        self.passes = 0  # detection passes run (on CUDA: captured, so counted once per graph)
+        self.d._bimanwarp_contact_reuse = self  # read by the hook: MuJoCo-Warp passes this Data to collision()
+
+    def __call__(self, collide, m, d, *args, **kwargs):
+        c, n = d.contact, d.naconmax
+        if self.detect:
+            self.passes += 1
+            collide(m, d, *args, **kwargs)
+            wp.launch(self.k.anchor_contacts, dim=n, inputs=[d.nacon, c.dist, c.pos, c.frame, c.geom, c.worldid, d.geom_xpos, d.geom_xquat],
+                      outputs=[self.local0, self.local1], device=c.dist.device)
+        else:
+            wp.launch(self.k.refresh_contacts, dim=n, inputs=[d.nacon, c.frame, c.geom, c.worldid, d.geom_xpos, d.geom_xquat, self.local0, self.local1],
+                      outputs=[c.dist, c.pos], device=c.dist.device)
+
+
+def install_contact_reuse_hook() -> bool:
+    """Wrap MuJoCo-Warp's ``collision_driver.collision`` (looked up by ``forward.fwd_position`` at every call) so
+    that a Data carrying a :class:`_ContactReuse` detects or refreshes as it says; any other Data collides as
+    before. Idempotent; returns False where this MuJoCo-Warp has no such function (contact reuse then refused)."""
+    try:
+        from mujoco_warp._src import collision_driver as cd, forward as fwd
+    except ImportError:
+        return False
+    if getattr(fwd, "collision_driver", None) is not cd or not callable(getattr(cd, "collision", None)):
+        return False
+    if getattr(cd.collision, "_bimanwarp_reuse_hook", False):
+        return True
+    collide = cd.collision
+
+    def collision(m, d, *args, **kwargs):
+        reuse = getattr(d, "_bimanwarp_contact_reuse", None)
+        if reuse is None:
+            return collide(m, d, *args, **kwargs)
+        return reuse(collide, m, d, *args, **kwargs)
+
+    collision._bimanwarp_reuse_hook = True
+    collision.__wrapped__ = collide
+    cd.collision = collision
+    return True
 
 
 def _tf(p, R) -> wp.transform:
@@ -618,6 +683,13 @@ class LiftTest:
             a = sr.numpy()
             a[..., 0] = float(lift.contact_timeconst)
             sr.assign(a)
+        # contacts="mujoco" with collide_every K > 1: MuJoCo-Warp's own contacts, detected every K substeps, refreshed between
+        self._reuse = None
+        if not newton_contacts and lift.collide_every > 1:
+            if not install_contact_reuse_hook():
+                raise BimanwarpError("LiftProtocol.collide_every > 1 with contacts='mujoco' needs MuJoCo-Warp's "
+                                     "collision_driver.collision (not found in this MuJoCo-Warp); use collide_every=1")
+            self._reuse = _ContactReuse(self.solver, lift.contact_gap)
         # contacts="newton": Newton's pipeline, its contact pool sized as the solver's (nconmax per world, shared)
         self.pipeline = self.contacts = self._ncontact_peak = None
         if newton_contacts:
@@ -750,6 +822,8 @@ class LiftTest:
     def _simulate_control_step(self) -> None:
         dt = self.lift.dt
         for k in range(self.lift.substeps):
+            if self._reuse is not None:
+                self._reuse.detect = k % self.lift.collide_every == 0
             if self.pipeline is not None and k % self.lift.collide_every == 0:
                 self.pipeline.collide(self.state_0, self.contacts)
                 wp.launch(_peak, dim=1, inputs=[self.contacts.rigid_contact_count], outputs=[self._ncontact_peak], device=self.device)
@@ -1065,7 +1139,7 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
         meta.update(not_simulated=int(B - S))
     if rebuilds:
         meta.update(capacity_rebuilds=rebuilds, capacity_reruns=reruns, nconmax=capacity[0], njmax=capacity[1])
-    if cfg.lift.contacts != "mujoco":  # the default pipeline is not named (every earlier file has none)
+    if cfg.lift.contacts != "mujoco" or cfg.lift.collide_every != 1:  # the default pipeline is not named (every earlier file has none)
         meta.update(contacts=cfg.lift.contacts, collide_every=int(cfg.lift.collide_every), contact_gap_m=float(cfg.lift.contact_gap))
     if cfg.lift.noslip_iterations:  # likewise: off in every earlier file
         meta.update(noslip_iterations=int(cfg.lift.noslip_iterations))

@@ -326,6 +326,68 @@ def test_overflow_reruns_only_the_grasps_that_overflowed(box, hand_pair, box_gra
         _run_with_capacity(LiftTest(box, hand_pair, 1, small, device="cpu"), box_grasps[:1], None, base_nconmax=2)
 
 
+# ----------------------------------------------------------------------------- MuJoCo-Warp's contacts, reused between passes
+MUJOCO_REUSE = replace(CFG, lift=replace(CFG.lift, collide_every=CFG.lift.substeps, contact_gap=0.002))
+
+
+def test_mujoco_contact_refresh_matches_a_fresh_detection(box, hand_pair, box_grasps):
+    """Between passes, each MuJoCo-Warp contact is refreshed from witness points that move with their geoms: moved
+    by 0.3 mm (the object, the hands fixed), every contact's refreshed distance is a fresh detection's to 1 um."""
+    import mujoco_warp as mjw
+
+    lt = LiftTest(box, hand_pair, 1, MUJOCO_REUSE, device="cpu")
+    lt.run(box_grasps[:1], steps=1)
+    m, d, reuse = lt.solver.mjw_model, lt.solver.mjw_data, lt._reuse
+
+    def contacts():
+        n = int(d.nacon.numpy()[0])
+        keys = zip(d.contact.worldid.numpy()[:n], *d.contact.geom.numpy()[:n].T)
+        out = {}
+        for k, dist in zip(keys, d.contact.dist.numpy()[:n]):
+            out.setdefault(tuple(int(x) for x in k), []).append(float(dist))
+        return {k: v[0] for k, v in out.items() if len(v) == 1}
+
+    reuse.detect = True
+    mjw.forward(m, d)
+    before = contacts()
+    q = d.qpos.numpy()
+    q[:, -7:-4] += np.array([0.0, 3e-4, 1e-4])  # the object's free joint comes last: its position (object frame = world)
+    d.qpos.assign(q)
+    reuse.detect = False
+    mjw.forward(m, d)
+    refreshed = contacts()
+    reuse.detect = True
+    mjw.forward(m, d)
+    fresh = contacts()
+    touching = [k for k in before if k in fresh and before[k] < 0 and fresh[k] < 0]
+    assert len(touching) >= 12, touching  # both palms on the box in all six worlds
+    moved = np.array([refreshed[k] - before[k] for k in touching])
+    assert np.abs(moved).max() > 2e-4  # the palms' distances did change
+    np.testing.assert_allclose([refreshed[k] for k in touching], [fresh[k] for k in touching], atol=1e-6)
+
+
+def test_mujoco_contacts_reused_between_passes_keep_the_verdicts(box, hand_pair, box_grasps, lift_box, box_result):
+    """contacts="mujoco", collide_every = substeps: MuJoCo-Warp's own detection runs once per control step (2 mm gap)
+    and its contacts are refreshed on the substeps between. Both hand-built grasps get the verdicts of every-substep
+    detection in every trial; a model without reuse is untouched by the hook."""
+    from bimanwarp.validate import _ContactReuse
+
+    lt = LiftTest(box, hand_pair, 2, MUJOCO_REUSE, device="cpu")
+    assert isinstance(lt._reuse, _ContactReuse) and lt.solver._use_mujoco_contacts and lt.pipeline is None
+    assert np.allclose(lt.solver.mjw_model.geom_gap.numpy(), 0.001) and not lt.solver.mjw_model.geom_margin.numpy().any()
+    steps = 4
+    b = lift_box.run(box_grasps, steps=steps)
+    lt.run(box_grasps, steps=steps)
+    assert lt._reuse.passes == steps  # one detection per control step, the other substeps refreshed
+    assert not hasattr(lift_box.solver.mjw_data, "_bimanwarp_contact_reuse")
+    np.testing.assert_array_equal(lift_box.run(box_grasps, steps=steps)["final_q"], b["final_q"])  # the hook left it alone
+    r = validate(box, box_grasps, hand_pair, MUJOCO_REUSE, lift_test=lt)
+    np.testing.assert_array_equal(r.trial_held, box_result.trial_held)
+    # the palm boxes' single face contacts creep the squeezed box a few mm in either case (2.4 / 3.6 mm at most), far from 2 cm
+    assert r.success[0] and np.all(r.displacement[0] < 5e-3) and np.all(r.displacement[1, [0, 1, 4, 5]] > 10.0)
+    assert (r.meta["contacts"], r.meta["collide_every"], r.meta["contact_gap_m"]) == ("mujoco", CFG.lift.substeps, 0.002)
+
+
 # ----------------------------------------------------------------------------- Newton's collision pipeline
 NEWTON_CONTACTS = replace(CFG, lift=replace(CFG.lift, contacts="newton", collide_every=CFG.lift.substeps, contact_gap=0.002))
 
@@ -413,8 +475,8 @@ def test_noslip_reaches_mujoco_warp_and_stops_the_soft_models_friction_creep(box
     (dict(contacts="newton", collide_every=3), "divisor of substeps"),
     (dict(contacts="newton", contact_gap=-0.001), "contact_gap must be in"),
     (dict(contacts="newton", contact_gap=float("nan")), "contact_gap must be in"),
-    (dict(collide_every=2), "contacts='newton' only"),
-    (dict(contact_gap=0.002), "contacts='newton' only"),
+    (dict(collide_every=3), "divisor of substeps"),
+    (dict(contact_gap=0.002), "needs collide_every > 1"),
     (dict(hull_vertices=3), "hull_vertices must be 0"),
     (dict(contact_timeconst=0.0), "contact_timeconst must be None or in"),
     (dict(contact_timeconst=float("inf")), "contact_timeconst must be None or in"),

@@ -160,6 +160,8 @@ def main(argv=None) -> int:
                 # the solver's load at the end of the run (its last substep): what the collision pipeline handed it
                 "contacts_per_world_end": float(lift.solver.mjw_data.nacon.numpy()[0]) / lift.n_worlds,
                 "constraint_rows_per_world_end": float(np.mean(lift.solver.mjw_data.nefc.numpy())),
+                # the Newton solver's iterations in the last substep: per world (mean) and the batch's loop (max)
+                "solver_iterations_end": [float(np.mean(lift.solver.mjw_data.solver_niter.numpy())), int(lift.solver.mjw_data.solver_niter.numpy().max())],
             }
             if vi == 0:
                 first[B] = res

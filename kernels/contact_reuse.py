@@ -1,0 +1,75 @@
+"""Reuse of MuJoCo-Warp's own contacts between collision passes (``LiftProtocol.collide_every`` with
+``contacts="mujoco"``): after a pass, every contact's two witness points (the nearest points of its two
+geoms, ``pos -+ dist/2 * normal``) are anchored in their geoms' frames; on the substeps between passes,
+the anchors move with the geoms and give the contact's new distance along its (world-fixed) normal and
+its new midpoint -- the same first-order update as Newton's contact fast path
+(``convert_newton_contacts_to_mjwarp_kernel``), on MuJoCo-Warp's single contact per geom pair.
+"""
+
+import warp as wp
+
+
+@wp.func
+def _normal(frame: wp.mat33) -> wp.vec3:
+    # MuJoCo's contact frame: the normal (geom 0 -> geom 1) is its first row
+    return wp.vec3(frame[0, 0], frame[0, 1], frame[0, 2])
+
+
+@wp.func
+def _rotate(q: wp.quat, v: wp.vec3) -> wp.vec3:
+    # MuJoCo-Warp's geom_xquat keeps MuJoCo's order: w first
+    s = q[0]
+    u = wp.vec3(q[1], q[2], q[3])
+    return 2.0 * wp.dot(u, v) * u + (s * s - wp.dot(u, u)) * v + 2.0 * s * wp.cross(u, v)
+
+
+@wp.func
+def _rotate_inv(q: wp.quat, v: wp.vec3) -> wp.vec3:
+    return _rotate(wp.quat(q[0], -q[1], -q[2], -q[3]), v)
+
+
+@wp.kernel
+def anchor_contacts(
+    nacon: wp.array(dtype=int),
+    dist: wp.array(dtype=float),
+    pos: wp.array(dtype=wp.vec3),
+    frame: wp.array(dtype=wp.mat33),
+    geom: wp.array(dtype=wp.vec2i),
+    worldid: wp.array(dtype=int),
+    geom_xpos: wp.array2d(dtype=wp.vec3),
+    geom_xquat: wp.array2d(dtype=wp.quat),
+    local0: wp.array(dtype=wp.vec3),
+    local1: wp.array(dtype=wp.vec3),
+):
+    c = wp.tid()
+    if c >= nacon[0]:
+        return
+    g = geom[c]
+    w = worldid[c]
+    half = 0.5 * dist[c] * _normal(frame[c])
+    local0[c] = _rotate_inv(geom_xquat[w, g[0]], pos[c] - half - geom_xpos[w, g[0]])
+    local1[c] = _rotate_inv(geom_xquat[w, g[1]], pos[c] + half - geom_xpos[w, g[1]])
+
+
+@wp.kernel
+def refresh_contacts(
+    nacon: wp.array(dtype=int),
+    frame: wp.array(dtype=wp.mat33),
+    geom: wp.array(dtype=wp.vec2i),
+    worldid: wp.array(dtype=int),
+    geom_xpos: wp.array2d(dtype=wp.vec3),
+    geom_xquat: wp.array2d(dtype=wp.quat),
+    local0: wp.array(dtype=wp.vec3),
+    local1: wp.array(dtype=wp.vec3),
+    dist: wp.array(dtype=float),
+    pos: wp.array(dtype=wp.vec3),
+):
+    c = wp.tid()
+    if c >= nacon[0]:
+        return
+    g = geom[c]
+    w = worldid[c]
+    p0 = _rotate(geom_xquat[w, g[0]], local0[c]) + geom_xpos[w, g[0]]
+    p1 = _rotate(geom_xquat[w, g[1]], local1[c]) + geom_xpos[w, g[1]]
+    dist[c] = wp.dot(_normal(frame[c]), p1 - p0)
+    pos[c] = 0.5 * (p0 + p1)
