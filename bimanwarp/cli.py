@@ -486,7 +486,9 @@ def _validation_config(args, obj=None):
     if getattr(args, "substeps", None) is not None:  # its bounds: check_contact_settings below
         over["substeps"] = args.substeps
     if getattr(args, "contacts", None) == "newton":  # one collision pass per control step (README "Collision pipeline")
-        over.update(contacts="newton", collide_every=over.get("substeps", lift.substeps), contact_gap=NEWTON_CONTACT_GAP)
+        over.update(contacts="newton", contact_gap=NEWTON_CONTACT_GAP)
+    if getattr(args, "collide_every", None) is not None:  # its bounds: check_contact_settings below
+        over["collide_every"] = args.collide_every
     if getattr(args, "noslip", None) is not None:
         if not 0 <= args.noslip <= 1000:
             raise BimanwarpError(f"--noslip must be in [0, 1000] sweeps, got {args.noslip}")
@@ -516,8 +518,8 @@ def _run_validation(con, obj, grasps, args, usd_path, npz_path):
             else f"paper protocol: gravity {cfg.lift.gravity:g} m/s^2")
     con.print(f"validating {len(grasps)} grasps ({what}): {len(cfg.lift.directions)} trials each, density {cfg.lift.density:g} kg/m^3 "
               f"({cfg.lift.density * obj.volume:.3f} kg), friction {cfg.lift.friction:g}, {cfg.lift.steps} steps x {cfg.lift.substeps} substeps, "
-              + ("MuJoCo-Warp contacts" if cfg.lift.contacts == "mujoco" else
-                 f"[bold]{cfg.lift.contacts} contacts[/] (a collision pass every {cfg.lift.collide_every} substeps; not comparable with the default's figures)")
+              + (f"MuJoCo-Warp contacts (a collision pass every {cfg.lift.collision_period} substeps)" if cfg.lift.contacts == "mujoco" else
+                 f"[bold]{cfg.lift.contacts} contacts[/] (a collision pass every {cfg.lift.collision_period} substeps; not comparable with the default's figures)")
               + (f", [bold]noslip {cfg.lift.noslip_iterations}[/] (no friction creep; not comparable with the default's figures)" if cfg.lift.noslip_iterations else "")
               + (", Kd as joint damping" if cfg.lift.damping == "joint" else
                  ", [bold]Kd inside the drives[/] (clamped with P, the figures before 2026-12-23: unconverged at 8 substeps when drives saturate)"))
@@ -851,6 +853,10 @@ def _add_validation_args(p) -> None:
     p.add_argument("--contacts", choices=CONTACT_PIPELINES, default="mujoco",
                    help="collision detection of the lift test: mujoco (default, every published figure) or newton (Newton's "
                         "pipeline, one pass per control step, 2 mm gap: holds many more grasps; README 'Collision pipeline')")
+    p.add_argument("--collide-every", type=int, metavar="K",
+                   help="substeps per collision pass: 0 = one per control step, the contacts refreshed on the substeps between "
+                        "(default; the verdicts of a pass every substep on 575 of 576 demo trials), 1 = every substep (the "
+                        "figures before 2026-12-24); README 'Collision pipeline'")
     p.add_argument("--damping", choices=DAMPING_MODES,
                    help="where the drives' Kd 10 acts: joint = viscous joint damping, outside the 5 N m clamp (default), drive = "
                         "in the drive, clamped with P (README 'Validation in Newton': unconverged at 8 substeps under MuJoCo-Warp 4)")

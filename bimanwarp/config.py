@@ -167,9 +167,11 @@ AUGMENTS = ("none", "z", "so3")  #: the choices of ``ddpm.train.TrainConfig.augm
 #: the choices of ``ddpm.train.ModelConfig.kind``: BimanGrasp-DDPM and the paper's CVAE baseline
 MODEL_KINDS = ("ddpm", "cvae")
 SQUEEZE_RULES = ("joint", "contact")  #: the choices of ``LiftProtocol.squeeze_rule``
-#: ``--contacts newton``'s detection gap (m): with one collision pass per control step, the same verdicts as
-#: a pass every substep on 48 demo grasps (README "Collision pipeline")
-NEWTON_CONTACT_GAP = 0.002
+#: The detection gap (m) of a collision pass made once per control step (``LiftProtocol.contact_gap``'s default, and
+#: ``--contacts newton``'s): with it, one pass per control step gives the verdicts of a pass every substep (Newton's
+#: pipeline: 48 / 48 demo grasps; MuJoCo-Warp's own contacts: 95 / 96 and 575 / 576 trials; README "Collision pipeline")
+CONTACT_GAP = 0.002
+NEWTON_CONTACT_GAP = CONTACT_GAP
 BROAD_PHASES = ("explicit", "sap", "nxn")  #: the choices of ``LiftProtocol.broad_phase`` (Newton's modes)
 CONTACT_PIPELINES = ("mujoco", "newton")  #: the choices of ``LiftProtocol.contacts``
 DAMPING_MODES = ("drive", "joint")  #: the choices of ``LiftProtocol.damping``
@@ -316,13 +318,18 @@ class LiftProtocol:
     #: friction cone sticks instead of creeping at the soft model's slip velocity; 0 = off (MuJoCo's default, every
     #: published figure). 10 holds 46 instead of 35 of the 48 demo grasps (README "Friction creep")
     noslip_iterations: int = 0
-    #: Substeps per collision pass (divides ``substeps``). contacts="newton": Newton's pipeline runs every K substeps;
-    #: contacts="mujoco": MuJoCo-Warp's own detection runs every K substeps and its contacts are refreshed in between
-    #: (distance along the normal and midpoint from witness points that move with their geoms; validate._ContactReuse)
-    collide_every: int = 1
-    #: m, detection distance of a pair beyond touching (half on each shape; with contacts="mujoco" only for collide_every > 1,
-    #: as every geom's gap: such a contact's row stays inactive until it touches)
-    contact_gap: float = 0.0
+    #: Substeps per collision pass K (a divisor of ``substeps``); 0 (the default since 2026-12-24) = one pass per control
+    #: step (K = ``substeps``, :attr:`collision_period`); 1 = every substep (every figure before 2026-12-24).
+    #: contacts="mujoco": MuJoCo-Warp's own detection runs every K substeps and its contacts are refreshed on the
+    #: substeps between (distance along the normal and midpoint from witness points that move with their geoms;
+    #: validate._ContactReuse): on 96 demo grasps (Warp CPU, 16 substeps) the verdicts of a pass every substep for 95
+    #: and 575 of the 576 trials (the one flip ends 19.9 against 23.2 mm out), 1.24-1.34x faster there.
+    #: contacts="newton": Newton's pipeline runs every K substeps.
+    collide_every: int = 0
+    #: m, detection distance of a pair beyond touching (half on each shape), for a collision pass that serves several
+    #: substeps (as every geom's gap with contacts="mujoco": such a contact's row stays inactive until it touches;
+    #: unused by MuJoCo-Warp's every-substep detection, K = 1)
+    contact_gap: float = CONTACT_GAP
     broad_phase: str = "explicit"  #: contacts="newton": Newton's broad phase, "explicit" (the model's filtered pairs), "sap" or "nxn"
     #: Contact and constraint capacities **per world** (Newton 1.8 semantics; the contact pool,
     #: nconmax x worlds, is shared). Measured on the demo basin (16 convex pieces), 16 synthesized
@@ -341,6 +348,11 @@ class LiftProtocol:
     @property
     def dt(self) -> float:
         return 1.0 / (self.control_hz * self.substeps)
+
+    @property
+    def collision_period(self) -> int:
+        """Substeps per collision pass: ``collide_every``, or ``substeps`` where it is 0 (one pass per control step)."""
+        return self.substeps if self.collide_every == 0 else self.collide_every
 
 
 @dataclass(frozen=True)

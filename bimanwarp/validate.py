@@ -503,8 +503,9 @@ def check_contact_settings(lift: LiftProtocol) -> None:
         raise BimanwarpError(f"LiftProtocol.contacts must be one of {', '.join(CONTACT_PIPELINES)}, got {lift.contacts!r}")
     if lift.broad_phase not in BROAD_PHASES:
         raise BimanwarpError(f"LiftProtocol.broad_phase must be one of {', '.join(BROAD_PHASES)}, got {lift.broad_phase!r}")
-    if not (isinstance(lift.collide_every, int) and 1 <= lift.collide_every and lift.substeps % lift.collide_every == 0):
-        raise BimanwarpError(f"LiftProtocol.collide_every must be a divisor of substeps ({lift.substeps}), got {lift.collide_every!r}")
+    if not (isinstance(lift.collide_every, int) and 0 <= lift.collide_every and (lift.collide_every == 0 or lift.substeps % lift.collide_every == 0)):
+        raise BimanwarpError(f"LiftProtocol.collide_every must be 0 (one collision pass per control step) or a divisor of "
+                             f"substeps ({lift.substeps}), got {lift.collide_every!r}")
     if not (np.isfinite(lift.contact_gap) and 0.0 <= lift.contact_gap <= 0.05):
         raise BimanwarpError(f"LiftProtocol.contact_gap must be in [0, 0.05] m, got {lift.contact_gap!r}")
     if lift.contact_timeconst is not None and not (np.isfinite(lift.contact_timeconst) and 0.0 < lift.contact_timeconst <= 1.0):
@@ -516,9 +517,6 @@ def check_contact_settings(lift: LiftProtocol) -> None:
     if lift.noslip_iterations > 0 and lift.integrator == "discrete":
         raise BimanwarpError("LiftProtocol.noslip_iterations needs integrator 'euler', 'implicitfast' or 'implicit' "
                              "(MuJoCo-Warp has no noslip solver for the discrete integrator)")
-    if lift.contacts == "mujoco" and lift.collide_every == 1 and lift.contact_gap != 0.0:
-        raise BimanwarpError("LiftProtocol.contact_gap with contacts='mujoco' needs collide_every > 1 "
-                             "(detected every substep, MuJoCo-Warp's contacts are taken at zero margin)")
 
 
 class _ContactReuse:
@@ -685,7 +683,7 @@ class LiftTest:
             sr.assign(a)
         # contacts="mujoco" with collide_every K > 1: MuJoCo-Warp's own contacts, detected every K substeps, refreshed between
         self._reuse = None
-        if not newton_contacts and lift.collide_every > 1:
+        if not newton_contacts and lift.collision_period > 1:
             if not install_contact_reuse_hook():
                 raise BimanwarpError("LiftProtocol.collide_every > 1 with contacts='mujoco' needs MuJoCo-Warp's "
                                      "collision_driver.collision (not found in this MuJoCo-Warp); use collide_every=1")
@@ -822,9 +820,10 @@ class LiftTest:
     def _simulate_control_step(self) -> None:
         dt = self.lift.dt
         for k in range(self.lift.substeps):
+            detect = k % self.lift.collision_period == 0
             if self._reuse is not None:
-                self._reuse.detect = k % self.lift.collide_every == 0
-            if self.pipeline is not None and k % self.lift.collide_every == 0:
+                self._reuse.detect = detect
+            if self.pipeline is not None and detect:
                 self.pipeline.collide(self.state_0, self.contacts)
                 wp.launch(_peak, dim=1, inputs=[self.contacts.rigid_contact_count], outputs=[self._ncontact_peak], device=self.device)
             self.solver.step(self.state_0, self.state_1, self.control, self.contacts, dt)
@@ -1139,8 +1138,8 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
         meta.update(not_simulated=int(B - S))
     if rebuilds:
         meta.update(capacity_rebuilds=rebuilds, capacity_reruns=reruns, nconmax=capacity[0], njmax=capacity[1])
-    if cfg.lift.contacts != "mujoco" or cfg.lift.collide_every != 1:  # the default pipeline is not named (every earlier file has none)
-        meta.update(contacts=cfg.lift.contacts, collide_every=int(cfg.lift.collide_every), contact_gap_m=float(cfg.lift.contact_gap))
+    if cfg.lift.contacts != "mujoco" or cfg.lift.collision_period != 1:  # every-substep MuJoCo-Warp detection is not named (files before 2026-12-24 have none)
+        meta.update(contacts=cfg.lift.contacts, collide_every=int(cfg.lift.collision_period), contact_gap_m=float(cfg.lift.contact_gap))
     if cfg.lift.noslip_iterations:  # likewise: off in every earlier file
         meta.update(noslip_iterations=int(cfg.lift.noslip_iterations))
     if cfg.lift.close_fingers > 0:

@@ -240,13 +240,22 @@ def test_contacts_flag_reaches_the_protocol():
         return _validation_config(build_parser().parse_args(["validate", "g.npz", *extra])).lift
 
     base, newton = cfg(), cfg("--contacts", "newton", "--protocol", "strict")
-    assert (base.contacts, base.collide_every, base.contact_gap) == ("mujoco", 1, 0.0)
-    assert (newton.contacts, newton.collide_every, newton.contact_gap, newton.force_per_kg) == ("newton", newton.substeps, 0.002, 10.0)
+    # the default: MuJoCo-Warp's contacts, one pass per control step (collide_every 0), the 2 mm gap
+    assert (base.contacts, base.collide_every, base.collision_period, base.contact_gap) == ("mujoco", 0, 16, 0.002)
+    assert (newton.contacts, newton.collision_period, newton.contact_gap, newton.force_per_kg) == ("newton", newton.substeps, 0.002, 10.0)
     synth = _validation_config(build_parser().parse_args(["synth", "--validate", "--contacts", "newton"])).lift
     assert synth.contacts == "newton"
-    # --substeps: the time step, and Newton's one pass per control step follows it (default 16)
-    assert base.substeps == 16 and (cfg("--substeps", "8").substeps, cfg("--substeps", "8").collide_every) == (8, 1)
-    assert (cfg("--substeps", "8", "--contacts", "newton").collide_every, newton.collide_every) == (8, 16)
+    # --substeps: the time step, and one pass per control step follows it (default 16)
+    assert base.substeps == 16 and (cfg("--substeps", "8").substeps, cfg("--substeps", "8").collision_period) == (8, 8)
+    assert (cfg("--substeps", "8", "--contacts", "newton").collision_period, newton.collision_period) == (8, 16)
+    # --collide-every: 1 = every substep (the figures before 2026-12-24), K = every K substeps; checked before any work
+    assert (cfg("--collide-every", "1").collision_period, cfg("--collide-every", "4").collision_period) == (1, 4)
+    import pytest
+
+    from bimanwarp.errors import BimanwarpError
+
+    with pytest.raises(BimanwarpError, match="collide_every must be 0"):
+        cfg("--collide-every", "3")
     ds = _validation_config(build_parser().parse_args(["dataset", "--validate", "--substeps", "32"])).lift
     assert ds.substeps == 32
 

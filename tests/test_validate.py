@@ -19,6 +19,8 @@ from bimanwarp.validate import (
 )
 
 CFG = DEFAULT_VALIDATION
+#: MuJoCo-Warp's detection every substep (the default before 2026-12-24), against the default's one pass per control step
+EVERY_SUBSTEP = replace(CFG, lift=replace(CFG.lift, collide_every=1))
 
 
 @pytest.fixture(scope="module")
@@ -272,7 +274,8 @@ def test_capacity_bits_are_mujoco_warps():
 
 
 def test_overflow_rebuilds_with_doubled_capacity(box, hand_pair, box_grasps, lift_box):
-    """Real overflows: the squeeze grasp needs 36 contacts and up to 38 constraint rows per world."""
+    """Real overflows: the squeeze grasp needs 36 contacts and up to 38 constraint rows per world (with the default's
+    2 mm detection gap the far hands' grasp overflows nconmax 8 too)."""
     from bimanwarp.errors import BimanwarpError
 
     r = lift_box.run(box_grasps, steps=3)
@@ -282,8 +285,8 @@ def test_overflow_rebuilds_with_doubled_capacity(box, hand_pair, box_grasps, lif
     assert "capacity_rebuilds" not in clean.meta
     small = replace(short, lift=replace(short.lift, nconmax=8, njmax=40))  # contacts and rows dropped
     r = validate(box, box_grasps, hand_pair, small, device="cpu")
-    assert (r.meta["capacity_rebuilds"], r.meta["capacity_reruns"], r.meta["nconmax"], r.meta["njmax"]) == (1, 1, 16, 80)
-    assert str(r).endswith("1 grasp re-run with solver buffers grown to nconmax 16 / njmax 80 per world after an overflow")
+    assert (r.meta["capacity_rebuilds"], r.meta["capacity_reruns"], r.meta["nconmax"], r.meta["njmax"]) == (1, 2, 16, 80)
+    assert "; 2 grasps re-run with solver buffers grown to nconmax 16 / njmax 80 per world after an overflow;" in str(r)
     assert "grown" not in str(clean)
     np.testing.assert_allclose(r.displacement, clean.displacement, atol=1e-6)  # the rebuilt model's physics
     from bimanwarp.validate import record_grasp  # the recorder runs through the same check
@@ -298,10 +301,11 @@ def test_overflow_rebuilds_with_doubled_capacity(box, hand_pair, box_grasps, lif
 
 def test_overflow_reruns_only_the_grasps_that_overflowed(box, hand_pair, box_grasps):
     """The squeeze grasp (0) overflows nconmax 8 / njmax 40, the far hands (1) do not: only grasp 0 runs again, at
-    16 / 80, and both grasps' motion -- recorded trajectories included -- is a clean run's."""
+    16 / 80, and both grasps' motion -- recorded trajectories included -- is a clean run's. (Every-substep detection:
+    the default's 2 mm gap makes grasp 1 overflow 8 too.)"""
     from bimanwarp.validate import _run_with_capacity
 
-    short = replace(CFG, lift=replace(CFG.lift, duration=3 / CFG.lift.control_hz))
+    short = replace(EVERY_SUBSTEP, lift=replace(EVERY_SUBSTEP.lift, duration=3 / CFG.lift.control_hz))
     small = replace(short, lift=replace(short.lift, nconmax=8, njmax=40))
     clean = LiftTest(box, hand_pair, 2, short, device="cpu").run(box_grasps, record=[1, 0])
     lt = LiftTest(box, hand_pair, 2, small, device="cpu")
@@ -327,7 +331,6 @@ def test_overflow_reruns_only_the_grasps_that_overflowed(box, hand_pair, box_gra
 
 
 # ----------------------------------------------------------------------------- MuJoCo-Warp's contacts, reused between passes
-MUJOCO_REUSE = replace(CFG, lift=replace(CFG.lift, collide_every=CFG.lift.substeps, contact_gap=0.002))
 
 
 def test_mujoco_contact_refresh_matches_a_fresh_detection(box, hand_pair, box_grasps):
@@ -335,7 +338,7 @@ def test_mujoco_contact_refresh_matches_a_fresh_detection(box, hand_pair, box_gr
     by 0.3 mm (the object, the hands fixed), every contact's refreshed distance is a fresh detection's to 1 um."""
     import mujoco_warp as mjw
 
-    lt = LiftTest(box, hand_pair, 1, MUJOCO_REUSE, device="cpu")
+    lt = LiftTest(box, hand_pair, 1, CFG, device="cpu")
     lt.run(box_grasps[:1], steps=1)
     m, d, reuse = lt.solver.mjw_model, lt.solver.mjw_data, lt._reuse
 
@@ -367,25 +370,28 @@ def test_mujoco_contact_refresh_matches_a_fresh_detection(box, hand_pair, box_gr
 
 
 def test_mujoco_contacts_reused_between_passes_keep_the_verdicts(box, hand_pair, box_grasps, lift_box, box_result):
-    """contacts="mujoco", collide_every = substeps: MuJoCo-Warp's own detection runs once per control step (2 mm gap)
-    and its contacts are refreshed on the substeps between. Both hand-built grasps get the verdicts of every-substep
-    detection in every trial; a model without reuse is untouched by the hook."""
+    """The default, contacts="mujoco" with collide_every 0: MuJoCo-Warp's own detection runs once per control step
+    (2 mm gap) and its contacts are refreshed on the substeps between. Both hand-built grasps get the verdicts of a
+    pass every substep (collide_every 1) in every trial; a model without reuse is untouched by the hook."""
     from bimanwarp.validate import _ContactReuse
 
-    lt = LiftTest(box, hand_pair, 2, MUJOCO_REUSE, device="cpu")
-    assert isinstance(lt._reuse, _ContactReuse) and lt.solver._use_mujoco_contacts and lt.pipeline is None
-    assert np.allclose(lt.solver.mjw_model.geom_gap.numpy(), 0.001) and not lt.solver.mjw_model.geom_margin.numpy().any()
+    assert isinstance(lift_box._reuse, _ContactReuse) and lift_box.solver._use_mujoco_contacts and lift_box.pipeline is None
+    assert np.allclose(lift_box.solver.mjw_model.geom_gap.numpy(), 0.001) and not lift_box.solver.mjw_model.geom_margin.numpy().any()
+    every = LiftTest(box, hand_pair, 2, EVERY_SUBSTEP, device="cpu")
+    assert every._reuse is None and not hasattr(every.solver.mjw_data, "_bimanwarp_contact_reuse")
+    assert not every.solver.mjw_model.geom_gap.numpy().any()
     steps = 4
-    b = lift_box.run(box_grasps, steps=steps)
-    lt.run(box_grasps, steps=steps)
-    assert lt._reuse.passes == steps  # one detection per control step, the other substeps refreshed
-    assert not hasattr(lift_box.solver.mjw_data, "_bimanwarp_contact_reuse")
-    np.testing.assert_array_equal(lift_box.run(box_grasps, steps=steps)["final_q"], b["final_q"])  # the hook left it alone
-    r = validate(box, box_grasps, hand_pair, MUJOCO_REUSE, lift_test=lt)
+    b = every.run(box_grasps, steps=steps)
+    passes = lift_box._reuse.passes
+    lift_box.run(box_grasps, steps=steps)
+    assert lift_box._reuse.passes - passes == steps  # one detection per control step, the other substeps refreshed
+    np.testing.assert_array_equal(every.run(box_grasps, steps=steps)["final_q"], b["final_q"])  # the hook left it alone
+    r = validate(box, box_grasps, hand_pair, EVERY_SUBSTEP, lift_test=every)
     np.testing.assert_array_equal(r.trial_held, box_result.trial_held)
     # the palm boxes' single face contacts creep the squeezed box a few mm in either case (2.4 / 3.6 mm at most), far from 2 cm
-    assert r.success[0] and np.all(r.displacement[0] < 5e-3) and np.all(r.displacement[1, [0, 1, 4, 5]] > 10.0)
-    assert (r.meta["contacts"], r.meta["collide_every"], r.meta["contact_gap_m"]) == ("mujoco", CFG.lift.substeps, 0.002)
+    assert box_result.success[0] and np.all(box_result.displacement[0] < 5e-3) and np.all(r.displacement[0] < 5e-3)
+    assert (box_result.meta["contacts"], box_result.meta["collide_every"], box_result.meta["contact_gap_m"]) == ("mujoco", CFG.lift.substeps, 0.002)
+    assert "contacts" not in r.meta  # every-substep detection, as files before 2026-12-24: not named
 
 
 # ----------------------------------------------------------------------------- Newton's collision pipeline
@@ -476,7 +482,7 @@ def test_noslip_reaches_mujoco_warp_and_stops_the_soft_models_friction_creep(box
     (dict(contacts="newton", contact_gap=-0.001), "contact_gap must be in"),
     (dict(contacts="newton", contact_gap=float("nan")), "contact_gap must be in"),
     (dict(collide_every=3), "divisor of substeps"),
-    (dict(contact_gap=0.002), "needs collide_every > 1"),
+    (dict(collide_every=-1), "collide_every must be 0"),
     (dict(hull_vertices=3), "hull_vertices must be 0"),
     (dict(contact_timeconst=0.0), "contact_timeconst must be None or in"),
     (dict(contact_timeconst=float("inf")), "contact_timeconst must be None or in"),
