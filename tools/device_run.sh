@@ -69,6 +69,7 @@ for what in "$@"; do
                timeout ${T_VAL0:-240} $PY -m bimanwarp.cli validate "$work/q4_strict.npz" --device cuda --protocol strict > "$out/validate_strict_q4_contact.log" 2>&1
                timeout ${T_VAL:-150} $PY -m bimanwarp.cli validate "$work/q4_strict_old.npz" --device cuda --protocol strict --squeeze-rule joint --target-ramp 0 > "$out/validate_strict_q4_joint.log" 2>&1 ;;
     vsweep)    g=$work/demo/demo_grasps.npz; [ -f "$g" ] || g=$(ls $PWD/.devstage/run/demo_grasps.npz 2>/dev/null)
+               [ -n "${VS_GRASPS:-}" ] && g=$PWD/$VS_GRASPS  # e.g. .devstage/run/demo_grasps_q4.npz: 1,024 distinct grasps
                v=(); IFS=";" read -ra vs <<< "${VARIANTS:-base;contacts=newton,collide_every=16,contact_gap=0.002;noslip_iterations=10;contacts=newton;jacobian=dense}"
                for x in "${vs[@]}"; do v+=(--variant "$x"); done
                timeout ${T_BVAL:-240} $PY tools/bench_validate.py --grasps "$g" --batch ${VSUB_BATCH:-2000} ${VSUB_CHUNK:+--chunk $VSUB_CHUNK} "${v[@]}" --profile ${VPROF:-2} 2> "$out/bench_validate_sweep.err" | tail -n 1 > "$out/bench_validate_sweep.json" ;;  # stdout also holds MuJoCo-Warp's overflow prints

@@ -60,6 +60,7 @@ case $step in
     # dense solver kernels launch nworld x njmax threads; an overflow re-runs only its grasps) and against Newton's contacts, one collision pass per control step, on 1,000 demo grasps (.devstage/run/demo_grasps.npz, carried; VS_FIRST=0 skips it). It also compiles
     # MuJoCo-Warp's kernels for the jobs below.
     # VS_BATCH: the grasp counts timed (comma-separated; "1000,8000" with VS_VARIANTS=base: #4's two figures)
+    # VS_GRASPS: the grasp file timed (default the 48 demo grasps, tiled)
     [ "${VS_FIRST:-1}" = 1 ] && env OUT=$O/v0 VSUB_BATCH=${VS_BATCH:-1000} T_BVAL=${T_VS:-240} VPROF=0 \
       VARIANTS="${VS_VARIANTS:-base;njmax=128,nconmax=64;njmax=96,nconmax=64;contacts=newton,collide_every=16,contact_gap=0.002}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
     tq=$(cap 480 ${Q_MAX:-200}); te=$(cap 420 ${EXP_MAX:-330}); td=$(left 520)
