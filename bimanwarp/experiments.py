@@ -580,6 +580,8 @@ def _protocol_key(lift: dict | None):
     if not isinstance(lift, dict):
         return None
     lift = {**HASH_NEUTRAL["LiftProtocol"], **lift}
+    if lift.get("collide_every") == 0:  # one collision pass per control step: K = substeps
+        lift["collide_every"] = lift.get("substeps")
     return tuple((k, float(lift[k]) if isinstance(lift.get(k), (int, float)) else lift.get(k)) for k in PROTOCOL_KEYS)
 
 

@@ -520,8 +520,9 @@ def test_config_hash_survives_fields_added_at_their_neutral_value():
     def h(v, n=8, bs=None):
         return config_hash(run_config(n, None, 0, bs, DEFAULT, v))
 
-    def drive(v):  # every dataset before 2026-12-23: drive damping (LiftProtocol.damping's neutral value), 8 substeps
-        return replace(v, lift=replace(v.lift, damping="drive", substeps=8))
+    def drive(v):  # every dataset before 2026-12-23: drive damping (LiftProtocol.damping's neutral value), 8 substeps,
+        # and (before 2026-12-24) MuJoCo-Warp's detection every substep at zero gap
+        return replace(v, lift=replace(v.lift, damping="drive", substeps=8, collide_every=1, contact_gap=0.0))
 
     assert h(lift_validator(drive(DEFAULT_VALIDATION))) == "af01363ece26afef7e77666addcebb253263009167453c1ea6673454943e0ffe"  # as at b8f3917
     assert h(lift_validator(drive(STRICT_VALIDATION)), 500, 128) == "421888be197dd01324f37bca8564cf2e6f4dc7eec2f6970f7f3cb60e697771fe"
@@ -533,13 +534,17 @@ def test_config_hash_survives_fields_added_at_their_neutral_value():
     for over in (dict(contacts="newton"), dict(hull_vertices=0), dict(multiccd=True), dict(contact_timeconst=0.005),
                  dict(noslip_iterations=10)):
         assert h(lift_validator(replace(DEFAULT_VALIDATION, lift=replace(DEFAULT_VALIDATION.lift, **over)))) != h(lift_validator())
-    new = asdict(DEFAULT_VALIDATION.lift)
+    cur = asdict(DEFAULT_VALIDATION.lift)
+    new = {**cur, "collide_every": 1, "contact_gap": 0.0}  # today's protocol with the collision fields at their neutral values
     old = {k: v for k, v in new.items() if k not in ("contacts", "collide_every", "contact_gap", "broad_phase", "hull_vertices", "multiccd",
                                                      "contact_timeconst", "noslip_iterations")}
     assert _protocol_key(old) == _protocol_key(new) != _protocol_key({**new, "contacts": "newton"})
     no_damping = {k: v for k, v in new.items() if k != "damping"}  # a record from before the field: drive damping
     assert _protocol_key(no_damping) == _protocol_key({**new, "damping": "drive"}) != _protocol_key(new)
     assert _protocol_key({**new, "substeps": 8}) != _protocol_key(new)  # the time step decides verdicts too
+    # one collision pass per control step: collide_every 0 and K = substeps are the same protocol, every substep another
+    assert _protocol_key({**cur, "collide_every": cur["substeps"]}) == _protocol_key(cur) != _protocol_key({**cur, "collide_every": 1})
+    assert _protocol_key(old) != _protocol_key(cur)  # a record from before the fields is not today's default
 
 
 def test_object_density_validator_lifts_each_object_at_its_own_density(monkeypatch):

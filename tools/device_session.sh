@@ -56,13 +56,14 @@ case $step in
     mkdir -p "$BIMANWARP_CACHE" && cp -r .devstage/cache/. "$BIMANWARP_CACHE"/
     for d in kernels usd_assets; do [ -e bimanwarp/$d ] || ln -s ../$d bimanwarp/$d; done
     echo "setup $(left 0 | tr -d -) s"
-    # #4 first, alone on the GPU (timings): the default (16 substeps) against smaller solver buffers (MuJoCo-Warp's
+    # #4 first, alone on the GPU (timings): the default (16 substeps, one MuJoCo-Warp collision pass per control step) against
+    # a pass every substep (collide_every=1, the figures before 2026-12-24), an iteration cap, smaller solver buffers (MuJoCo-Warp's
     # dense solver kernels launch nworld x njmax threads; an overflow re-runs only its grasps) and against Newton's contacts, one collision pass per control step, on 1,000 demo grasps (.devstage/run/demo_grasps.npz, carried; VS_FIRST=0 skips it). It also compiles
     # MuJoCo-Warp's kernels for the jobs below.
     # VS_BATCH: the grasp counts timed (comma-separated; "1000,8000" with VS_VARIANTS=base: #4's two figures)
     # VS_GRASPS: the grasp file timed (default the 48 demo grasps, tiled)
     [ "${VS_FIRST:-1}" = 1 ] && env OUT=$O/v0 VSUB_BATCH=${VS_BATCH:-1000} T_BVAL=${T_VS:-240} VPROF=0 \
-      VARIANTS="${VS_VARIANTS:-base;njmax=128,nconmax=64;njmax=96,nconmax=64;contacts=newton,collide_every=16,contact_gap=0.002}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
+      VARIANTS="${VS_VARIANTS:-base;collide_every=1;iterations=4;njmax=128,nconmax=64;njmax=96,nconmax=64,iterations=4;collide_every=8;jacobian=dense;contacts=newton}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
     tq=$(cap 480 ${Q_MAX:-200}); te=$(cap 420 ${EXP_MAX:-330}); td=$(left 520)
     # Q_STEP: which 1,024 demo grasps (device_run.sh quality = the defaults; q4 = --oversample 4, both protocols)
     [ "$tq" -gt 30 ] && ( env OUT=$O/q T_QUALITY=$tq tools/device_run.sh ${Q_STEP:-quality} >> $O/session.txt 2>&1 ) &
