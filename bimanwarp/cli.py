@@ -518,8 +518,8 @@ def _run_validation(con, obj, grasps, args, usd_path, npz_path):
             else f"paper protocol: gravity {cfg.lift.gravity:g} m/s^2")
     con.print(f"validating {len(grasps)} grasps ({what}): {len(cfg.lift.directions)} trials each, density {cfg.lift.density:g} kg/m^3 "
               f"({cfg.lift.density * obj.volume:.3f} kg), friction {cfg.lift.friction:g}, {cfg.lift.steps} steps x {cfg.lift.substeps} substeps, "
-              + (f"MuJoCo-Warp contacts (a collision pass every {cfg.lift.collision_period} substeps)" if cfg.lift.contacts == "mujoco" else
-                 f"[bold]{cfg.lift.contacts} contacts[/] (a collision pass every {cfg.lift.collision_period} substeps; not comparable with the default's figures)")
+              + (f"MuJoCo-Warp contacts ({cfg.lift.collision_pass})" if cfg.lift.contacts == "mujoco" else
+                 f"[bold]{cfg.lift.contacts} contacts[/] ({cfg.lift.collision_pass}; not comparable with the default's figures)")
               + (f", [bold]noslip {cfg.lift.noslip_iterations}[/] (no friction creep; not comparable with the default's figures)" if cfg.lift.noslip_iterations else "")
               + (", Kd as joint damping" if cfg.lift.damping == "joint" else
                  ", [bold]Kd inside the drives[/] (clamped with P, the figures before 2026-12-23: unconverged at 8 substeps when drives saturate)"))
@@ -537,8 +537,9 @@ def _run_validation(con, obj, grasps, args, usd_path, npz_path):
     con.print("per-trial hold rate (" + ", ".join(names) + "): " + ", ".join(f"{x:.0%}" for x in s["trial_success_rate"]))
     # which collision pipeline made these verdicts (README "Collision pipeline"; a file without it: MuJoCo-Warp's)
     # and whether the noslip solver did (0: off, every file without it); where the drives' Kd acted (a file without it: drive);
-    # the physics substeps per control step (a file without it: 8)
+    # the physics substeps per control step (a file without it: 8) and the substeps per collision pass (a file without it: 1)
     arrays = {**res.as_arrays(), "valid_contacts": np.full(len(grasps), cfg.lift.contacts),
+              "valid_collide_every": np.full(len(grasps), int(cfg.lift.collision_period), dtype=np.int32),
               "valid_noslip": np.full(len(grasps), int(cfg.lift.noslip_iterations), dtype=np.int32),
               "valid_damping": np.full(len(grasps), cfg.lift.damping),
               "valid_substeps": np.full(len(grasps), int(cfg.lift.substeps), dtype=np.int32)}

@@ -354,6 +354,12 @@ class LiftProtocol:
         """Substeps per collision pass: ``collide_every``, or ``substeps`` where it is 0 (one pass per control step)."""
         return self.substeps if self.collide_every == 0 else self.collide_every
 
+    @property
+    def collision_pass(self) -> str:
+        """``"a collision pass every K substeps"`` (or ``"every substep"``), as the CLI and summaries say it."""
+        k = self.collision_period
+        return "a collision pass every substep" if k == 1 else f"a collision pass every {k} substeps"
+
 
 @dataclass(frozen=True)
 class PenetrationCheck:

@@ -1054,8 +1054,9 @@ class ValidationResult:
         f = s["failures"]
         grown = (f"; {s['capacity_reruns']} grasp{'' if s.get('capacity_reruns') == 1 else 's'} re-run with solver buffers grown to nconmax {s['nconmax']} / njmax {s['njmax']} "
                  "per world after an overflow" if s.get("capacity_rebuilds") else "")
-        # a pipeline other than the default: not comparable with the default's figures, so say so
-        pipeline = f"; {s['contacts']} contacts (a collision pass every {s['collide_every']} substeps)" if "contacts" in s else ""
+        # the collision pipeline where it is not every-substep MuJoCo-Warp detection (the files before 2026-12-24), and noslip
+        k = s.get("collide_every")
+        pipeline = f"; {s['contacts']} contacts (a collision pass every {'substep' if k == 1 else f'{k} substeps'})" if "contacts" in s else ""
         pipeline += f"; noslip {s['noslip_iterations']} (no friction creep)" if "noslip_iterations" in s else ""
         return (f"{s['success']}/{s['grasps']} grasps valid ({100 * s['success_rate']:.2f} %); failures: "
                 f"penetration {f['penetration']}, no contact {f['no contact']}, slipped {f['slipped']}{grown}{pipeline}")

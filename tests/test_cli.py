@@ -99,7 +99,9 @@ def test_synth_validate_and_validate_cli(tmp_path, capsys, short_lift):
         assert z["valid_noslip"].tolist() == [0]  # and the noslip sweeps (off)
         assert z["valid_damping"].tolist() == ["joint"]  # and where Kd acted
         assert z["valid_substeps"].tolist() == [DEFAULT_VALIDATION.lift.substeps]  # and the time step
-    assert "MuJoCo-Warp contacts" in " ".join(text.split()) and "Kd as joint damping" in " ".join(text.split())
+        assert z["valid_collide_every"].tolist() == [DEFAULT_VALIDATION.lift.substeps]  # one collision pass per control step
+    said = " ".join(text.split())
+    assert f"MuJoCo-Warp contacts (a collision pass every {DEFAULT_VALIDATION.lift.substeps} substeps)" in said and "Kd as joint damping" in said
     stage = Usd.Stage.Open(str(out))
     prim = stage.GetPrimAtPath(GRASPS_PATH)
     assert len(prim.GetAttribute("bimanwarp:valid:success").Get()) == 1
@@ -131,8 +133,11 @@ def test_synth_validate_and_validate_cli(tmp_path, capsys, short_lift):
     said = " ".join(capsys.readouterr().out.split())
     assert "x 8 substeps" in said and "a collision pass every 8 substeps" in said  # said; Newton's pass once per control step
     with np.load(out.with_suffix(".npz")) as z:
-        assert z["valid_substeps"].tolist() == [8]
+        assert z["valid_substeps"].tolist() == [8] and z["valid_collide_every"].tolist() == [8]
     assert list(Usd.Stage.Open(str(out)).GetPrimAtPath(GRASPS_PATH).GetAttribute("bimanwarp:valid:substeps").Get()) == [8]
+    assert main(["validate", str(out), "--collide-every", "1", "--device", "cpu"]) == 0  # every substep (before 2026-12-24)
+    assert "MuJoCo-Warp contacts (a collision pass every substep)" in " ".join(capsys.readouterr().out.split())
+    assert list(Usd.Stage.Open(str(out)).GetPrimAtPath(GRASPS_PATH).GetAttribute("bimanwarp:valid:collide_every").Get()) == [1]
     assert main(["validate", str(out), "--substeps", "0", "--device", "cpu"]) == 2
     # --record N OUT: grasp 0's six trials as time samples (one per control step), the grasp file untouched
     before = out.read_bytes()

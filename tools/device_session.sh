@@ -62,7 +62,8 @@ case $step in
     # MuJoCo-Warp's kernels for the jobs below.
     # VS_BATCH: the grasp counts timed (comma-separated; "1000,8000" with VS_VARIANTS=base: #4's two figures)
     # VS_GRASPS: the grasp file timed (default the 48 demo grasps, tiled)
-    [ "${VS_FIRST:-1}" = 1 ] && env OUT=$O/v0 VSUB_BATCH=${VS_BATCH:-1000} T_BVAL=${T_VS:-240} VPROF=0 \
+    # VS_PROF: control steps of per-kernel timing per variant (default 1; 0 = none)
+    [ "${VS_FIRST:-1}" = 1 ] && env OUT=$O/v0 VSUB_BATCH=${VS_BATCH:-1000} T_BVAL=${T_VS:-240} VPROF=${VS_PROF:-1} \
       VARIANTS="${VS_VARIANTS:-base;collide_every=1;iterations=4;njmax=128,nconmax=64;njmax=96,nconmax=64,iterations=4;collide_every=8;jacobian=dense;contacts=newton}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
     tq=$(cap 480 ${Q_MAX:-200}); te=$(cap 420 ${EXP_MAX:-330}); td=$(left 520)
     # Q_STEP: which 1,024 demo grasps (device_run.sh quality = the defaults; q4 = --oversample 4, both protocols)

@@ -1,4 +1,5 @@
-"""The lift test on CUDA, both collision pipelines and the noslip solver, inside the captured CUDA graph (skipped without CUDA).
+"""The lift test on CUDA, both collision pipelines (MuJoCo-Warp's once per control step, the default, and every substep) and
+the noslip solver, inside the captured CUDA graph (skipped without CUDA).
 
     python -m pytest tests/gpu -q
 """
@@ -12,7 +13,8 @@ import warp as wp
 pytestmark = pytest.mark.skipif(wp.get_cuda_device_count() == 0, reason="needs a CUDA device")
 
 
-@pytest.mark.parametrize("over", [dict(), dict(contacts="newton", collide_every=16, contact_gap=0.002), dict(noslip_iterations=10)])
+@pytest.mark.parametrize("over", [dict(), dict(collide_every=1), dict(contacts="newton", collide_every=16, contact_gap=0.002),
+                                  dict(noslip_iterations=10)])
 def test_palm_squeeze_holds_and_far_hands_fail_under_the_graph(over):
     import trimesh
 
