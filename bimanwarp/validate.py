@@ -547,15 +547,12 @@ class _ContactReuse:
         self.d._bimanwarp_contact_reuse = self  # read by the hook: MuJoCo-Warp passes this Data to collision()
 
     def __call__(self, collide, m, d, *args, **kwargs):
-        c, n = d.contact, d.naconmax
+        c = d.contact
         if self.detect:
             self.passes += 1
             collide(m, d, *args, **kwargs)
-            wp.launch(self.k.anchor_contacts, dim=n, inputs=[d.nacon, c.dist, c.pos, c.frame, c.geom, c.worldid, d.geom_xpos, d.geom_xquat],
-                      outputs=[self.local0, self.local1], device=c.dist.device)
-        else:
-            wp.launch(self.k.refresh_contacts, dim=n, inputs=[d.nacon, c.frame, c.geom, c.worldid, d.geom_xpos, d.geom_xquat, self.local0, self.local1],
-                      outputs=[c.dist, c.pos], device=c.dist.device)
+        wp.launch(self.k.reuse_contacts, dim=d.naconmax, inputs=[int(self.detect), d.nacon, c.frame, c.geom, c.worldid, d.geom_xpos, d.geom_xquat],
+                  outputs=[self.local0, self.local1, c.dist, c.pos], device=c.dist.device)
 
 
 def install_contact_reuse_hook() -> bool:

@@ -29,30 +29,8 @@ def _rotate_inv(q: wp.quat, v: wp.vec3) -> wp.vec3:
 
 
 @wp.kernel
-def anchor_contacts(
-    nacon: wp.array(dtype=int),
-    dist: wp.array(dtype=float),
-    pos: wp.array(dtype=wp.vec3),
-    frame: wp.array(dtype=wp.mat33),
-    geom: wp.array(dtype=wp.vec2i),
-    worldid: wp.array(dtype=int),
-    geom_xpos: wp.array2d(dtype=wp.vec3),
-    geom_xquat: wp.array2d(dtype=wp.quat),
-    local0: wp.array(dtype=wp.vec3),
-    local1: wp.array(dtype=wp.vec3),
-):
-    c = wp.tid()
-    if c >= nacon[0]:
-        return
-    g = geom[c]
-    w = worldid[c]
-    half = 0.5 * dist[c] * _normal(frame[c])
-    local0[c] = _rotate_inv(geom_xquat[w, g[0]], pos[c] - half - geom_xpos[w, g[0]])
-    local1[c] = _rotate_inv(geom_xquat[w, g[1]], pos[c] + half - geom_xpos[w, g[1]])
-
-
-@wp.kernel
-def refresh_contacts(
+def reuse_contacts(
+    anchor: int,
     nacon: wp.array(dtype=int),
     frame: wp.array(dtype=wp.mat33),
     geom: wp.array(dtype=wp.vec2i),
@@ -64,12 +42,21 @@ def refresh_contacts(
     dist: wp.array(dtype=float),
     pos: wp.array(dtype=wp.vec3),
 ):
+    """anchor = 1 (after a collision pass): each contact's witness points ``pos -+ dist/2 * normal`` into its geoms'
+    frames (local0, local1); anchor = 0 (a substep between passes): the anchors at the geoms' poses give the contact's
+    distance along its normal and its midpoint (dist, pos)."""
     c = wp.tid()
     if c >= nacon[0]:
         return
     g = geom[c]
     w = worldid[c]
-    p0 = _rotate(geom_xquat[w, g[0]], local0[c]) + geom_xpos[w, g[0]]
-    p1 = _rotate(geom_xquat[w, g[1]], local1[c]) + geom_xpos[w, g[1]]
-    dist[c] = wp.dot(_normal(frame[c]), p1 - p0)
-    pos[c] = 0.5 * (p0 + p1)
+    n = _normal(frame[c])
+    if anchor != 0:
+        half = 0.5 * dist[c] * n
+        local0[c] = _rotate_inv(geom_xquat[w, g[0]], pos[c] - half - geom_xpos[w, g[0]])
+        local1[c] = _rotate_inv(geom_xquat[w, g[1]], pos[c] + half - geom_xpos[w, g[1]])
+    else:
+        p0 = _rotate(geom_xquat[w, g[0]], local0[c]) + geom_xpos[w, g[0]]
+        p1 = _rotate(geom_xquat[w, g[1]], local1[c]) + geom_xpos[w, g[1]]
+        dist[c] = wp.dot(n, p1 - p0)
+        pos[c] = 0.5 * (p0 + p1)
