@@ -48,8 +48,8 @@ def test_every_kernel_module_compiles_for_cuda(arch, tmp_path):
     if arch not in _nvrtc_archs():
         pytest.skip(f"this Warp build has no NVRTC for sm_{arch}")
     modules = _kernel_modules()
-    # the FK, SDF, energy, MALA and penetration-check kernels at least
-    for expected in ("fk", "sdf", "energy_terms", "mala", "penetration_check"):
+    # the FK, SDF, energy, MALA, penetration-check and contact-reuse kernels at least
+    for expected in ("fk", "sdf", "energy_terms", "mala", "penetration_check", "contact_reuse"):
         assert f"bimanwarp.kernels.{expected}" in modules, sorted(modules)
     for name, module in sorted(modules.items()):
         paths = wp.compile_aot_module(module, arch=arch, module_dir=tmp_path / name, use_ptx=True)
