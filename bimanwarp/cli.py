@@ -856,7 +856,7 @@ def _add_validation_args(p) -> None:
                         "pipeline, one pass per control step, 2 mm gap: holds many more grasps; README 'Collision pipeline')")
     p.add_argument("--collide-every", type=int, metavar="K",
                    help="substeps per collision pass: 0 = one per control step, the contacts refreshed on the substeps between "
-                        "(default; the verdicts of a pass every substep on 575 of 576 demo trials), 1 = every substep (the "
+                        "(default; the verdicts of a pass every substep on 911 of 912 CPU trials), 1 = every substep (the "
                         "figures before 2026-12-24); README 'Collision pipeline'")
     p.add_argument("--damping", choices=DAMPING_MODES,
                    help="where the drives' Kd 10 acts: joint = viscous joint damping, outside the 5 N m clamp (default), drive = "

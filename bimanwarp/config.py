@@ -169,7 +169,7 @@ MODEL_KINDS = ("ddpm", "cvae")
 SQUEEZE_RULES = ("joint", "contact")  #: the choices of ``LiftProtocol.squeeze_rule``
 #: The detection gap (m) of a collision pass made once per control step (``LiftProtocol.contact_gap``'s default, and
 #: ``--contacts newton``'s): with it, one pass per control step gives the verdicts of a pass every substep (Newton's
-#: pipeline: 48 / 48 demo grasps; MuJoCo-Warp's own contacts: 95 / 96 and 575 / 576 trials; README "Collision pipeline")
+#: pipeline: 48 / 48 demo grasps; MuJoCo-Warp's own contacts: 151 / 152 grasps and 911 / 912 trials; README "Validation in Newton")
 CONTACT_GAP = 0.002
 NEWTON_CONTACT_GAP = CONTACT_GAP
 BROAD_PHASES = ("explicit", "sap", "nxn")  #: the choices of ``LiftProtocol.broad_phase`` (Newton's modes)
@@ -322,8 +322,9 @@ class LiftProtocol:
     #: step (K = ``substeps``, :attr:`collision_period`); 1 = every substep (every figure before 2026-12-24).
     #: contacts="mujoco": MuJoCo-Warp's own detection runs every K substeps and its contacts are refreshed on the
     #: substeps between (distance along the normal and midpoint from witness points that move with their geoms;
-    #: validate._ContactReuse): on 96 demo grasps (Warp CPU, 16 substeps) the verdicts of a pass every substep for 95
-    #: and 575 of the 576 trials (the one flip ends 19.9 against 23.2 mm out), 1.24-1.34x faster there.
+    #: validate._ContactReuse): on 152 grasps (Warp CPU, 16 substeps; the demo basin and 4 library objects, both protocols)
+    #: the verdicts of a pass every substep for 151 and 911 of the 912 trials (the one flip ends 19.9 against 23.2 mm out),
+    #: 1.37-1.41x faster there (paired bench, B = 8; README "Validation in Newton").
     #: contacts="newton": Newton's pipeline runs every K substeps.
     collide_every: int = 0
     #: m, detection distance of a pair beyond touching (half on each shape), for a collision pass that serves several
