@@ -40,7 +40,9 @@ and 32: the verdicts converge at 16, not at 8), implicitfast integration, **elli
 cones with ``impratio`` 10 and MuJoCo's default contact softness (solref 0.02 s, damping ratio 1). With pyramidal cones and
 impratio 1, MuJoCo's soft friction lets a box squeezed 1 mm between two fixed palms (mu = 3)
 creep 9 cm and turn 60 deg in 2 s, which rigid Coulomb friction (and PhysX, the paper's
-simulator) does not do. The hand links feel gravity too (their weight deflects a PD-held
+simulator) does not do. MuJoCo-Warp's own collision detection runs once per control step (``collide_every`` 0,
+a 2 mm detection gap) and its contacts are refreshed on the substeps between (:class:`_ContactReuse`; the
+verdicts of detection every substep, ``collide_every`` 1, on 151 of 152 CPU-checked grasps). The hand links feel gravity too (their weight deflects a PD-held
 finger by ~2e-5 rad). Worlds with fewer grasps than the model holds replay the last grasp.
 
 **Penetration check** (:func:`penetration_depths`): true depths (m) on the collision geometry,
