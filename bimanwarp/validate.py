@@ -110,6 +110,11 @@ CAPACITY_OVERFLOW = 0b11111
 #: the bit :meth:`LiftTest.run` sets (MuJoCo-Warp's NARROWPHASE) when Newton's contact pool
 #: (contacts="newton": nconmax x worlds) filled in some collision pass
 NEWTON_CONTACT_OVERFLOW = 0b01000
+#: MuJoCo-Warp's ``OverflowType`` bits for a solve stopped at ``LiftProtocol.iterations`` / ``ls_iterations``
+#: (ITERATIONS | LS_ITERATIONS): a solver setting, no contact lost. Their per-substep print is muted (a GPU
+#: printf in a captured graph costs time; at the defaults the line search hit its limit a few times a run);
+#: ``ValidationResult.meta["solver_limit_trials"]`` counts the trials where it happened
+SOLVER_LIMIT = 0b110_0000_0000
 #: Where the model's template puts the hands (m, +x right hand, -x left) until :meth:`LiftTest.run`
 #: sets each world's grasp pose: away from the object and each other. MuJoCo-Warp sizes its
 #: buffers to at least the template's own contacts, and with both hands at the origin, inside the
@@ -697,8 +702,8 @@ class LiftTest:
             self._ncontact_peak = wp.zeros(1, dtype=int, device=self.device)  # most contacts of any pass
         # contacts or constraint rows beyond the capacities are dropped silently by the solver;
         # run() reads its per-world overflow bits instead and validate() rebuilds bigger, so the
-        # solver's own per-substep warning print is muted for these bits only
-        self.solver.mjw_model.opt.warn_overflow = int(self.solver.mjw_model.opt.warn_overflow) & ~CAPACITY_OVERFLOW
+        # solver's own per-substep warning print is muted for these bits, and for the iteration limits (counted instead)
+        self.solver.mjw_model.opt.warn_overflow = int(self.solver.mjw_model.opt.warn_overflow) & ~(CAPACITY_OVERFLOW | SOLVER_LIMIT)
         self._overflow = wp.zeros(self.n_worlds, dtype=int, device=self.device)  # OR of every substep's bits
         self.state_0, self.state_1 = m.state(), m.state()
         self.control = m.control()
@@ -925,12 +930,14 @@ class LiftTest:
             return disp[: B * T].reshape(B, T), rot[: B * T].reshape(B, T)
 
         disp, rot = moved(final)
-        overflow = self._overflow.numpy()[: B * T].reshape(B, T) & CAPACITY_OVERFLOW
+        bits = self._overflow.numpy()[: B * T].reshape(B, T)
+        overflow = bits & CAPACITY_OVERFLOW
         if self._ncontact_peak is not None and int(self._ncontact_peak.numpy()[0]) > self.lift.nconmax * self.n_worlds:
             overflow |= NEWTON_CONTACT_OVERFLOW  # the shared pool filled: any world may have lost contacts
         out = {
             "displacement": disp, "rotation": rot,
             "final_q": final[: B * T].reshape(B, T, 7), "seconds": seconds, "steps": steps, "overflow": overflow,
+            "solver_limit": (bits & SOLVER_LIMIT) != 0,  # (B, T): some solve of that world stopped at an iteration limit
         }
         if self._force is not None:
             out["settle_steps"] = settle
@@ -942,7 +949,7 @@ class LiftTest:
 
 
 #: :meth:`LiftTest.run`'s outputs with one row per grasp (what a re-run of some grasps replaces)
-_PER_GRASP_KEYS = ("displacement", "rotation", "final_q", "overflow", "settle_displacement", "settle_rotation")
+_PER_GRASP_KEYS = ("displacement", "rotation", "final_q", "overflow", "solver_limit", "settle_displacement", "settle_rotation")
 
 
 def _run_with_capacity(lift_test: LiftTest, part, targets, rebuilds: int = 0, *, base_nconmax: int | None = None,
@@ -1112,7 +1119,7 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
     sim = np.flatnonzero(ok_pen) if skip_penetrating else np.arange(B)
     S = len(sim)
     chunk = lift_test.n_grasps if lift_test is not None else max(1, min(max(S, 1), cfg.lift.max_worlds // T))
-    t_sim, rebuilds, reruns, capacity = 0.0, 0, 0, (0, 0)
+    t_sim, rebuilds, reruns, capacity, limited = 0.0, 0, 0, (0, 0), 0
     t0 = time.perf_counter()
     for s in range(0, S, chunk):
         rows = sim[s : s + chunk]
@@ -1125,6 +1132,7 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
             capacity = max(capacity, r["capacity"])
             reruns += r["reruns"]
         disp[rows], rot[rows] = r["displacement"], r["rotation"]
+        limited += int(r["solver_limit"].sum())
         t_sim += r["seconds"]
         if callback is not None:
             callback(min(S, s + chunk), S)
@@ -1136,6 +1144,8 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
             "object_mass_kg": float(cfg.lift.density * obj.volume), "density": cfg.lift.density, "friction": cfg.lift.friction}
     if S < B:
         meta.update(not_simulated=int(B - S))
+    if limited:  # trials where some substep's solve stopped at LiftProtocol.iterations / ls_iterations (SOLVER_LIMIT)
+        meta.update(solver_limit_trials=limited)
     if rebuilds:
         meta.update(capacity_rebuilds=rebuilds, capacity_reruns=reruns, nconmax=capacity[0], njmax=capacity[1])
     if cfg.lift.contacts != "mujoco" or cfg.lift.collision_period != 1:  # every-substep MuJoCo-Warp detection is not named (files before 2026-12-24 have none)

@@ -271,6 +271,18 @@ def test_capacity_bits_are_mujoco_warps():
     assert CAPACITY_OVERFLOW == int(O.NEFC | O.NJMAX_NNZ | O.BROADPHASE | O.NARROWPHASE | O.CCD)
     assert NEWTON_CONTACT_OVERFLOW == int(O.NARROWPHASE)  # a full Newton pool reads as dropped contacts
     assert not CAPACITY_OVERFLOW & int(O.ITERATIONS | O.LS_ITERATIONS)  # an iteration limit drops nothing
+    from bimanwarp.validate import SOLVER_LIMIT
+
+    assert SOLVER_LIMIT == int(O.ITERATIONS | O.LS_ITERATIONS)
+
+
+def test_iteration_limits_are_counted_not_printed(box, hand_pair, box_grasps, capfd):
+    """A solve stopped at LiftProtocol.iterations (here 1) is a solver setting, not a lost contact: no re-run, no
+    per-substep print, the trials counted in meta["solver_limit_trials"]."""
+    capped = replace(CFG, lift=replace(CFG.lift, iterations=1, duration=2 / CFG.lift.control_hz))
+    r = validate(box, box_grasps, hand_pair, capped, device="cpu")
+    assert 0 < r.meta["solver_limit_trials"] <= 12 and "capacity_rebuilds" not in r.meta
+    assert "iterations limit reached" not in capfd.readouterr().out
 
 
 def test_overflow_rebuilds_with_doubled_capacity(box, hand_pair, box_grasps, lift_box):

@@ -157,6 +157,7 @@ def main(argv=None) -> int:
                 "world_steps_per_s": world_steps / sim_s, "validate_s": total_s, "sim_s": sim_s, "build_s": build_s,
                 "warmup_s": warm_s, "success_rate": res.success_rate, "held_rate": float(np.mean(res.held)),
                 "failures": res.summary()["failures"], "capacity_rebuilds": res.meta.get("capacity_rebuilds", 0), "capacity_reruns": res.meta.get("capacity_reruns", 0),
+                "solver_limit_trials": res.meta.get("solver_limit_trials", 0),
                 # the solver's load at the end of the run (its last substep): what the collision pipeline handed it
                 "contacts_per_world_end": float(lift.solver.mjw_data.nacon.numpy()[0]) / lift.n_worlds,
                 "constraint_rows_per_world_end": float(np.mean(lift.solver.mjw_data.nefc.numpy())),
