@@ -489,6 +489,8 @@ def _validation_config(args, obj=None):
         over.update(contacts="newton", contact_gap=NEWTON_CONTACT_GAP)
     if getattr(args, "collide_every", None) is not None:  # its bounds: check_contact_settings below
         over["collide_every"] = args.collide_every
+        if args.collide_every == 1 and over.get("contacts", lift.contacts) == "mujoco":
+            over["contact_gap"] = 0.0  # unused there: exactly the validator before 2026-12-24 (its datasets' config hash)
     if getattr(args, "noslip", None) is not None:
         if not 0 <= args.noslip <= 1000:
             raise BimanwarpError(f"--noslip must be in [0, 1000] sweeps, got {args.noslip}")

@@ -255,6 +255,7 @@ def test_contacts_flag_reaches_the_protocol():
     assert (cfg("--substeps", "8", "--contacts", "newton").collision_period, newton.collision_period) == (8, 16)
     # --collide-every: 1 = every substep (the figures before 2026-12-24), K = every K substeps; checked before any work
     assert (cfg("--collide-every", "1").collision_period, cfg("--collide-every", "4").collision_period) == (1, 4)
+    assert cfg("--collide-every", "1").contact_gap == 0.0 and cfg("--collide-every", "4").contact_gap == 0.002  # 1: the old validator
     import pytest
 
     from bimanwarp.errors import BimanwarpError
@@ -263,6 +264,11 @@ def test_contacts_flag_reaches_the_protocol():
         cfg("--collide-every", "3")
     ds = _validation_config(build_parser().parse_args(["dataset", "--validate", "--substeps", "32"])).lift
     assert ds.substeps == 32
+    # a dataset begun before 2026-12-24 goes on under `--collide-every 1`: exactly the validator it was made with
+    from dataclasses import replace
+
+    old = _validation_config(build_parser().parse_args(["dataset", "--validate", "--collide-every", "1"])).lift
+    assert old == replace(DEFAULT_VALIDATION.lift, collide_every=1, contact_gap=0.0)
 
 
 def test_record_checks_its_output_before_simulating(tmp_path, monkeypatch, hand_pair):

@@ -526,6 +526,10 @@ def test_config_hash_survives_fields_added_at_their_neutral_value():
 
     assert h(lift_validator(drive(DEFAULT_VALIDATION))) == "af01363ece26afef7e77666addcebb253263009167453c1ea6673454943e0ffe"  # as at b8f3917
     assert h(lift_validator(drive(STRICT_VALIDATION)), 500, 128) == "421888be197dd01324f37bca8564cf2e6f4dc7eec2f6970f7f3cb60e697771fe"
+    # the default before 2026-12-24 (detection every substep; `--collide-every 1`, which also zeroes the unused gap): its
+    # datasets keep their hash, as computed at e4eed48
+    every = replace(DEFAULT_VALIDATION, lift=replace(DEFAULT_VALIDATION.lift, collide_every=1, contact_gap=0.0))
+    assert h(lift_validator(every)) == "80e88e8fa4c48d6bf71127c696e06d8ad231fb2c7bbe5aa682a76f9f5aa295e6" != h(lift_validator())
     # the default's joint damping and 16 substeps are other validators: their shards are not those of an older run
     assert h(lift_validator()) != h(lift_validator(drive(DEFAULT_VALIDATION)))
     eight = replace(DEFAULT_VALIDATION, lift=replace(DEFAULT_VALIDATION.lift, substeps=8))
