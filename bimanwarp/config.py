@@ -222,6 +222,11 @@ DEFAULT = Config()
 TRIAL_DIRECTIONS = ((-1.0, 0.0, 0.0), (1.0, 0.0, 0.0), (0.0, -1.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, -1.0), (0.0, 0.0, 1.0))
 
 
+def collision_pass_text(period: int) -> str:
+    """``"a collision pass every K substeps"`` (``"every substep"`` for 1), as the CLI and result summaries say it."""
+    return "a collision pass every substep" if period == 1 else f"a collision pass every {period} substeps"
+
+
 @dataclass(frozen=True)
 class LiftProtocol:
     """The paper's lift test (../shared/REFERENCE.md, "Validation protocol"), on Newton + MuJoCo-Warp.
@@ -357,9 +362,8 @@ class LiftProtocol:
 
     @property
     def collision_pass(self) -> str:
-        """``"a collision pass every K substeps"`` (or ``"every substep"``), as the CLI and summaries say it."""
-        k = self.collision_period
-        return "a collision pass every substep" if k == 1 else f"a collision pass every {k} substeps"
+        """:func:`collision_pass_text` of :attr:`collision_period`."""
+        return collision_pass_text(self.collision_period)
 
 
 @dataclass(frozen=True)

@@ -95,7 +95,7 @@ import numpy as np
 import warp as wp
 
 from .assets import MIRROR, HandSpec
-from .config import BROAD_PHASES, CONTACT_PIPELINES, DAMPING_MODES, DEFAULT_VALIDATION, SQUEEZE_RULES, DecompositionConfig, LiftProtocol, PenetrationCheck, ValidationConfig
+from .config import BROAD_PHASES, CONTACT_PIPELINES, collision_pass_text, DAMPING_MODES, DEFAULT_VALIDATION, SQUEEZE_RULES, DecompositionConfig, LiftProtocol, PenetrationCheck, ValidationConfig
 from .device import resolve_device
 from .errors import BimanwarpError
 from .hand import HandPair, fk_numpy, matrix_from_rot6d, quat_to_matrix
@@ -544,14 +544,13 @@ class _ContactReuse:
         from .kernels import contact_reuse as kreuse
 
         self.k = kreuse
-        self.m, self.d = solver.mjw_model, solver.mjw_data
-        self.m.geom_gap.fill_(0.5 * float(contact_gap))  # pair gap = the sum; margin stays 0 (rows active below it)
-        n, dev = self.d.naconmax, self.d.contact.dist.device
-        self.local0 = wp.zeros(n, dtype=wp.vec3, device=dev)
-        self.local1 = wp.zeros(n, dtype=wp.vec3, device=dev)
+        d = solver.mjw_data
+        solver.mjw_model.geom_gap.fill_(0.5 * float(contact_gap))  # pair gap = the sum; margin stays 0 (rows active below it)
+        self.local0 = wp.zeros(d.naconmax, dtype=wp.vec3, device=d.contact.dist.device)
+        self.local1 = wp.zeros_like(self.local0)
         self.detect = True
         self.passes = 0  # detection passes run (on CUDA: captured, so counted once per graph)
-        self.d._bimanwarp_contact_reuse = self  # read by the hook: MuJoCo-Warp passes this Data to collision()
+        d._bimanwarp_contact_reuse = self  # read by the hook: MuJoCo-Warp passes this Data to collision()
 
     def __call__(self, collide, m, d, *args, **kwargs):
         c = d.contact
@@ -1061,8 +1060,7 @@ class ValidationResult:
         grown = (f"; {s['capacity_reruns']} grasp{'' if s.get('capacity_reruns') == 1 else 's'} re-run with solver buffers grown to nconmax {s['nconmax']} / njmax {s['njmax']} "
                  "per world after an overflow" if s.get("capacity_rebuilds") else "")
         # the collision pipeline where it is not every-substep MuJoCo-Warp detection (the files before 2026-12-24), and noslip
-        k = s.get("collide_every")
-        pipeline = f"; {s['contacts']} contacts (a collision pass every {'substep' if k == 1 else f'{k} substeps'})" if "contacts" in s else ""
+        pipeline = f"; {s['contacts']} contacts ({collision_pass_text(s['collide_every'])})" if "contacts" in s else ""
         pipeline += f"; noslip {s['noslip_iterations']} (no friction creep)" if "noslip_iterations" in s else ""
         return (f"{s['success']}/{s['grasps']} grasps valid ({100 * s['success_rate']:.2f} %); failures: "
                 f"penetration {f['penetration']}, no contact {f['no contact']}, slipped {f['slipped']}{grown}{pipeline}")

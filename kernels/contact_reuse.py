@@ -7,25 +7,14 @@ its new midpoint -- the same first-order update as Newton's contact fast path
 """
 
 import warp as wp
+# geom_xquat keeps MuJoCo's quaternion order (w first): rotate with MuJoCo-Warp's own functions for it
+from mujoco_warp._src.math import quat_inv, rot_vec_quat
 
 
 @wp.func
 def _normal(frame: wp.mat33) -> wp.vec3:
     # MuJoCo's contact frame: the normal (geom 0 -> geom 1) is its first row
     return wp.vec3(frame[0, 0], frame[0, 1], frame[0, 2])
-
-
-@wp.func
-def _rotate(q: wp.quat, v: wp.vec3) -> wp.vec3:
-    # MuJoCo-Warp's geom_xquat keeps MuJoCo's order: w first
-    s = q[0]
-    u = wp.vec3(q[1], q[2], q[3])
-    return 2.0 * wp.dot(u, v) * u + (s * s - wp.dot(u, u)) * v + 2.0 * s * wp.cross(u, v)
-
-
-@wp.func
-def _rotate_inv(q: wp.quat, v: wp.vec3) -> wp.vec3:
-    return _rotate(wp.quat(q[0], -q[1], -q[2], -q[3]), v)
 
 
 @wp.kernel
@@ -53,10 +42,10 @@ def reuse_contacts(
     n = _normal(frame[c])
     if anchor != 0:
         half = 0.5 * dist[c] * n
-        local0[c] = _rotate_inv(geom_xquat[w, g[0]], pos[c] - half - geom_xpos[w, g[0]])
-        local1[c] = _rotate_inv(geom_xquat[w, g[1]], pos[c] + half - geom_xpos[w, g[1]])
+        local0[c] = rot_vec_quat(pos[c] - half - geom_xpos[w, g[0]], quat_inv(geom_xquat[w, g[0]]))
+        local1[c] = rot_vec_quat(pos[c] + half - geom_xpos[w, g[1]], quat_inv(geom_xquat[w, g[1]]))
     else:
-        p0 = _rotate(geom_xquat[w, g[0]], local0[c]) + geom_xpos[w, g[0]]
-        p1 = _rotate(geom_xquat[w, g[1]], local1[c]) + geom_xpos[w, g[1]]
+        p0 = rot_vec_quat(local0[c], geom_xquat[w, g[0]]) + geom_xpos[w, g[0]]
+        p1 = rot_vec_quat(local1[c], geom_xquat[w, g[1]]) + geom_xpos[w, g[1]]
         dist[c] = wp.dot(n, p1 - p0)
         pos[c] = 0.5 * (p0 + p1)

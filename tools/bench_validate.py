@@ -151,6 +151,7 @@ def main(argv=None) -> int:
             total_s = time.perf_counter() - t0
             sim_s = res.meta["sim_seconds"]
             world_steps = B * lift.n_trials * vcfg.lift.steps * vcfg.lift.substeps  # over all chunks
+            niter = lift.solver.mjw_data.solver_niter.numpy()
             rec = {
                 "batch": B, "chunk": lift.n_grasps, "variant": over, "decomposition": dover, "convex_parts": len(pieces[key]), "worlds": lift.n_worlds, "grasps_per_s": B / total_s, "grasps_per_s_sim_only": B / sim_s,
                 "grasps_per_s_incl_build": B / (total_s + build_s),
@@ -162,7 +163,7 @@ def main(argv=None) -> int:
                 "contacts_per_world_end": float(lift.solver.mjw_data.nacon.numpy()[0]) / lift.n_worlds,
                 "constraint_rows_per_world_end": float(np.mean(lift.solver.mjw_data.nefc.numpy())),
                 # the Newton solver's iterations in the last substep: per world (mean) and the batch's loop (max)
-                "solver_iterations_end": [float(np.mean(lift.solver.mjw_data.solver_niter.numpy())), int(lift.solver.mjw_data.solver_niter.numpy().max())],
+                "solver_iterations_end": [float(np.mean(niter)), int(niter.max())],
             }
             if vi == 0:
                 first[B] = res
