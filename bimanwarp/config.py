@@ -266,6 +266,16 @@ class LiftProtocol:
     #: soft contacts: a slow creep turns into a slide at 8), with either damping mode and with multiccd
     #: contacts too (README "Validation in Newton").
     substeps: int = 16
+    #: Screening (0 = off, the default): every trial runs first at this many substeps (fewer than ``substeps``), and
+    #: only the trials that fail there -- or move more than ``screen_margin`` x the thresholds -- run again at
+    #: ``substeps``, whose result then stands. A coarser step is the stricter test (soft-contact creep turns into a
+    #: slide sooner; on the CPU and GPU runs of README "Validation in Newton", every grasp whose verdict changes with
+    #: the substeps fails at the coarser and holds at the finer), so a trial held at the screen is held at ``substeps``
+    #: and the verdicts are those of ``substeps`` everywhere; the trials held at the screen keep the screen's motion.
+    #: The re-runs use a second, smaller model (``screen_capacity`` x the worlds; more re-runs take more passes).
+    screen_substeps: int = 0
+    screen_margin: float = 0.5
+    screen_capacity: float = 0.15
     #: Success: object displacement relative to the hands (object frame) below this in every trial (m).
     threshold: float = 0.02
     friction: float = 3.0  #: hands and object (the object's own value is ignored by the protocol)
@@ -602,7 +612,8 @@ def parse_overrides(text: str, *classes) -> tuple[dict, ...]:
 HASH_NEUTRAL = {
     "LiftProtocol": {"contacts": "mujoco", "collide_every": 1, "contact_gap": 0.0, "broad_phase": "explicit",
                      "hull_vertices": 64, "multiccd": False, "contact_timeconst": None,
-                     "noslip_iterations": 0, "damping": "drive"},
+                     "noslip_iterations": 0, "damping": "drive", "screen_substeps": 0, "screen_margin": 0.5,
+                     "screen_capacity": 0.15},
 }
 
 

@@ -521,6 +521,14 @@ def check_contact_settings(lift: LiftProtocol) -> None:
         raise BimanwarpError(f"LiftProtocol.hull_vertices must be 0 (every vertex) or at least 4, got {lift.hull_vertices!r}")
     if not (isinstance(lift.noslip_iterations, int) and 0 <= lift.noslip_iterations <= 1000):
         raise BimanwarpError(f"LiftProtocol.noslip_iterations must be an integer in [0, 1000], got {lift.noslip_iterations!r}")
+    sc = lift.screen_substeps
+    if not (isinstance(sc, int) and (sc == 0 or (1 <= sc < lift.substeps and (lift.collide_every == 0 or sc % lift.collide_every == 0)))):
+        raise BimanwarpError(f"LiftProtocol.screen_substeps must be 0 (off) or fewer than substeps ({lift.substeps}) and a multiple of "
+                             f"collide_every ({lift.collide_every}), got {sc!r}")
+    if not (np.isfinite(lift.screen_margin) and 0.0 < lift.screen_margin <= 1.0):
+        raise BimanwarpError(f"LiftProtocol.screen_margin must be in (0, 1], got {lift.screen_margin!r}")
+    if not (np.isfinite(lift.screen_capacity) and 0.0 < lift.screen_capacity <= 1.0):
+        raise BimanwarpError(f"LiftProtocol.screen_capacity must be in (0, 1], got {lift.screen_capacity!r}")
     if lift.noslip_iterations > 0 and lift.integrator == "discrete":
         raise BimanwarpError("LiftProtocol.noslip_iterations needs integrator 'euler', 'implicitfast' or 'implicit' "
                              "(MuJoCo-Warp has no noslip solver for the discrete integrator)")
@@ -665,8 +673,9 @@ class LiftTest:
         builder.replicate(tb, self.n_worlds)
         self.model = builder.finalize(device=self.device)
         m = self.model
-        g = np.asarray(lift.directions, dtype=np.float32) * lift.gravity
-        m.set_gravity(np.tile(g, (self.n_grasps, 1)))
+        self._gravity = np.asarray(lift.directions, dtype=np.float32) * lift.gravity  # (T, 3): trial t's gravity
+        self._world_trial = np.tile(np.arange(self.n_trials), self.n_grasps)  # the trial each world runs (run(trials=...) packs others)
+        m.set_gravity(self._gravity[self._world_trial])
         if not np.array_equal(m.joint_world.numpy(), np.repeat(np.arange(self.n_worlds), self.template_joints)):
             raise BimanwarpError("internal: replicated joints are not laid out world by world")
         newton_contacts = lift.contacts == "newton"
@@ -711,13 +720,35 @@ class LiftTest:
         self.settle_steps = int(getattr(lift, "settle_steps", 0))
         self._force = None
         if self.force_per_kg > 0:
-            f = np.zeros((self.n_worlds, self.template_bodies, 6), dtype=np.float32)
-            dirs = np.tile(np.asarray(lift.directions, dtype=np.float64), (self.n_grasps, 1))
-            f[:, self.object_body, :3] = dirs * (self.force_per_kg * self.object_mass)
-            self._force = wp.array(f.reshape(-1, 6), dtype=wp.spatial_vector, device=self.device)
+            self._force = wp.array(self._force_array(self._world_trial), dtype=wp.spatial_vector, device=self.device)
         self.build_seconds = time.perf_counter() - t0
-        self._graph = None
+        self._graphs = {}  # substeps -> the captured CUDA graph of one control step
         self._use_graph = True
+        self._companion = None  # the smaller model of the screen's re-runs (companion())
+
+    def _force_array(self, world_trial: np.ndarray) -> np.ndarray:
+        """(worlds x bodies, 6) external wrenches of the strict protocol: the object pushed along its world's trial direction."""
+        f = np.zeros((self.n_worlds, self.template_bodies, 6), dtype=np.float32)
+        f[:, self.object_body, :3] = np.asarray(self.lift.directions, dtype=np.float64)[world_trial] * (self.force_per_kg * self.object_mass)
+        return f.reshape(-1, 6)
+
+    def _set_world_trials(self, world_trial: np.ndarray) -> None:
+        """Give every world its trial's gravity (and strict force direction) where the map changed."""
+        if np.array_equal(world_trial, self._world_trial):
+            return
+        self._world_trial = world_trial.copy()
+        self.model.set_gravity(self._gravity[world_trial])
+        self.solver.notify_model_changed(self.newton.ModelFlags.MODEL_PROPERTIES)
+        if self._force is not None:
+            self._force.assign(self._force_array(world_trial))
+
+    def companion(self) -> "LiftTest":
+        """The model that re-runs the trials a screen flags (``LiftProtocol.screen_substeps``): this object and
+        configuration, ``screen_capacity`` x the worlds (at least one grasp's), built on first use and kept."""
+        if self._companion is None:
+            n = max(1, int(np.ceil(self.n_grasps * self.lift.screen_capacity)))
+            self._companion = LiftTest(self.obj, self.hands, n, self.cfg, device=self.device, parts=self.parts)
+        return self._companion
 
     # -- model construction
     def _shape_cfg(self, group: int):
@@ -782,9 +813,10 @@ class LiftTest:
             tb.add_shape_convex_hull(self.object_body, mesh=mesh, cfg=scfg, label=f"object/part{i}")
 
     # -- running
-    def _world_setup(self, pose: np.ndarray, targets: np.ndarray | None):
-        """Per-world joint frames, initial joint coordinates and PD targets (numpy -> device)."""
-        m, B, T = self.model, len(pose), self.n_trials
+    def _world_setup(self, pose: np.ndarray, targets: np.ndarray | None, worlds_b: np.ndarray):
+        """Per-world joint frames, initial joint coordinates and PD targets (numpy -> device); world w runs grasp
+        ``worlds_b[w]`` (the worlds past them copy the last one; their results are ignored)."""
+        m, W = self.model, len(worlds_b)
         Jt, Ct = self.template_joints, self.template_coords
         Xp = m.joint_X_p.numpy().reshape(self.n_worlds, Jt, 7)
         q0 = m.joint_q.numpy().reshape(self.n_worlds, Ct)
@@ -793,18 +825,17 @@ class LiftTest:
         q0[:, oc + 6] = 1.0  # object at the origin of the object frame, identity rotation (x, y, z, w)
         if self.hands is not None:
             hp = self.hands
-            p = pose.reshape(B, 2, hp.hand_dim).astype(np.float64)
+            p = pose.reshape(len(pose), 2, hp.hand_dim).astype(np.float64)
             tgt = p[:, :, 9:] if targets is None else targets
-            worlds_b = np.repeat(np.arange(B), T)
             for h in range(2):
                 R = matrix_from_rot6d(p[:, h, 3:9])
                 tf = np.concatenate([p[:, h, :3], quat_xyzw_from_matrix(R)], axis=1)
-                Xp[: B * T, self.root_joints[h]] = tf[worlds_b]
+                Xp[:W, self.root_joints[h]] = tf[worlds_b]
                 cols = self.hand_joint_coords[h]
-                q0[: B * T, cols] = p[worlds_b, h, 9:]
-                self._targets[: B * T, cols] = tgt[worlds_b, h]
-            if B * T < self.n_worlds:  # unused worlds: copies of the last grasp (results ignored)
-                Xp[B * T:], q0[B * T:], self._targets[B * T:] = Xp[B * T - 1], q0[B * T - 1], self._targets[B * T - 1]
+                q0[:W, cols] = p[worlds_b, h, 9:]
+                self._targets[:W, cols] = tgt[worlds_b, h]
+            if W < self.n_worlds:  # unused worlds: copies of the last one (results ignored)
+                Xp[W:], q0[W:], self._targets[W:] = Xp[W - 1], q0[W - 1], self._targets[W - 1]
         m.joint_X_p.assign(Xp.reshape(-1, 7))
         m.joint_q.assign(q0.ravel())
         m.joint_qd.zero_()
@@ -820,10 +851,10 @@ class LiftTest:
             self._ramp = (wp.array(start.ravel(), dtype=float, device=self.device), wp.array(self._targets.ravel(), dtype=float, device=self.device))
         self.solver.notify_model_changed(self.newton.ModelFlags.JOINT_PROPERTIES)
 
-    def _simulate_control_step(self) -> None:
-        dt = self.lift.dt
-        for k in range(self.lift.substeps):
-            detect = k % self.lift.collision_period == 0
+    def _simulate_control_step(self, lift: LiftProtocol) -> None:
+        dt = lift.dt
+        for k in range(lift.substeps):
+            detect = k % lift.collision_period == 0
             if self._reuse is not None:
                 self._reuse.detect = detect
             if self.pipeline is not None and detect:
@@ -835,7 +866,7 @@ class LiftTest:
             self.state_0, self.state_1 = self.state_1, self.state_0
 
     def run(self, grasps=None, targets: np.ndarray | None = None, steps: int | None = None, record=None,
-            settle_steps: int | None = None) -> dict:
+            settle_steps: int | None = None, trials: np.ndarray | None = None, substeps: int | None = None) -> dict:
         """Simulate ``steps`` control steps (default: the protocol's 120) for up to ``n_grasps`` grasps.
 
         Strict protocol (``force_per_kg`` > 0): ``settle_steps`` control steps (default: the
@@ -850,6 +881,10 @@ class LiftTest:
         pose (p, quat x y z w) at the start and after every control step in those grasps' six
         worlds, bodies in the order of ``body_labels`` (right hand, left hand, object); recording
         syncs with the host once per control step (settle steps included).
+
+        ``trials`` (B, T) bool: simulate only these trials, packed into the worlds in row-major order (B may then
+        exceed ``n_grasps``; at most ``n_worlds`` trials); the others come back NaN (``overflow`` 0, ``solver_limit``
+        False). ``substeps``: this run's physics substeps per control step instead of the protocol's (the screen).
         """
         m, T = self.model, self.n_trials
         if self.hands is not None:
@@ -857,12 +892,24 @@ class LiftTest:
         else:
             pose = np.zeros((self.n_grasps if grasps is None else len(np.atleast_2d(grasps)), 0), np.float32)
         B = len(pose)
-        if not 1 <= B <= self.n_grasps:
-            raise BimanwarpError(f"this LiftTest holds 1..{self.n_grasps} grasps, got {B}")
+        if trials is None:
+            if not 1 <= B <= self.n_grasps:
+                raise BimanwarpError(f"this LiftTest holds 1..{self.n_grasps} grasps, got {B}")
+            worlds_b, worlds_t = np.repeat(np.arange(B), T), np.tile(np.arange(T), B)
+        else:
+            trials = np.asarray(trials, dtype=bool)
+            if trials.shape != (B, T) or not 1 <= int(trials.sum()) <= self.n_worlds:
+                raise BimanwarpError(f"trials: a ({B}, {T}) mask of 1..{self.n_worlds} trials, got shape {trials.shape}, {int(trials.sum())} set")
+            if record is not None:
+                raise BimanwarpError("record needs every trial of its grasps (trials=None)")
+            worlds_b, worlds_t = np.nonzero(trials)
+        W = len(worlds_b)
+        lift = self.lift if substeps is None or substeps == self.lift.substeps else replace(self.lift, substeps=int(substeps))
         if not hasattr(self, "_targets"):
             self._targets = m.joint_target_q.numpy().reshape(self.n_worlds, -1).copy()
-        self._world_setup(pose, targets)
-        steps = self.lift.steps if steps is None else int(steps)
+        self._set_world_trials(np.concatenate([worlds_t, np.full(self.n_worlds - W, worlds_t[-1])]))
+        self._world_setup(pose, targets, worlds_b)
+        steps = lift.steps if steps is None else int(steps)
         settle = 0 if self._force is None else (self.settle_steps if settle_steps is None else int(settle_steps))
         for st in (self.state_0, self.state_1):  # no external force before the force phase
             st.body_f.zero_()
@@ -887,7 +934,8 @@ class LiftTest:
         t0 = time.perf_counter()
         # CUDA: one control step (an even number of substeps, so the state buffers are back in
         # place after it) is captured once as a graph and replayed; no host sync in the loop.
-        use_graph = wp.get_device(self.device).is_cuda and self.lift.substeps % 2 == 0 and self._use_graph
+        use_graph = wp.get_device(self.device).is_cuda and lift.substeps % 2 == 0 and self._use_graph
+        graph = self._graphs.get(lift.substeps)
         mid = None
         ramp_steps = 0 if self._ramp is None else max(1, int(round(self.lift.target_ramp * self.lift.control_hz)))
         for i in range(settle + steps):
@@ -899,43 +947,48 @@ class LiftTest:
                     mid = self.state_0.body_q.numpy()[obj_idx]
                 wp.copy(self.state_0.body_f, self._force)
                 wp.copy(self.state_1.body_f, self._force)
-            if use_graph and self._graph is not None:
-                wp.capture_launch(self._graph)
+            if use_graph and graph is not None:
+                wp.capture_launch(graph)
             elif use_graph and i > 0:  # step 0 ran eagerly and loaded every module
                 s0, s1 = self.state_0, self.state_1
                 try:
                     with wp.ScopedCapture(device=self.device) as cap:
-                        self._simulate_control_step()
+                        self._simulate_control_step(lift)
                 except Exception as e:  # run without a graph rather than fail
                     import warnings
 
                     warnings.warn(f"CUDA graph capture failed ({e}); stepping the lift test without a graph", stacklevel=2)
                     self.state_0, self.state_1 = s0, s1
                     use_graph = self._use_graph = False
-                    self._simulate_control_step()
+                    self._simulate_control_step(lift)
                 else:
-                    self._graph = cap.graph
-                    wp.capture_launch(self._graph)
+                    graph = self._graphs[lift.substeps] = cap.graph
+                    wp.capture_launch(graph)
             else:
-                self._simulate_control_step()
+                self._simulate_control_step(lift)
             if record is not None:
                 traj.append(snapshot())
         final = self.state_0.body_q.numpy()[obj_idx]
         wp.synchronize_device(self.device)
         seconds = time.perf_counter() - t0
+        def per_trial(x, fill):  # world values -> (B, T, ...), trials not run = fill
+            out = np.full((B, T) + x.shape[1:], fill, dtype=x.dtype)
+            out[worlds_b, worlds_t] = x[:W]
+            return out
+
         def moved(q):
             disp = np.linalg.norm(q[:, :3] - start[:, :3], axis=1)
             rot = 2 * np.arccos(np.abs(np.sum(q[:, 3:] * start[:, 3:], axis=1)).clip(0, 1))
-            return disp[: B * T].reshape(B, T), rot[: B * T].reshape(B, T)
+            return per_trial(disp, np.nan), per_trial(rot, np.nan)
 
         disp, rot = moved(final)
-        bits = self._overflow.numpy()[: B * T].reshape(B, T)
+        bits = per_trial(self._overflow.numpy(), 0)
         overflow = bits & CAPACITY_OVERFLOW
         if self._ncontact_peak is not None and int(self._ncontact_peak.numpy()[0]) > self.lift.nconmax * self.n_worlds:
             overflow |= NEWTON_CONTACT_OVERFLOW  # the shared pool filled: any world may have lost contacts
         out = {
             "displacement": disp, "rotation": rot,
-            "final_q": final[: B * T].reshape(B, T, 7), "seconds": seconds, "steps": steps, "overflow": overflow,
+            "final_q": per_trial(final, np.nan), "seconds": seconds, "steps": steps, "overflow": overflow,
             "solver_limit": (bits & SOLVER_LIMIT) != 0,  # (B, T): some solve of that world stopped at an iteration limit
         }
         if self._force is not None:
@@ -952,7 +1005,7 @@ _PER_GRASP_KEYS = ("displacement", "rotation", "final_q", "overflow", "solver_li
 
 
 def _run_with_capacity(lift_test: LiftTest, part, targets, rebuilds: int = 0, *, base_nconmax: int | None = None,
-                       **run_kw) -> tuple[dict, LiftTest, int]:
+                       trials: np.ndarray | None = None, **run_kw) -> tuple[dict, LiftTest, int]:
     """``lift_test.run``, then the grasps whose worlds report dropped contacts or rows
     (:data:`CAPACITY_OVERFLOW`) run again -- only those, in a model of their own with nconmax and
     njmax doubled, at most :data:`MAX_CAPACITY_REBUILDS` doublings -- and their results replace
@@ -961,9 +1014,10 @@ def _run_with_capacity(lift_test: LiftTest, part, targets, rebuilds: int = 0, *,
     returned for the next chunks (their grasps would overflow the same); else ``lift_test`` itself.
     The doublings count from ``base_nconmax`` (the protocol's; default ``lift_test``'s own), so a
     grown model kept over chunks does not grow past the bound either.
+    ``trials``: :meth:`LiftTest.run`'s mask (a re-run takes its grasps' rows of it).
     Returns (result, that LiftTest, ``rebuilds`` + the re-runs made); the result's ``"capacity"`` is
     the largest (nconmax, njmax) used and ``"reruns"`` the grasps re-run, where any were."""
-    r = lift_test.run(part, targets=targets, **run_kw)
+    r = lift_test.run(part, targets=targets, trials=trials, **run_kw)
     lt, level, keep, record = lift_test.lift, lift_test, lift_test, run_kw.pop("record", None)
     bad = r["overflow"].any(axis=1)
     while bad.any():  # dropped contacts or rows: those grasps' verdicts would be wrong
@@ -986,7 +1040,8 @@ def _run_with_capacity(lift_test: LiftTest, part, targets, rebuilds: int = 0, *,
             rec = np.asarray(record, dtype=np.int64).reshape(-1)
             again = np.flatnonzero(bad[rec])
             kw["record"] = np.searchsorted(idx, rec[again])
-        rr = level.run(np.asarray(part)[idx], targets=None if targets is None else np.asarray(targets)[idx], **kw)
+        rr = level.run(np.asarray(part)[idx], targets=None if targets is None else np.asarray(targets)[idx],
+                       trials=None if trials is None else np.asarray(trials)[idx], **kw)
         for k in _PER_GRASP_KEYS:
             if k in r:
                 r[k][idx] = rr[k]
@@ -1117,7 +1172,9 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
     sim = np.flatnonzero(ok_pen) if skip_penetrating else np.arange(B)
     S = len(sim)
     chunk = lift_test.n_grasps if lift_test is not None else max(1, min(max(S, 1), cfg.lift.max_worlds // T))
-    t_sim, rebuilds, reruns, capacity, limited = 0.0, 0, 0, (0, 0), 0
+    t_sim, rebuilds, reruns, capacity, limited, screened = 0.0, 0, 0, (0, 0), 0, 0
+    rot_limit = getattr(cfg.lift, "rotation_threshold", None)
+    screen = cfg.lift.screen_substeps
     t0 = time.perf_counter()
     for s in range(0, S, chunk):
         rows = sim[s : s + chunk]
@@ -1125,16 +1182,36 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
         if lift_test is None or lift_test.n_grasps < len(part):
             lift_test = LiftTest(obj, hands, len(part), cfg, device=hands.device)
         targets = closed_targets(checker, part, cfg.lift) if cfg.lift.close_fingers > 0 else None
-        r, lift_test, rebuilds = _run_with_capacity(lift_test, part, targets, rebuilds, base_nconmax=cfg.lift.nconmax)
-        if "capacity" in r:
-            capacity = max(capacity, r["capacity"])
-            reruns += r["reruns"]
+        # with a screen, this first run is at screen_substeps; lift_test stays the chunk's model (its capacity rebuilds too)
+        r, lt, rebuilds = _run_with_capacity(lift_test, part, targets, rebuilds, base_nconmax=cfg.lift.nconmax, substeps=screen or None)
+        lift_test = lt
+        runs = [r]
+        if screen:
+            m = cfg.lift.screen_margin
+            again = ~trials_held(r["displacement"], r["rotation"], m * cfg.lift.threshold, None if rot_limit is None else m * rot_limit)
+            again &= ok_pen[rows, None]  # a grasp that fails the penetration check fails whatever it does here
+            screened += int(again.sum())
+            todo = np.flatnonzero(again.ravel())
+            while len(todo):  # at full substeps in the companion model, as many passes as it takes
+                comp = lift_test.companion()
+                mask = np.zeros(again.size, bool)
+                mask[todo[: comp.n_worlds]] = True
+                todo = todo[comp.n_worlds :]
+                rf, ct, rebuilds = _run_with_capacity(comp, part, targets, rebuilds, base_nconmax=cfg.lift.nconmax,
+                                                      trials=mask.reshape(again.shape))
+                lift_test._companion = ct
+                mask = mask.reshape(again.shape)
+                r["displacement"][mask], r["rotation"][mask] = rf["displacement"][mask], rf["rotation"][mask]
+                runs.append(rf)
+        for x in runs:
+            if "capacity" in x:
+                capacity = max(capacity, x["capacity"])
+                reruns += x["reruns"]
+            limited += int(x["solver_limit"].sum())
+            t_sim += x["seconds"]
         disp[rows], rot[rows] = r["displacement"], r["rotation"]
-        limited += int(r["solver_limit"].sum())
-        t_sim += r["seconds"]
         if callback is not None:
             callback(min(S, s + chunk), S)
-    rot_limit = getattr(cfg.lift, "rotation_threshold", None)
     held = trials_held(disp, rot, cfg.lift.threshold, rot_limit).all(axis=1)
     if skip_penetrating:  # not simulated: no motion to report, and never counted as held
         disp[~ok_pen], rot[~ok_pen], held[~ok_pen] = np.nan, np.nan, False
@@ -1142,6 +1219,8 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
             "object_mass_kg": float(cfg.lift.density * obj.volume), "density": cfg.lift.density, "friction": cfg.lift.friction}
     if S < B:
         meta.update(not_simulated=int(B - S))
+    if screen:
+        meta.update(screen_substeps=int(screen), screen_reruns=screened)
     if limited:  # trials where some substep's solve stopped at LiftProtocol.iterations / ls_iterations (SOLVER_LIMIT)
         meta.update(solver_limit_trials=limited)
     if rebuilds:

@@ -406,6 +406,48 @@ def test_mujoco_contacts_reused_between_passes_keep_the_verdicts(box, hand_pair,
     assert "contacts" not in r.meta  # every-substep detection, as files before 2026-12-24: not named
 
 
+# ----------------------------------------------------------------------------- packed trials and the screen
+def test_packed_trials_run_as_in_their_own_worlds(box, hand_pair, box_grasps, lift_box):
+    """run(trials=...) packs any (grasp, trial) pairs into the worlds, each with its own trial's gravity: the same
+    motion as in the grasp's own six worlds, in a model of one grasp's size for seven trials of two grasps' too
+    few (the worlds past them idle), and the gravity map goes back for a full run."""
+    steps = 6
+    full = lift_box.run(box_grasps, steps=steps)
+    one = LiftTest(box, hand_pair, 1, CFG, device="cpu")
+    mask = np.zeros((2, 6), bool)
+    mask[0, [1, 4]] = mask[1, [0, 2, 3, 5]] = True  # 6 trials: all of the one-grasp model's worlds
+    r = one.run(box_grasps, steps=steps, trials=mask)
+    np.testing.assert_allclose(r["final_q"][mask], full["final_q"][mask], atol=1e-6)
+    assert np.isnan(r["displacement"][~mask]).all() and not r["overflow"][~mask].any()
+    few = np.zeros((2, 6), bool)
+    few[1, [1, 4]] = True
+    r = one.run(box_grasps, steps=steps, trials=few)
+    np.testing.assert_allclose(r["final_q"][few], full["final_q"][few], atol=1e-6)
+    np.testing.assert_allclose(one.run(box_grasps[1:], steps=steps)["final_q"], full["final_q"][1:], atol=1e-6)
+    from bimanwarp.errors import BimanwarpError
+
+    with pytest.raises(BimanwarpError, match="trials: a"):
+        one.run(box_grasps, steps=1, trials=np.ones((2, 6), bool))  # 12 trials, 6 worlds
+
+
+def test_screen_reruns_only_what_it_flags_and_keeps_the_verdicts(box, hand_pair, box_grasps, box_result):
+    """screen_substeps: every trial at 4 substeps first, then those that fail there (or pass half the threshold)
+    at the protocol's 16 in the companion model: the squeezed box's six trials are held at 4 and not re-run; the far
+    hands' six fail at 4 and are re-run, so their motion is the 16-substep run's; the verdicts are the full run's."""
+    cfg = replace(CFG, lift=replace(CFG.lift, screen_substeps=4, screen_capacity=0.5))
+    r = validate(box, box_grasps, hand_pair, cfg, device="cpu")
+    np.testing.assert_array_equal(r.trial_held, box_result.trial_held)
+    np.testing.assert_array_equal(r.success, box_result.success)
+    assert r.meta["screen_substeps"] == 4 and r.meta["screen_reruns"] == 6
+    np.testing.assert_allclose(r.displacement[1], box_result.displacement[1], rtol=1e-5)
+    assert np.all(r.displacement[0] < 5e-3) and not np.array_equal(r.displacement[0], box_result.displacement[0])
+    # a margin of 0.01 re-runs the squeeze's trials too (they creep more than 0.2 mm); one grasp's worlds: two passes
+    tight = replace(cfg, lift=replace(cfg.lift, screen_margin=0.01))
+    t = validate(box, box_grasps, hand_pair, tight, device="cpu")
+    assert t.meta["screen_reruns"] == 12
+    np.testing.assert_allclose(t.displacement, box_result.displacement, rtol=1e-5, atol=1e-7)
+
+
 # ----------------------------------------------------------------------------- Newton's collision pipeline
 NEWTON_CONTACTS = replace(CFG, lift=replace(CFG.lift, contacts="newton", collide_every=CFG.lift.substeps, contact_gap=0.002))
 
@@ -501,6 +543,10 @@ def test_noslip_reaches_mujoco_warp_and_stops_the_soft_models_friction_creep(box
     (dict(noslip_iterations=-1), "noslip_iterations must be an integer"),
     (dict(noslip_iterations=2.5), "noslip_iterations must be an integer"),
     (dict(noslip_iterations=10, integrator="discrete"), "no noslip solver for the discrete integrator"),
+    (dict(screen_substeps=16), "screen_substeps must be 0"),
+    (dict(screen_substeps=6, collide_every=4), "screen_substeps must be 0"),
+    (dict(screen_substeps=8, screen_margin=0.0), "screen_margin must be in"),
+    (dict(screen_substeps=8, screen_capacity=1.5), "screen_capacity must be in"),
 ])
 def test_contact_settings_refused_before_any_model_is_built(box, hand_pair, over, match):
     from bimanwarp.errors import BimanwarpError
