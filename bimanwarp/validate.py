@@ -742,13 +742,17 @@ class LiftTest:
         if self._force is not None:
             self._force.assign(self._force_array(world_trial))
 
-    def companion(self) -> "LiftTest":
+    def companion(self, need: int | None = None) -> "LiftTest":
         """The model that re-runs the trials a screen flags (``LiftProtocol.screen_substeps``): this object and
-        configuration, ``screen_capacity`` x the worlds (at least one grasp's), built on first use and kept."""
-        if self._companion is None:
-            n = max(1, int(np.ceil(self.n_grasps * self.lift.screen_capacity)))
-            self._companion = LiftTest(self.obj, self.hands, n, self.cfg, device=self.device, parts=self.parts)
-        return self._companion
+        configuration, at most ``screen_capacity`` x the worlds (at least one grasp's), built on first use and kept.
+        ``need``: the trials to re-run; the model is then only as big as they need (a CPU runs every world, idle or
+        not) and grows toward that bound where a later chunk needs more. None: the bound (a benchmark's prebuilt one)."""
+        cap = max(1, int(np.ceil(self.n_grasps * self.lift.screen_capacity)))
+        c = self._companion
+        if c is None or (c.n_grasps < cap and need is not None and c.n_worlds < need):
+            n = cap if need is None else min(cap, max(1, -(-int(need) // self.n_trials)))
+            c = self._companion = LiftTest(self.obj, self.hands, n, self.cfg, device=self.device, parts=self.parts)
+        return c
 
     # -- model construction
     def _shape_cfg(self, group: int):
@@ -1193,7 +1197,7 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
             screened += int(again.sum())
             todo = np.flatnonzero(again.ravel())
             while len(todo):  # at full substeps in the companion model, as many passes as it takes
-                comp = lift_test.companion()
+                comp = lift_test.companion(len(todo))
                 mask = np.zeros(again.size, bool)
                 mask[todo[: comp.n_worlds]] = True
                 todo = todo[comp.n_worlds :]

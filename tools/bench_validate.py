@@ -139,9 +139,15 @@ def main(argv=None) -> int:
                 print(json.dumps({"decomposition": dover, "convex_parts": len(pieces[key]), "s": time.perf_counter() - t0}), file=sys.stderr, flush=True)
             t0 = time.perf_counter()
             lift = LiftTest(obj, hands, min(B, args.chunk or B), vcfg, device=device, parts=pieces[key])
+            screen = vcfg.lift.screen_substeps
+            if screen:  # the screen's companion model is part of the build, as the main one is
+                lift.companion()
             build_s = time.perf_counter() - t0
             t0 = time.perf_counter()
-            lift.run(pose[: lift.n_grasps], steps=2)  # loads/compiles every kernel and captures the CUDA graph
+            # loads/compiles every kernel and captures the CUDA graph (the screen's: at its substeps, then the companion's)
+            lift.run(pose[: lift.n_grasps], steps=2, substeps=screen or None)
+            if screen:
+                lift.companion().run(pose[: lift.companion().n_grasps], steps=2)
             warm_s = time.perf_counter() - t0
             checker = PenetrationChecker(obj, hands, vcfg.penetration)
             checker(pose[: min(B, 8)])
@@ -165,6 +171,9 @@ def main(argv=None) -> int:
                 # the Newton solver's iterations in the last substep: per world (mean) and the batch's loop (max)
                 "solver_iterations_end": [float(np.mean(niter)), int(niter.max())],
             }
+            if screen:  # trials re-run at the protocol's substeps, of all B x 6, and the companion's worlds
+                rec.update(screen_reruns=res.meta["screen_reruns"], screen_rerun_fraction=res.meta["screen_reruns"] / (B * lift.n_trials),
+                           companion_worlds=lift.companion().n_worlds)
             if vi == 0:
                 first[B] = res
             else:

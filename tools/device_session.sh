@@ -45,6 +45,24 @@ cap() { l=$(left $1); [ "$l" -lt "$2" ] || l=$2; echo "$l"; }
 case $step in
   call1) mkdir -p /root/stage && cp .devstage/site.part00 /root/stage/ && ls -la /root/stage ;;
   call2) cp .devstage/site.part01 .whl/*.whl /root/stage/ && ls -la /root/stage ;;
+  callv)
+    # one call for #4's timing after call 1 and 2: the setup of call 3, the kernel cache an earlier machine compiled
+    # (.devstage/wcache, carried), then bench_validate.py at VB1 grasps with VV1's variants and at VB2 with VV2's
+    # (OUT/v1, OUT/v2; T_V1 / T_V2 s each, VPROF control steps of kernel profile)
+    # carry [".whl2", ".devstage/warp-clang.so.xz", ".devstage/cache", ".devstage/run", ".devstage/wcache"]
+    bash "$0" setup
+    [ -d .devstage/wcache ] && bash "$0" callwc
+    env OUT=$O/v1 VSUB_BATCH=${VB1:-1000} T_BVAL=${T_V1:-200} VPROF=${VPROF:-0} VARIANTS="${VV1:-base;screen_substeps=8}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
+    l=$(left 570); [ "$l" -gt 60 ] && env OUT=$O/v2 VSUB_BATCH=${VB2:-8000} T_BVAL=$l VPROF=0 VARIANTS="${VV2:-base;screen_substeps=8}" tools/device_run.sh vsweep >> $O/session.txt 2>&1 ;;
+  setup)
+    cp .whl2/*.whl /root/stage/
+    mkdir -p /root/site && cat /root/stage/site.part* | xz -dc | tar -x -C /root/site
+    xz -dc .devstage/warp-clang.so.xz > /root/site/warp/bin/warp-clang.so
+    if ls /root/stage/mujoco_core-*.whl >/dev/null 2>&1; then rm -rf /root/site/mujoco /root/site/mujoco.libs /root/site/mujoco-*.dist-info; fi
+    python3 -m pip install -q --no-index --no-deps --target /root/site2 /root/stage/*.whl 2>&1 | tail -2
+    mkdir -p "$BIMANWARP_CACHE" && cp -r .devstage/cache/. "$BIMANWARP_CACHE"/
+    for d in kernels usd_assets; do [ -e bimanwarp/$d ] || ln -s ../$d bimanwarp/$d; done
+    echo "setup $(left 0 | tr -d -) s"; exit 0 ;;
   call3)
     cp .whl2/*.whl /root/stage/
     mkdir -p /root/site && cat /root/stage/site.part* | xz -dc | tar -x -C /root/site
