@@ -485,6 +485,8 @@ def _validation_config(args, obj=None):
         over["damping"] = args.damping
     if getattr(args, "substeps", None) is not None:  # its bounds: check_contact_settings below
         over["substeps"] = args.substeps
+    if getattr(args, "screen_substeps", None) is not None:  # likewise
+        over["screen_substeps"] = args.screen_substeps
     if getattr(args, "contacts", None) == "newton":  # one collision pass per control step (README "Collision pipeline")
         over.update(contacts="newton", contact_gap=NEWTON_CONTACT_GAP)
     if getattr(args, "collide_every", None) is not None:  # its bounds: check_contact_settings below
@@ -520,6 +522,7 @@ def _run_validation(con, obj, grasps, args, usd_path, npz_path):
             else f"paper protocol: gravity {cfg.lift.gravity:g} m/s^2")
     con.print(f"validating {len(grasps)} grasps ({what}): {len(cfg.lift.directions)} trials each, density {cfg.lift.density:g} kg/m^3 "
               f"({cfg.lift.density * obj.volume:.3f} kg), friction {cfg.lift.friction:g}, {cfg.lift.steps} steps x {cfg.lift.substeps} substeps, "
+              + (f"screened at {cfg.lift.screen_substeps} substeps (flagged trials re-run at {cfg.lift.substeps}), " if cfg.lift.screen_substeps else "")
               + (f"MuJoCo-Warp contacts ({cfg.lift.collision_pass})" if cfg.lift.contacts == "mujoco" else
                  f"[bold]{cfg.lift.contacts} contacts[/] ({cfg.lift.collision_pass}; not comparable with the default's figures)")
               + (f", [bold]noslip {cfg.lift.noslip_iterations}[/] (no friction creep; not comparable with the default's figures)" if cfg.lift.noslip_iterations else "")
@@ -544,7 +547,9 @@ def _run_validation(con, obj, grasps, args, usd_path, npz_path):
               "valid_collide_every": np.full(len(grasps), int(cfg.lift.collision_period), dtype=np.int32),
               "valid_noslip": np.full(len(grasps), int(cfg.lift.noslip_iterations), dtype=np.int32),
               "valid_damping": np.full(len(grasps), cfg.lift.damping),
-              "valid_substeps": np.full(len(grasps), int(cfg.lift.substeps), dtype=np.int32)}
+              "valid_substeps": np.full(len(grasps), int(cfg.lift.substeps), dtype=np.int32),
+              # the screen's substeps (0 = none, as a file without it); trials held there keep its motion
+              "valid_screen_substeps": np.full(len(grasps), int(cfg.lift.screen_substeps), dtype=np.int32)}
     if usd_path is not None:
         write_grasp_arrays(usd_path, {k.replace("valid_", "valid:", 1): v for k, v in arrays.items()})
     if npz_path is not None and npz_path.exists():
@@ -866,6 +871,10 @@ def _add_validation_args(p) -> None:
     p.add_argument("--substeps", type=int, metavar="N",
                    help="physics steps per 60 Hz control step (default 16, dt 1.04 ms; 8 = the figures before 2026-12-23, twice as fast "
                         "but not converged: marginal grasps slide off; README 'Validation in Newton')")
+    p.add_argument("--screen-substeps", type=int, metavar="N",
+                   help="screen every trial at N substeps first (e.g. 8) and re-run at --substeps only those that fail there or "
+                        "move more than 1 cm (default 0: off): the same verdicts on the grasps checked, 1.28x faster on an H200 at "
+                        "8,000 grasps; README 'Validation in Newton'")
     p.add_argument("--noslip", type=int, metavar="N",
                    help="N noslip sweeps per substep: contact friction re-solved without the soft model's creep (default 0, every "
                         "published figure; 10 holds many more grasps; README 'Friction creep')")

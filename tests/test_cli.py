@@ -97,6 +97,7 @@ def test_synth_validate_and_validate_cli(tmp_path, capsys, short_lift):
         assert z["valid_success"].shape == (1,) and z["valid_displacement"].shape == (1, 6)
         assert z["valid_contacts"].tolist() == ["mujoco"]  # the pipeline that made the verdicts
         assert z["valid_noslip"].tolist() == [0]  # and the noslip sweeps (off)
+        assert z["valid_screen_substeps"].tolist() == [0]  # and no screen
         assert z["valid_damping"].tolist() == ["joint"]  # and where Kd acted
         assert z["valid_substeps"].tolist() == [DEFAULT_VALIDATION.lift.substeps]  # and the time step
         assert z["valid_collide_every"].tolist() == [DEFAULT_VALIDATION.lift.substeps]  # one collision pass per control step
@@ -139,6 +140,11 @@ def test_synth_validate_and_validate_cli(tmp_path, capsys, short_lift):
     assert "MuJoCo-Warp contacts (a collision pass every substep)" in " ".join(capsys.readouterr().out.split())
     assert list(Usd.Stage.Open(str(out)).GetPrimAtPath(GRASPS_PATH).GetAttribute("bimanwarp:valid:collide_every").Get()) == [1]
     assert main(["validate", str(out), "--substeps", "0", "--device", "cpu"]) == 2
+    assert main(["validate", str(out), "--screen-substeps", "8", "--device", "cpu"]) == 0  # the screen: said and recorded
+    assert "screened at 8 substeps (flagged trials re-run at 16)" in " ".join(capsys.readouterr().out.split())
+    with np.load(out.with_suffix(".npz")) as z:
+        assert z["valid_screen_substeps"].tolist() == [8] and z["valid_substeps"].tolist() == [16]
+    assert main(["validate", str(out), "--screen-substeps", "16", "--device", "cpu"]) == 2  # not fewer than --substeps
     # --record N OUT: grasp 0's six trials as time samples (one per control step), the grasp file untouched
     before = out.read_bytes()
     assert main(["validate", str(out), "--record", "0", str(tmp_path / "r.usda"), "--device", "cpu"]) == 0
@@ -262,8 +268,8 @@ def test_contacts_flag_reaches_the_protocol():
 
     with pytest.raises(BimanwarpError, match="collide_every must be 0"):
         cfg("--collide-every", "3")
-    ds = _validation_config(build_parser().parse_args(["dataset", "--validate", "--substeps", "32"])).lift
-    assert ds.substeps == 32
+    ds = _validation_config(build_parser().parse_args(["dataset", "--validate", "--substeps", "32", "--screen-substeps", "8"])).lift
+    assert (ds.substeps, ds.screen_substeps, base.screen_substeps) == (32, 8, 0)  # the screen: off by default
     # a dataset begun before 2026-12-24 goes on under `--collide-every 1`: exactly the validator it was made with
     from dataclasses import replace
 
