@@ -617,13 +617,29 @@ HASH_NEUTRAL = {
 }
 
 
+def unused_fields(cfg) -> set[str]:
+    """The fields of ``cfg`` that its other settings leave unread (a LiftProtocol's ``contact_gap`` under MuJoCo-Warp's
+    detection every substep; the screen's margin and capacity without a screen): :func:`hashed_config` leaves them out,
+    so that two configurations that run the same validator hash the same."""
+    if not isinstance(cfg, LiftProtocol):
+        return set()
+    out = set()
+    if cfg.contacts == "mujoco" and cfg.collision_period == 1:
+        out.add("contact_gap")
+    if cfg.screen_substeps == 0:
+        out.update(("screen_margin", "screen_capacity"))
+    return out
+
+
 def hashed_config(cfg) -> dict:
-    """``asdict(cfg)`` (nested dataclasses too) without the :data:`HASH_NEUTRAL` fields at their neutral values."""
+    """``asdict(cfg)`` (nested dataclasses too) without the :data:`HASH_NEUTRAL` fields at their neutral values and
+    without the :func:`unused_fields`."""
     neutral = {k: v for c in reversed(type(cfg).__mro__) for k, v in HASH_NEUTRAL.get(c.__name__, {}).items()}  # subclasses too
+    unused = unused_fields(cfg)
     out = {}
     for f in fields(cfg):
         v = getattr(cfg, f.name)
-        if f.name in neutral and v == neutral[f.name]:
+        if (f.name in neutral and v == neutral[f.name]) or f.name in unused:
             continue
         out[f.name] = hashed_config(v) if is_dataclass(v) and not isinstance(v, type) else v
     return out

@@ -530,6 +530,13 @@ def test_config_hash_survives_fields_added_at_their_neutral_value():
     # datasets keep their hash, as computed at e4eed48
     every = replace(DEFAULT_VALIDATION, lift=replace(DEFAULT_VALIDATION.lift, collide_every=1, contact_gap=0.0))
     assert h(lift_validator(every)) == "80e88e8fa4c48d6bf71127c696e06d8ad231fb2c7bbe5aa682a76f9f5aa295e6" != h(lift_validator())
+    # ... from the Python API too, where the gap keeps its default (unread by detection every substep)
+    api = replace(DEFAULT_VALIDATION, lift=replace(DEFAULT_VALIDATION.lift, collide_every=1))
+    assert h(lift_validator(api)) == h(lift_validator(every))
+    # the screen: off (0) hashes as before whatever its unread margin / capacity; on, it is another run
+    off = replace(DEFAULT_VALIDATION, lift=replace(DEFAULT_VALIDATION.lift, screen_margin=0.3, screen_capacity=0.5))
+    on = replace(DEFAULT_VALIDATION, lift=replace(DEFAULT_VALIDATION.lift, screen_substeps=8))
+    assert h(lift_validator(off)) == h(lift_validator()) != h(lift_validator(on))
     # the default's joint damping and 16 substeps are other validators: their shards are not those of an older run
     assert h(lift_validator()) != h(lift_validator(drive(DEFAULT_VALIDATION)))
     eight = replace(DEFAULT_VALIDATION, lift=replace(DEFAULT_VALIDATION.lift, substeps=8))
