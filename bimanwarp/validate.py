@@ -44,6 +44,9 @@ simulator) does not do. MuJoCo-Warp's own collision detection runs once per cont
 a 2 mm detection gap) and its contacts are refreshed on the substeps between (:class:`_ContactReuse`; the
 verdicts of detection every substep, ``collide_every`` 1, on 151 of 152 CPU-checked grasps). The hand links feel gravity too (their weight deflects a PD-held
 finger by ~2e-5 rad). Worlds with fewer grasps than the model holds replay the last grasp.
+Optional screen (``LiftProtocol.screen_substeps``, off by default): every trial at fewer substeps first, then only the
+trials that fail there or move past ``screen_margin`` x the limits again at the protocol's substeps, in a smaller
+companion model (:meth:`LiftTest.companion`) into whose worlds :meth:`LiftTest.run` packs any (grasp, trial) pairs.
 
 **Penetration check** (:func:`penetration_depths`): true depths (m) on the collision geometry,
 from the points of :func:`collision_points` (capsule axes with their radius, box surface grids)
@@ -911,7 +914,9 @@ class LiftTest:
         lift = self.lift if substeps is None or substeps == self.lift.substeps else replace(self.lift, substeps=int(substeps))
         if not hasattr(self, "_targets"):
             self._targets = m.joint_target_q.numpy().reshape(self.n_worlds, -1).copy()
-        self._set_world_trials(np.concatenate([worlds_t, np.full(self.n_worlds - W, worlds_t[-1])]))
+        world_trial = np.tile(np.arange(T), self.n_grasps)  # the worlds past the W keep their own trial's gravity
+        world_trial[:W] = worlds_t
+        self._set_world_trials(world_trial)
         self._world_setup(pose, targets, worlds_b)
         steps = lift.steps if steps is None else int(steps)
         settle = 0 if self._force is None else (self.settle_steps if settle_steps is None else int(settle_steps))

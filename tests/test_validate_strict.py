@@ -63,6 +63,22 @@ def test_no_hands_external_force_moves_each_world_along_its_own_direction(box):
     assert np.all(r["rotation"] < 1e-3)  # a force through the centre of mass does not turn it
 
 
+def test_packed_trials_push_each_world_along_its_own_trials_direction(box):
+    """run(trials=...) under the strict protocol: a packed world gets its trial's force (no hands: the object flies
+    along it, as in its own world) and the next full run has every world's own direction back."""
+    lift = LiftTest(box, None, 1, CFG, device="cpu")
+    steps = 20
+    full = lift.run(steps=steps, settle_steps=2)
+    mask = np.zeros((2, 6), bool)
+    mask[0, [5]] = mask[1, [0, 3]] = True
+    r = lift.run(np.zeros((2, 0), np.float32), steps=steps, settle_steps=2, trials=mask)
+    for b, t in zip(*np.nonzero(mask)):
+        np.testing.assert_allclose(r["final_q"][b, t], full["final_q"][0, t], atol=1e-6)
+    f = lift._force.numpy().reshape(lift.n_worlds, lift.template_bodies, 6)[:, lift.object_body, :3]
+    assert np.allclose(f[:3] / np.linalg.norm(f[0]), np.asarray(TRIAL_DIRECTIONS)[[5, 0, 3]], atol=1e-6)
+    np.testing.assert_allclose(lift.run(steps=steps, settle_steps=2)["final_q"], full["final_q"], atol=1e-6)
+
+
 def test_force_is_per_world_weight_of_the_object(lift_box, box):
     f = lift_box._force.numpy().copy().reshape(lift_box.n_worlds, lift_box.template_bodies, 6)  # CPU: numpy() is a view
     mass = CFG.lift.density * box.volume
