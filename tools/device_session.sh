@@ -7,6 +7,10 @@
 #                                                                          tools/device_session.sh callwc
 #           puts the CUDA kernels an earlier machine compiled (MuJoCo-Warp's, Newton's, ours: ~200 s of compilation on a
 #           fresh machine) into Warp's cache; Warp checks each module's hash, so a stale entry is only recompiled
+#   call v  carry [".whl2", ".devstage/warp-clang.so.xz", ".devstage/cache", ".devstage/run", ".devstage/wcache"]
+#                                                                          tools/device_session.sh callv
+#           instead of calls 3-5 when only #4's timing is wanted: setup, kernel cache, bench_validate.py at VB1 / VB2 grasps
+#           (VV1 / VV2 variants; 2026-12-24: the screen); a short session's whole GPU work in one call after calls 1 and 2
 #   call 3  carry [".whl2", ".devstage/warp-clang.so.xz", ".devstage/cache", ".devstage/run"]
 #                                                                          tools/device_session.sh call3
 #           unpack + install; the lift test's contact pipelines timed alone (#4, OUT/v0); then side by side on the one GPU: the dataset (library:DS_OBJECTS x DS_GRASPS,
@@ -28,7 +32,7 @@
 # Every call stays under the tool's 10 min; results come back under $OUT: bundle.tgz (every file under 4 MB: each part's
 # logs.tgz, demo npz, experiment work files), the larger ones apart (model.pt) and session.txt.
 set -u
-step=${1:?usage: tools/device_session.sh call1|call2|call3|call4|call5}
+step=${1:?usage: tools/device_session.sh call1|call2|call3|call4|call5|callv|callwc}
 t0=$(date +%s)
 : "${OUT:=out}"; O=$OUT; mkdir -p "$O"
 export PYTHONPATH=/root/site:/root/site2:$PWD WORK=/tmp/bw BIMANWARP_CACHE=/tmp/bw/cache
@@ -55,15 +59,7 @@ case $step in
     env OUT=$O/v1 VSUB_BATCH=${VB1:-1000} T_BVAL=${T_V1:-200} VPROF=${VPROF:-0} VARIANTS="${VV1:-base;screen_substeps=8}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
     l=$(left 570); [ "$l" -gt 60 ] && env OUT=$O/v2 VSUB_BATCH=${VB2:-8000} T_BVAL=$l VPROF=0 VARIANTS="${VV2:-base;screen_substeps=8}" tools/device_run.sh vsweep >> $O/session.txt 2>&1 ;;
   setup)
-    cp .whl2/*.whl /root/stage/
-    mkdir -p /root/site && cat /root/stage/site.part* | xz -dc | tar -x -C /root/site
-    xz -dc .devstage/warp-clang.so.xz > /root/site/warp/bin/warp-clang.so
-    if ls /root/stage/mujoco_core-*.whl >/dev/null 2>&1; then rm -rf /root/site/mujoco /root/site/mujoco.libs /root/site/mujoco-*.dist-info; fi
-    python3 -m pip install -q --no-index --no-deps --target /root/site2 /root/stage/*.whl 2>&1 | tail -2
-    mkdir -p "$BIMANWARP_CACHE" && cp -r .devstage/cache/. "$BIMANWARP_CACHE"/
-    for d in kernels usd_assets; do [ -e bimanwarp/$d ] || ln -s ../$d bimanwarp/$d; done
-    echo "setup $(left 0 | tr -d -) s"; exit 0 ;;
-  call3)
+    # (call 3 and callv): unpack + install
     cp .whl2/*.whl /root/stage/
     mkdir -p /root/site && cat /root/stage/site.part* | xz -dc | tar -x -C /root/site
     xz -dc .devstage/warp-clang.so.xz > /root/site/warp/bin/warp-clang.so
@@ -73,7 +69,9 @@ case $step in
     python3 -m pip install -q --no-index --no-deps --target /root/site2 /root/stage/*.whl 2>&1 | tail -2
     mkdir -p "$BIMANWARP_CACHE" && cp -r .devstage/cache/. "$BIMANWARP_CACHE"/
     for d in kernels usd_assets; do [ -e bimanwarp/$d ] || ln -s ../$d bimanwarp/$d; done
-    echo "setup $(left 0 | tr -d -) s"
+    echo "setup $(left 0 | tr -d -) s"; exit 0 ;;
+  call3)
+    bash "$0" setup
     # #4 first, alone on the GPU (timings): the default (16 substeps, one MuJoCo-Warp collision pass per control step) against
     # a pass every substep (collide_every=1, the figures before 2026-12-24), an iteration cap, smaller solver buffers (MuJoCo-Warp's
     # dense solver kernels launch nworld x njmax threads; an overflow re-runs only its grasps) and against Newton's contacts, one collision pass per control step, on 1,000 demo grasps (.devstage/run/demo_grasps.npz, carried; VS_FIRST=0 skips it). It also compiles
