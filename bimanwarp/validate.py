@@ -1126,6 +1126,8 @@ class ValidationResult:
         # the collision pipeline where it is not every-substep MuJoCo-Warp detection (the files before 2026-12-24), and noslip
         pipeline = f"; {s['contacts']} contacts ({collision_pass_text(s['collide_every'])})" if "contacts" in s else ""
         pipeline += f"; noslip {s['noslip_iterations']} (no friction creep)" if "noslip_iterations" in s else ""
+        pipeline += (f"; screened at {s['screen_substeps']} substeps, {s['screen_reruns']} trial{'' if s['screen_reruns'] == 1 else 's'} "
+                     "re-run" if "screen_substeps" in s else "")
         return (f"{s['success']}/{s['grasps']} grasps valid ({100 * s['success_rate']:.2f} %); failures: "
                 f"penetration {f['penetration']}, no contact {f['no contact']}, slipped {f['slipped']}{grown}{pipeline}")
 

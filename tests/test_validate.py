@@ -439,6 +439,7 @@ def test_screen_reruns_only_what_it_flags_and_keeps_the_verdicts(box, hand_pair,
     np.testing.assert_array_equal(r.trial_held, box_result.trial_held)
     np.testing.assert_array_equal(r.success, box_result.success)
     assert r.meta["screen_substeps"] == 4 and r.meta["screen_reruns"] == 6
+    assert str(r).endswith("; screened at 4 substeps, 6 trials re-run") and "screen" not in str(box_result)
     np.testing.assert_allclose(r.displacement[1], box_result.displacement[1], rtol=1e-5)
     assert np.all(r.displacement[0] < 5e-3) and not np.array_equal(r.displacement[0], box_result.displacement[0])
     # a margin of 0.01 re-runs the squeeze's trials too (they creep more than 0.2 mm); one grasp's worlds: two passes
