@@ -590,17 +590,22 @@ def test_bench_validate_tool_runs_on_cpu(tmp_path, hand_pair, box):
     f = gs.save_npz(tmp_path / "box.npz")
     tool = Path(__file__).resolve().parents[1] / "tools" / "bench_validate.py"
     out = subprocess.run([sys.executable, str(tool), "--device", "cpu", "--grasps", str(f), "--batch", "1", "--steps", "4",
-                          "--variant", "base", "--variant", "substeps=4,DecompositionConfig.threshold=0.1,contacts=newton"],
+                          "--variant", "base", "--variant", "substeps=4,DecompositionConfig.threshold=0.1,contacts=newton",
+                          "--variant", "mjw.H_ONE_TILE_MAX=52,screen_substeps=8"],
                          capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     res = json.loads(out.stdout.strip().splitlines()[-1])
     assert res["benchmark"] == "bench_validate" and res["convex_parts"] == 1  # a box is its own hull
-    a, b = res["results"]
+    a, b, c = res["results"]
     assert a["variant"] == a["decomposition"] == {} and a["worlds"] == b["worlds"] == 6
     assert b["variant"] == {"substeps": 4, "contacts": "newton"} and b["decomposition"] == {"threshold": 0.1}
     assert a["world_steps_per_s"] > 0 and 0.0 <= b["agree_trials"] <= 1.0 and "agree_success" not in a
     # the palm squeeze's load per world: MuJoCo-Warp one contact per palm/finger pair, Newton several per face pair
     assert 0 < a["contacts_per_world_end"] < b["contacts_per_world_end"] and a["constraint_rows_per_world_end"] > 0
+    # a MuJoCo-Warp constant for one variant: nv 50 in one 52-wide Hessian tile instead of the blocked 64 (the others
+    # keep MuJoCo-Warp's own); with the screen, whose companion is prebuilt as the main model is
+    assert c["variant"] == {"screen_substeps": 8} and c["mujoco_warp_constants"] == {"H_ONE_TILE_MAX": 52} and c["nv_pad"] == 52
+    assert "nv_pad" not in a and c["screen_reruns"] == 0 and c["companion_worlds"] == 6 and c["agree_success"] == 1.0
     bad = subprocess.run([sys.executable, str(tool), "--device", "cpu", "--grasps", str(f), "--variant", "threshold=0.1"],
                          capture_output=True, text=True, timeout=300)
     assert bad.returncode != 0 and "DecompositionConfig.threshold" in bad.stderr  # two classes' field: named which

@@ -31,13 +31,30 @@ import numpy as np
 import warp as wp
 
 
-def parse_variant(text: str) -> tuple[dict, dict]:
+#: MuJoCo-Warp constants a variant may set for its own run (``mjw.NAME=INT``; an experiment, not a bimanwarp setting):
+#: ``H_ONE_TILE_MAX`` is the largest nv whose Newton Hessian MuJoCo-Warp factors as one tile (48); the hands and the
+#: object have nv = 50, so 52 moves them from the blocked Cholesky on 64 x 64 to the one-tile one on 52 x 52 (on the
+#: CPU the same motion to float round-off)
+MJW_CONSTANTS = ("H_ONE_TILE_MAX",)
+
+
+def parse_variant(text: str) -> tuple[dict, dict, dict]:
     """``"solver=cg,DecompositionConfig.threshold=0.1"`` -> (LiftProtocol overrides ``{"solver": "cg"}``,
-    DecompositionConfig overrides ``{"threshold": 0.1}``); ``"base"`` -> two empty dicts."""
+    DecompositionConfig overrides ``{"threshold": 0.1}``, MuJoCo-Warp constants ``{}``); ``"base"`` -> empty dicts;
+    ``mjw.H_ONE_TILE_MAX=52`` sets that :data:`MJW_CONSTANTS` entry while the variant's model is built and run."""
     from bimanwarp.config import DecompositionConfig, LiftProtocol, parse_overrides
 
+    mjw, rest = {}, []
+    for item in ([] if text.strip() == "base" else text.split(",")):
+        if item.strip().startswith("mjw."):
+            k, _, v = item.strip()[4:].partition("=")
+            if k not in MJW_CONSTANTS or not v.strip().isdigit():
+                raise SystemExit(f"--variant: mjw.NAME=INT with NAME one of {', '.join(MJW_CONSTANTS)}, got {item!r}")
+            mjw[k] = int(v)
+        else:
+            rest.append(item)
     try:
-        return parse_overrides(text, LiftProtocol, DecompositionConfig)
+        return (*parse_overrides(",".join(rest) or "base", LiftProtocol, DecompositionConfig), mjw)
     except ValueError as e:
         raise SystemExit(f"--variant: {e}") from None
 
@@ -128,7 +145,12 @@ def main(argv=None) -> int:
     results, first = [], {}
     for B in batches:
         pose = np.resize(base, (B, base.shape[1])).astype(np.float32)
-        for vi, (over, dover) in enumerate(variants):
+        for vi, (over, dover, mjw) in enumerate(variants):
+            import mujoco_warp._src.types as mjw_types
+
+            saved = {k: getattr(mjw_types, k) for k in mjw}
+            for k, v in mjw.items():
+                setattr(mjw_types, k, v)
             vcfg = replace(cfg, lift=replace(cfg.lift, **over)) if over else cfg
             if dover:
                 vcfg = replace(vcfg, decomposition=replace(vcfg.decomposition, **dover))
@@ -182,8 +204,13 @@ def main(argv=None) -> int:
             if args.profile > 0 and wp.get_device(device).is_cuda:
                 rec["kernel_ms_per_control_step"] = kernel_profile(lift, args.profile)
             results.append(rec)
+            if mjw:
+                rec["mujoco_warp_constants"] = mjw
+                rec["nv_pad"] = int(lift.solver.mjw_model.nv_pad)
             print(json.dumps(rec, default=str), file=sys.stderr, flush=True)  # survives a time limit on a larger batch
             del lift
+            for k, v in saved.items():
+                setattr(mjw_types, k, v)
 
     dev = wp.get_device(device)
     print(json.dumps({
