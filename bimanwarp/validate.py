@@ -1205,13 +1205,11 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
             todo = np.flatnonzero(again.ravel())
             while len(todo):  # at full substeps in the companion model, as many passes as it takes
                 comp = lift_test.companion(len(todo))
-                mask = np.zeros(again.size, bool)
-                mask[todo[: comp.n_worlds]] = True
+                mask = np.zeros(again.shape, bool)
+                mask.flat[todo[: comp.n_worlds]] = True
                 todo = todo[comp.n_worlds :]
-                rf, ct, rebuilds = _run_with_capacity(comp, part, targets, rebuilds, base_nconmax=cfg.lift.nconmax,
-                                                      trials=mask.reshape(again.shape))
+                rf, ct, rebuilds = _run_with_capacity(comp, part, targets, rebuilds, base_nconmax=cfg.lift.nconmax, trials=mask)
                 lift_test._companion = ct
-                mask = mask.reshape(again.shape)
                 r["displacement"][mask], r["rotation"][mask] = rf["displacement"][mask], rf["rotation"][mask]
                 runs.append(rf)
         for x in runs:

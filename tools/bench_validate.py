@@ -141,13 +141,12 @@ def main(argv=None) -> int:
     decomp_s = time.perf_counter() - t0
 
     variants = [parse_variant(v) for v in (args.variant or ["base"])]
+    import mujoco_warp._src.types as mjw_types  # the MJW_CONSTANTS a variant sets
     pieces = {(): parts}  # convex decomposition per DecompositionConfig override (CoACD runs once each)
     results, first = [], {}
     for B in batches:
         pose = np.resize(base, (B, base.shape[1])).astype(np.float32)
         for vi, (over, dover, mjw) in enumerate(variants):
-            import mujoco_warp._src.types as mjw_types
-
             saved = {k: getattr(mjw_types, k) for k in mjw}
             for k, v in mjw.items():
                 setattr(mjw_types, k, v)
