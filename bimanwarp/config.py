@@ -175,6 +175,7 @@ NEWTON_CONTACT_GAP = CONTACT_GAP
 BROAD_PHASES = ("explicit", "sap", "nxn")  #: the choices of ``LiftProtocol.broad_phase`` (Newton's modes)
 CONTACT_PIPELINES = ("mujoco", "newton")  #: the choices of ``LiftProtocol.contacts``
 DAMPING_MODES = ("drive", "joint")  #: the choices of ``LiftProtocol.damping``
+STATE_SYNC_MODES = ("control", "substep")  #: the choices of ``LiftProtocol.state_sync``
 
 
 @dataclass(frozen=True)
@@ -342,6 +343,15 @@ class LiftProtocol:
     #: 1.37-1.41x faster there (paired bench, B = 8; README "Validation in Newton").
     #: contacts="newton": Newton's pipeline runs every K substeps.
     collide_every: int = 0
+    #: How often Newton's State and MuJoCo-Warp's Data meet (one of ``STATE_SYNC_MODES``; contacts="mujoco"): "control"
+    #: (the default since 2026-12-24) = MuJoCo-Warp's Data carries the state through a control step's substeps: the
+    #: PD targets and external forces go in once per control step, the state comes back into Newton's State once per
+    #: control step (``validate.LiftTest._native_control_step``), and Newton's State is pushed in only at the start of
+    #: a run; "substep" = ``SolverMuJoCo.step`` every substep, which pushes Newton's State in and pulls it back
+    #: (coordinates converted both ways, forward kinematics) every substep (every figure before 2026-12-24). The same
+    #: physics: only the float32 round trip of the free joint's coordinates every substep is gone.
+    #: contacts="newton" always steps per substep (its contacts are converted from Newton's State every substep).
+    state_sync: str = "control"
     #: m, detection distance of a pair beyond touching (half on each shape), for a collision pass that serves several
     #: substeps (as every geom's gap with contacts="mujoco": such a contact's row stays inactive until it touches;
     #: unused by MuJoCo-Warp's every-substep detection, K = 1)
@@ -619,8 +629,9 @@ HASH_NEUTRAL = {
 
 def unused_fields(cfg) -> set[str]:
     """The fields of ``cfg`` that its other settings leave unread (a LiftProtocol's ``contact_gap`` under MuJoCo-Warp's
-    detection every substep; the screen's margin and capacity without a screen): :func:`hashed_config` leaves them out,
-    so that two configurations that run the same validator hash the same."""
+    detection every substep; the screen's margin and capacity without a screen), and ``state_sync``, which changes how
+    the substeps are stepped, not what they simulate: :func:`hashed_config` leaves them out, so that two configurations
+    that run the same validator hash the same."""
     if not isinstance(cfg, LiftProtocol):
         return set()
     out = set()
@@ -628,6 +639,7 @@ def unused_fields(cfg) -> set[str]:
         out.add("contact_gap")
     if cfg.screen_substeps == 0:
         out.update(("screen_margin", "screen_capacity"))
+    out.add("state_sync")  # how the substeps are stepped, not what they simulate: the same physics to float32 round-off, as on another device
     return out
 
 

@@ -98,7 +98,7 @@ import numpy as np
 import warp as wp
 
 from .assets import MIRROR, HandSpec
-from .config import BROAD_PHASES, CONTACT_PIPELINES, collision_pass_text, DAMPING_MODES, DEFAULT_VALIDATION, SQUEEZE_RULES, DecompositionConfig, LiftProtocol, PenetrationCheck, ValidationConfig
+from .config import BROAD_PHASES, CONTACT_PIPELINES, collision_pass_text, DAMPING_MODES, DEFAULT_VALIDATION, SQUEEZE_RULES, STATE_SYNC_MODES, DecompositionConfig, LiftProtocol, PenetrationCheck, ValidationConfig
 from .device import resolve_device
 from .errors import BimanwarpError
 from .hand import HandPair, fk_numpy, matrix_from_rot6d, quat_to_matrix
@@ -509,6 +509,8 @@ def check_contact_settings(lift: LiftProtocol) -> None:
         raise BimanwarpError(f"LiftProtocol.substeps must be an integer in [1, 256] physics steps per control step, got {lift.substeps!r}")
     if lift.damping not in DAMPING_MODES:
         raise BimanwarpError(f"LiftProtocol.damping must be one of {', '.join(DAMPING_MODES)}, got {lift.damping!r}")
+    if lift.state_sync not in STATE_SYNC_MODES:
+        raise BimanwarpError(f"LiftProtocol.state_sync must be one of {', '.join(STATE_SYNC_MODES)}, got {lift.state_sync!r}")
     if lift.contacts not in CONTACT_PIPELINES:
         raise BimanwarpError(f"LiftProtocol.contacts must be one of {', '.join(CONTACT_PIPELINES)}, got {lift.contacts!r}")
     if lift.broad_phase not in BROAD_PHASES:
@@ -596,6 +598,10 @@ def install_contact_reuse_hook() -> bool:
     collision.__wrapped__ = collide
     cd.collision = collision
     return True
+
+
+#: SolverMuJoCo's parts that ``LiftProtocol.state_sync`` "control" calls apart (its step() calls them every substep)
+_SOLVER_PARTS = ("_scoped_mujoco_warp_execution", "_apply_mjc_control", "_mujoco_warp_step", "_update_newton_state", "_update_mjc_data")
 
 
 def _tf(p, R) -> wp.transform:
@@ -716,6 +722,15 @@ class LiftTest:
         # solver's own per-substep warning print is muted for these bits, and for the iteration limits (counted instead)
         self.solver.mjw_model.opt.warn_overflow = int(self.solver.mjw_model.opt.warn_overflow) & ~(CAPACITY_OVERFLOW | SOLVER_LIMIT)
         self._overflow = wp.zeros(self.n_worlds, dtype=int, device=self.device)  # OR of every substep's bits
+        # LiftProtocol.state_sync "control": MuJoCo-Warp's Data carries the state through the substeps (SolverMuJoCo's
+        # push / step / pull parts called apart; its step() does all three every substep)
+        self.native_substeps = lift.state_sync == "control" and not newton_contacts
+        if self.native_substeps and not all(callable(getattr(self.solver, f, None)) for f in _SOLVER_PARTS):
+            import warnings
+
+            warnings.warn("LiftProtocol.state_sync='control' needs SolverMuJoCo's " + ", ".join(_SOLVER_PARTS)
+                          + " (not in this Newton): stepping through SolverMuJoCo.step every substep", stacklevel=2)
+            self.native_substeps = False
         self.state_0, self.state_1 = m.state(), m.state()
         self.control = m.control()
         # strict protocol: per-world external force on the object (State.body_f -> xfrc_applied)
@@ -859,6 +874,8 @@ class LiftTest:
         self.solver.notify_model_changed(self.newton.ModelFlags.JOINT_PROPERTIES)
 
     def _simulate_control_step(self, lift: LiftProtocol) -> None:
+        if self.native_substeps:
+            return self._native_control_step(lift)
         dt = lift.dt
         for k in range(lift.substeps):
             detect = k % lift.collision_period == 0
@@ -871,6 +888,30 @@ class LiftTest:
             # the solver clears its overflow bits before every step: keep them for the whole run
             wp.launch(_or_into, dim=self.n_worlds, inputs=[self.solver.mjw_data.overflow], outputs=[self._overflow], device=self.device)
             self.state_0, self.state_1 = self.state_1, self.state_0
+
+    def _native_control_step(self, lift: LiftProtocol) -> None:
+        """One control step with MuJoCo-Warp's Data carrying the state (``LiftProtocol.state_sync`` "control"): the PD
+        targets and ``body_f`` into ``ctrl`` / ``xfrc_applied`` once, ``substeps`` MuJoCo-Warp steps, their overflow bits
+        kept, then the state back into ``state_0`` in place (coordinates, forward kinematics). The time step and the
+        initial state went in at the start of the run (:meth:`_push_state`)."""
+        s, d = self.solver, self.solver.mjw_data
+        with s._scoped_mujoco_warp_execution():
+            s._apply_mjc_control(self.model, self.state_0, self.control, d)
+            for k in range(lift.substeps):
+                if self._reuse is not None:
+                    self._reuse.detect = k % lift.collision_period == 0
+                s._mujoco_warp_step()
+            wp.launch(_or_into, dim=self.n_worlds, inputs=[d.overflow], outputs=[self._overflow], device=self.device)
+            d.overflow.zero_()
+            s._update_newton_state(self.model, self.state_0, d, state_prev=self.state_0)
+
+    def _push_state(self, lift: LiftProtocol) -> None:
+        """Start of a run with ``native_substeps``: this run's time step and ``state_0`` (just reset) into MuJoCo-Warp's Data."""
+        s = self.solver
+        with s._scoped_mujoco_warp_execution():
+            s._update_mjc_data(s.mjw_data, self.model, self.state_0)
+            s.mjw_model.opt.timestep.fill_(lift.dt)
+            s.mjw_data.overflow.zero_()
 
     def run(self, grasps=None, targets: np.ndarray | None = None, steps: int | None = None, record=None,
             settle_steps: int | None = None, trials: np.ndarray | None = None, substeps: int | None = None) -> dict:
@@ -927,6 +968,8 @@ class LiftTest:
         if self._ncontact_peak is not None:
             self._ncontact_peak.zero_()
         self.newton.eval_fk(m, m.joint_q, m.joint_qd, self.state_0)
+        if self.native_substeps:
+            self._push_state(lift)
         obj_idx = np.arange(self.n_worlds) * self.template_bodies + self.object_body
         if record is not None:
             rec = np.asarray(record, dtype=np.int64).reshape(-1)
@@ -943,7 +986,7 @@ class LiftTest:
         t0 = time.perf_counter()
         # CUDA: one control step (an even number of substeps, so the state buffers are back in
         # place after it) is captured once as a graph and replayed; no host sync in the loop.
-        use_graph = wp.get_device(self.device).is_cuda and lift.substeps % 2 == 0 and self._use_graph
+        use_graph = wp.get_device(self.device).is_cuda and (self.native_substeps or lift.substeps % 2 == 0) and self._use_graph
         graph = self._graphs.get(lift.substeps)
         mid = None
         ramp_steps = 0 if self._ramp is None else max(1, int(round(self.lift.target_ramp * self.lift.control_hz)))

@@ -537,6 +537,9 @@ def test_config_hash_survives_fields_added_at_their_neutral_value():
     off = replace(DEFAULT_VALIDATION, lift=replace(DEFAULT_VALIDATION.lift, screen_margin=0.3, screen_capacity=0.5))
     on = replace(DEFAULT_VALIDATION, lift=replace(DEFAULT_VALIDATION.lift, screen_substeps=8))
     assert h(lift_validator(off)) == h(lift_validator()) != h(lift_validator(on))
+    # how the substeps are stepped (Newton's State synchronized every substep or once per control step) is no other run
+    sub = replace(DEFAULT_VALIDATION, lift=replace(DEFAULT_VALIDATION.lift, state_sync="substep"))
+    assert h(lift_validator(sub)) == h(lift_validator())
     # the default's joint damping and 16 substeps are other validators: their shards are not those of an older run
     assert h(lift_validator()) != h(lift_validator(drive(DEFAULT_VALIDATION)))
     eight = replace(DEFAULT_VALIDATION, lift=replace(DEFAULT_VALIDATION.lift, substeps=8))

@@ -406,6 +406,24 @@ def test_mujoco_contacts_reused_between_passes_keep_the_verdicts(box, hand_pair,
     assert "contacts" not in r.meta  # every-substep detection, as files before 2026-12-24: not named
 
 
+def test_state_synced_once_per_control_step_is_the_per_substep_motion(box, hand_pair, box_grasps, lift_box):
+    """LiftProtocol.state_sync "control" (the default): MuJoCo-Warp's Data carries the state through the substeps and
+    Newton's State comes back once per control step. The motion of SolverMuJoCo.step every substep ("substep": the
+    state pushed in and pulled back every substep) to float32 round-off, in every trial of both hand-built grasps,
+    the far hands' falling box included; Newton's contacts always step per substep."""
+    steps = 8
+    assert lift_box.native_substeps
+    sub = LiftTest(box, hand_pair, 2, replace(CFG, lift=replace(CFG.lift, state_sync="substep")), device="cpu")
+    assert not sub.native_substeps
+    a, b = lift_box.run(box_grasps, steps=steps), sub.run(box_grasps, steps=steps)
+    np.testing.assert_allclose(a["final_q"], b["final_q"], atol=2e-5)
+    np.testing.assert_allclose(a["displacement"], b["displacement"], atol=2e-5)
+    assert a["displacement"][1].min() > 0.005  # the far hands' box has fallen (and moved the same in both)
+    assert not a["overflow"].any() and not a["solver_limit"].any()
+    newton_contacts = LiftTest(box, hand_pair, 1, replace(CFG, lift=replace(CFG.lift, contacts="newton")), device="cpu")
+    assert not newton_contacts.native_substeps
+
+
 # ----------------------------------------------------------------------------- packed trials and the screen
 def test_packed_trials_run_as_in_their_own_worlds(box, hand_pair, box_grasps, lift_box):
     """run(trials=...) packs any (grasp, trial) pairs into the worlds, each with its own trial's gravity: the same
@@ -548,6 +566,7 @@ def test_noslip_reaches_mujoco_warp_and_stops_the_soft_models_friction_creep(box
     (dict(screen_substeps=6, collide_every=4), "screen_substeps must be 0"),
     (dict(screen_substeps=8, screen_margin=0.0), "screen_margin must be in"),
     (dict(screen_substeps=8, screen_capacity=1.5), "screen_capacity must be in"),
+    (dict(state_sync="never"), "state_sync must be one of"),
 ])
 def test_contact_settings_refused_before_any_model_is_built(box, hand_pair, over, match):
     from bimanwarp.errors import BimanwarpError
