@@ -164,6 +164,8 @@ def main(argv=None) -> int:
             if screen:  # the screen's companion model is part of the build, as the main one is
                 lift.companion()
             build_s = time.perf_counter() - t0
+            dev = wp.get_device(device)
+            free_gib = dev.free_memory / 2**30 if dev.is_cuda else None  # the device's free memory with this variant's models built
             t0 = time.perf_counter()
             # loads/compiles every kernel and captures the CUDA graph (the screen's: at its substeps, then the companion's)
             lift.run(pose[: lift.n_grasps], steps=2, substeps=screen or None)
@@ -183,7 +185,7 @@ def main(argv=None) -> int:
                 "batch": B, "chunk": lift.n_grasps, "variant": over, "decomposition": dover, "convex_parts": len(pieces[key]), "worlds": lift.n_worlds, "grasps_per_s": B / total_s, "grasps_per_s_sim_only": B / sim_s,
                 "grasps_per_s_incl_build": B / (total_s + build_s),
                 "world_steps_per_s": world_steps / sim_s, "validate_s": total_s, "sim_s": sim_s, "build_s": build_s,
-                "warmup_s": warm_s, "success_rate": res.success_rate, "held_rate": float(np.mean(res.held)),
+                "warmup_s": warm_s, "gpu_free_gib_after_build": free_gib, "success_rate": res.success_rate, "held_rate": float(np.mean(res.held)),
                 "failures": res.summary()["failures"], "capacity_rebuilds": res.meta.get("capacity_rebuilds", 0), "capacity_reruns": res.meta.get("capacity_reruns", 0),
                 "solver_limit_trials": res.meta.get("solver_limit_trials", 0),
                 # the solver's load at the end of the run (its last substep): what the collision pipeline handed it
