@@ -352,6 +352,11 @@ class LiftProtocol:
     #: physics: only the float32 round trip of the free joint's coordinates every substep is gone.
     #: contacts="newton" always steps per substep (its contacts are converted from Newton's State every substep).
     state_sync: str = "control"
+    #: MuJoCo-Warp's deterministic mode (Newton's ``SolverMuJoCo(deterministic=warp.DeterministicMode.RUN_TO_RUN)``):
+    #: canonical contact and constraint-row order and deterministic reductions, so that a CUDA run repeats bit for bit
+    #: (a CPU run does anyway). Off (the default): contacts come in atomic order on CUDA, which can move a marginal
+    #: trial's float32 result from run to run. Not part of the dataset config hash (the same physics).
+    deterministic: bool = False
     #: m, detection distance of a pair beyond touching (half on each shape), for a collision pass that serves several
     #: substeps (as every geom's gap with contacts="mujoco": such a contact's row stays inactive until it touches;
     #: unused by MuJoCo-Warp's every-substep detection, K = 1)
@@ -629,8 +634,8 @@ HASH_NEUTRAL = {
 
 def unused_fields(cfg) -> set[str]:
     """The fields of ``cfg`` that its other settings leave unread (a LiftProtocol's ``contact_gap`` under MuJoCo-Warp's
-    detection every substep; the screen's margin and capacity without a screen), and ``state_sync``, which changes how
-    the substeps are stepped, not what they simulate: :func:`hashed_config` leaves them out, so that two configurations
+    detection every substep; the screen's margin and capacity without a screen), and ``state_sync`` and ``deterministic``,
+    which change how the substeps run, not what they simulate: :func:`hashed_config` leaves them out, so that two configurations
     that run the same validator hash the same."""
     if not isinstance(cfg, LiftProtocol):
         return set()
@@ -639,7 +644,7 @@ def unused_fields(cfg) -> set[str]:
         out.add("contact_gap")
     if cfg.screen_substeps == 0:
         out.update(("screen_margin", "screen_capacity"))
-    out.add("state_sync")  # how the substeps are stepped, not what they simulate: the same physics to float32 round-off, as on another device
+    out.update(("state_sync", "deterministic"))  # how the substeps run, not what they simulate: the same physics to float32 round-off, as on another device
     return out
 
 

@@ -32,7 +32,9 @@ the object's centre of mass moved less than ``threshold`` (2 cm) after 2 s = 120
 at 60 Hz, each of ``substeps`` physics steps. The solver is ``SolverMuJoCo`` (each world its own
 MuJoCo world: Newton's default for a multi-world model, the one argument Newton 1.9 deprecates left out)
 on MuJoCo-Warp on the model's Warp device, CPU included (``use_mujoco_cpu=True`` would simulate
-world 0 only); ``nconmax``/``njmax`` are per world.
+world 0 only); ``nconmax``/``njmax`` are per world. By default (``LiftProtocol.state_sync`` "control") the substeps of a
+control step are MuJoCo-Warp steps of the solver's own Data, Newton's State pulled back once per control step
+(:meth:`LiftTest._native_control_step`); "substep" calls ``SolverMuJoCo.step`` (push, step, pull) every substep.
 
 Solver choices (numbers in :class:`~bimanwarp.config.LiftProtocol`): 16 substeps per control
 step (dt = 1.04 ms; at 8, about MuJoCo's default 2 ms, marginal grasps slide off that hold at 16
@@ -689,11 +691,14 @@ class LiftTest:
             raise BimanwarpError("internal: replicated joints are not laid out world by world")
         newton_contacts = lift.contacts == "newton"
         fast_mujoco_warp_host_index()
+        # LiftProtocol.deterministic: MuJoCo-Warp's (and Newton's contacts') run-to-run determinism on CUDA
+        det = wp.DeterministicMode.RUN_TO_RUN if lift.deterministic else wp.DeterministicMode.NOT_GUARANTEED
         self.solver = newton.solvers.SolverMuJoCo(
             m, use_mujoco_cpu=False, nconmax=lift.nconmax, njmax=lift.njmax, cone=lift.cone,
             impratio=lift.impratio, iterations=lift.iterations, ls_iterations=lift.ls_iterations, integrator=lift.integrator,
             solver=lift.solver, tolerance=lift.tolerance, ls_tolerance=lift.ls_tolerance, ccd_iterations=lift.ccd_iterations,
             jacobian=lift.jacobian, use_mujoco_contacts=not newton_contacts, enable_multiccd=bool(lift.multiccd),
+            deterministic=det,
         )
         # noslip (MuJoCo's option, not a Newton argument): read by every solve on the model
         self.solver.mjw_model.opt.noslip_iterations = int(lift.noslip_iterations)
@@ -714,7 +719,7 @@ class LiftTest:
         if newton_contacts:
             # verify_buffers off: its per-pass overflow print is the peak check's job (run() + validate's rebuild)
             self.pipeline = newton.CollisionPipeline(m, broad_phase=lift.broad_phase, rigid_contact_max=lift.nconmax * self.n_worlds,
-                                                     verify_buffers=False)
+                                                     verify_buffers=False, deterministic=det)
             self.contacts = self.pipeline.contacts()
             self._ncontact_peak = wp.zeros(1, dtype=int, device=self.device)  # most contacts of any pass
         # contacts or constraint rows beyond the capacities are dropped silently by the solver;

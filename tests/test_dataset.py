@@ -539,7 +539,8 @@ def test_config_hash_survives_fields_added_at_their_neutral_value():
     assert h(lift_validator(off)) == h(lift_validator()) != h(lift_validator(on))
     # how the substeps are stepped (Newton's State synchronized every substep or once per control step) is no other run
     sub = replace(DEFAULT_VALIDATION, lift=replace(DEFAULT_VALIDATION.lift, state_sync="substep"))
-    assert h(lift_validator(sub)) == h(lift_validator())
+    det = replace(DEFAULT_VALIDATION, lift=replace(DEFAULT_VALIDATION.lift, deterministic=True))
+    assert h(lift_validator(sub)) == h(lift_validator(det)) == h(lift_validator())
     # the default's joint damping and 16 substeps are other validators: their shards are not those of an older run
     assert h(lift_validator()) != h(lift_validator(drive(DEFAULT_VALIDATION)))
     eight = replace(DEFAULT_VALIDATION, lift=replace(DEFAULT_VALIDATION.lift, substeps=8))

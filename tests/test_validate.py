@@ -424,6 +424,20 @@ def test_state_synced_once_per_control_step_is_the_per_substep_motion(box, hand_
     assert not newton_contacts.native_substeps
 
 
+def test_deterministic_mode_reaches_mujoco_warp_and_keeps_the_motion(box, hand_pair, box_grasps, lift_box):
+    """LiftProtocol.deterministic: MuJoCo-Warp's canonical contact / row order and deterministic reductions
+    (opt.deterministic ALL); off by default (NONE). The same motion to float32 round-off on the CPU, twice the same bits."""
+    import mujoco_warp
+
+    steps = 6
+    det = LiftTest(box, hand_pair, 2, replace(CFG, lift=replace(CFG.lift, deterministic=True)), device="cpu")
+    flags = mujoco_warp.DeterminismType
+    assert int(det.solver.mjw_model.opt.deterministic) == int(flags.ALL) and int(lift_box.solver.mjw_model.opt.deterministic) == int(flags.NONE)
+    a, b = det.run(box_grasps, steps=steps), lift_box.run(box_grasps, steps=steps)
+    np.testing.assert_allclose(a["final_q"], b["final_q"], atol=2e-5)
+    np.testing.assert_array_equal(det.run(box_grasps, steps=steps)["final_q"], a["final_q"])
+
+
 # ----------------------------------------------------------------------------- packed trials and the screen
 def test_packed_trials_run_as_in_their_own_worlds(box, hand_pair, box_grasps, lift_box):
     """run(trials=...) packs any (grasp, trial) pairs into the worlds, each with its own trial's gravity: the same

@@ -199,6 +199,27 @@ def test_target_ramp_moves_the_pd_targets_linearly(box, hand_pair, box_grasps):
         np.testing.assert_allclose(now, np.broadcast_to((q + frac * (tgt - q))[:, None], now.shape), atol=1e-6)
 
 
+def test_state_synced_once_per_control_step_pushes_and_ramps_as_per_substep(box, hand_pair, box_grasps, lift_box):
+    """LiftProtocol.state_sync "control" (the default) under the strict protocol: the squeeze targets' ramp and the
+    external force reach MuJoCo-Warp once per control step, with the motion of SolverMuJoCo.step every substep
+    ("substep") to float32 round-off, settle phase and force phase."""
+    from dataclasses import replace
+
+    from bimanwarp.config import ValidationConfig
+
+    lift = replace(CFG.lift, target_ramp=0.05)  # 3 control steps of ramp inside the settle phase
+    tgt = closed_targets(PenetrationChecker(box, hand_pair), box_grasps.copy(), lift)
+    runs = []
+    for sync in ("control", "substep"):
+        lt = LiftTest(box, hand_pair, 2, ValidationConfig(lift=replace(lift, state_sync=sync)), device="cpu")
+        assert lt.native_substeps == (sync == "control")
+        runs.append(lt.run(box_grasps, targets=tgt, steps=4, settle_steps=4))
+    a, b = runs
+    for k in ("final_q", "displacement", "settle_displacement"):
+        np.testing.assert_allclose(a[k], b[k], atol=2e-5)
+    assert a["displacement"][1].min() > 1e-3  # the far hands' box pushed off by the force in every trial
+
+
 def test_contact_squeeze_per_link_moments_equal_the_sum_over_points(box, hand_pair, box_grasps):
     """contact_squeeze_targets sums over contacts through per-link moments; the plain least squares over every
     contact point (its Jacobian by finite differences of the point positions) gives the same step."""
