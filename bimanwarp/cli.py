@@ -487,6 +487,8 @@ def _validation_config(args, obj=None):
         over["substeps"] = args.substeps
     if getattr(args, "screen_substeps", None) is not None:  # likewise
         over["screen_substeps"] = args.screen_substeps
+    if getattr(args, "deterministic", False):
+        over["deterministic"] = True
     if getattr(args, "contacts", None) == "newton":  # one collision pass per control step (README "Collision pipeline")
         over.update(contacts="newton", contact_gap=NEWTON_CONTACT_GAP)
     if getattr(args, "collide_every", None) is not None:  # its bounds: check_contact_settings below
@@ -875,6 +877,9 @@ def _add_validation_args(p) -> None:
                    help="screen every trial at N substeps first (e.g. 8) and re-run at --substeps only those that fail there or "
                         "move more than 1 cm (default 0: off): the same verdicts on the grasps checked, 1.28x faster on an H200 at "
                         "8,000 grasps; README 'Validation in Newton'")
+    p.add_argument("--deterministic", action="store_true",
+                   help="MuJoCo-Warp's run-to-run determinism on CUDA (canonical contact order, deterministic reductions; "
+                        "slower): the same input gives the same bits every run (the CPU does anyway); README 'Validation in Newton'")
     p.add_argument("--noslip", type=int, metavar="N",
                    help="N noslip sweeps per substep: contact friction re-solved without the soft model's creep (default 0, every "
                         "published figure; 10 holds many more grasps; README 'Friction creep')")

@@ -270,6 +270,8 @@ def test_contacts_flag_reaches_the_protocol():
         cfg("--collide-every", "3")
     ds = _validation_config(build_parser().parse_args(["dataset", "--validate", "--substeps", "32", "--screen-substeps", "8"])).lift
     assert (ds.substeps, ds.screen_substeps, base.screen_substeps) == (32, 8, 0)  # the screen: off by default
+    assert cfg("--deterministic").deterministic and not base.deterministic  # MuJoCo-Warp's determinism: off by default
+    assert _validation_config(build_parser().parse_args(["synth", "--validate", "--deterministic"])).lift.deterministic
     # a dataset begun before 2026-12-24 goes on under `--collide-every 1`: exactly the validator it was made with
     from dataclasses import replace
 
