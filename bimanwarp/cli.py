@@ -530,7 +530,7 @@ def _run_validation(con, obj, grasps, args, usd_path, npz_path):
               + (f", [bold]noslip {cfg.lift.noslip_iterations}[/] (no friction creep; not comparable with the default's figures)" if cfg.lift.noslip_iterations else "")
               + (", Kd as joint damping" if cfg.lift.damping == "joint" else
                  ", [bold]Kd inside the drives[/] (clamped with P, the figures before 2026-12-23: unconverged at 8 substeps when drives saturate)"))
-    res = validate(obj, grasps, cfg=cfg, device=args.device)
+    res = validate(obj, grasps, cfg=cfg, device=args.device, workers=getattr(args, "workers", None) or 1)
     s = res.summary()
     t = Table(title=f"lift test + penetration check ({s['seconds']:.1f} s on {s['device']})")
     t.add_column("result")
@@ -848,8 +848,14 @@ def _add_weight_arg(p) -> None:
                         ", ".join(f"{k} {v:g}" for k, v in w.items()) + ")")
 
 
-def _add_validation_args(p) -> None:
+def _add_validation_args(p, workers: bool = True) -> None:
+    """The validator's flags (``workers``: also --workers; not on dataset, whose Ray workers take the cores)."""
     from .config import CONTACT_PIPELINES, DAMPING_MODES, SQUEEZE_RULES
+
+    if workers:
+        p.add_argument("--workers", type=int, metavar="N",
+                       help="Warp CPU: the lift test in N processes side by side (default 1; Warp's CPU kernels use one core "
+                            "each, so N cores run about N x as fast, the same verdicts)")
 
     p.add_argument("--protocol", choices=("paper", "strict"), default="paper",
                    help="paper: lift test mu 3, gravity along 6 axes; strict: mu 0.6, squeeze + 10 N/kg external force, < 5 cm and < 15 deg")
@@ -957,7 +963,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="distribute objects over a Ray cluster (one worker per GPU); no ADDRESS: a local cluster")
     p.add_argument("--ray-workers", type=int, help="Ray workers (default: one per GPU, else per CPU)")
     p.add_argument("--part", metavar="K/N", help="only every N-th object from the K-th (N processes side by side, each with its own --out; then `dataset merge`)")
-    _add_validation_args(p)
+    _add_validation_args(p, workers=False)
     p.add_argument("--device")
     p.add_argument("--usd", action="store_true", help="export: write USD (the only export format)")
     p.add_argument("--names", help="export: comma-separated object names (default: all)")

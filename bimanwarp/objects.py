@@ -180,6 +180,10 @@ class ObjectModel:
     source: str = ""
     _meshes: dict = field(default_factory=dict, repr=False)
 
+    def __getstate__(self) -> dict:
+        """Pickled (to another process) without the per-device Warp meshes, which that process builds anew."""
+        return {**self.__dict__, "_meshes": {}}
+
     @property
     def trimesh(self) -> trimesh.Trimesh:
         m = trimesh.Trimesh(self.vertices, self.faces, process=False)

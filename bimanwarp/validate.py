@@ -1201,45 +1201,25 @@ def classify(held: np.ndarray, pen: PenetrationDepths, cfg: ValidationConfig) ->
     return reason.astype(str)
 
 
-def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig = DEFAULT_VALIDATION, device: str | None = None,
-             lift_test: LiftTest | None = None, callback=None, skip_penetrating: bool = False) -> ValidationResult:
-    """Penetration check and lift test of every grasp (chunks of ``max_worlds / 6`` grasps).
-
-    ``cfg``: :data:`~bimanwarp.config.DEFAULT_VALIDATION` (the paper protocol) or
-    :data:`~bimanwarp.config.STRICT_VALIDATION` (squeeze, settle, external force; success also
-    needs the turn < ``rotation_threshold`` in every trial).
-
-    ``lift_test``: a prebuilt :class:`LiftTest` of this object to reuse (its size is the chunk).
-    ``callback(done, total)`` after each chunk.
-
-    ``skip_penetrating``: grasps that fail the penetration check are not simulated (their verdict
-    is "penetration" whatever the lift test says: ``success`` and ``reason`` are the same as
-    without it); their ``displacement`` / ``rotation`` are NaN and ``held`` False, and
-    ``meta["not_simulated"]`` counts them. For callers that keep only the verdicts (the
-    experiments), not for files that record every grasp's motion.
-    """
-    if lift_test is not None and lift_test.cfg != cfg:
-        raise BimanwarpError("validate: lift_test was built with another ValidationConfig than cfg")
-    hands = hands or (lift_test.hands if lift_test is not None else HandPair(device=device))
-    pose = _pose_array(grasps, hands)
+def _lift_rows(obj, hands: HandPair, pose: np.ndarray, ok_pen: np.ndarray, cfg: ValidationConfig, lift_test: "LiftTest | None" = None,
+               checker: "PenetrationChecker | None" = None, callback=None, parts=None) -> tuple[np.ndarray, np.ndarray, dict]:
+    """:func:`validate`'s lift test of every grasp of ``pose`` (chunks of ``max_worlds / 6``; the screen's re-runs and the
+    capacity re-runs included). ``ok_pen`` (B,): the grasps that pass the penetration check (the others are never
+    re-run by a screen). Returns the (B, 6) displacements and rotations and the counters of the run."""
     B = len(pose)
-    checker = PenetrationChecker(obj, hands, cfg.penetration)
-    pen = checker(pose) if B else PenetrationDepths(*(np.zeros(0, np.float32) for _ in range(5)))
     T = len(cfg.lift.directions)
     disp, rot = np.zeros((B, T)), np.zeros((B, T))
-    ok_pen = ~pen.penetrating(cfg.penetration)
-    sim = np.flatnonzero(ok_pen) if skip_penetrating else np.arange(B)
-    S = len(sim)
-    chunk = lift_test.n_grasps if lift_test is not None else max(1, min(max(S, 1), cfg.lift.max_worlds // T))
-    t_sim, rebuilds, reruns, capacity, limited, screened = 0.0, 0, 0, (0, 0), 0, 0
+    checker = checker if checker is not None or cfg.lift.close_fingers <= 0 else PenetrationChecker(obj, hands, cfg.penetration)
     rot_limit = getattr(cfg.lift, "rotation_threshold", None)
     screen = cfg.lift.screen_substeps
-    t0 = time.perf_counter()
+    sim, S = np.arange(B), B
+    chunk = lift_test.n_grasps if lift_test is not None else max(1, min(max(S, 1), cfg.lift.max_worlds // T))
+    t_sim, rebuilds, reruns, capacity, limited, screened = 0.0, 0, 0, (0, 0), 0, 0
     for s in range(0, S, chunk):
         rows = sim[s : s + chunk]
         part = pose[rows]
         if lift_test is None or lift_test.n_grasps < len(part):
-            lift_test = LiftTest(obj, hands, len(part), cfg, device=hands.device)
+            lift_test = LiftTest(obj, hands, len(part), cfg, device=hands.device, parts=parts)
         targets = closed_targets(checker, part, cfg.lift) if cfg.lift.close_fingers > 0 else None
         # with a screen, this first run is at screen_substeps; lift_test stays the chunk's model (its capacity rebuilds too)
         r, lt, rebuilds = _run_with_capacity(lift_test, part, targets, rebuilds, base_nconmax=cfg.lift.nconmax, substeps=screen or None)
@@ -1269,6 +1249,94 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
         disp[rows], rot[rows] = r["displacement"], r["rotation"]
         if callback is not None:
             callback(min(S, s + chunk), S)
+    return disp, rot, {"sim_seconds": t_sim, "rebuilds": rebuilds, "reruns": reruns, "capacity": capacity, "limited": limited, "screened": screened}
+
+
+def _lift_part(obj, spec, pose: np.ndarray, ok_pen: np.ndarray, cfg: ValidationConfig, parts) -> tuple[np.ndarray, np.ndarray, dict]:
+    """One worker process of :func:`_lift_in_processes`: its own hands and models on Warp's CPU device."""
+    from .device import quiet_warp
+
+    quiet_warp()
+    return _lift_rows(obj, HandPair(spec, device="cpu"), pose, ok_pen, cfg, parts=parts)
+
+
+def _lift_in_processes(obj, hands: HandPair, pose: np.ndarray, ok_pen: np.ndarray, cfg: ValidationConfig, workers: int,
+                       callback=None) -> tuple[np.ndarray, np.ndarray, dict]:
+    """:func:`_lift_rows` split into ``workers`` contiguous parts, each in its own (spawned) CPU process: Warp's CPU
+    kernels run on one core, and every world is simulated on its own, so the parts give the verdicts of one process.
+    ``sim_seconds`` is the wall time of the parallel run; the other counters add up."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    parts = convex_decomposition(obj, cfg.decomposition)  # once here (and cached), not once per worker
+    bounds = np.linspace(0, len(pose), workers + 1).round().astype(int)
+    disp = np.zeros((len(pose), len(cfg.lift.directions)))
+    rot = np.zeros_like(disp)
+    st = {"sim_seconds": 0.0, "rebuilds": 0, "reruns": 0, "capacity": (0, 0), "limited": 0, "screened": 0}
+    t0, done = time.perf_counter(), 0
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+        futs = {pool.submit(_lift_part, obj, hands.spec, pose[a:b], ok_pen[a:b], cfg, parts): (a, b)
+                for a, b in zip(bounds[:-1], bounds[1:]) if b > a}
+        for f in as_completed(futs):
+            a, b = futs[f]
+            disp[a:b], rot[a:b], s = f.result()
+            for k in ("rebuilds", "reruns", "limited", "screened"):
+                st[k] += s[k]
+            st["capacity"] = max(st["capacity"], s["capacity"])
+            done += b - a
+            if callback is not None:
+                callback(done, len(pose))
+    st["sim_seconds"] = time.perf_counter() - t0
+    return disp, rot, st
+
+
+def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig = DEFAULT_VALIDATION, device: str | None = None,
+             lift_test: LiftTest | None = None, callback=None, skip_penetrating: bool = False, workers: int = 1) -> ValidationResult:
+    """Penetration check and lift test of every grasp (chunks of ``max_worlds / 6`` grasps).
+
+    ``cfg``: :data:`~bimanwarp.config.DEFAULT_VALIDATION` (the paper protocol) or
+    :data:`~bimanwarp.config.STRICT_VALIDATION` (squeeze, settle, external force; success also
+    needs the turn < ``rotation_threshold`` in every trial).
+
+    ``lift_test``: a prebuilt :class:`LiftTest` of this object to reuse (its size is the chunk).
+    ``callback(done, total)`` after each chunk.
+
+    ``skip_penetrating``: grasps that fail the penetration check are not simulated (their verdict
+    is "penetration" whatever the lift test says: ``success`` and ``reason`` are the same as
+    without it); their ``displacement`` / ``rotation`` are NaN and ``held`` False, and
+    ``meta["not_simulated"]`` counts them. For callers that keep only the verdicts (the
+    experiments), not for files that record every grasp's motion.
+
+    ``workers`` N > 1 (Warp CPU only): the lift test in N spawned processes, each with a contiguous part of the
+    grasps and its own models; Warp's CPU kernels use one core, so N cores run about N x as fast, with the verdicts of
+    one process (every world is simulated on its own). ``meta["workers"]`` records N.
+    """
+    if lift_test is not None and lift_test.cfg != cfg:
+        raise BimanwarpError("validate: lift_test was built with another ValidationConfig than cfg")
+    hands = hands or (lift_test.hands if lift_test is not None else HandPair(device=device))
+    pose = _pose_array(grasps, hands)
+    B = len(pose)
+    checker = PenetrationChecker(obj, hands, cfg.penetration)
+    pen = checker(pose) if B else PenetrationDepths(*(np.zeros(0, np.float32) for _ in range(5)))
+    T = len(cfg.lift.directions)
+    disp, rot = np.zeros((B, T)), np.zeros((B, T))
+    ok_pen = ~pen.penetrating(cfg.penetration)
+    sim = np.flatnonzero(ok_pen) if skip_penetrating else np.arange(B)
+    S = len(sim)
+    rot_limit = getattr(cfg.lift, "rotation_threshold", None)
+    screen = cfg.lift.screen_substeps
+    workers = int(workers)
+    if workers < 1:
+        raise BimanwarpError(f"validate: workers must be >= 1, got {workers}")
+    if workers > 1 and (lift_test is not None or wp.get_device(hands.device).is_cuda):
+        raise BimanwarpError("validate: workers > 1 runs the lift test in that many CPU processes (Warp's CPU kernels use one "
+                             "core each); it takes neither a CUDA device (one process fills a GPU) nor a prebuilt lift_test")
+    t0 = time.perf_counter()
+    if workers > 1 and S > 1:
+        disp[sim], rot[sim], st = _lift_in_processes(obj, hands, pose[sim], ok_pen[sim], cfg, min(workers, S), callback)
+    else:
+        disp[sim], rot[sim], st = _lift_rows(obj, hands, pose[sim], ok_pen[sim], cfg, lift_test, checker, callback)
+    t_sim, rebuilds, reruns, capacity, limited, screened = (st[k] for k in ("sim_seconds", "rebuilds", "reruns", "capacity", "limited", "screened"))
     held = trials_held(disp, rot, cfg.lift.threshold, rot_limit).all(axis=1)
     if skip_penetrating:  # not simulated: no motion to report, and never counted as held
         disp[~ok_pen], rot[~ok_pen], held[~ok_pen] = np.nan, np.nan, False
@@ -1276,6 +1344,8 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
             "object_mass_kg": float(cfg.lift.density * obj.volume), "density": cfg.lift.density, "friction": cfg.lift.friction}
     if S < B:
         meta.update(not_simulated=int(B - S))
+    if workers > 1 and S > 1:
+        meta.update(workers=min(workers, S))
     if screen:
         meta.update(screen_substeps=int(screen), screen_reruns=screened)
     if limited:  # trials where some substep's solve stopped at LiftProtocol.iterations / ls_iterations (SOLVER_LIMIT)

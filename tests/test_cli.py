@@ -271,6 +271,11 @@ def test_contacts_flag_reaches_the_protocol():
     ds = _validation_config(build_parser().parse_args(["dataset", "--validate", "--substeps", "32", "--screen-substeps", "8"])).lift
     assert (ds.substeps, ds.screen_substeps, base.screen_substeps) == (32, 8, 0)  # the screen: off by default
     assert cfg("--deterministic").deterministic and not base.deterministic  # MuJoCo-Warp's determinism: off by default
+    # --workers: validate / synth / sample (CPU processes); not on dataset, whose Ray workers take the cores
+    assert build_parser().parse_args(["validate", "g.npz", "--workers", "3"]).workers == 3
+    assert build_parser().parse_args(["synth", "--validate", "--workers", "2"]).workers == 2
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["dataset", "--validate", "--workers", "2"])
     assert _validation_config(build_parser().parse_args(["synth", "--validate", "--deterministic"])).lift.deterministic
     # a dataset begun before 2026-12-24 goes on under `--collide-every 1`: exactly the validator it was made with
     from dataclasses import replace

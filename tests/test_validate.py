@@ -438,6 +438,24 @@ def test_deterministic_mode_reaches_mujoco_warp_and_keeps_the_motion(box, hand_p
     np.testing.assert_array_equal(det.run(box_grasps, steps=steps)["final_q"], a["final_q"])
 
 
+def test_cpu_workers_give_the_verdicts_and_motion_of_one_process(box, hand_pair, box_grasps):
+    """validate(workers=2): the lift test in two spawned CPU processes, a grasp each (their own hands and models); the
+    motion and verdicts of one process, every counter there. Refused with a prebuilt lift_test and below 1."""
+    from bimanwarp.errors import BimanwarpError
+
+    short = replace(CFG, lift=replace(CFG.lift, duration=10 / 60))  # 10 control steps
+    one = validate(box, box_grasps, hand_pair, short)
+    two = validate(box, box_grasps, hand_pair, short, workers=2)
+    np.testing.assert_allclose(two.displacement, one.displacement, atol=1e-6)
+    np.testing.assert_allclose(two.rotation, one.rotation, atol=1e-6)
+    np.testing.assert_array_equal(two.success, one.success)
+    assert two.meta["workers"] == 2 and "workers" not in one.meta and two.meta["sim_seconds"] > 0
+    with pytest.raises(BimanwarpError, match="workers must be >= 1"):
+        validate(box, box_grasps, hand_pair, short, workers=0)
+    with pytest.raises(BimanwarpError, match="nor a prebuilt lift_test"):
+        validate(box, box_grasps, hand_pair, CFG, lift_test=LiftTest(box, hand_pair, 1, CFG, device="cpu"), workers=2)
+
+
 # ----------------------------------------------------------------------------- packed trials and the screen
 def test_packed_trials_run_as_in_their_own_worlds(box, hand_pair, box_grasps, lift_box):
     """run(trials=...) packs any (grasp, trial) pairs into the worlds, each with its own trial's gravity: the same
