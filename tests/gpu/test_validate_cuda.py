@@ -1,5 +1,6 @@
-"""The lift test on CUDA, both collision pipelines (MuJoCo-Warp's once per control step, the default, and every substep) and
-the noslip solver, inside the captured CUDA graph (skipped without CUDA).
+"""The lift test on CUDA, both collision pipelines (MuJoCo-Warp's once per control step, the default, and every substep),
+the noslip solver, Newton's State synchronized every substep (``state_sync="substep"``) and MuJoCo-Warp's determinism,
+inside the captured CUDA graph (skipped without CUDA).
 
     python -m pytest tests/gpu -q
 """
@@ -14,7 +15,7 @@ pytestmark = pytest.mark.skipif(wp.get_cuda_device_count() == 0, reason="needs a
 
 
 @pytest.mark.parametrize("over", [dict(), dict(collide_every=1), dict(contacts="newton", collide_every=16, contact_gap=0.002),
-                                  dict(noslip_iterations=10)])
+                                  dict(noslip_iterations=10), dict(state_sync="substep"), dict(deterministic=True)])
 def test_palm_squeeze_holds_and_far_hands_fail_under_the_graph(over):
     import trimesh
 
@@ -31,7 +32,8 @@ def test_palm_squeeze_holds_and_far_hands_fail_under_the_graph(over):
     cfg = replace(CFG, lift=replace(CFG.lift, **over))
     lt = LiftTest(box, hands, 2, cfg, device="cuda")
     r = validate(box, grasps, hands, cfg, lift_test=lt)
-    assert lt._graph is not None and lt._use_graph  # captured (collision passes included), no eager fallback
+    assert lt._graphs.get(cfg.lift.substeps) is not None and lt._use_graph  # captured (collision passes included), no eager fallback
+    assert lt.native_substeps == (cfg.lift.state_sync == "control" and cfg.lift.contacts == "mujoco")
     assert r.held[0] and r.success[0], r.displacement[0]
     assert not r.held[1] and np.all(r.displacement[1, [0, 1, 4, 5]] > 10.0)
     again = lt.run(grasps)  # the graph replayed from a reset: the same run, to the GPU's reduction order
@@ -39,3 +41,5 @@ def test_palm_squeeze_holds_and_far_hands_fail_under_the_graph(over):
     # displacement (3.17: below 1e-4); a state the reset missed would move the object by far more
     np.testing.assert_allclose(again["displacement"], r.displacement, atol=5e-4)
     assert np.array_equal(again["displacement"] < cfg.lift.threshold, r.displacement < cfg.lift.threshold)
+    if cfg.lift.deterministic:  # MuJoCo-Warp's run-to-run determinism: the replay repeats bit for bit
+        np.testing.assert_array_equal(again["displacement"], r.displacement)
