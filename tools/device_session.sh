@@ -13,6 +13,7 @@
 #           (VV1 / VV2 variants; 2026-12-24: the screen); a short session's whole GPU work in one call after calls 1 and 2
 #   call v2 no carry (right after call v, on its machine)                  tools/device_session.sh callv2
 #           bench_validate.py at VB3 grasps (default 16,000) with VV3's variants (OUT/v3), the rest of the call
+#           (GPU_TESTS=S: tests/gpu first, at most S s, OUT/gt)
 #   call 3  carry [".whl2", ".devstage/warp-clang.so.xz", ".devstage/cache", ".devstage/run"]
 #                                                                          tools/device_session.sh call3
 #           unpack + install; the lift test's contact pipelines timed alone (#4, OUT/v0); then side by side on the one GPU: the dataset (library:DS_OBJECTS x DS_GRASPS,
@@ -63,7 +64,9 @@ case $step in
   callv2)
     # right after callv, on the machine it set up (no setup here): bench_validate.py at VB3 grasps with VV3's variants (OUT/v3)
     [ -d /root/site/warp ] || { echo "callv2: not the machine callv set up (a cold start): calls 1, 2 and callv first"; exit 3; }
-    l=$(left 570); env OUT=$O/v3 VSUB_BATCH=${VB3:-16000} T_BVAL=$l VPROF=0 VARIANTS="${VV3:-base}" tools/device_run.sh vsweep >> $O/session.txt 2>&1 ;;
+    # GPU_TESTS=S: tests/gpu first, S s at most (OUT/gt)
+    [ "${GPU_TESTS:-0}" -gt 0 ] && env OUT=$O/gt T_TESTS=$(cap 570 $GPU_TESTS) tools/device_run.sh tests >> $O/session.txt 2>&1
+    l=$(left 570); [ "$l" -gt 60 ] && env OUT=$O/v3 VSUB_BATCH=${VB3:-16000} T_BVAL=$l VPROF=0 VARIANTS="${VV3:-base}" tools/device_run.sh vsweep >> $O/session.txt 2>&1 ;;
   setup)
     # (call 3 and callv): unpack + install
     cp .whl2/*.whl /root/stage/
