@@ -989,8 +989,8 @@ class LiftTest:
             traj = [snapshot()]
         start = self.state_0.body_q.numpy()[obj_idx]
         t0 = time.perf_counter()
-        # CUDA: one control step (an even number of substeps, so the state buffers are back in
-        # place after it) is captured once as a graph and replayed; no host sync in the loop.
+        # CUDA: one control step is captured once as a graph and replayed; no host sync in the loop (stepping through
+        # SolverMuJoCo.step, state_sync "substep", needs an even number of substeps: the state buffers back in place).
         use_graph = wp.get_device(self.device).is_cuda and (self.native_substeps or lift.substeps % 2 == 0) and self._use_graph
         graph = self._graphs.get(lift.substeps)
         mid = None
@@ -1212,11 +1212,10 @@ def _lift_rows(obj, hands: HandPair, pose: np.ndarray, ok_pen: np.ndarray, cfg: 
     checker = checker if checker is not None or cfg.lift.close_fingers <= 0 else PenetrationChecker(obj, hands, cfg.penetration)
     rot_limit = getattr(cfg.lift, "rotation_threshold", None)
     screen = cfg.lift.screen_substeps
-    sim, S = np.arange(B), B
-    chunk = lift_test.n_grasps if lift_test is not None else max(1, min(max(S, 1), cfg.lift.max_worlds // T))
+    chunk = lift_test.n_grasps if lift_test is not None else max(1, min(max(B, 1), cfg.lift.max_worlds // T))
     t_sim, rebuilds, reruns, capacity, limited, screened = 0.0, 0, 0, (0, 0), 0, 0
-    for s in range(0, S, chunk):
-        rows = sim[s : s + chunk]
+    for s in range(0, B, chunk):
+        rows = np.arange(s, min(B, s + chunk))
         part = pose[rows]
         if lift_test is None or lift_test.n_grasps < len(part):
             lift_test = LiftTest(obj, hands, len(part), cfg, device=hands.device, parts=parts)
@@ -1248,7 +1247,7 @@ def _lift_rows(obj, hands: HandPair, pose: np.ndarray, ok_pen: np.ndarray, cfg: 
             t_sim += x["seconds"]
         disp[rows], rot[rows] = r["displacement"], r["rotation"]
         if callback is not None:
-            callback(min(S, s + chunk), S)
+            callback(min(B, s + chunk), B)
     return disp, rot, {"sim_seconds": t_sim, "rebuilds": rebuilds, "reruns": reruns, "capacity": capacity, "limited": limited, "screened": screened}
 
 
