@@ -530,9 +530,10 @@ def _run_validation(con, obj, grasps, args, usd_path, npz_path):
               + (f", [bold]noslip {cfg.lift.noslip_iterations}[/] (no friction creep; not comparable with the default's figures)" if cfg.lift.noslip_iterations else "")
               + (", Kd as joint damping" if cfg.lift.damping == "joint" else
                  ", [bold]Kd inside the drives[/] (clamped with P, the figures before 2026-12-23: unconverged at 8 substeps when drives saturate)"))
-    res = validate(obj, grasps, cfg=cfg, device=args.device, workers=getattr(args, "workers", None) or 1)
+    res = validate(obj, grasps, cfg=cfg, device=args.device, workers=1 if getattr(args, "workers", None) is None else args.workers)
     s = res.summary()
-    t = Table(title=f"lift test + penetration check ({s['seconds']:.1f} s on {s['device']})")
+    procs = f", {res.meta['workers']} processes" if res.meta.get("workers") else ""
+    t = Table(title=f"lift test + penetration check ({s['seconds']:.1f} s on {s['device']}{procs})")
     t.add_column("result")
     t.add_column("grasps", justify="right")
     t.add_row("[bold]success[/]", f"{s['success']} ({s['success_rate']:.1%})")

@@ -145,6 +145,8 @@ def test_synth_validate_and_validate_cli(tmp_path, capsys, short_lift):
     with np.load(out.with_suffix(".npz")) as z:
         assert z["valid_screen_substeps"].tolist() == [8] and z["valid_substeps"].tolist() == [16]
     assert main(["validate", str(out), "--screen-substeps", "16", "--device", "cpu"]) == 2  # not fewer than --substeps
+    assert main(["validate", str(out), "--workers", "0", "--device", "cpu"]) == 2  # one clear error, no traceback
+    assert "workers must be >= 1" in " ".join(capsys.readouterr().err.split())
     # --record N OUT: grasp 0's six trials as time samples (one per control step), the grasp file untouched
     before = out.read_bytes()
     assert main(["validate", str(out), "--record", "0", str(tmp_path / "r.usda"), "--device", "cpu"]) == 0
