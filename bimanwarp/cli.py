@@ -532,7 +532,7 @@ def _run_validation(con, obj, grasps, args, usd_path, npz_path):
                  ", [bold]Kd inside the drives[/] (clamped with P, the figures before 2026-12-23: unconverged at 8 substeps when drives saturate)"))
     res = validate(obj, grasps, cfg=cfg, device=args.device, workers=1 if getattr(args, "workers", None) is None else args.workers)
     s = res.summary()
-    procs = f", {res.meta['workers']} processes" if res.meta.get("workers") else ""
+    procs = f", {s['workers']} processes" if s.get("workers") else ""
     t = Table(title=f"lift test + penetration check ({s['seconds']:.1f} s on {s['device']}{procs})")
     t.add_column("result")
     t.add_column("grasps", justify="right")
