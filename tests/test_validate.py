@@ -628,7 +628,7 @@ def test_damping_mode_puts_kd_in_the_drive_or_in_the_joint(box, hand_pair):
 
 def test_bench_validate_tool_runs_on_cpu(tmp_path, hand_pair, box):
     """tools/bench_validate.py on Warp CPU: one JSON line, one result per variant, LiftProtocol and
-    DecompositionConfig overrides told apart, verdict agreement against the first variant."""
+    DecompositionConfig overrides told apart, verdict agreement against the first variant, a failing variant's error."""
     import json
     import subprocess
     import sys
@@ -642,12 +642,14 @@ def test_bench_validate_tool_runs_on_cpu(tmp_path, hand_pair, box):
     tool = Path(__file__).resolve().parents[1] / "tools" / "bench_validate.py"
     out = subprocess.run([sys.executable, str(tool), "--device", "cpu", "--grasps", str(f), "--batch", "1", "--steps", "4",
                           "--variant", "base", "--variant", "substeps=4,DecompositionConfig.threshold=0.1,contacts=newton",
-                          "--variant", "mjw.H_ONE_TILE_MAX=52,screen_substeps=8"],
+                          "--variant", "mjw.H_ONE_TILE_MAX=52,screen_substeps=8", "--variant", "solver=bogus"],
                          capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     res = json.loads(out.stdout.strip().splitlines()[-1])
     assert res["benchmark"] == "bench_validate" and res["convex_parts"] == 1  # a box is its own hull
-    a, b, c = res["results"]
+    a, b, c, d = res["results"]
+    # a variant that fails costs only its own line: the error named, the others timed
+    assert d["variant"] == {"solver": "bogus"} and "error" in d and "grasps_per_s" not in d
     assert a["variant"] == a["decomposition"] == {} and a["worlds"] == b["worlds"] == 6
     assert b["variant"] == {"substeps": 4, "contacts": "newton"} and b["decomposition"] == {"threshold": 0.1}
     assert a["world_steps_per_s"] > 0 and 0.0 <= b["agree_trials"] <= 1.0 and "agree_success" not in a

@@ -14,7 +14,7 @@ ones, e.g. ``DecompositionConfig.threshold=0.1``: coarser CoACD pieces; ``thresh
 fields and is refused) one after the other on the same grasps, e.g.
 ``--variant base --variant tolerance=1e-6 --variant solver=cg``; every
 result after the first names the fraction of grasps whose verdict (success) and per-trial hold
-agree with the first one's. ``--profile N`` (CUDA) adds ``kernel_ms_per_control_step``: Warp's
+agree with the first one's; a variant after the first that fails records its ``error`` and the others run on. ``--profile N`` (CUDA) adds ``kernel_ms_per_control_step``: Warp's
 per-kernel timing over N more control steps without the CUDA graph.
 """
 
@@ -150,68 +150,77 @@ def main(argv=None) -> int:
             saved = {k: getattr(mjw_types, k) for k in mjw}
             for k, v in mjw.items():
                 setattr(mjw_types, k, v)
-            vcfg = replace(cfg, lift=replace(cfg.lift, **over)) if over else cfg
-            if dover:
-                vcfg = replace(vcfg, decomposition=replace(vcfg.decomposition, **dover))
-            key = tuple(sorted(dover.items()))
-            if key not in pieces:
+            lift = None  # (a failed variant's models go here, before the next one's are built)
+            try:
+                vcfg = replace(cfg, lift=replace(cfg.lift, **over)) if over else cfg
+                if dover:
+                    vcfg = replace(vcfg, decomposition=replace(vcfg.decomposition, **dover))
+                key = tuple(sorted(dover.items()))
+                if key not in pieces:
+                    t0 = time.perf_counter()
+                    pieces[key] = convex_decomposition(obj, vcfg.decomposition)
+                    print(json.dumps({"decomposition": dover, "convex_parts": len(pieces[key]), "s": time.perf_counter() - t0}), file=sys.stderr, flush=True)
                 t0 = time.perf_counter()
-                pieces[key] = convex_decomposition(obj, vcfg.decomposition)
-                print(json.dumps({"decomposition": dover, "convex_parts": len(pieces[key]), "s": time.perf_counter() - t0}), file=sys.stderr, flush=True)
-            t0 = time.perf_counter()
-            lift = LiftTest(obj, hands, min(B, args.chunk or B), vcfg, device=device, parts=pieces[key])
-            screen = vcfg.lift.screen_substeps
-            if screen:  # the screen's companion model is part of the build, as the main one is
-                lift.companion()
-            build_s = time.perf_counter() - t0
-            dev = wp.get_device(device)
-            free_gib = dev.free_memory / 2**30 if dev.is_cuda else None  # the device's free memory with this variant's models built
-            t0 = time.perf_counter()
-            # loads/compiles every kernel and captures the CUDA graph (the screen's: at its substeps, then the companion's)
-            lift.run(pose[: lift.n_grasps], steps=2, substeps=screen or None)
-            if screen:
-                lift.companion().run(pose[: lift.companion().n_grasps], steps=2)
-            warm_s = time.perf_counter() - t0
-            checker = PenetrationChecker(obj, hands, vcfg.penetration)
-            checker(pose[: min(B, 8)])
-            t0 = time.perf_counter()
-            res = validate(obj, pose, hands, vcfg, lift_test=lift)
-            wp.synchronize_device(device)
-            total_s = time.perf_counter() - t0
-            sim_s = res.meta["sim_seconds"]
-            world_steps = B * lift.n_trials * vcfg.lift.steps * vcfg.lift.substeps  # over all chunks
-            niter = lift.solver.mjw_data.solver_niter.numpy()
-            rec = {
-                "batch": B, "chunk": lift.n_grasps, "variant": over, "decomposition": dover, "convex_parts": len(pieces[key]), "worlds": lift.n_worlds, "grasps_per_s": B / total_s, "grasps_per_s_sim_only": B / sim_s,
-                "grasps_per_s_incl_build": B / (total_s + build_s),
-                "world_steps_per_s": world_steps / sim_s, "validate_s": total_s, "sim_s": sim_s, "build_s": build_s,
-                "warmup_s": warm_s, "gpu_free_gib_after_build": free_gib, "success_rate": res.success_rate, "held_rate": float(np.mean(res.held)),
-                "failures": res.summary()["failures"], "capacity_rebuilds": res.meta.get("capacity_rebuilds", 0), "capacity_reruns": res.meta.get("capacity_reruns", 0),
-                "solver_limit_trials": res.meta.get("solver_limit_trials", 0),
-                # the solver's load at the end of the run (its last substep): what the collision pipeline handed it
-                "contacts_per_world_end": float(lift.solver.mjw_data.nacon.numpy()[0]) / lift.n_worlds,
-                "constraint_rows_per_world_end": float(np.mean(lift.solver.mjw_data.nefc.numpy())),
-                # the Newton solver's iterations in the last substep: per world (mean) and the batch's loop (max)
-                "solver_iterations_end": [float(np.mean(niter)), int(niter.max())],
-            }
-            if screen:  # trials re-run at the protocol's substeps, of all B x 6, and the companion's worlds
-                rec.update(screen_reruns=res.meta["screen_reruns"], screen_rerun_fraction=res.meta["screen_reruns"] / (B * lift.n_trials),
-                           companion_worlds=lift.companion().n_worlds)
-            if vi == 0:
-                first[B] = res
-            else:
-                rec["agree_success"] = float(np.mean(res.success == first[B].success))
-                rec["agree_trials"] = float(np.mean(res.trial_held == first[B].trial_held))
-            if args.profile > 0 and wp.get_device(device).is_cuda:
-                rec["kernel_ms_per_control_step"] = kernel_profile(lift, args.profile)
-            results.append(rec)
-            if mjw:
-                rec["mujoco_warp_constants"] = mjw
-                rec["nv_pad"] = int(lift.solver.mjw_model.nv_pad)
-            print(json.dumps(rec, default=str), file=sys.stderr, flush=True)  # survives a time limit on a larger batch
-            del lift
-            for k, v in saved.items():
-                setattr(mjw_types, k, v)
+                lift = LiftTest(obj, hands, min(B, args.chunk or B), vcfg, device=device, parts=pieces[key])
+                screen = vcfg.lift.screen_substeps
+                if screen:  # the screen's companion model is part of the build, as the main one is
+                    lift.companion()
+                build_s = time.perf_counter() - t0
+                dev = wp.get_device(device)
+                free_gib = dev.free_memory / 2**30 if dev.is_cuda else None  # the device's free memory with this variant's models built
+                t0 = time.perf_counter()
+                # loads/compiles every kernel and captures the CUDA graph (the screen's: at its substeps, then the companion's)
+                lift.run(pose[: lift.n_grasps], steps=2, substeps=screen or None)
+                if screen:
+                    lift.companion().run(pose[: lift.companion().n_grasps], steps=2)
+                warm_s = time.perf_counter() - t0
+                checker = PenetrationChecker(obj, hands, vcfg.penetration)
+                checker(pose[: min(B, 8)])
+                t0 = time.perf_counter()
+                res = validate(obj, pose, hands, vcfg, lift_test=lift)
+                wp.synchronize_device(device)
+                total_s = time.perf_counter() - t0
+                sim_s = res.meta["sim_seconds"]
+                world_steps = B * lift.n_trials * vcfg.lift.steps * vcfg.lift.substeps  # over all chunks
+                niter = lift.solver.mjw_data.solver_niter.numpy()
+                rec = {
+                    "batch": B, "chunk": lift.n_grasps, "variant": over, "decomposition": dover, "convex_parts": len(pieces[key]), "worlds": lift.n_worlds, "grasps_per_s": B / total_s, "grasps_per_s_sim_only": B / sim_s,
+                    "grasps_per_s_incl_build": B / (total_s + build_s),
+                    "world_steps_per_s": world_steps / sim_s, "validate_s": total_s, "sim_s": sim_s, "build_s": build_s,
+                    "warmup_s": warm_s, "gpu_free_gib_after_build": free_gib, "success_rate": res.success_rate, "held_rate": float(np.mean(res.held)),
+                    "failures": res.summary()["failures"], "capacity_rebuilds": res.meta.get("capacity_rebuilds", 0), "capacity_reruns": res.meta.get("capacity_reruns", 0),
+                    "solver_limit_trials": res.meta.get("solver_limit_trials", 0),
+                    # the solver's load at the end of the run (its last substep): what the collision pipeline handed it
+                    "contacts_per_world_end": float(lift.solver.mjw_data.nacon.numpy()[0]) / lift.n_worlds,
+                    "constraint_rows_per_world_end": float(np.mean(lift.solver.mjw_data.nefc.numpy())),
+                    # the Newton solver's iterations in the last substep: per world (mean) and the batch's loop (max)
+                    "solver_iterations_end": [float(np.mean(niter)), int(niter.max())],
+                }
+                if screen:  # trials re-run at the protocol's substeps, of all B x 6, and the companion's worlds
+                    rec.update(screen_reruns=res.meta["screen_reruns"], screen_rerun_fraction=res.meta["screen_reruns"] / (B * lift.n_trials),
+                               companion_worlds=lift.companion().n_worlds)
+                if vi == 0:
+                    first[B] = res
+                else:
+                    rec["agree_success"] = float(np.mean(res.success == first[B].success))
+                    rec["agree_trials"] = float(np.mean(res.trial_held == first[B].trial_held))
+                if args.profile > 0 and wp.get_device(device).is_cuda:
+                    rec["kernel_ms_per_control_step"] = kernel_profile(lift, args.profile)
+                results.append(rec)
+                if mjw:
+                    rec["mujoco_warp_constants"] = mjw
+                    rec["nv_pad"] = int(lift.solver.mjw_model.nv_pad)
+                print(json.dumps(rec, default=str), file=sys.stderr, flush=True)  # survives a time limit on a larger batch
+                del lift
+            except Exception as e:  # one failing variant (e.g. a setting a new MuJoCo-Warp refuses) costs only its own line
+                if vi == 0:
+                    raise  # the first variant is what the others are compared with
+                rec = {"batch": B, "variant": over, "decomposition": dover, "error": f"{type(e).__name__}: {e}"}
+                results.append(rec)
+                print(json.dumps(rec, default=str), file=sys.stderr, flush=True)
+            finally:
+                for k, v in saved.items():
+                    setattr(mjw_types, k, v)
 
     dev = wp.get_device(device)
     print(json.dumps({
