@@ -530,7 +530,7 @@ def _run_validation(con, obj, grasps, args, usd_path, npz_path):
               + (f", [bold]noslip {cfg.lift.noslip_iterations}[/] (no friction creep; not comparable with the default's figures)" if cfg.lift.noslip_iterations else "")
               + (", Kd as joint damping" if cfg.lift.damping == "joint" else
                  ", [bold]Kd inside the drives[/] (clamped with P, the figures before 2026-12-23: unconverged at 8 substeps when drives saturate)"))
-    res = validate(obj, grasps, cfg=cfg, device=args.device, workers=1 if getattr(args, "workers", None) is None else args.workers)
+    res = validate(obj, grasps, cfg=cfg, device=args.device, workers=getattr(args, "workers", 1))
     s = res.summary()
     procs = f", {s['workers']} processes" if s.get("workers") else ""
     t = Table(title=f"lift test + penetration check ({s['seconds']:.1f} s on {s['device']}{procs})")
@@ -854,7 +854,7 @@ def _add_validation_args(p, workers: bool = True) -> None:
     from .config import CONTACT_PIPELINES, DAMPING_MODES, SQUEEZE_RULES
 
     if workers:
-        p.add_argument("--workers", type=int, metavar="N",
+        p.add_argument("--workers", type=int, default=1, metavar="N",
                        help="Warp CPU: the lift test in N processes side by side (default 1; Warp's CPU kernels use one core "
                             "each, so N cores run about N x as fast, the same verdicts)")
 

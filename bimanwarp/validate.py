@@ -1201,11 +1201,31 @@ def classify(held: np.ndarray, pen: PenetrationDepths, cfg: ValidationConfig) ->
     return reason.astype(str)
 
 
+@dataclass
+class _LiftCounts:
+    """What :func:`_lift_rows` counts over its runs (:func:`validate` puts them into ``meta``)."""
+
+    sim_seconds: float = 0.0
+    rebuilds: int = 0  # capacity rebuilds (models with doubled buffers)
+    reruns: int = 0  # grasps re-run for capacity
+    capacity: tuple = (0, 0)  # the largest (nconmax, njmax) used
+    limited: int = 0  # trials where a solve stopped at an iteration limit
+    screened: int = 0  # trials the screen re-ran
+
+    def add(self, other: "_LiftCounts") -> None:
+        """Another part's counts (a worker process's): the sums, the largest capacity; ``sim_seconds`` left to the caller."""
+        self.rebuilds += other.rebuilds
+        self.reruns += other.reruns
+        self.limited += other.limited
+        self.screened += other.screened
+        self.capacity = max(self.capacity, other.capacity)
+
+
 def _lift_rows(obj, hands: HandPair, pose: np.ndarray, ok_pen: np.ndarray, cfg: ValidationConfig, lift_test: "LiftTest | None" = None,
-               checker: "PenetrationChecker | None" = None, callback=None, parts=None) -> tuple[np.ndarray, np.ndarray, dict]:
+               checker: "PenetrationChecker | None" = None, callback=None, parts=None) -> tuple[np.ndarray, np.ndarray, _LiftCounts]:
     """:func:`validate`'s lift test of every grasp of ``pose`` (chunks of ``max_worlds / 6``; the screen's re-runs and the
     capacity re-runs included). ``ok_pen`` (B,): the grasps that pass the penetration check (the others are never
-    re-run by a screen). Returns the (B, 6) displacements and rotations and the counters of the run."""
+    re-run by a screen). Returns the (B, 6) displacements and rotations and the counts of the run."""
     B = len(pose)
     T = len(cfg.lift.directions)
     disp, rot = np.zeros((B, T)), np.zeros((B, T))
@@ -1213,45 +1233,43 @@ def _lift_rows(obj, hands: HandPair, pose: np.ndarray, ok_pen: np.ndarray, cfg: 
     rot_limit = getattr(cfg.lift, "rotation_threshold", None)
     screen = cfg.lift.screen_substeps
     chunk = lift_test.n_grasps if lift_test is not None else max(1, min(max(B, 1), cfg.lift.max_worlds // T))
-    t_sim, rebuilds, reruns, capacity, limited, screened = 0.0, 0, 0, (0, 0), 0, 0
+    n = _LiftCounts()
     for s in range(0, B, chunk):
-        rows = np.arange(s, min(B, s + chunk))
+        rows = slice(s, s + chunk)
         part = pose[rows]
         if lift_test is None or lift_test.n_grasps < len(part):
             lift_test = LiftTest(obj, hands, len(part), cfg, device=hands.device, parts=parts)
         targets = closed_targets(checker, part, cfg.lift) if cfg.lift.close_fingers > 0 else None
         # with a screen, this first run is at screen_substeps; lift_test stays the chunk's model (its capacity rebuilds too)
-        r, lt, rebuilds = _run_with_capacity(lift_test, part, targets, rebuilds, base_nconmax=cfg.lift.nconmax, substeps=screen or None)
-        lift_test = lt
+        r, lift_test, n.rebuilds = _run_with_capacity(lift_test, part, targets, n.rebuilds, base_nconmax=cfg.lift.nconmax, substeps=screen or None)
         runs = [r]
         if screen:
             m = cfg.lift.screen_margin
             again = ~trials_held(r["displacement"], r["rotation"], m * cfg.lift.threshold, None if rot_limit is None else m * rot_limit)
             again &= ok_pen[rows, None]  # a grasp that fails the penetration check fails whatever it does here
-            screened += int(again.sum())
+            n.screened += int(again.sum())
             todo = np.flatnonzero(again.ravel())
             while len(todo):  # at full substeps in the companion model, as many passes as it takes
                 comp = lift_test.companion(len(todo))
                 mask = np.zeros(again.shape, bool)
                 mask.flat[todo[: comp.n_worlds]] = True
                 todo = todo[comp.n_worlds :]
-                rf, ct, rebuilds = _run_with_capacity(comp, part, targets, rebuilds, base_nconmax=cfg.lift.nconmax, trials=mask)
-                lift_test._companion = ct
+                rf, lift_test._companion, n.rebuilds = _run_with_capacity(comp, part, targets, n.rebuilds, base_nconmax=cfg.lift.nconmax, trials=mask)
                 r["displacement"][mask], r["rotation"][mask] = rf["displacement"][mask], rf["rotation"][mask]
                 runs.append(rf)
         for x in runs:
             if "capacity" in x:
-                capacity = max(capacity, x["capacity"])
-                reruns += x["reruns"]
-            limited += int(x["solver_limit"].sum())
-            t_sim += x["seconds"]
+                n.capacity = max(n.capacity, x["capacity"])
+                n.reruns += x["reruns"]
+            n.limited += int(x["solver_limit"].sum())
+            n.sim_seconds += x["seconds"]
         disp[rows], rot[rows] = r["displacement"], r["rotation"]
         if callback is not None:
             callback(min(B, s + chunk), B)
-    return disp, rot, {"sim_seconds": t_sim, "rebuilds": rebuilds, "reruns": reruns, "capacity": capacity, "limited": limited, "screened": screened}
+    return disp, rot, n
 
 
-def _lift_part(obj, spec, pose: np.ndarray, ok_pen: np.ndarray, cfg: ValidationConfig, parts) -> tuple[np.ndarray, np.ndarray, dict]:
+def _lift_part(obj, spec, pose: np.ndarray, ok_pen: np.ndarray, cfg: ValidationConfig, parts) -> tuple[np.ndarray, np.ndarray, _LiftCounts]:
     """One worker process of :func:`_lift_in_processes`: its own hands and models on Warp's CPU device."""
     from .device import quiet_warp
 
@@ -1260,7 +1278,7 @@ def _lift_part(obj, spec, pose: np.ndarray, ok_pen: np.ndarray, cfg: ValidationC
 
 
 def _lift_in_processes(obj, hands: HandPair, pose: np.ndarray, ok_pen: np.ndarray, cfg: ValidationConfig, workers: int,
-                       callback=None) -> tuple[np.ndarray, np.ndarray, dict]:
+                       callback=None) -> tuple[np.ndarray, np.ndarray, _LiftCounts]:
     """:func:`_lift_rows` split into ``workers`` contiguous parts, each in its own (spawned) CPU process: Warp's CPU
     kernels run on one core, and every world is simulated on its own, so the parts give the verdicts of one process.
     ``sim_seconds`` is the wall time of the parallel run; the other counters add up."""
@@ -1271,22 +1289,20 @@ def _lift_in_processes(obj, hands: HandPair, pose: np.ndarray, ok_pen: np.ndarra
     bounds = np.linspace(0, len(pose), workers + 1).round().astype(int)
     disp = np.zeros((len(pose), len(cfg.lift.directions)))
     rot = np.zeros_like(disp)
-    st = {"sim_seconds": 0.0, "rebuilds": 0, "reruns": 0, "capacity": (0, 0), "limited": 0, "screened": 0}
+    n = _LiftCounts()
     t0, done = time.perf_counter(), 0
     with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
         futs = {pool.submit(_lift_part, obj, hands.spec, pose[a:b], ok_pen[a:b], cfg, parts): (a, b)
                 for a, b in zip(bounds[:-1], bounds[1:]) if b > a}
         for f in as_completed(futs):
             a, b = futs[f]
-            disp[a:b], rot[a:b], s = f.result()
-            for k in ("rebuilds", "reruns", "limited", "screened"):
-                st[k] += s[k]
-            st["capacity"] = max(st["capacity"], s["capacity"])
+            disp[a:b], rot[a:b], counts = f.result()
+            n.add(counts)
             done += b - a
             if callback is not None:
                 callback(done, len(pose))
-    st["sim_seconds"] = time.perf_counter() - t0
-    return disp, rot, st
+    n.sim_seconds = time.perf_counter() - t0
+    return disp, rot, n
 
 
 def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig = DEFAULT_VALIDATION, device: str | None = None,
@@ -1330,27 +1346,27 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
     if workers > 1 and (lift_test is not None or wp.get_device(hands.device).is_cuda):
         raise BimanwarpError("validate: workers > 1 runs the lift test in that many CPU processes (Warp's CPU kernels use one "
                              "core each); it takes neither a CUDA device (one process fills a GPU) nor a prebuilt lift_test")
+    workers = min(workers, S) if S > 1 else 1  # the processes that get grasps (one grasp runs here)
     t0 = time.perf_counter()
-    if workers > 1 and S > 1:
-        disp[sim], rot[sim], st = _lift_in_processes(obj, hands, pose[sim], ok_pen[sim], cfg, min(workers, S), callback)
+    if workers > 1:
+        disp[sim], rot[sim], n = _lift_in_processes(obj, hands, pose[sim], ok_pen[sim], cfg, workers, callback)
     else:
-        disp[sim], rot[sim], st = _lift_rows(obj, hands, pose[sim], ok_pen[sim], cfg, lift_test, checker, callback)
-    t_sim, rebuilds, reruns, capacity, limited, screened = (st[k] for k in ("sim_seconds", "rebuilds", "reruns", "capacity", "limited", "screened"))
+        disp[sim], rot[sim], n = _lift_rows(obj, hands, pose[sim], ok_pen[sim], cfg, lift_test, checker, callback)
     held = trials_held(disp, rot, cfg.lift.threshold, rot_limit).all(axis=1)
     if skip_penetrating:  # not simulated: no motion to report, and never counted as held
         disp[~ok_pen], rot[~ok_pen], held[~ok_pen] = np.nan, np.nan, False
-    meta = {"device": hands.device, "seconds": time.perf_counter() - t0, "sim_seconds": t_sim,
+    meta = {"device": hands.device, "seconds": time.perf_counter() - t0, "sim_seconds": n.sim_seconds,
             "object_mass_kg": float(cfg.lift.density * obj.volume), "density": cfg.lift.density, "friction": cfg.lift.friction}
     if S < B:
         meta.update(not_simulated=int(B - S))
-    if workers > 1 and S > 1:
-        meta.update(workers=min(workers, S))
+    if workers > 1:
+        meta.update(workers=workers)
     if screen:
-        meta.update(screen_substeps=int(screen), screen_reruns=screened)
-    if limited:  # trials where some substep's solve stopped at LiftProtocol.iterations / ls_iterations (SOLVER_LIMIT)
-        meta.update(solver_limit_trials=limited)
-    if rebuilds:
-        meta.update(capacity_rebuilds=rebuilds, capacity_reruns=reruns, nconmax=capacity[0], njmax=capacity[1])
+        meta.update(screen_substeps=int(screen), screen_reruns=n.screened)
+    if n.limited:  # trials where some substep's solve stopped at LiftProtocol.iterations / ls_iterations (SOLVER_LIMIT)
+        meta.update(solver_limit_trials=n.limited)
+    if n.rebuilds:
+        meta.update(capacity_rebuilds=n.rebuilds, capacity_reruns=n.reruns, nconmax=n.capacity[0], njmax=n.capacity[1])
     if cfg.lift.contacts != "mujoco" or cfg.lift.collision_period != 1:  # every-substep MuJoCo-Warp detection is not named (files before 2026-12-24 have none)
         meta.update(contacts=cfg.lift.contacts, collide_every=int(cfg.lift.collision_period), contact_gap_m=float(cfg.lift.contact_gap))
     if cfg.lift.noslip_iterations:  # likewise: off in every earlier file

@@ -166,8 +166,7 @@ def main(argv=None) -> int:
                 if screen:  # the screen's companion model is part of the build, as the main one is
                     lift.companion()
                 build_s = time.perf_counter() - t0
-                dev = wp.get_device(device)
-                free_gib = dev.free_memory / 2**30 if dev.is_cuda else None  # the device's free memory with this variant's models built
+                free_gib = wp.get_device(device).free_memory / 2**30 if cuda else None  # the device's free memory with this variant's models built
                 t0 = time.perf_counter()
                 # loads/compiles every kernel and captures the CUDA graph (the screen's: at its substeps, then the companion's)
                 lift.run(pose[: lift.n_grasps], steps=2, substeps=screen or None)
@@ -204,7 +203,7 @@ def main(argv=None) -> int:
                 else:
                     rec["agree_success"] = float(np.mean(res.success == first[B].success))
                     rec["agree_trials"] = float(np.mean(res.trial_held == first[B].trial_held))
-                if args.profile > 0 and wp.get_device(device).is_cuda:
+                if args.profile > 0 and cuda:
                     rec["kernel_ms_per_control_step"] = kernel_profile(lift, args.profile)
                 results.append(rec)
                 if mjw:
