@@ -603,7 +603,8 @@ def install_contact_reuse_hook() -> bool:
 
 
 #: SolverMuJoCo's parts that ``LiftProtocol.state_sync`` "control" calls apart (its step() calls them every substep)
-_SOLVER_PARTS = ("_scoped_mujoco_warp_execution", "_apply_mjc_control", "_mujoco_warp_step", "_update_newton_state", "_update_mjc_data")
+_SOLVER_PARTS = ("_scoped_mujoco_warp_execution", "_apply_mjc_control", "_update_kinematic_weld_references", "_mujoco_warp_step",
+                 "_update_newton_state", "_update_mjc_data")
 
 
 def _tf(p, R) -> wp.transform:
@@ -900,8 +901,11 @@ class LiftTest:
         kept, then the state back into ``state_0`` in place (coordinates, forward kinematics). The time step and the
         initial state went in at the start of the run (:meth:`_push_state`)."""
         s, d = self.solver, self.solver.mjw_data
-        with s._scoped_mujoco_warp_execution():
+        with wp.ScopedDevice(self.device), s._scoped_mujoco_warp_execution():  # as SolverMuJoCo.step
             s._apply_mjc_control(self.model, self.state_0, self.control, d)
+            # as step() does before each step (once per control step here): re-centres the active kinematic welds -- none in
+            # the lift test (Newton reserves an inactive one on the object's free root for a switch to kinematic)
+            s._update_kinematic_weld_references()
             for k in range(lift.substeps):
                 if self._reuse is not None:
                     self._reuse.detect = k % lift.collision_period == 0
@@ -913,7 +917,7 @@ class LiftTest:
     def _push_state(self, lift: LiftProtocol) -> None:
         """Start of a run with ``native_substeps``: this run's time step and ``state_0`` (just reset) into MuJoCo-Warp's Data."""
         s = self.solver
-        with s._scoped_mujoco_warp_execution():
+        with wp.ScopedDevice(self.device), s._scoped_mujoco_warp_execution():
             s._update_mjc_data(s.mjw_data, self.model, self.state_0)
             s.mjw_model.opt.timestep.fill_(lift.dt)
             s.mjw_data.overflow.zero_()
