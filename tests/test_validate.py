@@ -642,7 +642,8 @@ def test_bench_validate_tool_runs_on_cpu(tmp_path, hand_pair, box):
     tool = Path(__file__).resolve().parents[1] / "tools" / "bench_validate.py"
     out = subprocess.run([sys.executable, str(tool), "--device", "cpu", "--grasps", str(f), "--batch", "1", "--steps", "4",
                           "--variant", "base", "--variant", "substeps=4,DecompositionConfig.threshold=0.1,contacts=newton",
-                          "--variant", "mjw.H_ONE_TILE_MAX=52,screen_substeps=8", "--variant", "solver=bogus"],
+                          "--variant", "mjw.H_ONE_TILE_MAX=52,mjw.block_dim.update_gradient_cholesky=64,screen_substeps=8",
+                          "--variant", "solver=bogus"],
                          capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     res = json.loads(out.stdout.strip().splitlines()[-1])
@@ -657,11 +658,16 @@ def test_bench_validate_tool_runs_on_cpu(tmp_path, hand_pair, box):
     assert 0 < a["contacts_per_world_end"] < b["contacts_per_world_end"] and a["constraint_rows_per_world_end"] > 0
     # a MuJoCo-Warp constant for one variant: nv 50 in one 52-wide Hessian tile instead of the blocked 64 (the others
     # keep MuJoCo-Warp's own); with the screen, whose companion is prebuilt as the main model is
-    assert c["variant"] == {"screen_substeps": 8} and c["mujoco_warp_constants"] == {"H_ONE_TILE_MAX": 52} and c["nv_pad"] == 52
+    assert c["variant"] == {"screen_substeps": 8} and c["nv_pad"] == 52
+    assert c["mujoco_warp_constants"] == {"H_ONE_TILE_MAX": 52, "block_dim.update_gradient_cholesky": 64}
+    assert c["block_dim"] == {"update_gradient_cholesky": [64, 64]}  # a BlockDim field on the model and its companion
     assert "nv_pad" not in a and c["screen_reruns"] == 0 and c["companion_worlds"] == 6 and c["agree_success"] == 1.0
     bad = subprocess.run([sys.executable, str(tool), "--device", "cpu", "--grasps", str(f), "--variant", "threshold=0.1"],
                          capture_output=True, text=True, timeout=300)
     assert bad.returncode != 0 and "DecompositionConfig.threshold" in bad.stderr  # two classes' field: named which
+    bad = subprocess.run([sys.executable, str(tool), "--device", "cpu", "--grasps", str(f), "--variant", "mjw.block_dim.bogus=64"],
+                         capture_output=True, text=True, timeout=300)
+    assert bad.returncode != 0 and "BlockDim field" in bad.stderr
     # --chunk: one model of 2 grasps reused for a batch of 3 (two chunks); the world-steps count all 3 grasps' worlds
     out = subprocess.run([sys.executable, str(tool), "--device", "cpu", "--grasps", str(f), "--batch", "3", "--chunk", "2",
                           "--steps", "2"], capture_output=True, text=True, timeout=600)

@@ -36,20 +36,34 @@ import warp as wp
 #: object have nv = 50, so 52 moves them from the blocked Cholesky on 64 x 64 to the one-tile one on 52 x 52 (on the
 #: CPU the same motion to float round-off)
 MJW_CONSTANTS = ("H_ONE_TILE_MAX",)
+#: ``mjw.block_dim.NAME=INT``: a field of MuJoCo-Warp's ``BlockDim`` (threads per block of a tiled kernel, e.g.
+#: ``update_gradient_cholesky_blocked`` 32, ``update_gradient_JTDAJ_sparse`` 128, ``linesearch_iterative`` 32), set on the
+#: variant's built models (the lift test's and the screen's companion) before the first step captures their graphs
+BLOCK_DIM_PREFIX = "block_dim."
+
+
+def _block_dims() -> set[str]:
+    import dataclasses
+
+    from mujoco_warp._src.types import BlockDim
+
+    return {f.name for f in dataclasses.fields(BlockDim)}
 
 
 def parse_variant(text: str) -> tuple[dict, dict, dict]:
     """``"solver=cg,DecompositionConfig.threshold=0.1"`` -> (LiftProtocol overrides ``{"solver": "cg"}``,
     DecompositionConfig overrides ``{"threshold": 0.1}``, MuJoCo-Warp constants ``{}``); ``"base"`` -> empty dicts;
-    ``mjw.H_ONE_TILE_MAX=52`` sets that :data:`MJW_CONSTANTS` entry while the variant's model is built and run."""
+    ``mjw.H_ONE_TILE_MAX=52`` sets that :data:`MJW_CONSTANTS` entry while the variant's model is built and run,
+    ``mjw.block_dim.linesearch_iterative=64`` that field of the built models' ``block_dim``."""
     from bimanwarp.config import DecompositionConfig, LiftProtocol, parse_overrides
 
     mjw, rest = {}, []
     for item in ([] if text.strip() == "base" else text.split(",")):
         if item.strip().startswith("mjw."):
             k, _, v = item.strip()[4:].partition("=")
-            if k not in MJW_CONSTANTS or not v.strip().isdigit():
-                raise SystemExit(f"--variant: mjw.NAME=INT with NAME one of {', '.join(MJW_CONSTANTS)}, got {item!r}")
+            if not v.strip().isdigit() or not (k in MJW_CONSTANTS or (k.startswith(BLOCK_DIM_PREFIX) and k[len(BLOCK_DIM_PREFIX):] in _block_dims())):
+                raise SystemExit(f"--variant: mjw.NAME=INT with NAME one of {', '.join(MJW_CONSTANTS)} or {BLOCK_DIM_PREFIX}FIELD "
+                                 f"(a MuJoCo-Warp BlockDim field), got {item!r}")
             mjw[k] = int(v)
         else:
             rest.append(item)
@@ -147,8 +161,9 @@ def main(argv=None) -> int:
     for B in batches:
         pose = np.resize(base, (B, base.shape[1])).astype(np.float32)
         for vi, (over, dover, mjw) in enumerate(variants):
-            saved = {k: getattr(mjw_types, k) for k in mjw}
-            for k, v in mjw.items():
+            consts = {k: v for k, v in mjw.items() if not k.startswith(BLOCK_DIM_PREFIX)}
+            saved = {k: getattr(mjw_types, k) for k in consts}
+            for k, v in consts.items():
                 setattr(mjw_types, k, v)
             lift = None  # (a failed variant's models go here, before the next one's are built)
             try:
@@ -165,6 +180,11 @@ def main(argv=None) -> int:
                 screen = vcfg.lift.screen_substeps
                 if screen:  # the screen's companion model is part of the build, as the main one is
                     lift.companion()
+                for k, v in mjw.items():  # block dims: on the built models, before any graph is captured
+                    if k.startswith(BLOCK_DIM_PREFIX):
+                        for lt in (lift, lift._companion):
+                            if lt is not None:
+                                setattr(lt.solver.mjw_model.block_dim, k[len(BLOCK_DIM_PREFIX):], v)
                 build_s = time.perf_counter() - t0
                 free_gib = wp.get_device(device).free_memory / 2**30 if cuda else None  # the device's free memory with this variant's models built
                 t0 = time.perf_counter()
@@ -209,6 +229,9 @@ def main(argv=None) -> int:
                 if mjw:
                     rec["mujoco_warp_constants"] = mjw
                     rec["nv_pad"] = int(lift.solver.mjw_model.nv_pad)
+                    bd = [k[len(BLOCK_DIM_PREFIX):] for k in mjw if k.startswith(BLOCK_DIM_PREFIX)]
+                    if bd:  # as the models ran them (the screen's companion after the lift test's)
+                        rec["block_dim"] = {k: [getattr(lt.solver.mjw_model.block_dim, k) for lt in (lift, lift._companion) if lt is not None] for k in bd}
                 print(json.dumps(rec, default=str), file=sys.stderr, flush=True)  # survives a time limit on a larger batch
                 del lift
             except Exception as e:  # one failing variant (e.g. a setting a new MuJoCo-Warp refuses) costs only its own line
