@@ -12,7 +12,8 @@
 #           instead of calls 3-5 when only #4's timing is wanted: setup, kernel cache, bench_validate.py at VB1 / VB2 grasps
 #           (VV1 / VV2 variants; 2026-12-24: the screen); a short session's whole GPU work in one call after calls 1 and 2
 #   call v2 no carry (right after call v, on its machine)                  tools/device_session.sh callv2
-#           bench_validate.py at VB3 grasps (default 16,000) with VV3's variants (OUT/v3), the rest of the call
+#           bench_validate.py at VB3 grasps (default 16,000) with VV3's variants (default: base, the screen at 8 and at 6
+#           with a one-tile Hessian; OUT/v3), the rest of the call
 #           (GPU_TESTS=S: tests/gpu first, at most S s, OUT/gt)
 #   call 3  carry [".whl2", ".devstage/warp-clang.so.xz", ".devstage/cache", ".devstage/run"]
 #                                                                          tools/device_session.sh call3
@@ -59,14 +60,25 @@ case $step in
     # carry [".whl2", ".devstage/warp-clang.so.xz", ".devstage/cache", ".devstage/run", ".devstage/wcache"]
     bash "$0" setup
     [ -d .devstage/wcache ] && bash "$0" callwc
-    env OUT=$O/v1 VSUB_BATCH=${VB1:-1000} T_BVAL=${T_V1:-200} VPROF=${VPROF:-0} VARIANTS="${VV1:-base;screen_substeps=8}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
-    l=$(left 570); [ "$l" -gt 60 ] && env OUT=$O/v2 VSUB_BATCH=${VB2:-8000} T_BVAL=$l VPROF=0 VARIANTS="${VV2:-base;screen_substeps=8}" tools/device_run.sh vsweep >> $O/session.txt 2>&1 ;;
+    export VS_GRASPS=${VS_GRASPS:-.devstage/run/demo_grasps_q4.npz}  # the H200's 1,024 --oversample 4 grasps, tiled
+    # defaults (2026-12-24, the plan of #4's next GPU session): 8,000 grasps, the old per-substep state sync first (known to
+    # work on CUDA; every other line is compared with it), then the default, the screen at 8 with a one-tile Hessian, the
+    # one-tile Hessian alone; 1,000 grasps: the default, one-tile, the screen at 8 and at 6, determinism, three block
+    # dims, the default again (its own run-to-run spread)
+    S8=screen_substeps=8,screen_capacity=0.06,mjw.H_ONE_TILE_MAX=52 S6=screen_substeps=6,screen_capacity=0.09,mjw.H_ONE_TILE_MAX=52
+    env OUT=$O/v1 VSUB_BATCH=${VB1:-8000} T_BVAL=${T_V1:-360} VPROF=${VPROF:-0} VARIANTS="${VV1:-state_sync=substep;base;$S8;mjw.H_ONE_TILE_MAX=52}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
+    BD=mjw.block_dim
+    l=$(left 570); [ "$l" -gt 60 ] && env OUT=$O/v2 VSUB_BATCH=${VB2:-1000} T_BVAL=$l VPROF=0 \
+      VARIANTS="${VV2:-base;mjw.H_ONE_TILE_MAX=52;$S8;$S6;deterministic=True;$BD.update_gradient_cholesky_blocked=64;$BD.update_gradient_JTDAJ_sparse=256;$BD.linesearch_iterative=64;base}" \
+      tools/device_run.sh vsweep >> $O/session.txt 2>&1 ;;
   callv2)
     # right after callv, on the machine it set up (no setup here): bench_validate.py at VB3 grasps with VV3's variants (OUT/v3)
     [ -d /root/site/warp ] || { echo "callv2: not the machine callv set up (a cold start): calls 1, 2 and callv first"; exit 3; }
     # GPU_TESTS=S: tests/gpu first, S s at most (OUT/gt)
     [ "${GPU_TESTS:-0}" -gt 0 ] && env OUT=$O/gt T_TESTS=$(cap 570 $GPU_TESTS) tools/device_run.sh tests >> $O/session.txt 2>&1
-    l=$(left 570); [ "$l" -gt 60 ] && env OUT=$O/v3 VSUB_BATCH=${VB3:-16000} T_BVAL=$l VPROF=0 VARIANTS="${VV3:-base}" tools/device_run.sh vsweep >> $O/session.txt 2>&1 ;;
+    export VS_GRASPS=${VS_GRASPS:-.devstage/run/demo_grasps_q4.npz}
+    S8=screen_substeps=8,screen_capacity=0.06,mjw.H_ONE_TILE_MAX=52 S6=screen_substeps=6,screen_capacity=0.09,mjw.H_ONE_TILE_MAX=52
+    l=$(left 570); [ "$l" -gt 60 ] && env OUT=$O/v3 VSUB_BATCH=${VB3:-16000} T_BVAL=$l VPROF=0 VARIANTS="${VV3:-base;$S8;$S6}" tools/device_run.sh vsweep >> $O/session.txt 2>&1 ;;
   setup)
     # (call 3 and callv): unpack + install
     cp .whl2/*.whl /root/stage/
