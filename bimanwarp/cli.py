@@ -489,6 +489,8 @@ def _validation_config(args, obj=None):
         over["screen_substeps"] = args.screen_substeps
     if getattr(args, "deterministic", False):
         over["deterministic"] = True
+    if getattr(args, "hessian", None):
+        over["hessian"] = args.hessian
     if getattr(args, "contacts", None) == "newton":  # one collision pass per control step (README "Collision pipeline")
         over.update(contacts="newton", contact_gap=NEWTON_CONTACT_GAP)
     if getattr(args, "collide_every", None) is not None:  # its bounds: check_contact_settings below
@@ -887,6 +889,10 @@ def _add_validation_args(p, workers: bool = True) -> None:
     p.add_argument("--deterministic", action="store_true",
                    help="MuJoCo-Warp's run-to-run determinism on CUDA (canonical contact order, deterministic reductions; "
                         "slower): the same input gives the same bits every run (the CPU does anyway); README 'Validation in Newton'")
+    p.add_argument("--hessian", choices=("auto", "one_tile", "mujoco_warp"),
+                   help="how MuJoCo-Warp factors each world's 50 x 50 solver Hessian: one_tile = as one tile, mujoco_warp = its own "
+                        "choice (blocked past 48), auto = one_tile on the CPU (1.09x faster there, the same verdicts), mujoco_warp on "
+                        "CUDA (default auto; the same physics to float32 round-off)")
     p.add_argument("--noslip", type=int, metavar="N",
                    help="N noslip sweeps per substep: contact friction re-solved without the soft model's creep (default 0, every "
                         "published figure; 10 holds many more grasps; README 'Friction creep')")

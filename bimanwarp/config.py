@@ -176,6 +176,7 @@ BROAD_PHASES = ("explicit", "sap", "nxn")  #: the choices of ``LiftProtocol.broa
 CONTACT_PIPELINES = ("mujoco", "newton")  #: the choices of ``LiftProtocol.contacts``
 DAMPING_MODES = ("drive", "joint")  #: the choices of ``LiftProtocol.damping``
 STATE_SYNC_MODES = ("control", "substep")  #: the choices of ``LiftProtocol.state_sync``
+HESSIAN_MODES = ("auto", "one_tile", "mujoco_warp")  #: the choices of ``LiftProtocol.hessian``
 
 
 @dataclass(frozen=True)
@@ -357,6 +358,13 @@ class LiftProtocol:
     #: (a CPU run does anyway). Off (the default): contacts come in atomic order on CUDA, which can move a marginal
     #: trial's float32 result from run to run. Not part of the dataset config hash (the same physics).
     deterministic: bool = False
+    #: How MuJoCo-Warp's Newton solver factors each world's Hessian (one of ``HESSIAN_MODES``): the lift test's 50
+    #: degrees of freedom (44 hand joints, the object's 6) are just past MuJoCo-Warp's one-tile limit (48), so by its own
+    #: choice ("mujoco_warp") it factors them blocked, in 16 x 16 tiles of a 64-wide matrix; "one_tile" factors them as
+    #: one 52-wide tile; "auto" = "one_tile" on the CPU (1.09x the lift test's speed there, the same verdicts on 96 demo
+    #: grasps: docs/experiments_cpu/one_tile/), "mujoco_warp" on CUDA (not yet timed there: ``bench_validate.py --variant
+    #: hessian=one_tile``). The same physics to float32 round-off; not part of the dataset config hash.
+    hessian: str = "auto"
     #: m, detection distance of a pair beyond touching (half on each shape), for a collision pass that serves several
     #: substeps (as every geom's gap with contacts="mujoco": such a contact's row stays inactive until it touches;
     #: unused by MuJoCo-Warp's every-substep detection, K = 1)
@@ -634,8 +642,8 @@ HASH_NEUTRAL = {
 
 def unused_fields(cfg) -> set[str]:
     """The fields of ``cfg`` that its other settings leave unread (a LiftProtocol's ``contact_gap`` under MuJoCo-Warp's
-    detection every substep; the screen's margin and capacity without a screen), and ``state_sync`` and ``deterministic``,
-    which change how the substeps run, not what they simulate: :func:`hashed_config` leaves them out, so that two configurations
+    detection every substep; the screen's margin and capacity without a screen), and ``state_sync``, ``deterministic`` and
+    ``hessian``, which change how the substeps run, not what they simulate: :func:`hashed_config` leaves them out, so that two configurations
     that run the same validator hash the same."""
     if not isinstance(cfg, LiftProtocol):
         return set()
@@ -644,7 +652,7 @@ def unused_fields(cfg) -> set[str]:
         out.add("contact_gap")
     if cfg.screen_substeps == 0:
         out.update(("screen_margin", "screen_capacity"))
-    out.update(("state_sync", "deterministic"))  # how the substeps run, not what they simulate: the same physics to float32 round-off, as on another device
+    out.update(("state_sync", "deterministic", "hessian"))  # how the substeps run, not what they simulate: the same physics to float32 round-off, as on another device
     return out
 
 

@@ -92,6 +92,7 @@ from __future__ import annotations
 import hashlib
 import os
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
 from pathlib import Path
@@ -100,7 +101,7 @@ import numpy as np
 import warp as wp
 
 from .assets import MIRROR, HandSpec
-from .config import BROAD_PHASES, CONTACT_PIPELINES, collision_pass_text, DAMPING_MODES, DEFAULT_VALIDATION, SQUEEZE_RULES, STATE_SYNC_MODES, DecompositionConfig, LiftProtocol, PenetrationCheck, ValidationConfig
+from .config import BROAD_PHASES, CONTACT_PIPELINES, collision_pass_text, DAMPING_MODES, DEFAULT_VALIDATION, HESSIAN_MODES, SQUEEZE_RULES, STATE_SYNC_MODES, DecompositionConfig, LiftProtocol, PenetrationCheck, ValidationConfig
 from .device import resolve_device
 from .errors import BimanwarpError
 from .hand import HandPair, fk_numpy, matrix_from_rot6d, quat_to_matrix
@@ -513,6 +514,8 @@ def check_contact_settings(lift: LiftProtocol) -> None:
         raise BimanwarpError(f"LiftProtocol.damping must be one of {', '.join(DAMPING_MODES)}, got {lift.damping!r}")
     if lift.state_sync not in STATE_SYNC_MODES:
         raise BimanwarpError(f"LiftProtocol.state_sync must be one of {', '.join(STATE_SYNC_MODES)}, got {lift.state_sync!r}")
+    if lift.hessian not in HESSIAN_MODES:
+        raise BimanwarpError(f"LiftProtocol.hessian must be one of {', '.join(HESSIAN_MODES)}, got {lift.hessian!r}")
     if lift.contacts not in CONTACT_PIPELINES:
         raise BimanwarpError(f"LiftProtocol.contacts must be one of {', '.join(CONTACT_PIPELINES)}, got {lift.contacts!r}")
     if lift.broad_phase not in BROAD_PHASES:
@@ -607,6 +610,24 @@ _SOLVER_PARTS = ("_scoped_mujoco_warp_execution", "_apply_mjc_control", "_update
                  "_update_newton_state", "_update_mjc_data")
 
 
+#: the widest Hessian ``LiftProtocol.hessian`` "one_tile" factors as one tile (MuJoCo-Warp keeps one tile ahead to 64 on some GPUs)
+ONE_TILE_NV_MAX = 64
+
+
+def _one_tile_max(mode: str, nv: int, device) -> int | None:
+    """MuJoCo-Warp's ``H_ONE_TILE_MAX`` for a lift test of ``nv`` degrees of freedom per world under
+    ``LiftProtocol.hessian`` (None: MuJoCo-Warp's own)."""
+    if mode == "auto":
+        mode = "mujoco_warp" if wp.get_device(device).is_cuda else "one_tile"
+    if mode == "mujoco_warp":
+        return None
+    if nv > ONE_TILE_NV_MAX:
+        raise BimanwarpError(f"LiftProtocol.hessian 'one_tile': {nv} degrees of freedom per world, more than {ONE_TILE_NV_MAX}")
+    import mujoco_warp._src.types as mjw_types
+
+    return max(int(mjw_types.H_ONE_TILE_MAX), int(nv))
+
+
 def _tf(p, R) -> wp.transform:
     return wp.transform(wp.vec3(*np.asarray(p, dtype=np.float64)), wp.quat(*quat_xyzw_from_matrix(np.asarray(R))))
 
@@ -694,13 +715,15 @@ class LiftTest:
         fast_mujoco_warp_host_index()
         # LiftProtocol.deterministic: MuJoCo-Warp's (and Newton's contacts') run-to-run determinism on CUDA
         det = wp.DeterministicMode.RUN_TO_RUN if lift.deterministic else wp.DeterministicMode.NOT_GUARANTEED
-        self.solver = newton.solvers.SolverMuJoCo(
-            m, use_mujoco_cpu=False, nconmax=lift.nconmax, njmax=lift.njmax, cone=lift.cone,
-            impratio=lift.impratio, iterations=lift.iterations, ls_iterations=lift.ls_iterations, integrator=lift.integrator,
-            solver=lift.solver, tolerance=lift.tolerance, ls_tolerance=lift.ls_tolerance, ccd_iterations=lift.ccd_iterations,
-            jacobian=lift.jacobian, use_mujoco_contacts=not newton_contacts, enable_multiccd=bool(lift.multiccd),
-            deterministic=det,
-        )
+        self._one_tile_max = _one_tile_max(lift.hessian, m.joint_dof_count // self.n_worlds, self.device)
+        with self.hessian_tiling():
+            self.solver = newton.solvers.SolverMuJoCo(
+                m, use_mujoco_cpu=False, nconmax=lift.nconmax, njmax=lift.njmax, cone=lift.cone,
+                impratio=lift.impratio, iterations=lift.iterations, ls_iterations=lift.ls_iterations, integrator=lift.integrator,
+                solver=lift.solver, tolerance=lift.tolerance, ls_tolerance=lift.ls_tolerance, ccd_iterations=lift.ccd_iterations,
+                jacobian=lift.jacobian, use_mujoco_contacts=not newton_contacts, enable_multiccd=bool(lift.multiccd),
+                deterministic=det,
+            )
         # noslip (MuJoCo's option, not a Newton argument): read by every solve on the model
         self.solver.mjw_model.opt.noslip_iterations = int(lift.noslip_iterations)
         if lift.contact_timeconst is not None:  # every geom's (and so every contact's) solref time constant, all worlds
@@ -749,6 +772,25 @@ class LiftTest:
         self._graphs = {}  # substeps -> the captured CUDA graph of one control step
         self._use_graph = True
         self._companion = None  # the smaller model of the screen's re-runs (companion())
+
+    @contextmanager
+    def hessian_tiling(self):
+        """The scope of every MuJoCo-Warp call on this test's model (its build, :meth:`run`, a control step):
+        MuJoCo-Warp reads its one-tile limit (``H_ONE_TILE_MAX``, a module constant) when it sizes the model and when it
+        launches (or captures) a solve, so ``LiftProtocol.hessian`` "one_tile" raises it to this model's degrees of
+        freedom here and puts MuJoCo-Warp's own value back after (other models in the process keep theirs). A direct
+        call into ``self.solver`` / MuJoCo-Warp on this model goes inside it too."""
+        if self._one_tile_max is None:
+            yield
+            return
+        import mujoco_warp._src.types as mjw_types
+
+        saved = mjw_types.H_ONE_TILE_MAX
+        mjw_types.H_ONE_TILE_MAX = self._one_tile_max
+        try:
+            yield
+        finally:
+            mjw_types.H_ONE_TILE_MAX = saved
 
     def _force_array(self, world_trial: np.ndarray) -> np.ndarray:
         """(worlds x bodies, 6) external wrenches of the strict protocol: the object pushed along its world's trial direction."""
@@ -880,6 +922,10 @@ class LiftTest:
         self.solver.notify_model_changed(self.newton.ModelFlags.JOINT_PROPERTIES)
 
     def _simulate_control_step(self, lift: LiftProtocol) -> None:
+        with self.hessian_tiling():
+            self._control_step(lift)
+
+    def _control_step(self, lift: LiftProtocol) -> None:
         if self.native_substeps:
             return self._native_control_step(lift)
         dt = lift.dt
@@ -943,6 +989,10 @@ class LiftTest:
         exceed ``n_grasps``; at most ``n_worlds`` trials); the others come back NaN (``overflow`` 0, ``solver_limit``
         False). ``substeps``: this run's physics substeps per control step instead of the protocol's (the screen).
         """
+        with self.hessian_tiling():  # (LiftProtocol.hessian) the reset, the model updates and every step
+            return self._run(grasps, targets, steps, record, settle_steps, trials, substeps)
+
+    def _run(self, grasps, targets, steps, record, settle_steps, trials, substeps) -> dict:
         m, T = self.model, self.n_trials
         if self.hands is not None:
             pose = _pose_array(grasps, self.hands)

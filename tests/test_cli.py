@@ -273,6 +273,7 @@ def test_contacts_flag_reaches_the_protocol():
     ds = _validation_config(build_parser().parse_args(["dataset", "--validate", "--substeps", "32", "--screen-substeps", "8"])).lift
     assert (ds.substeps, ds.screen_substeps, base.screen_substeps) == (32, 8, 0)  # the screen: off by default
     assert cfg("--deterministic").deterministic and not base.deterministic  # MuJoCo-Warp's determinism: off by default
+    assert (base.hessian, cfg("--hessian", "mujoco_warp").hessian, cfg("--hessian", "one_tile").hessian) == ("auto", "mujoco_warp", "one_tile")
     # --workers: validate / synth / sample (CPU processes); not on dataset, whose Ray workers take the cores
     assert build_parser().parse_args(["validate", "g.npz", "--workers", "3"]).workers == 3
     assert build_parser().parse_args(["synth", "--validate", "--workers", "2"]).workers == 2

@@ -540,7 +540,8 @@ def test_config_hash_survives_fields_added_at_their_neutral_value():
     # how the substeps are stepped (Newton's State synchronized every substep or once per control step) is no other run
     sub = replace(DEFAULT_VALIDATION, lift=replace(DEFAULT_VALIDATION.lift, state_sync="substep"))
     det = replace(DEFAULT_VALIDATION, lift=replace(DEFAULT_VALIDATION.lift, deterministic=True))
-    assert h(lift_validator(sub)) == h(lift_validator(det)) == h(lift_validator())
+    tile = replace(DEFAULT_VALIDATION, lift=replace(DEFAULT_VALIDATION.lift, hessian="mujoco_warp"))  # nor how the Hessian is factored
+    assert h(lift_validator(sub)) == h(lift_validator(det)) == h(lift_validator(tile)) == h(lift_validator())
     # the default's joint damping and 16 substeps are other validators: their shards are not those of an older run
     assert h(lift_validator()) != h(lift_validator(drive(DEFAULT_VALIDATION)))
     eight = replace(DEFAULT_VALIDATION, lift=replace(DEFAULT_VALIDATION.lift, substeps=8))

@@ -362,18 +362,19 @@ def test_mujoco_contact_refresh_matches_a_fresh_detection(box, hand_pair, box_gr
             out.setdefault(tuple(int(x) for x in k), []).append(float(dist))
         return {k: v[0] for k, v in out.items() if len(v) == 1}
 
-    reuse.detect = True
-    mjw.forward(m, d)
-    before = contacts()
-    q = d.qpos.numpy()
-    q[:, -7:-4] += np.array([0.0, 3e-4, 1e-4])  # the object's free joint comes last: its position (object frame = world)
-    d.qpos.assign(q)
-    reuse.detect = False
-    mjw.forward(m, d)
-    refreshed = contacts()
-    reuse.detect = True
-    mjw.forward(m, d)
-    fresh = contacts()
+    with lt.hessian_tiling():  # a direct MuJoCo-Warp call on the lift test's model (its solve included)
+        reuse.detect = True
+        mjw.forward(m, d)
+        before = contacts()
+        q = d.qpos.numpy()
+        q[:, -7:-4] += np.array([0.0, 3e-4, 1e-4])  # the object's free joint comes last: its position (object frame = world)
+        d.qpos.assign(q)
+        reuse.detect = False
+        mjw.forward(m, d)
+        refreshed = contacts()
+        reuse.detect = True
+        mjw.forward(m, d)
+        fresh = contacts()
     touching = [k for k in before if k in fresh and before[k] < 0 and fresh[k] < 0]
     assert len(touching) >= 12, touching  # both palms on the box in all six worlds
     moved = np.array([refreshed[k] - before[k] for k in touching])
@@ -422,6 +423,27 @@ def test_state_synced_once_per_control_step_is_the_per_substep_motion(box, hand_
     assert not a["overflow"].any() and not a["solver_limit"].any()
     newton_contacts = LiftTest(box, hand_pair, 1, replace(CFG, lift=replace(CFG.lift, contacts="newton")), device="cpu")
     assert not newton_contacts.native_substeps
+
+
+def test_hessian_one_tile_keeps_the_motion_and_leaves_mujoco_warp_as_it_was(box, hand_pair, box_grasps, lift_box):
+    """LiftProtocol.hessian: "auto" on the CPU (the fixture) and "one_tile" factor the 50-dof Hessian as one 52-wide
+    tile, "mujoco_warp" blocked in a 64-wide matrix (MuJoCo-Warp's own choice past nv 48). The same motion to float32
+    round-off in every trial of both hand-built grasps, and MuJoCo-Warp's one-tile limit is its own again outside each
+    test's calls: a blocked model built and run after a one-tile one (and the other way round) runs as built."""
+    import mujoco_warp._src.types as mjw_types
+
+    shipped = mjw_types.H_ONE_TILE_MAX
+    steps = 8
+    blocked = LiftTest(box, hand_pair, 2, replace(CFG, lift=replace(CFG.lift, hessian="mujoco_warp")), device="cpu")
+    one = LiftTest(box, hand_pair, 2, replace(CFG, lift=replace(CFG.lift, hessian="one_tile")), device="cpu")
+    assert mjw_types.H_ONE_TILE_MAX == shipped
+    assert (lift_box.solver.mjw_model.nv, lift_box.solver.mjw_model.nv_pad, one.solver.mjw_model.nv_pad, blocked.solver.mjw_model.nv_pad) == (50, 52, 52, 64)
+    a, b, c = lift_box.run(box_grasps, steps=steps), blocked.run(box_grasps, steps=steps), one.run(box_grasps, steps=steps)
+    assert mjw_types.H_ONE_TILE_MAX == shipped
+    np.testing.assert_allclose(a["final_q"], b["final_q"], atol=2e-5)
+    np.testing.assert_allclose(a["displacement"], b["displacement"], atol=2e-5)
+    np.testing.assert_array_equal(a["final_q"], c["final_q"])  # "auto" on the CPU is "one_tile"
+    assert a["displacement"][1].min() > 0.005 and not b["overflow"].any() and not b["solver_limit"].any()
 
 
 def test_deterministic_mode_reaches_mujoco_warp_and_keeps_the_motion(box, hand_pair, box_grasps, lift_box):
@@ -599,6 +621,7 @@ def test_noslip_reaches_mujoco_warp_and_stops_the_soft_models_friction_creep(box
     (dict(screen_substeps=8, screen_margin=0.0), "screen_margin must be in"),
     (dict(screen_substeps=8, screen_capacity=1.5), "screen_capacity must be in"),
     (dict(state_sync="never"), "state_sync must be one of"),
+    (dict(hessian="dense"), "hessian must be one of"),
 ])
 def test_contact_settings_refused_before_any_model_is_built(box, hand_pair, over, match):
     from bimanwarp.errors import BimanwarpError
@@ -641,7 +664,7 @@ def test_bench_validate_tool_runs_on_cpu(tmp_path, hand_pair, box):
     f = gs.save_npz(tmp_path / "box.npz")
     tool = Path(__file__).resolve().parents[1] / "tools" / "bench_validate.py"
     out = subprocess.run([sys.executable, str(tool), "--device", "cpu", "--grasps", str(f), "--batch", "1", "--steps", "4",
-                          "--variant", "base", "--variant", "substeps=4,DecompositionConfig.threshold=0.1,contacts=newton",
+                          "--variant", "base", "--variant", "substeps=4,DecompositionConfig.threshold=0.1,contacts=newton,hessian=mujoco_warp",
                           "--variant", "mjw.H_ONE_TILE_MAX=52,mjw.block_dim.update_gradient_cholesky=64,screen_substeps=8",
                           "--variant", "solver=bogus"],
                          capture_output=True, text=True, timeout=600)
@@ -652,7 +675,9 @@ def test_bench_validate_tool_runs_on_cpu(tmp_path, hand_pair, box):
     # a variant that fails costs only its own line: the error named, the others timed
     assert d["variant"] == {"solver": "bogus"} and "error" in d and "grasps_per_s" not in d
     assert a["variant"] == a["decomposition"] == {} and a["worlds"] == b["worlds"] == 6
-    assert b["variant"] == {"substeps": 4, "contacts": "newton"} and b["decomposition"] == {"threshold": 0.1}
+    assert b["variant"] == {"substeps": 4, "contacts": "newton", "hessian": "mujoco_warp"} and b["decomposition"] == {"threshold": 0.1}
+    # LiftProtocol.hessian: "auto" factors the CPU's 50-dof Hessians as one 52-wide tile, "mujoco_warp" blocked in 64
+    assert (a["nv_pad"], b["nv_pad"]) == (52, 64)
     assert a["world_steps_per_s"] > 0 and 0.0 <= b["agree_trials"] <= 1.0 and "agree_success" not in a
     # the palm squeeze's load per world: MuJoCo-Warp one contact per palm/finger pair, Newton several per face pair
     assert 0 < a["contacts_per_world_end"] < b["contacts_per_world_end"] and a["constraint_rows_per_world_end"] > 0
@@ -661,7 +686,7 @@ def test_bench_validate_tool_runs_on_cpu(tmp_path, hand_pair, box):
     assert c["variant"] == {"screen_substeps": 8} and c["nv_pad"] == 52
     assert c["mujoco_warp_constants"] == {"H_ONE_TILE_MAX": 52, "block_dim.update_gradient_cholesky": 64}
     assert c["block_dim"] == {"update_gradient_cholesky": [64, 64]}  # a BlockDim field on the model and its companion
-    assert "nv_pad" not in a and c["screen_reruns"] == 0 and c["companion_worlds"] == 6 and c["agree_success"] == 1.0
+    assert "mujoco_warp_constants" not in a and c["screen_reruns"] == 0 and c["companion_worlds"] == 6 and c["agree_success"] == 1.0
     bad = subprocess.run([sys.executable, str(tool), "--device", "cpu", "--grasps", str(f), "--variant", "threshold=0.1"],
                          capture_output=True, text=True, timeout=300)
     assert bad.returncode != 0 and "DecompositionConfig.threshold" in bad.stderr  # two classes' field: named which

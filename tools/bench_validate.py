@@ -34,7 +34,7 @@ import warp as wp
 #: MuJoCo-Warp constants a variant may set for its own run (``mjw.NAME=INT``; an experiment, not a bimanwarp setting):
 #: ``H_ONE_TILE_MAX`` is the largest nv whose Newton Hessian MuJoCo-Warp factors as one tile (48); the hands and the
 #: object have nv = 50, so 52 moves them from the blocked Cholesky on 64 x 64 to the one-tile one on 52 x 52 (on the
-#: CPU the same motion to float round-off)
+#: CPU the same motion to float round-off) -- what ``LiftProtocol.hessian`` "one_tile" does (``--variant hessian=one_tile``)
 MJW_CONSTANTS = ("H_ONE_TILE_MAX",)
 #: ``mjw.block_dim.NAME=INT``: a field of MuJoCo-Warp's ``BlockDim`` (threads per block of a tiled kernel, e.g.
 #: ``update_gradient_cholesky_blocked`` 32, ``update_gradient_JTDAJ_sparse`` 128, ``linesearch_iterative`` 32), set on the
@@ -226,9 +226,10 @@ def main(argv=None) -> int:
                 if args.profile > 0 and cuda:
                     rec["kernel_ms_per_control_step"] = kernel_profile(lift, args.profile)
                 results.append(rec)
+                # the Hessian's padded width: 64 = MuJoCo-Warp's blocked Cholesky, 52 = one tile (LiftProtocol.hessian)
+                rec["nv_pad"] = int(lift.solver.mjw_model.nv_pad)
                 if mjw:
                     rec["mujoco_warp_constants"] = mjw
-                    rec["nv_pad"] = int(lift.solver.mjw_model.nv_pad)
                     bd = [k[len(BLOCK_DIM_PREFIX):] for k in mjw if k.startswith(BLOCK_DIM_PREFIX)]
                     if bd:  # as the models ran them (the screen's companion after the lift test's)
                         rec["block_dim"] = {k: [getattr(lt.solver.mjw_model.block_dim, k) for lt in (lift, lift._companion) if lt is not None] for k in bd}
