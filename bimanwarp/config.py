@@ -361,7 +361,7 @@ class LiftProtocol:
     #: How MuJoCo-Warp's Newton solver factors each world's Hessian (one of ``HESSIAN_MODES``): the lift test's 50
     #: degrees of freedom (44 hand joints, the object's 6) are just past MuJoCo-Warp's one-tile limit (48), so by its own
     #: choice ("mujoco_warp") it factors them blocked, in 16 x 16 tiles of a 64-wide matrix; "one_tile" factors them as
-    #: one 52-wide tile; "auto" = "one_tile" on the CPU (1.09x the lift test's speed there, the same verdicts on 96 demo
+    #: one 52-wide tile; "auto" = "one_tile" on the CPU (1.07-1.10x the lift test's speed there, the same verdicts on 96 demo
     #: grasps: docs/experiments_cpu/one_tile/), "mujoco_warp" on CUDA (not yet timed there: ``bench_validate.py --variant
     #: hessian=one_tile``). The same physics to float32 round-off; not part of the dataset config hash.
     hessian: str = "auto"

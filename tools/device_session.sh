@@ -65,11 +65,11 @@ case $step in
     # work on CUDA; every other line is compared with it), then the default, the screen at 8 with a one-tile Hessian, the
     # one-tile Hessian alone; 1,000 grasps: the default, one-tile, the screen at 8 and at 6, determinism, three block
     # dims, the default again (its own run-to-run spread)
-    S8=screen_substeps=8,screen_capacity=0.06,mjw.H_ONE_TILE_MAX=52 S6=screen_substeps=6,screen_capacity=0.09,mjw.H_ONE_TILE_MAX=52
-    env OUT=$O/v1 VSUB_BATCH=${VB1:-8000} T_BVAL=${T_V1:-360} VPROF=${VPROF:-0} VARIANTS="${VV1:-state_sync=substep;base;$S8;mjw.H_ONE_TILE_MAX=52}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
+    S8=screen_substeps=8,screen_capacity=0.06,hessian=one_tile S6=screen_substeps=6,screen_capacity=0.09,hessian=one_tile
+    env OUT=$O/v1 VSUB_BATCH=${VB1:-8000} T_BVAL=${T_V1:-360} VPROF=${VPROF:-0} VARIANTS="${VV1:-state_sync=substep;base;$S8;hessian=one_tile}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
     BD=mjw.block_dim
     l=$(left 570); [ "$l" -gt 60 ] && env OUT=$O/v2 VSUB_BATCH=${VB2:-1000} T_BVAL=$l VPROF=0 \
-      VARIANTS="${VV2:-base;mjw.H_ONE_TILE_MAX=52;$S8;$S6;deterministic=True;$BD.update_gradient_cholesky_blocked=64;$BD.update_gradient_JTDAJ_sparse=256;$BD.linesearch_iterative=64;base}" \
+      VARIANTS="${VV2:-base;hessian=one_tile;$S8;$S6;deterministic=True;$BD.update_gradient_cholesky_blocked=64;$BD.update_gradient_JTDAJ_sparse=256;$BD.linesearch_iterative=64;base}" \
       tools/device_run.sh vsweep >> $O/session.txt 2>&1 ;;
   callv2)
     # right after callv, on the machine it set up (no setup here): bench_validate.py at VB3 grasps with VV3's variants (OUT/v3)
@@ -77,7 +77,7 @@ case $step in
     # GPU_TESTS=S: tests/gpu first, S s at most (OUT/gt)
     [ "${GPU_TESTS:-0}" -gt 0 ] && env OUT=$O/gt T_TESTS=$(cap 570 $GPU_TESTS) tools/device_run.sh tests >> $O/session.txt 2>&1
     export VS_GRASPS=${VS_GRASPS:-.devstage/run/demo_grasps_q4.npz}
-    S8=screen_substeps=8,screen_capacity=0.06,mjw.H_ONE_TILE_MAX=52 S6=screen_substeps=6,screen_capacity=0.09,mjw.H_ONE_TILE_MAX=52
+    S8=screen_substeps=8,screen_capacity=0.06,hessian=one_tile S6=screen_substeps=6,screen_capacity=0.09,hessian=one_tile
     l=$(left 570); [ "$l" -gt 60 ] && env OUT=$O/v3 VSUB_BATCH=${VB3:-16000} T_BVAL=$l VPROF=0 VARIANTS="${VV3:-base;$S8;$S6}" tools/device_run.sh vsweep >> $O/session.txt 2>&1 ;;
   setup)
     # (call 3 and callv): unpack + install
