@@ -39,7 +39,8 @@ control step are MuJoCo-Warp steps of the solver's own Data, Newton's State pull
 Solver choices (numbers in :class:`~bimanwarp.config.LiftProtocol`): 16 substeps per control
 step (dt = 1.04 ms; at 8, about MuJoCo's default 2 ms, marginal grasps slide off that hold at 16
 and 32: the verdicts converge at 16, not at 8), implicitfast integration, **elliptic** friction
-cones with ``impratio`` 10 and MuJoCo's default contact softness (solref 0.02 s, damping ratio 1). With pyramidal cones and
+cones with ``impratio`` 10 and MuJoCo's default contact softness (solref 0.02 s, damping ratio 1), the Newton solver's
+50 x 50 Hessian factored as one tile on the CPU and blocked on CUDA (``LiftProtocol.hessian``). With pyramidal cones and
 impratio 1, MuJoCo's soft friction lets a box squeezed 1 mm between two fixed palms (mu = 3)
 creep 9 cm and turn 60 deg in 2 s, which rigid Coulomb friction (and PhysX, the paper's
 simulator) does not do. MuJoCo-Warp's own collision detection runs once per control step (``collide_every`` 0,
