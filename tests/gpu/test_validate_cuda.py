@@ -45,3 +45,31 @@ def test_palm_squeeze_holds_and_far_hands_fail_under_the_graph(over):
     assert np.array_equal(again["displacement"] < cfg.lift.threshold, r.displacement < cfg.lift.threshold)
     if cfg.lift.deterministic:  # MuJoCo-Warp's run-to-run determinism: the replay repeats bit for bit
         np.testing.assert_array_equal(again["displacement"], r.displacement)
+
+
+@pytest.mark.parametrize("screen", [8, 6])
+def test_screen_captures_both_substep_counts_and_keeps_the_verdicts(screen):
+    """LiftProtocol.screen_substeps on CUDA: the first pass at the screen's substeps and the companion's re-runs at the
+    protocol's each under a captured graph of its own; the squeeze still holds, the far hands still fail, and the
+    far hands' failing trials were the ones re-run."""
+    import trimesh
+
+    from bimanwarp.config import DEFAULT_VALIDATION as CFG
+    from bimanwarp.hand import HandPair
+    from bimanwarp.objects import make_object
+    from bimanwarp.validate import LiftTest, validate
+    from tests.conftest import BOX, palms_on_box
+
+    hands = HandPair(device="cuda")
+    m = trimesh.creation.box(BOX)
+    box = make_object(m.vertices, m.faces, name="box")
+    grasps = np.concatenate([palms_on_box(hands, -0.001), palms_on_box(hands, 0.05)])
+    cfg = replace(CFG, lift=replace(CFG.lift, screen_substeps=screen))
+    lt = LiftTest(box, hands, 2, cfg, device="cuda")
+    r = validate(box, grasps, hands, cfg, lift_test=lt)
+    assert r.held[0] and r.success[0], r.displacement[0]
+    assert not r.held[1] and np.all(r.displacement[1, [0, 1, 4, 5]] > 10.0)
+    assert r.meta["screen_reruns"] >= 4  # at least the far hands' four dropped trials ran again at 16
+    assert lt._graphs.get(screen) is not None and lt._use_graph
+    comp = lt.companion()  # the one those re-runs used (kept)
+    assert comp._graphs.get(cfg.lift.substeps) is not None and comp._use_graph
