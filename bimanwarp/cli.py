@@ -853,7 +853,7 @@ def _add_weight_arg(p) -> None:
 
 def _add_validation_args(p, workers: bool = True) -> None:
     """The validator's flags (``workers``: also --workers; not on dataset, whose Ray workers take the cores)."""
-    from .config import CONTACT_PIPELINES, DAMPING_MODES, SQUEEZE_RULES
+    from .config import CONTACT_PIPELINES, DAMPING_MODES, HESSIAN_MODES, SQUEEZE_RULES
 
     if workers:
         p.add_argument("--workers", type=int, default=1, metavar="N",
@@ -889,7 +889,7 @@ def _add_validation_args(p, workers: bool = True) -> None:
     p.add_argument("--deterministic", action="store_true",
                    help="MuJoCo-Warp's run-to-run determinism on CUDA (canonical contact order, deterministic reductions; "
                         "slower): the same input gives the same bits every run (the CPU does anyway); README 'Validation in Newton'")
-    p.add_argument("--hessian", choices=("auto", "one_tile", "mujoco_warp"),
+    p.add_argument("--hessian", choices=HESSIAN_MODES,
                    help="how MuJoCo-Warp factors each world's 50 x 50 solver Hessian: one_tile = as one tile, mujoco_warp = its own "
                         "choice (blocked past 48), auto = one_tile on the CPU (1.07-1.10x faster there, the same verdicts), mujoco_warp on "
                         "CUDA (default auto; the same physics to float32 round-off)")
