@@ -923,10 +923,7 @@ class LiftTest:
         self.solver.notify_model_changed(self.newton.ModelFlags.JOINT_PROPERTIES)
 
     def _simulate_control_step(self, lift: LiftProtocol) -> None:
-        with self.hessian_tiling():
-            self._control_step(lift)
-
-    def _control_step(self, lift: LiftProtocol) -> None:
+        """One control step (inside :meth:`hessian_tiling`, as :meth:`run` calls it)."""
         if self.native_substeps:
             return self._native_control_step(lift)
         dt = lift.dt

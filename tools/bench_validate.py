@@ -78,7 +78,8 @@ def kernel_profile(lift, n: int) -> dict[str, float]:
     from bimanwarp.device import kernel_times
 
     wp.synchronize_device(lift.device)
-    times = kernel_times(lambda: [lift._simulate_control_step(lift.lift) for _ in range(n)], n)
+    with lift.hessian_tiling():  # LiftProtocol.hessian, as LiftTest.run steps
+        times = kernel_times(lambda: [lift._simulate_control_step(lift.lift) for _ in range(n)], n)
     return {"total": sum(times.values()), **dict(list(times.items())[:25])}
 
 

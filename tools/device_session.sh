@@ -50,6 +50,8 @@ CALL_S=${CALL_S:-600}
 left() { echo $(( $1 - (600 - CALL_S) - ($(date +%s) - t0) )); }
 # a fixed budget cut to what the call has left; a job with 30 s or less is skipped (timeout 0 would not stop it)
 cap() { l=$(left $1); [ "$l" -lt "$2" ] || l=$2; echo "$l"; }
+# #4's screen variants timed by callv / callv2: at 8 and at 6 substeps, each with a companion sized to its re-runs and the one-tile Hessian
+S8=screen_substeps=8,screen_capacity=0.06,hessian=one_tile S6=screen_substeps=6,screen_capacity=0.09,hessian=one_tile
 case $step in
   call1) mkdir -p /root/stage && cp .devstage/site.part00 /root/stage/ && ls -la /root/stage ;;
   call2) cp .devstage/site.part01 .whl/*.whl /root/stage/ && ls -la /root/stage ;;
@@ -65,7 +67,6 @@ case $step in
     # work on CUDA; every other line is compared with it), then the default, the screen at 8 with a one-tile Hessian, the
     # one-tile Hessian alone; 1,000 grasps: the default, one-tile, the screen at 8 and at 6, determinism, three block
     # dims, the default again (its own run-to-run spread)
-    S8=screen_substeps=8,screen_capacity=0.06,hessian=one_tile S6=screen_substeps=6,screen_capacity=0.09,hessian=one_tile
     env OUT=$O/v1 VSUB_BATCH=${VB1:-8000} T_BVAL=${T_V1:-360} VPROF=${VPROF:-0} VARIANTS="${VV1:-state_sync=substep;base;$S8;hessian=one_tile}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
     BD=mjw.block_dim
     l=$(left 570); [ "$l" -gt 60 ] && env OUT=$O/v2 VSUB_BATCH=${VB2:-1000} T_BVAL=$l VPROF=0 \
@@ -77,7 +78,6 @@ case $step in
     # GPU_TESTS=S: tests/gpu first, S s at most (OUT/gt)
     [ "${GPU_TESTS:-0}" -gt 0 ] && env OUT=$O/gt T_TESTS=$(cap 570 $GPU_TESTS) tools/device_run.sh tests >> $O/session.txt 2>&1
     export VS_GRASPS=${VS_GRASPS:-.devstage/run/demo_grasps_q4.npz}
-    S8=screen_substeps=8,screen_capacity=0.06,hessian=one_tile S6=screen_substeps=6,screen_capacity=0.09,hessian=one_tile
     l=$(left 570); [ "$l" -gt 60 ] && env OUT=$O/v3 VSUB_BATCH=${VB3:-16000} T_BVAL=$l VPROF=0 VARIANTS="${VV3:-base;$S8;$S6}" tools/device_run.sh vsweep >> $O/session.txt 2>&1 ;;
   setup)
     # (call 3 and callv): unpack + install
