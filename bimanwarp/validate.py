@@ -1263,6 +1263,7 @@ class _LiftCounts:
     capacity: tuple = (0, 0)  # the largest (nconmax, njmax) used
     limited: int = 0  # trials where a solve stopped at an iteration limit
     screened: int = 0  # trials the screen re-ran
+    rerun_seconds: float = 0.0  # the screen's re-runs (the companion model, at the protocol's substeps); worker processes: summed
 
     def add(self, other: "_LiftCounts") -> None:
         """Another part's counts (a worker process's): the sums, the largest capacity; ``sim_seconds`` left to the caller."""
@@ -1270,6 +1271,7 @@ class _LiftCounts:
         self.reruns += other.reruns
         self.limited += other.limited
         self.screened += other.screened
+        self.rerun_seconds += other.rerun_seconds
         self.capacity = max(self.capacity, other.capacity)
 
 
@@ -1315,6 +1317,7 @@ def _lift_rows(obj, hands: HandPair, pose: np.ndarray, ok_pen: np.ndarray, cfg: 
                 n.reruns += x["reruns"]
             n.limited += int(x["solver_limit"].sum())
             n.sim_seconds += x["seconds"]
+        n.rerun_seconds += sum(x["seconds"] for x in runs[1:])
         disp[rows], rot[rows] = r["displacement"], r["rotation"]
         if callback is not None:
             callback(min(B, s + chunk), B)
@@ -1414,7 +1417,7 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
     if workers > 1:
         meta.update(workers=workers)
     if screen:
-        meta.update(screen_substeps=int(screen), screen_reruns=n.screened)
+        meta.update(screen_substeps=int(screen), screen_reruns=n.screened, screen_rerun_seconds=n.rerun_seconds)
     if n.limited:  # trials where some substep's solve stopped at LiftProtocol.iterations / ls_iterations (SOLVER_LIMIT)
         meta.update(solver_limit_trials=n.limited)
     if n.rebuilds:

@@ -511,6 +511,7 @@ def test_screen_reruns_only_what_it_flags_and_keeps_the_verdicts(box, hand_pair,
     np.testing.assert_array_equal(r.trial_held, box_result.trial_held)
     np.testing.assert_array_equal(r.success, box_result.success)
     assert r.meta["screen_substeps"] == 4 and r.meta["screen_reruns"] == 6
+    assert 0 < r.meta["screen_rerun_seconds"] < r.meta["sim_seconds"]  # the companion's share of the simulation time
     assert str(r).endswith("; screened at 4 substeps, 6 trials re-run") and "screen" not in str(box_result)
     np.testing.assert_allclose(r.displacement[1], box_result.displacement[1], rtol=1e-5)
     assert np.all(r.displacement[0] < 5e-3) and not np.array_equal(r.displacement[0], box_result.displacement[0])
@@ -687,6 +688,7 @@ def test_bench_validate_tool_runs_on_cpu(tmp_path, hand_pair, box):
     assert c["mujoco_warp_constants"] == {"H_ONE_TILE_MAX": 52, "block_dim.update_gradient_cholesky": 64}
     assert c["block_dim"] == {"update_gradient_cholesky": [64, 64]}  # a BlockDim field on the model and its companion
     assert "mujoco_warp_constants" not in a and c["screen_reruns"] == 0 and c["companion_worlds"] == 6 and c["agree_success"] == 1.0
+    assert c["screen_rerun_s"] == 0.0  # nothing re-run: no companion time
     bad = subprocess.run([sys.executable, str(tool), "--device", "cpu", "--grasps", str(f), "--variant", "threshold=0.1"],
                          capture_output=True, text=True, timeout=300)
     assert bad.returncode != 0 and "DecompositionConfig.threshold" in bad.stderr  # two classes' field: named which

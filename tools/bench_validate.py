@@ -217,8 +217,9 @@ def main(argv=None) -> int:
                     "solver_iterations_end": [float(np.mean(niter)), int(niter.max())],
                 }
                 if screen:  # trials re-run at the protocol's substeps, of all B x 6, and the companion's worlds
+                    # and the seconds of sim_s the re-runs took (the rest: the first pass at screen_substeps)
                     rec.update(screen_reruns=res.meta["screen_reruns"], screen_rerun_fraction=res.meta["screen_reruns"] / (B * lift.n_trials),
-                               companion_worlds=lift.companion().n_worlds)
+                               companion_worlds=lift.companion().n_worlds, screen_rerun_s=res.meta["screen_rerun_seconds"])
                 if vi == 0:
                     first[B] = res
                 else:
