@@ -50,6 +50,12 @@ def _block_dims() -> set[str]:
     return {f.name for f in dataclasses.fields(BlockDim)}
 
 
+def split_mjw(mjw: dict) -> tuple[dict, dict]:
+    """A variant's ``mjw.`` entries -> (:data:`MJW_CONSTANTS` set while it runs, ``BlockDim`` fields by name)."""
+    consts = {k: v for k, v in mjw.items() if not k.startswith(BLOCK_DIM_PREFIX)}
+    return consts, {k[len(BLOCK_DIM_PREFIX):]: v for k, v in mjw.items() if k.startswith(BLOCK_DIM_PREFIX)}
+
+
 def parse_variant(text: str) -> tuple[dict, dict, dict]:
     """``"solver=cg,DecompositionConfig.threshold=0.1"`` -> (LiftProtocol overrides ``{"solver": "cg"}``,
     DecompositionConfig overrides ``{"threshold": 0.1}``, MuJoCo-Warp constants ``{}``); ``"base"`` -> empty dicts;
@@ -162,7 +168,7 @@ def main(argv=None) -> int:
     for B in batches:
         pose = np.resize(base, (B, base.shape[1])).astype(np.float32)
         for vi, (over, dover, mjw) in enumerate(variants):
-            consts = {k: v for k, v in mjw.items() if not k.startswith(BLOCK_DIM_PREFIX)}
+            consts, block_dims = split_mjw(mjw)
             saved = {k: getattr(mjw_types, k) for k in consts}
             for k, v in consts.items():
                 setattr(mjw_types, k, v)
@@ -181,11 +187,10 @@ def main(argv=None) -> int:
                 screen = vcfg.lift.screen_substeps
                 if screen:  # the screen's companion model is part of the build, as the main one is
                     lift.companion()
-                for k, v in mjw.items():  # block dims: on the built models, before any graph is captured
-                    if k.startswith(BLOCK_DIM_PREFIX):
-                        for lt in (lift, lift._companion):
-                            if lt is not None:
-                                setattr(lt.solver.mjw_model.block_dim, k[len(BLOCK_DIM_PREFIX):], v)
+                for lt in (lift, lift._companion):  # block dims: on the built models, before any graph is captured
+                    for k, v in block_dims.items():
+                        if lt is not None:
+                            setattr(lt.solver.mjw_model.block_dim, k, v)
                 build_s = time.perf_counter() - t0
                 free_gib = wp.get_device(device).free_memory / 2**30 if cuda else None  # the device's free memory with this variant's models built
                 t0 = time.perf_counter()
@@ -232,9 +237,8 @@ def main(argv=None) -> int:
                 rec["nv_pad"] = int(lift.solver.mjw_model.nv_pad)
                 if mjw:
                     rec["mujoco_warp_constants"] = mjw
-                    bd = [k[len(BLOCK_DIM_PREFIX):] for k in mjw if k.startswith(BLOCK_DIM_PREFIX)]
-                    if bd:  # as the models ran them (the screen's companion after the lift test's)
-                        rec["block_dim"] = {k: [getattr(lt.solver.mjw_model.block_dim, k) for lt in (lift, lift._companion) if lt is not None] for k in bd}
+                    if block_dims:  # as the models ran them (the screen's companion after the lift test's)
+                        rec["block_dim"] = {k: [getattr(lt.solver.mjw_model.block_dim, k) for lt in (lift, lift._companion) if lt is not None] for k in block_dims}
                 print(json.dumps(rec, default=str), file=sys.stderr, flush=True)  # survives a time limit on a larger batch
                 del lift
             except Exception as e:  # one failing variant (e.g. a setting a new MuJoCo-Warp refuses) costs only its own line
