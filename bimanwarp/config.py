@@ -365,6 +365,12 @@ class LiftProtocol:
     #: grasps: docs/experiments_cpu/one_tile/), "mujoco_warp" on CUDA (not yet timed there: ``bench_validate.py --variant
     #: hessian=one_tile``). The same physics to float32 round-off; not part of the dataset config hash.
     hessian: str = "auto"
+    #: MuJoCo-Warp's Newton solver rebuilds and factors each world's Hessian at the end of every iteration and only then
+    #: tests convergence, so a world that converges in its first iteration (most of them here) pays for a Hessian it never
+    #: uses. On: the same test runs first, with g^T M^-1 g bounding the Newton decrement g^T H^-1 g from above (H >= M),
+    #: and the rebuild skips the worlds it passes (bimanwarp.kernels.early_convergence): the same iterations and the same
+    #: motion, bit for bit on the CPU. Not part of the dataset config hash.
+    early_convergence: bool = True
     #: m, detection distance of a pair beyond touching (half on each shape), for a collision pass that serves several
     #: substeps (as every geom's gap with contacts="mujoco": such a contact's row stays inactive until it touches;
     #: unused by MuJoCo-Warp's every-substep detection, K = 1)
@@ -642,8 +648,8 @@ HASH_NEUTRAL = {
 
 def unused_fields(cfg) -> set[str]:
     """The fields of ``cfg`` that its other settings leave unread (a LiftProtocol's ``contact_gap`` under MuJoCo-Warp's
-    detection every substep; the screen's margin and capacity without a screen), and ``state_sync``, ``deterministic`` and
-    ``hessian``, which change how the substeps run, not what they simulate: :func:`hashed_config` leaves them out, so that two configurations
+    detection every substep; the screen's margin and capacity without a screen), and ``state_sync``, ``deterministic``,
+    ``hessian`` and ``early_convergence``, which change how the substeps run, not what they simulate: :func:`hashed_config` leaves them out, so that two configurations
     that run the same validator hash the same."""
     if not isinstance(cfg, LiftProtocol):
         return set()
@@ -652,7 +658,7 @@ def unused_fields(cfg) -> set[str]:
         out.add("contact_gap")
     if cfg.screen_substeps == 0:
         out.update(("screen_margin", "screen_capacity"))
-    out.update(("state_sync", "deterministic", "hessian"))  # how the substeps run, not what they simulate: the same physics to float32 round-off, as on another device
+    out.update(("state_sync", "deterministic", "hessian", "early_convergence"))  # how the substeps run, not what they simulate: the same physics to float32 round-off, as on another device
     return out
 
 

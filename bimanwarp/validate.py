@@ -606,6 +606,90 @@ def install_contact_reuse_hook() -> bool:
     return True
 
 
+class _EarlyConvergence:
+    """``LiftProtocol.early_convergence``: MuJoCo-Warp's Newton solver tests convergence before it rebuilds the Hessian.
+
+    MuJoCo-Warp ends every Newton iteration with the gradient, a rebuild and factorization of H = M + J^T D J and the
+    Newton step, and only then tests convergence (``solver._solve_done``); in the lift test most worlds converge in
+    their first iteration, so that rebuild -- half of the Hessian work of a substep -- is never used. With the hooks of
+    :func:`install_early_convergence_hook`, the iteration's ``_update_gradient`` call first runs the same test with
+    g^T M^-1 g (M's factor is already there) bounding the Newton decrement g^T H^-1 g from above
+    (:mod:`bimanwarp.kernels.early_convergence`): the worlds it passes are marked done, as ``_solve_done`` would mark
+    them, and the rebuild skips them. Newton solver, elliptic cones (pyramidal ones update H incrementally), not the
+    discrete integrator or sleeping; anything else runs as MuJoCo-Warp has it. ``skipped`` counts the rebuilds saved
+    (on CUDA, inside the captured graph: read it after a run)."""
+
+    def __init__(self, solver):
+        from .kernels import early_convergence as kec
+
+        self.k = kec
+        d, m = solver.mjw_data, solver.mjw_model
+        self.grad = wp.zeros((d.nworld, m.nv), dtype=float, device=d.qacc.device)
+        self.m_inv_grad = wp.zeros_like(self.grad)
+        self.skipped = wp.zeros(1, dtype=int, device=d.qacc.device)
+        self.nsolving = None  # the solve's count of unconverged worlds, while one of its iterations runs
+        d._bimanwarp_early_convergence = self  # read by the hooks: MuJoCo-Warp passes this Data down to the iteration
+
+    @staticmethod
+    def applies(m) -> bool:
+        from mujoco_warp._src import solver as mjs, types as mjt
+
+        return (m.opt.solver == mjt.SolverType.NEWTON and not mjs._use_incremental(m) and m.opt.integrator != mjt.IntegratorType.DISCRETE
+                and not (m.opt.enableflags & mjt.EnableBit.SLEEP))
+
+    def test(self, m, d, ctx) -> None:
+        """Before the iteration's Hessian rebuild: the worlds already converged marked done."""
+        from mujoco_warp._src import smooth
+
+        wp.launch(self.k.newton_gradient, dim=(d.nworld, m.nv), inputs=[d.efc.Ma, d.qfrc_smooth, d.qfrc_constraint, ctx.done],
+                  outputs=[self.grad], device=self.grad.device)
+        smooth.solve_m(m, d, self.m_inv_grad, self.grad)
+        wp.launch(self.k.mark_converged, dim=d.nworld,
+                  inputs=[m.opt.tolerance, ctx.inertia_scale, self.grad, self.m_inv_grad, ctx.improvement, ctx.alpha, m.nv],
+                  outputs=[ctx.done, d.solver_niter, self.nsolving, self.skipped], device=self.grad.device)
+
+
+def install_early_convergence_hook() -> bool:
+    """Wrap MuJoCo-Warp's ``solver._solver_iteration`` and ``solver._update_gradient`` (both looked up as module globals
+    at every call) so that a Data carrying an :class:`_EarlyConvergence` tests convergence before the Hessian rebuild
+    of each iteration; any other Data solves as before. Idempotent; returns False where this MuJoCo-Warp lacks one of
+    the functions or attributes used (the option then stays off)."""
+    try:
+        from mujoco_warp._src import smooth, solver as mjs, types as mjt
+    except ImportError:
+        return False
+    need = (callable(getattr(mjs, "_solver_iteration", None)) and callable(getattr(mjs, "_update_gradient", None))
+            and callable(getattr(mjs, "_use_incremental", None)) and callable(getattr(smooth, "solve_m", None))
+            and {"done", "improvement", "alpha", "inertia_scale"} <= set(getattr(mjt.SolverContext, "__dataclass_fields__", {})))
+    if not need:
+        return False
+    if getattr(mjs._solver_iteration, "_bimanwarp_early_convergence", False):
+        return True
+    iteration, update_gradient = mjs._solver_iteration, mjs._update_gradient
+
+    def _solver_iteration(m, d, ctx, nsolving, compact=False):
+        ec = getattr(d, "_bimanwarp_early_convergence", None)
+        if ec is None or compact or not ec.applies(m):
+            return iteration(m, d, ctx, nsolving, compact=compact)
+        ec.nsolving = nsolving
+        try:
+            return iteration(m, d, ctx, nsolving, compact=compact)
+        finally:
+            ec.nsolving = None
+
+    def _update_gradient(m, d, ctx, compact=False, grad=True):
+        ec = getattr(d, "_bimanwarp_early_convergence", None)
+        if ec is not None and ec.nsolving is not None:  # inside an iteration (not the solve's initial gradient)
+            ec.test(m, d, ctx)
+        return update_gradient(m, d, ctx, compact=compact, grad=grad)
+
+    for f, orig in ((_solver_iteration, iteration), (_update_gradient, update_gradient)):
+        f._bimanwarp_early_convergence = True
+        f.__wrapped__ = orig
+    mjs._solver_iteration, mjs._update_gradient = _solver_iteration, _update_gradient
+    return True
+
+
 #: SolverMuJoCo's parts that ``LiftProtocol.state_sync`` "control" calls apart (its step() calls them every substep)
 _SOLVER_PARTS = ("_scoped_mujoco_warp_execution", "_apply_mjc_control", "_update_kinematic_weld_references", "_mujoco_warp_step",
                  "_update_newton_state", "_update_mjc_data")
@@ -739,6 +823,10 @@ class LiftTest:
                 raise BimanwarpError("LiftProtocol.collide_every > 1 with contacts='mujoco' needs MuJoCo-Warp's "
                                      "collision_driver.collision (not found in this MuJoCo-Warp); use collide_every=1")
             self._reuse = _ContactReuse(self.solver, lift.contact_gap)
+        # LiftProtocol.early_convergence: the Newton solver's convergence test before its Hessian rebuild (the same iterations)
+        self._early = None
+        if lift.early_convergence and _EarlyConvergence.applies(self.solver.mjw_model) and install_early_convergence_hook():
+            self._early = _EarlyConvergence(self.solver)
         # contacts="newton": Newton's pipeline, its contact pool sized as the solver's (nconmax per world, shared)
         self.pipeline = self.contacts = self._ncontact_peak = None
         if newton_contacts:

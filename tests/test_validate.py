@@ -446,6 +446,54 @@ def test_hessian_one_tile_keeps_the_motion_and_leaves_mujoco_warp_as_it_was(box,
     assert a["displacement"][1].min() > 0.005 and not b["overflow"].any() and not b["solver_limit"].any()
 
 
+def test_early_convergence_keeps_the_motion_bit_for_bit_and_skips_hessian_rebuilds(box, hand_pair, box_grasps, lift_box):
+    """LiftProtocol.early_convergence (on by default, the fixture): the Newton solver's convergence test before its
+    Hessian rebuild. The same bits as MuJoCo-Warp's own order in every trial of both hand-built grasps, with most
+    iterations' rebuilds skipped; off, the hook leaves the model's solve alone (no counter)."""
+    steps = 8
+    off = LiftTest(box, hand_pair, 2, replace(CFG, lift=replace(CFG.lift, early_convergence=False)), device="cpu")
+    assert off._early is None and lift_box._early is not None
+    lift_box._early.skipped.zero_()
+    a, b = lift_box.run(box_grasps, steps=steps), off.run(box_grasps, steps=steps)
+    np.testing.assert_array_equal(a["final_q"], b["final_q"])
+    np.testing.assert_array_equal(a["displacement"], b["displacement"])
+    skipped = int(lift_box._early.skipped.numpy()[0])
+    world_substeps = lift_box.n_worlds * steps * CFG.lift.substeps
+    assert 0.25 * world_substeps < skipped <= world_substeps  # at most one rebuild per world and substep (the last iteration's)
+    assert a["displacement"][1].min() > 0.005 and not a["solver_limit"].any()
+
+
+def test_early_convergence_marks_what_mujoco_warp_would_mark_done():
+    """kernels.early_convergence.mark_converged on hand-set worlds: done where MuJoCo-Warp's _solve_done would be (a zero
+    step, an improvement or a gradient below the tolerance, or the bound 0.5 g^T M^-1 g of the Newton decrement below
+    it), left to MuJoCo-Warp otherwise; a world already done is not counted again."""
+    import warp as wp
+
+    from bimanwarp.kernels.early_convergence import mark_converged
+
+    tol, nv = 1e-6, 2
+    #            alpha, improvement, grad,         M^-1 grad,    expected
+    worlds = [(0.0, 1.0, (1.0, 1.0), (1.0, 1.0), True),     # the line search did not move
+              (0.1, 5e-7, (1.0, 1.0), (1.0, 1.0), True),    # improvement below the tolerance
+              (0.1, -5e-7, (1.0, 1.0), (1.0, 1.0), False),  # a negative improvement is not convergence
+              (0.1, 1.0, (3e-7, 4e-7), (1.0, 1.0), True),   # |g| = 5e-7
+              (0.1, 1.0, (1e-3, 0.0), (1e-3, 0.0), True),   # 0.5 g^T M^-1 g = 5e-7
+              (0.1, 1.0, (1e-3, 0.0), (3e-3, 0.0), False),  # 1.5e-6: MuJoCo-Warp's own Newton decrement decides
+              (0.1, 1.0, (1.0, 1.0), (1.0, 1.0), False)]    # far from converged
+    n = len(worlds) + 1  # the last world is done already
+    a = lambda x, dt=float: wp.array(np.asarray(x), dtype=dt, device="cpu")
+    done = a([False] * len(worlds) + [True], bool)
+    niter, nsolving, skipped = a(np.zeros(n), int), a([n - 1], int), a([0], int)
+    wp.launch(mark_converged, dim=n, inputs=[a([tol]), a(np.ones(n)), a([w[2] for w in worlds] + [(0.0, 0.0)]),
+                                             a([w[3] for w in worlds] + [(0.0, 0.0)]), a([w[1] for w in worlds] + [0.0]),
+                                             a([w[0] for w in worlds] + [0.0]), nv],
+              outputs=[done, niter, nsolving, skipped], device="cpu")
+    want = np.array([w[4] for w in worlds])
+    np.testing.assert_array_equal(done.numpy()[:-1], want)
+    np.testing.assert_array_equal(niter.numpy(), np.r_[want.astype(int), 0])
+    assert skipped.numpy()[0] == want.sum() and nsolving.numpy()[0] == n - 1 - want.sum()
+
+
 def test_deterministic_mode_reaches_mujoco_warp_and_keeps_the_motion(box, hand_pair, box_grasps, lift_box):
     """LiftProtocol.deterministic: MuJoCo-Warp's canonical contact / row order and deterministic reductions
     (opt.deterministic ALL); off by default (NONE). The same motion to float32 round-off on the CPU, twice the same bits."""
@@ -679,6 +727,8 @@ def test_bench_validate_tool_runs_on_cpu(tmp_path, hand_pair, box):
     assert b["variant"] == {"substeps": 4, "contacts": "newton", "hessian": "mujoco_warp"} and b["decomposition"] == {"threshold": 0.1}
     # LiftProtocol.hessian: "auto" factors the CPU's 50-dof Hessians as one 52-wide tile, "mujoco_warp" blocked in 64
     assert (a["nv_pad"], b["nv_pad"]) == (52, 64)
+    # LiftProtocol.early_convergence (on in both): most Newton iterations end without a Hessian rebuild
+    assert 0.25 < a["hessian_rebuilds_skipped_per_world_substep"] <= 1.0
     assert a["world_steps_per_s"] > 0 and 0.0 <= b["agree_trials"] <= 1.0 and "agree_success" not in a
     # the palm squeeze's load per world: MuJoCo-Warp one contact per palm/finger pair, Newton several per face pair
     assert 0 < a["contacts_per_world_end"] < b["contacts_per_world_end"] and a["constraint_rows_per_world_end"] > 0

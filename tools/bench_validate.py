@@ -201,6 +201,9 @@ def main(argv=None) -> int:
                 warm_s = time.perf_counter() - t0
                 checker = PenetrationChecker(obj, hands, vcfg.penetration)
                 checker(pose[: min(B, 8)])
+                early = [lt._early for lt in (lift, lift._companion) if lt is not None and lt._early is not None]
+                for e in early:  # LiftProtocol.early_convergence: the Hessian rebuilds skipped, counted from here
+                    e.skipped.zero_()
                 t0 = time.perf_counter()
                 res = validate(obj, pose, hands, vcfg, lift_test=lift)
                 wp.synchronize_device(device)
@@ -221,6 +224,8 @@ def main(argv=None) -> int:
                     # the Newton solver's iterations in the last substep: per world (mean) and the batch's loop (max)
                     "solver_iterations_end": [float(np.mean(niter)), int(niter.max())],
                 }
+                if early:  # Newton iterations whose Hessian rebuild was skipped, per world-substep of the protocol (at most 1)
+                    rec["hessian_rebuilds_skipped_per_world_substep"] = sum(int(e.skipped.numpy()[0]) for e in early) / world_steps
                 if screen:  # trials re-run at the protocol's substeps, of all B x 6, and the companion's worlds
                     # and the seconds of sim_s the re-runs took (the rest: the first pass at screen_substeps)
                     rec.update(screen_reruns=res.meta["screen_reruns"], screen_rerun_fraction=res.meta["screen_reruns"] / (B * lift.n_trials),

@@ -1,0 +1,66 @@
+"""The Newton solver's convergence test before its Hessian rebuild (``LiftProtocol.early_convergence``).
+
+MuJoCo-Warp's Newton iteration ends with the gradient, a rebuild and factorization of the Hessian
+H = M + J^T D J, the Newton step H^-1 g and only then the convergence test (``solver._solve_done``): a world
+is done when the line search's step is zero, its improvement or its gradient norm is below the tolerance, or
+the Newton decrement's model improvement 0.5 g^T H^-1 g is. On the lift test's held grasps most worlds
+converge in their first iteration, so the rebuild after it is work thrown away. These kernels test the same
+criteria first, with g^T M^-1 g in place of g^T H^-1 g: the constraint term J^T D J of H is positive
+semi-definite, so H >= M, g^T H^-1 g <= g^T M^-1 g, and a world whose bound is below the tolerance is one
+that ``_solve_done`` would mark done. Such a world is marked done here (the iteration counted, as there) and
+MuJoCo-Warp's rebuild skips it; every other world goes on as before. The same iterations, the same motion.
+"""
+
+import warp as wp
+
+
+@wp.kernel
+def newton_gradient(
+    efc_Ma: wp.array2d(dtype=float),
+    qfrc_smooth: wp.array2d(dtype=float),
+    qfrc_constraint: wp.array2d(dtype=float),
+    done: wp.array(dtype=bool),
+    grad: wp.array2d(dtype=float),
+):
+    """The solver's gradient g = M a - qfrc_smooth - qfrc_constraint (as MuJoCo-Warp's ``_update_gradient_grad``)."""
+    world, dof = wp.tid()
+    if done[world]:
+        grad[world, dof] = 0.0
+        return
+    grad[world, dof] = efc_Ma[world, dof] - qfrc_smooth[world, dof] - qfrc_constraint[world, dof]
+
+
+@wp.kernel
+def mark_converged(
+    tolerance: wp.array(dtype=float),
+    inertia_scale: wp.array(dtype=float),
+    grad: wp.array2d(dtype=float),
+    m_inv_grad: wp.array2d(dtype=float),
+    improvement: wp.array(dtype=float),
+    alpha: wp.array(dtype=float),
+    nv: int,
+    done: wp.array(dtype=bool),
+    solver_niter: wp.array(dtype=int),
+    nsolving: wp.array(dtype=int),
+    skipped: wp.array(dtype=int),
+):
+    """``_solve_done``'s test with g^T M^-1 g for the Newton decrement: a world it passes is done, its iteration
+    counted and ``nsolving`` decremented there as ``_solve_done`` does; ``skipped[0]`` counts them."""
+    world = wp.tid()
+    if done[world]:
+        return
+    g2 = float(0.0)
+    gmg = float(0.0)
+    for i in range(nv):
+        g = grad[world, i]
+        g2 += g * g
+        gmg += g * m_inv_grad[world, i]
+    tol = tolerance[world % tolerance.shape[0]]
+    scale = inertia_scale[world]
+    gain = scale * improvement[world]
+    converged = (alpha[world] == 0.0) or (gain > 0.0 and gain < tol) or (scale * wp.sqrt(g2) < tol) or (scale * 0.5 * gmg < tol)
+    if converged:
+        solver_niter[world] += 1
+        done[world] = True
+        wp.atomic_add(nsolving, 0, -1)
+        wp.atomic_add(skipped, 0, 1)
