@@ -1,6 +1,7 @@
 """The lift test on CUDA, both collision pipelines (MuJoCo-Warp's once per control step, the default, and every substep),
 the noslip solver, Newton's State synchronized every substep (``state_sync="substep"``), MuJoCo-Warp's determinism and
-the one-tile Hessian (``hessian="one_tile"``; "auto" is MuJoCo-Warp's blocked one on CUDA),
+the one-tile Hessian (``hessian="one_tile"``; "auto" is MuJoCo-Warp's blocked one on CUDA), the Newton solver's own
+convergence test after every Hessian rebuild (``early_convergence=False``; on by default),
 inside the captured CUDA graph (skipped without CUDA).
 
     python -m pytest tests/gpu -q
@@ -17,7 +18,7 @@ pytestmark = pytest.mark.skipif(wp.get_cuda_device_count() == 0, reason="needs a
 
 @pytest.mark.parametrize("over", [dict(), dict(collide_every=1), dict(contacts="newton", collide_every=16, contact_gap=0.002),
                                   dict(noslip_iterations=10), dict(state_sync="substep"), dict(deterministic=True),
-                                  dict(hessian="one_tile")])
+                                  dict(hessian="one_tile"), dict(early_convergence=False), dict(deterministic=True, early_convergence=False)])
 def test_palm_squeeze_holds_and_far_hands_fail_under_the_graph(over):
     import trimesh
 
@@ -45,6 +46,12 @@ def test_palm_squeeze_holds_and_far_hands_fail_under_the_graph(over):
     assert np.array_equal(again["displacement"] < cfg.lift.threshold, r.displacement < cfg.lift.threshold)
     if cfg.lift.deterministic:  # MuJoCo-Warp's run-to-run determinism: the replay repeats bit for bit
         np.testing.assert_array_equal(again["displacement"], r.displacement)
+    assert (lt._early is not None) == cfg.lift.early_convergence
+    if lt._early is not None:  # counted inside the captured graph: most iterations' rebuilds skipped
+        assert int(lt._early.skipped.numpy()[0]) > 0
+    if cfg.lift.deterministic and not cfg.lift.early_convergence:  # the test before the rebuild: the same bits as without
+        on = LiftTest(box, hands, 2, replace(cfg, lift=replace(cfg.lift, early_convergence=True)), device="cuda")
+        np.testing.assert_array_equal(on.run(grasps)["final_q"], again["final_q"])
 
 
 @pytest.mark.parametrize("screen", [8, 6])
