@@ -63,14 +63,16 @@ case $step in
     bash "$0" setup
     [ -d .devstage/wcache ] && bash "$0" callwc
     export VS_GRASPS=${VS_GRASPS:-.devstage/run/demo_grasps_q4.npz}  # the H200's 1,024 --oversample 4 grasps, tiled
-    # defaults (2026-12-24, the plan of #4's next GPU session): 8,000 grasps, the old per-substep state sync first (known to
-    # work on CUDA; every other line is compared with it), then the default, the screen at 8 with a one-tile Hessian, the
-    # one-tile Hessian alone; 1,000 grasps: the default, one-tile, the screen at 8 and at 6, determinism, three block
-    # dims, the default again (its own run-to-run spread)
-    env OUT=$O/v1 VSUB_BATCH=${VB1:-8000} T_BVAL=${T_V1:-360} VPROF=${VPROF:-0} VARIANTS="${VV1:-state_sync=substep;base;$S8;hessian=one_tile}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
+    # defaults (the plan of #4's next GPU session, sixth session of 2026-12-24): 8,000 grasps, first the path known to work
+    # on CUDA (Newton's State every substep, MuJoCo-Warp's own convergence test after every Hessian rebuild; every other
+    # line is compared with it), then the default, the default without early_convergence, the screen at 8 with a one-tile
+    # Hessian, the one-tile Hessian alone; 1,000 grasps: the default, without early_convergence, one-tile, the screen at 8
+    # and at 6, determinism, one block dim, the default again (its own run-to-run spread)
+    env OUT=$O/v1 VSUB_BATCH=${VB1:-8000} T_BVAL=${T_V1:-400} VPROF=${VPROF:-0} \
+      VARIANTS="${VV1:-state_sync=substep,early_convergence=False;base;early_convergence=False;$S8;hessian=one_tile}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
     BD=mjw.block_dim
     l=$(left 570); [ "$l" -gt 60 ] && env OUT=$O/v2 VSUB_BATCH=${VB2:-1000} T_BVAL=$l VPROF=0 \
-      VARIANTS="${VV2:-base;hessian=one_tile;$S8;$S6;deterministic=True;$BD.update_gradient_cholesky_blocked=64;$BD.update_gradient_JTDAJ_sparse=256;$BD.linesearch_iterative=64;base}" \
+      VARIANTS="${VV2:-base;early_convergence=False;hessian=one_tile;$S8;$S6;deterministic=True;$BD.update_gradient_cholesky_blocked=64;base}" \
       tools/device_run.sh vsweep >> $O/session.txt 2>&1 ;;
   callv2)
     # right after callv, on the machine it set up (no setup here): bench_validate.py at VB3 grasps with VV3's variants (OUT/v3)
