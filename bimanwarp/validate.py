@@ -649,14 +649,22 @@ class _EarlyConvergence:
                   outputs=[ctx.done, d.solver_niter, self.nsolving, self.skipped], device=self.grad.device)
 
 
+#: the MuJoCo-Warp releases whose convergence test (``solver._solve_done``) :class:`_EarlyConvergence` repeats, checked bit
+#: for bit (tests/test_validate.py); on any other release ``LiftProtocol.early_convergence`` stays off
+EARLY_CONVERGENCE_MUJOCO_WARP = ("4.1.",)
+
+
 def install_early_convergence_hook() -> bool:
     """Wrap MuJoCo-Warp's ``solver._solver_iteration`` and ``solver._update_gradient`` (both looked up as module globals
     at every call) so that a Data carrying an :class:`_EarlyConvergence` tests convergence before the Hessian rebuild
-    of each iteration; any other Data solves as before. Idempotent; returns False where this MuJoCo-Warp lacks one of
-    the functions or attributes used (the option then stays off)."""
+    of each iteration; any other Data solves as before. Idempotent; returns False on a MuJoCo-Warp release not in
+    :data:`EARLY_CONVERGENCE_MUJOCO_WARP` or one that lacks a function or attribute used (the option then stays off)."""
     try:
+        import mujoco_warp
         from mujoco_warp._src import smooth, solver as mjs, types as mjt
     except ImportError:
+        return False
+    if not str(getattr(mujoco_warp, "__version__", "")).startswith(EARLY_CONVERGENCE_MUJOCO_WARP):
         return False
     need = (callable(getattr(mjs, "_solver_iteration", None)) and callable(getattr(mjs, "_update_gradient", None))
             and callable(getattr(mjs, "_use_incremental", None)) and callable(getattr(smooth, "solve_m", None))

@@ -463,6 +463,14 @@ def test_early_convergence_keeps_the_motion_bit_for_bit_and_skips_hessian_rebuil
     assert a["displacement"][1].min() > 0.005 and not a["solver_limit"].any()
 
 
+def test_early_convergence_stays_off_on_an_unchecked_mujoco_warp(box, hand_pair, monkeypatch):
+    """On a MuJoCo-Warp release whose convergence test it was not checked against, the option is off (MuJoCo-Warp's own order)."""
+    import mujoco_warp
+
+    monkeypatch.setattr(mujoco_warp, "__version__", "9.0.0")
+    assert LiftTest(box, hand_pair, 1, CFG, device="cpu")._early is None
+
+
 def test_early_convergence_marks_what_mujoco_warp_would_mark_done():
     """kernels.early_convergence.mark_converged on hand-set worlds: done where MuJoCo-Warp's _solve_done would be (a zero
     step, an improvement or a gradient below the tolerance, or the bound 0.5 g^T M^-1 g of the Newton decrement below
