@@ -613,7 +613,8 @@ class _EarlyConvergence:
     Newton step, and only then tests convergence (``solver._solve_done``); in the lift test most worlds converge in
     their first iteration, so that rebuild -- half of the Hessian work of a substep -- is never used. With the hooks of
     :func:`install_early_convergence_hook`, the iteration's ``_update_gradient`` call first runs the same test with
-    g^T M^-1 g (M's factor is already there) bounding the Newton decrement g^T H^-1 g from above
+    g^T M^-1 g (this substep's M, factored apart: its few small blocks cost a fraction of H's rebuild) bounding the
+    Newton decrement g^T H^-1 g from above
     (:mod:`bimanwarp.kernels.early_convergence`): the worlds it passes are marked done, as ``_solve_done`` would mark
     them, and the rebuild skips them. Newton solver, elliptic cones (pyramidal ones update H incrementally), not the
     discrete integrator or sleeping; anything else runs as MuJoCo-Warp has it. ``skipped`` counts the rebuilds saved
@@ -626,6 +627,9 @@ class _EarlyConvergence:
         d, m = solver.mjw_data, solver.mjw_model
         self.grad = wp.zeros((d.nworld, m.nv), dtype=float, device=d.qacc.device)
         self.m_inv_grad = wp.zeros_like(self.grad)
+        # M's factor, our own: MuJoCo-Warp's step skips factoring M (d.qLD) when its Newton solver does not need it
+        # (smooth.skip_qacc_smooth), so d.qLD holds the factor of whatever configuration last had one
+        self.m_factor, self.m_diag_inv = wp.zeros_like(d.qLD), wp.zeros_like(d.qLDiagInv)
         self.skipped = wp.zeros(1, dtype=int, device=d.qacc.device)
         self.nsolving = None  # the solve's count of unconverged worlds, while one of its iterations runs
         d._bimanwarp_early_convergence = self  # read by the hooks: MuJoCo-Warp passes this Data down to the iteration
@@ -643,7 +647,8 @@ class _EarlyConvergence:
 
         wp.launch(self.k.newton_gradient, dim=(d.nworld, m.nv), inputs=[d.efc.Ma, d.qfrc_smooth, d.qfrc_constraint, ctx.done],
                   outputs=[self.grad], device=self.grad.device)
-        smooth.solve_m(m, d, self.m_inv_grad, self.grad)
+        # this substep's M (d.M, as the Hessian rebuild reads it), factored and solved into our own buffers
+        smooth.factor_solve_i(m, d, d.M, self.m_factor, self.m_diag_inv, self.m_inv_grad, self.grad, store_factor=False)
         wp.launch(self.k.mark_converged, dim=d.nworld,
                   inputs=[m.opt.tolerance, ctx.inertia_scale, self.grad, self.m_inv_grad, ctx.improvement, ctx.alpha, m.nv],
                   outputs=[ctx.done, d.solver_niter, self.nsolving, self.skipped], device=self.grad.device)
@@ -667,7 +672,7 @@ def install_early_convergence_hook() -> bool:
     if not str(getattr(mujoco_warp, "__version__", "")).startswith(EARLY_CONVERGENCE_MUJOCO_WARP):
         return False
     need = (callable(getattr(mjs, "_solver_iteration", None)) and callable(getattr(mjs, "_update_gradient", None))
-            and callable(getattr(mjs, "_use_incremental", None)) and callable(getattr(smooth, "solve_m", None))
+            and callable(getattr(mjs, "_use_incremental", None)) and callable(getattr(smooth, "factor_solve_i", None))
             and {"done", "improvement", "alpha", "inertia_scale"} <= set(getattr(mjt.SolverContext, "__dataclass_fields__", {})))
     if not need:
         return False

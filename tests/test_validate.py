@@ -454,6 +454,10 @@ def test_early_convergence_keeps_the_motion_bit_for_bit_and_skips_hessian_rebuil
     off = LiftTest(box, hand_pair, 2, replace(CFG, lift=replace(CFG.lift, early_convergence=False)), device="cpu")
     assert off._early is None and lift_box._early is not None
     lift_box._early.skipped.zero_()
+    # MuJoCo-Warp's own factor of M (d.qLD) is stale in a step whose Newton solver does not need it: the bound must not
+    # read it (here: scaled threefold, which would mark worlds done too early or too late)
+    qld = lift_box.solver.mjw_data.qLD
+    qld.assign(3.0 * qld.numpy())
     a, b = lift_box.run(box_grasps, steps=steps), off.run(box_grasps, steps=steps)
     np.testing.assert_array_equal(a["final_q"], b["final_q"])
     np.testing.assert_array_equal(a["displacement"], b["displacement"])
@@ -461,6 +465,18 @@ def test_early_convergence_keeps_the_motion_bit_for_bit_and_skips_hessian_rebuil
     world_substeps = lift_box.n_worlds * steps * CFG.lift.substeps
     assert 0.25 * world_substeps < skipped <= world_substeps  # at most one rebuild per world and substep (the last iteration's)
     assert a["displacement"][1].min() > 0.005 and not a["solver_limit"].any()
+    # the bound's M^-1 g is against this substep's M (MuJoCo-Warp's step leaves d.qLD at an older configuration's factor):
+    # M (m_inv_grad) gives back the gradient, M as the last solve's Hessian rebuild read it
+    import warp as wp
+    from mujoco_warp._src import support
+
+    ec, d = lift_box._early, lift_box.solver.mjw_data
+    back = wp.zeros_like(ec.grad)
+    with lift_box.hessian_tiling():
+        support.mul_m(lift_box.solver.mjw_model, d, back, ec.m_inv_grad)
+    g = ec.grad.numpy()
+    assert np.abs(g).max() > 0  # some world ran an iteration past the first test
+    np.testing.assert_allclose(back.numpy(), g, rtol=1e-4, atol=1e-5 * np.abs(g).max())
 
 
 def test_early_convergence_stays_off_on_an_unchecked_mujoco_warp(box, hand_pair, monkeypatch):
