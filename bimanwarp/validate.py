@@ -606,6 +606,12 @@ def install_contact_reuse_hook() -> bool:
     return True
 
 
+#: ``LiftProtocol.early_convergence``: the bound 0.5 g^T M^-1 g must be below this fraction of the solver's tolerance (on
+#: demo grasps g^T H^-1 g / g^T M^-1 g stayed below 0.77 where rows were active; where none is, H = M and the two sides
+#: differ only by the factorizations' rounding, which the margin leaves to MuJoCo-Warp's own test)
+BOUND_MARGIN = 0.5
+
+
 class _EarlyConvergence:
     """``LiftProtocol.early_convergence``: MuJoCo-Warp's Newton solver tests convergence before it rebuilds the Hessian.
 
@@ -625,13 +631,13 @@ class _EarlyConvergence:
 
         self.k = kec
         d, m = solver.mjw_data, solver.mjw_model
-        self.grad = wp.zeros((d.nworld, m.nv), dtype=float, device=d.qacc.device)
-        self.m_inv_grad = wp.zeros_like(self.grad)
+        self.m_inv_grad = wp.zeros((d.nworld, m.nv), dtype=float, device=d.qacc.device)
         # M's factor, our own: MuJoCo-Warp's step skips factoring M (d.qLD) when its Newton solver does not need it
         # (smooth.skip_qacc_smooth), so d.qLD holds the factor of whatever configuration last had one
         self.m_factor, self.m_diag_inv = wp.zeros_like(d.qLD), wp.zeros_like(d.qLDiagInv)
         self.skipped = wp.zeros(1, dtype=int, device=d.qacc.device)
         self.nsolving = None  # the solve's count of unconverged worlds, while one of its iterations runs
+        self.last_grad = None
         d._bimanwarp_early_convergence = self  # read by the hooks: MuJoCo-Warp passes this Data down to the iteration
 
     @staticmethod
@@ -643,15 +649,21 @@ class _EarlyConvergence:
 
     def test(self, m, d, ctx) -> None:
         """Before the iteration's Hessian rebuild: the worlds already converged marked done."""
-        from mujoco_warp._src import smooth
+        from mujoco_warp._src import smooth, solver as mjs, types as mjt
 
-        wp.launch(self.k.newton_gradient, dim=(d.nworld, m.nv), inputs=[d.efc.Ma, d.qfrc_smooth, d.qfrc_constraint, ctx.done],
-                  outputs=[self.grad], device=self.grad.device)
+        # the gradient and its squared norm by MuJoCo-Warp's own kernels, as its _update_gradient launches them (it runs
+        # them again for the worlds left: the same values), so the gradient test reads what _solve_done would
+        wp.launch(mjs._update_gradient_zero_grad_dot(False), dim=d.nworld, inputs=[d.nefc, ctx.alpha, ctx.done],
+                  outputs=[ctx.grad_dot, ctx.newton_decrement, ctx.grad_scale, ctx.search_unchanged])
+        wp.launch(mjs._update_gradient_grad(False, bool(m.opt.deterministic & mjt.DeterminismType.ATOMICS)), dim=(d.nworld, m.nv),
+                  inputs=[d.qfrc_smooth, d.qfrc_constraint, d.efc.Ma, d.nefc, ctx.done], outputs=[ctx.grad, ctx.grad_dot])
         # this substep's M (d.M, as the Hessian rebuild reads it), factored and solved into our own buffers
-        smooth.factor_solve_i(m, d, d.M, self.m_factor, self.m_diag_inv, self.m_inv_grad, self.grad, store_factor=False)
+        smooth.factor_solve_i(m, d, d.M, self.m_factor, self.m_diag_inv, self.m_inv_grad, ctx.grad, store_factor=False)
+        self.last_grad = ctx.grad  # (the gradient m_inv_grad solves for: this solve's; read by tests)
         wp.launch(self.k.mark_converged, dim=d.nworld,
-                  inputs=[m.opt.tolerance, ctx.inertia_scale, self.grad, self.m_inv_grad, ctx.improvement, ctx.alpha, m.nv],
-                  outputs=[ctx.done, d.solver_niter, self.nsolving, self.skipped], device=self.grad.device)
+                  inputs=[m.opt.tolerance, ctx.inertia_scale, ctx.grad, ctx.grad_dot, self.m_inv_grad, ctx.improvement, ctx.alpha, m.nv,
+                          BOUND_MARGIN],
+                  outputs=[ctx.done, d.solver_niter, self.nsolving, self.skipped], device=self.m_inv_grad.device)
 
 
 #: the MuJoCo-Warp releases whose convergence test (``solver._solve_done``) :class:`_EarlyConvergence` repeats, checked bit
@@ -673,7 +685,9 @@ def install_early_convergence_hook() -> bool:
         return False
     need = (callable(getattr(mjs, "_solver_iteration", None)) and callable(getattr(mjs, "_update_gradient", None))
             and callable(getattr(mjs, "_use_incremental", None)) and callable(getattr(smooth, "factor_solve_i", None))
-            and {"done", "improvement", "alpha", "inertia_scale"} <= set(getattr(mjt.SolverContext, "__dataclass_fields__", {})))
+            and callable(getattr(mjs, "_update_gradient_zero_grad_dot", None)) and callable(getattr(mjs, "_update_gradient_grad", None))
+            and {"done", "improvement", "alpha", "inertia_scale", "grad", "grad_dot", "newton_decrement", "grad_scale", "search_unchanged"}
+            <= set(getattr(mjt.SolverContext, "__dataclass_fields__", {})))
     if not need:
         return False
     if getattr(mjs._solver_iteration, "_bimanwarp_early_convergence", False):

@@ -471,10 +471,10 @@ def test_early_convergence_keeps_the_motion_bit_for_bit_and_skips_hessian_rebuil
     from mujoco_warp._src import support
 
     ec, d = lift_box._early, lift_box.solver.mjw_data
-    back = wp.zeros_like(ec.grad)
+    back = wp.zeros_like(ec.last_grad)
     with lift_box.hessian_tiling():
         support.mul_m(lift_box.solver.mjw_model, d, back, ec.m_inv_grad)
-    g = ec.grad.numpy()
+    g = ec.last_grad.numpy()
     assert np.abs(g).max() > 0  # some world ran an iteration past the first test
     np.testing.assert_allclose(back.numpy(), g, rtol=1e-4, atol=1e-5 * np.abs(g).max())
 
@@ -490,27 +490,31 @@ def test_early_convergence_stays_off_on_an_unchecked_mujoco_warp(box, hand_pair,
 def test_early_convergence_marks_what_mujoco_warp_would_mark_done():
     """kernels.early_convergence.mark_converged on hand-set worlds: done where MuJoCo-Warp's _solve_done would be (a zero
     step, an improvement or a gradient below the tolerance, or the bound 0.5 g^T M^-1 g of the Newton decrement below
-    it), left to MuJoCo-Warp otherwise; a world already done is not counted again."""
+    BOUND_MARGIN of it), left to MuJoCo-Warp otherwise; a world already done is not counted again."""
     import warp as wp
 
     from bimanwarp.kernels.early_convergence import mark_converged
+    from bimanwarp.validate import BOUND_MARGIN
 
     tol, nv = 1e-6, 2
+    assert BOUND_MARGIN == 0.5
     #            alpha, improvement, grad,         M^-1 grad,    expected
-    worlds = [(0.0, 1.0, (1.0, 1.0), (1.0, 1.0), True),     # the line search did not move
-              (0.1, 5e-7, (1.0, 1.0), (1.0, 1.0), True),    # improvement below the tolerance
-              (0.1, -5e-7, (1.0, 1.0), (1.0, 1.0), False),  # a negative improvement is not convergence
-              (0.1, 1.0, (3e-7, 4e-7), (1.0, 1.0), True),   # |g| = 5e-7
-              (0.1, 1.0, (1e-3, 0.0), (1e-3, 0.0), True),   # 0.5 g^T M^-1 g = 5e-7
-              (0.1, 1.0, (1e-3, 0.0), (3e-3, 0.0), False),  # 1.5e-6: MuJoCo-Warp's own Newton decrement decides
-              (0.1, 1.0, (1.0, 1.0), (1.0, 1.0), False)]    # far from converged
+    worlds = [(0.0, 1.0, (1.0, 1.0), (1.0, 1.0), True),       # the line search did not move
+              (0.1, 5e-7, (1.0, 1.0), (1.0, 1.0), True),      # improvement below the tolerance
+              (0.1, -5e-7, (1.0, 1.0), (1.0, 1.0), False),    # a negative improvement is not convergence
+              (0.1, 1.0, (3e-7, 4e-7), (1.0, 1.0), True),     # |g| = 5e-7
+              (0.1, 1.0, (1e-3, 0.0), (0.8e-3, 0.0), True),   # 0.5 g^T M^-1 g = 4e-7 < 0.5 tol
+              (0.1, 1.0, (1e-3, 0.0), (1.4e-3, 0.0), False),  # 7e-7: below the tolerance, not below the margin
+              (0.1, 1.0, (1e-3, 0.0), (3e-3, 0.0), False),    # 1.5e-6: MuJoCo-Warp's own Newton decrement decides
+              (0.1, 1.0, (1.0, 1.0), (1.0, 1.0), False)]      # far from converged
     n = len(worlds) + 1  # the last world is done already
     a = lambda x, dt=float: wp.array(np.asarray(x), dtype=dt, device="cpu")
+    grad = np.array([w[2] for w in worlds] + [(0.0, 0.0)])
     done = a([False] * len(worlds) + [True], bool)
     niter, nsolving, skipped = a(np.zeros(n), int), a([n - 1], int), a([0], int)
-    wp.launch(mark_converged, dim=n, inputs=[a([tol]), a(np.ones(n)), a([w[2] for w in worlds] + [(0.0, 0.0)]),
+    wp.launch(mark_converged, dim=n, inputs=[a([tol]), a(np.ones(n)), a(grad), a((grad ** 2).sum(axis=1)),
                                              a([w[3] for w in worlds] + [(0.0, 0.0)]), a([w[1] for w in worlds] + [0.0]),
-                                             a([w[0] for w in worlds] + [0.0]), nv],
+                                             a([w[0] for w in worlds] + [0.0]), nv, BOUND_MARGIN],
               outputs=[done, niter, nsolving, skipped], device="cpu")
     want = np.array([w[4] for w in worlds])
     np.testing.assert_array_equal(done.numpy()[:-1], want)

@@ -55,7 +55,7 @@ def update_gradient(m, d, ctx, compact=False, grad=True):
     inside = ec.nsolving is not None
     out = hooked(m, d, ctx, compact=compact, grad=grad)
     if inside:  # after a rebuild in an iteration: the worlds the test left to MuJoCo-Warp
-        wp.launch(ratio, dim=d.nworld, inputs=[ctx.done, ctx.newton_decrement, ec.grad, ec.m_inv_grad, m.nv], outputs=[worst, above, compared], device="cpu")
+        wp.launch(ratio, dim=d.nworld, inputs=[ctx.done, ctx.newton_decrement, ec.last_grad, ec.m_inv_grad, m.nv], outputs=[worst, above, compared], device="cpu")
     return out
 
 

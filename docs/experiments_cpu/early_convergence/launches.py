@@ -35,9 +35,9 @@ for e in (False, True):
 import mujoco_warp._src.smooth as SM
 d, m = lt.solver.mjw_data, lt.solver.mjw_model
 ec = lt._early
-for name, fn in (("factor_solve_i", lambda: SM.factor_solve_i(m, d, d.M, ec.m_factor, ec.m_diag_inv, ec.m_inv_grad, ec.grad, store_factor=False)),
-                 ("factor_solve_i store", lambda: SM.factor_solve_i(m, d, d.M, ec.m_factor, ec.m_diag_inv, ec.m_inv_grad, ec.grad, store_factor=True)),
-                 ("solve_LD", lambda: SM.solve_LD(m, d, ec.m_factor, ec.m_diag_inv, ec.m_inv_grad, ec.grad))):
+for name, fn in (("factor_solve_i", lambda: SM.factor_solve_i(m, d, d.M, ec.m_factor, ec.m_diag_inv, ec.m_inv_grad, ec.last_grad, store_factor=False)),
+                 ("factor_solve_i store", lambda: SM.factor_solve_i(m, d, d.M, ec.m_factor, ec.m_diag_inv, ec.m_inv_grad, ec.last_grad, store_factor=True)),
+                 ("solve_LD", lambda: SM.solve_LD(m, d, ec.m_factor, ec.m_diag_inv, ec.m_inv_grad, ec.last_grad))):
     n = {"launch": 0, "tiled": 0}
     L, LT = wp.launch, wp.launch_tiled
     def cl(*a, **k):
