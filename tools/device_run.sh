@@ -54,7 +54,7 @@ t0=$(date +%s)
 for what in "$@"; do
   echo "=== $what ($(( $(date +%s) - t0 )) s)" | tee -a "$out/steps.log"
   case $what in
-    tests)     timeout ${T_TESTS:-150} $PY -m pytest -q --tb=short -p no:cacheprovider tests/gpu 2>&1 | tail -100 > "$out/gpu_tests.log" ;;
+    tests)     timeout ${T_TESTS:-150} $PY -m pytest -q --tb=short -p no:cacheprovider ${GPU_TEST_PATHS:-tests/gpu} 2>&1 | tail -100 > "$out/gpu_tests.log" ;;
     fk)        timeout ${T_FK:-60} $PY tools/bench_fk.py --min-time 1 --skip-cpu-above 16000 > "$out/bench_fk.json" 2> "$out/bench_fk.err" ;;
     synth)     timeout ${T_SYNTH:-170} $PY tools/bench_synth.py --batches "${SYNTH_BATCHES:-1000,8000,32000}" --steps 500 --settle 700 ${SYNTH_ARGS:-} > "$out/bench_synth.json" 2> "$out/bench_synth.err" ;;
     quality)   timeout ${T_QUALITY:-150} $PY -m bimanwarp.cli synth --batch "${QUALITY_BATCH:-1024}" --device cuda ${QUALITY_ARGS:-} --out "$work/demo/demo_grasps.usdc" > "$out/quality.log" 2>&1

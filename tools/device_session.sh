@@ -77,7 +77,9 @@ case $step in
   callv2)
     # right after callv, on the machine it set up (no setup here): bench_validate.py at VB3 grasps with VV3's variants (OUT/v3)
     [ -d /root/site/warp ] || { echo "callv2: not the machine callv set up (a cold start): calls 1, 2 and callv first"; exit 3; }
-    # GPU_TESTS=S: tests/gpu first, S s at most (OUT/gt)
+    # GPU_TESTS=S: tests/gpu first, S s at most (OUT/gt); GPU_TEST_PATHS: which of them (default: the lift test's on CUDA,
+    # the defaults of 2026-12-24 never run there before: Newton's State once per control step, early_convergence)
+    export GPU_TEST_PATHS=${GPU_TEST_PATHS:-tests/gpu/test_validate_cuda.py}
     [ "${GPU_TESTS:-0}" -gt 0 ] && env OUT=$O/gt T_TESTS=$(cap 570 $GPU_TESTS) tools/device_run.sh tests >> $O/session.txt 2>&1
     export VS_GRASPS=${VS_GRASPS:-.devstage/run/demo_grasps_q4.npz}
     l=$(left 570); [ "$l" -gt 60 ] && env OUT=$O/v3 VSUB_BATCH=${VB3:-16000} T_BVAL=$l VPROF=0 VARIANTS="${VV3:-base;$S8;$S6}" tools/device_run.sh vsweep >> $O/session.txt 2>&1 ;;
