@@ -627,10 +627,15 @@ class _EarlyConvergence:
     (on CUDA, inside the captured graph: read it after a run)."""
 
     def __init__(self, solver):
-        from .kernels import early_convergence as kec
+        from mujoco_warp._src import smooth, solver as mjs, types as mjt
 
-        self.k = kec
+        from .kernels.early_convergence import mark_converged
+
         d, m = solver.mjw_data, solver.mjw_model
+        # the kernels of every test, resolved once (the model's determinism is fixed at its build)
+        self._zero_grad_dot = mjs._update_gradient_zero_grad_dot(False)
+        self._grad = mjs._update_gradient_grad(False, bool(m.opt.deterministic & mjt.DeterminismType.ATOMICS))
+        self._factor_solve, self._mark = smooth.factor_solve_i, mark_converged
         self.m_inv_grad = wp.zeros((d.nworld, m.nv), dtype=float, device=d.qacc.device)
         # M's factor, our own: MuJoCo-Warp's step skips factoring M (d.qLD) when its Newton solver does not need it
         # (smooth.skip_qacc_smooth), so d.qLD holds the factor of whatever configuration last had one
@@ -649,18 +654,16 @@ class _EarlyConvergence:
 
     def test(self, m, d, ctx) -> None:
         """Before the iteration's Hessian rebuild: the worlds already converged marked done."""
-        from mujoco_warp._src import smooth, solver as mjs, types as mjt
-
         # the gradient and its squared norm by MuJoCo-Warp's own kernels, as its _update_gradient launches them (it runs
         # them again for the worlds left: the same values), so the gradient test reads what _solve_done would
-        wp.launch(mjs._update_gradient_zero_grad_dot(False), dim=d.nworld, inputs=[d.nefc, ctx.alpha, ctx.done],
+        wp.launch(self._zero_grad_dot, dim=d.nworld, inputs=[d.nefc, ctx.alpha, ctx.done],
                   outputs=[ctx.grad_dot, ctx.newton_decrement, ctx.grad_scale, ctx.search_unchanged])
-        wp.launch(mjs._update_gradient_grad(False, bool(m.opt.deterministic & mjt.DeterminismType.ATOMICS)), dim=(d.nworld, m.nv),
-                  inputs=[d.qfrc_smooth, d.qfrc_constraint, d.efc.Ma, d.nefc, ctx.done], outputs=[ctx.grad, ctx.grad_dot])
+        wp.launch(self._grad, dim=(d.nworld, m.nv), inputs=[d.qfrc_smooth, d.qfrc_constraint, d.efc.Ma, d.nefc, ctx.done],
+                  outputs=[ctx.grad, ctx.grad_dot])
         # this substep's M (d.M, as the Hessian rebuild reads it), factored and solved into our own buffers
-        smooth.factor_solve_i(m, d, d.M, self.m_factor, self.m_diag_inv, self.m_inv_grad, ctx.grad, store_factor=False)
+        self._factor_solve(m, d, d.M, self.m_factor, self.m_diag_inv, self.m_inv_grad, ctx.grad, store_factor=False)
         self.last_grad = ctx.grad  # (the gradient m_inv_grad solves for: this solve's; read by tests)
-        wp.launch(self.k.mark_converged, dim=d.nworld,
+        wp.launch(self._mark, dim=d.nworld,
                   inputs=[m.opt.tolerance, ctx.inertia_scale, ctx.grad, ctx.grad_dot, self.m_inv_grad, ctx.improvement, ctx.alpha, m.nv,
                           BOUND_MARGIN],
                   outputs=[ctx.done, d.solver_niter, self.nsolving, self.skipped], device=self.m_inv_grad.device)
@@ -695,8 +698,8 @@ def install_early_convergence_hook() -> bool:
     iteration, update_gradient = mjs._solver_iteration, mjs._update_gradient
 
     def _solver_iteration(m, d, ctx, nsolving, compact=False):
-        ec = getattr(d, "_bimanwarp_early_convergence", None)
-        if ec is None or compact or not ec.applies(m):
+        ec = getattr(d, "_bimanwarp_early_convergence", None)  # set only where _EarlyConvergence.applies to the model
+        if ec is None or compact:
             return iteration(m, d, ctx, nsolving, compact=compact)
         ec.nsolving = nsolving
         try:
