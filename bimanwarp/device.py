@@ -48,3 +48,32 @@ def kernel_times(run: Callable[[], None], n: int) -> dict[str, float]:
     for r in wp.timing_end():
         acc[r.name] = acc.get(r.name, 0.0) + r.elapsed / n
     return dict(sorted(acc.items(), key=lambda kv: -kv[1]))
+
+
+def graph_memory(device: str) -> int | None:
+    """Bytes CUDA holds in ``device``'s graph memory pool: what captured graphs allocated inside themselves. CUDA keeps it
+    apart from Warp's pool, and keeps it after the graphs are gone until :func:`release_graph_memory`. None on the CPU,
+    or where this Warp has no binding for it."""
+    wp.init()
+    dev = wp.get_device(device)
+    get = getattr(getattr(wp._src.context.runtime, "core", None), "wp_cuda_device_get_graph_mem_current", None)
+    if not dev.is_cuda or get is None:
+        return None
+    return int(get(dev.ordinal))
+
+
+def release_graph_memory(device: str) -> None:
+    """Give the graph memory of graphs no longer referenced back to ``device``. This collects Python's garbage (a graph
+    held in a reference cycle), waits for the device (Warp frees a destroyed graph's memory there), and trims CUDA's
+    graph memory pool. A no-op on the CPU."""
+    wp.init()
+    dev = wp.get_device(device)
+    if not dev.is_cuda:
+        return
+    import gc
+
+    gc.collect()
+    wp.synchronize_device(dev)
+    trim = getattr(getattr(wp._src.context.runtime, "core", None), "wp_cuda_device_graph_mem_trim", None)
+    if trim is not None:
+        trim(dev.ordinal)

@@ -606,6 +606,94 @@ def install_contact_reuse_hook() -> bool:
     return True
 
 
+class _KeptScratch:
+    """MuJoCo-Warp's per-call scratch memory of one lift test's Data, allocated once and kept.
+
+    MuJoCo-Warp allocates a collision context at every collision pass. That is its EPA and multi-CCD buffers, about
+    0.7 MB per world. It also allocates a solver context at every solve: the Newton solver's per-world vectors and
+    Hessian, about 0.02 MB per world, sixteen times per control step: about 1.05 MB per world and control step in all
+    (the demo basin, measured on the CPU). On CUDA a control step is captured as a graph, and the graph owns every
+    allocation made inside it. CUDA keeps graph memory in a pool of its own, apart from Warp's, until it is trimmed,
+    even after the graph is gone; a later model's arrays cannot use it.
+
+    With the hooks of :func:`install_kept_scratch_hook`, this test's Data gets the context built at its first call
+    every time after. The context is the same one MuJoCo-Warp builds (``prepare_collision_context`` /
+    ``create_solver_context``), and the arrays that call creates zeroed are zeroed again. Everything else in it is
+    ``wp.empty`` scratch, which MuJoCo-Warp writes before it reads. So the results are bit for bit the same
+    (tests/test_validate.py).
+
+    ``contexts`` counts the contexts built for this Data: two (one collision, one solver context) in a steady run."""
+
+    def __init__(self, solver):
+        self.collision = None
+        self.solver = {}  # (inplace_cholesky, dense_hessian, the one-tile limit) -> the kept SolverContext
+        self.contexts = 0
+        solver.mjw_data._bimanwarp_kept_scratch = self  # read by the hooks: MuJoCo-Warp passes this Data down
+
+    def collision_context(self, prepare, m, d):
+        if self.collision is None:
+            self.collision = prepare(m, d)
+            self.contexts += 1
+        return self.collision
+
+    def solver_context(self, create, m, d, inplace_cholesky, dense_hessian):
+        from mujoco_warp._src import types as mjt
+
+        key = (bool(inplace_cholesky), bool(dense_hessian), mjt.H_ONE_TILE_MAX)  # the limit sizes the Hessian's factor
+        ctx = self.solver.get(key)
+        if ctx is None:
+            ctx = self.solver[key] = create(m, d, inplace_cholesky=inplace_cholesky, dense_hessian=dense_hessian)
+            self.contexts += 1
+        else:  # the fields create_solver_context makes with wp.zeros (the gradient's padding columns are read as zero)
+            for name in KEPT_SCRATCH_ZEROED:
+                a = getattr(ctx, name, None)
+                if a is not None:
+                    a.zero_()
+        return ctx
+
+
+#: the MuJoCo-Warp releases whose collision and solver contexts :class:`_KeptScratch` keeps (checked bit for bit in the
+#: tests); on any other release each call allocates its own, as MuJoCo-Warp does
+KEPT_SCRATCH_MUJOCO_WARP = ("4.1.",)
+#: the SolverContext fields MuJoCo-Warp 4.1's create_solver_context allocates with wp.zeros (the rest: wp.empty)
+KEPT_SCRATCH_ZEROED = ("grad", "qfrc_smooth_eff")
+
+
+def install_kept_scratch_hook() -> bool:
+    """Wrap MuJoCo-Warp's ``collision_driver.prepare_collision_context`` and ``solver.create_solver_context``. Both are
+    looked up as module globals at every call. A Data carrying a :class:`_KeptScratch` gets its kept contexts; any other
+    Data gets fresh ones, as before. Idempotent. Returns False on a MuJoCo-Warp release not in
+    :data:`KEPT_SCRATCH_MUJOCO_WARP`, or one without these functions; each call then allocates, as MuJoCo-Warp does."""
+    try:
+        import mujoco_warp
+        from mujoco_warp._src import collision_driver as cd, solver as mjs
+    except ImportError:
+        return False
+    if not str(getattr(mujoco_warp, "__version__", "")).startswith(KEPT_SCRATCH_MUJOCO_WARP):
+        return False
+    if not (callable(getattr(cd, "prepare_collision_context", None)) and callable(getattr(mjs, "create_solver_context", None))):
+        return False
+    if getattr(cd.prepare_collision_context, "_bimanwarp_kept_scratch", False):
+        return True
+    prepare, create = cd.prepare_collision_context, mjs.create_solver_context
+
+    def prepare_collision_context(m, d):
+        kept = getattr(d, "_bimanwarp_kept_scratch", None)
+        return prepare(m, d) if kept is None else kept.collision_context(prepare, m, d)
+
+    def create_solver_context(m, d, inplace_cholesky=False, dense_hessian=True):
+        kept = getattr(d, "_bimanwarp_kept_scratch", None)
+        if kept is None:
+            return create(m, d, inplace_cholesky=inplace_cholesky, dense_hessian=dense_hessian)
+        return kept.solver_context(create, m, d, inplace_cholesky, dense_hessian)
+
+    for f, orig in ((prepare_collision_context, prepare), (create_solver_context, create)):
+        f._bimanwarp_kept_scratch = True
+        f.__wrapped__ = orig
+    cd.prepare_collision_context, mjs.create_solver_context = prepare_collision_context, create_solver_context
+    return True
+
+
 #: ``LiftProtocol.early_convergence``: the bound 0.5 g^T M^-1 g must be below this fraction of the solver's tolerance (on
 #: demo grasps g^T H^-1 g / g^T M^-1 g stayed below 0.77 where rows were active; where none is, H = M and the two sides
 #: differ only by the factorizations' rounding, which the margin leaves to MuJoCo-Warp's own test)
@@ -857,6 +945,8 @@ class LiftTest:
         self._early = None
         if lift.early_convergence and _EarlyConvergence.applies(self.solver.mjw_model) and install_early_convergence_hook():
             self._early = _EarlyConvergence(self.solver)
+        # LiftProtocol.kept_scratch: MuJoCo-Warp's collision and solver contexts built once for this Data, not at every call
+        self._kept = _KeptScratch(self.solver) if lift.kept_scratch and install_kept_scratch_hook() else None
         # contacts="newton": Newton's pipeline, its contact pool sized as the solver's (nconmax per world, shared)
         self.pipeline = self.contacts = self._ncontact_peak = None
         if newton_contacts:

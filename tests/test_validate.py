@@ -479,6 +479,64 @@ def test_early_convergence_keeps_the_motion_bit_for_bit_and_skips_hessian_rebuil
     np.testing.assert_allclose(back.numpy(), g, rtol=1e-4, atol=1e-5 * np.abs(g).max())
 
 
+def _bytes_allocated(fn):
+    """Bytes Warp's CPU allocator hands out while ``fn()`` runs, and ``fn``'s result."""
+    import warp._src.context as wctx
+
+    total = [0]
+    orig = wctx.CpuDefaultAllocator.allocate
+
+    def allocate(self, n):
+        total[0] += n
+        return orig(self, n)
+
+    wctx.CpuDefaultAllocator.allocate = allocate
+    try:
+        out = fn()
+    finally:
+        wctx.CpuDefaultAllocator.allocate = orig
+    return total[0], out
+
+
+def test_kept_scratch_keeps_the_motion_bit_for_bit_and_stops_allocating_every_step(box, hand_pair, box_grasps, lift_box):
+    """LiftProtocol.kept_scratch (on by default, the fixture): MuJoCo-Warp's collision and solver contexts are built once
+    for the test's Data. The same bits as a context allocated at every call, in every trial of both hand-built grasps,
+    with one twentieth of the scratch allocated per control step. (On CUDA a control step's graph owns whatever is
+    allocated inside it, so this is that graph's memory.)"""
+    steps = 4
+    off = LiftTest(box, hand_pair, 2, replace(CFG, lift=replace(CFG.lift, kept_scratch=False)), device="cpu")
+    assert off._kept is None and lift_box._kept is not None
+    lift_box.run(box_grasps, steps=1)  # the kept contexts exist from here
+    built = lift_box._kept.contexts
+    # the same two calls on both: a run, then one at the screen's coarser substeps (the same Data, so the same contexts)
+    on_bytes, a = _bytes_allocated(lambda: (lift_box.run(box_grasps, steps=steps), lift_box.run(box_grasps, steps=2, substeps=4)))
+    off.run(box_grasps, steps=1)
+    off_bytes, b = _bytes_allocated(lambda: (off.run(box_grasps, steps=steps), off.run(box_grasps, steps=2, substeps=4)))
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x["final_q"], y["final_q"])
+        np.testing.assert_array_equal(x["displacement"], y["displacement"])
+    assert built == 2 and lift_box._kept.contexts == 2  # one collision context, one solver context: no new ones
+    # the rest is MuJoCo-Warp's small per-call arrays (implicit integration, RNE): about 0.05 MB per world and control step
+    # against 1.05 (measured on the demo basin, docs/experiments_gpu/2026-12-24c_h100/)
+    assert on_bytes < 0.1 * off_bytes, (on_bytes, off_bytes)
+    assert off_bytes > 0.5e6 * lift_box.n_worlds * (steps + 2)
+
+
+def test_kept_scratch_stays_off_on_an_unchecked_mujoco_warp(box, hand_pair, monkeypatch):
+    """On a MuJoCo-Warp release whose contexts it was not checked against, every call allocates its own (as MuJoCo-Warp does)."""
+    import mujoco_warp
+    from mujoco_warp._src import collision_driver as cd, solver as mjs
+
+    from bimanwarp.validate import install_kept_scratch_hook
+
+    monkeypatch.setattr(mujoco_warp, "__version__", "9.0.0")
+    monkeypatch.setattr(cd, "prepare_collision_context", getattr(cd.prepare_collision_context, "__wrapped__", cd.prepare_collision_context))
+    monkeypatch.setattr(mjs, "create_solver_context", getattr(mjs.create_solver_context, "__wrapped__", mjs.create_solver_context))
+    assert not install_kept_scratch_hook()
+    assert LiftTest(box, hand_pair, 1, CFG, device="cpu")._kept is None
+    assert not getattr(mjs.create_solver_context, "_bimanwarp_kept_scratch", False)
+
+
 def test_early_convergence_stays_off_on_an_unchecked_mujoco_warp(box, hand_pair, monkeypatch):
     """On a MuJoCo-Warp release whose convergence test it was not checked against, the option is off (MuJoCo-Warp's own order)."""
     import mujoco_warp

@@ -112,7 +112,7 @@ def main(argv=None) -> int:
     if args.chunk is not None and args.chunk < 1:
         raise SystemExit(f"--chunk must be >= 1, got {args.chunk}")
 
-    from bimanwarp.device import quiet_warp, resolve_device
+    from bimanwarp.device import graph_memory, quiet_warp, release_graph_memory, resolve_device
 
     quiet_warp()
     wp.init()
@@ -182,6 +182,10 @@ def main(argv=None) -> int:
                     t0 = time.perf_counter()
                     pieces[key] = convex_decomposition(obj, vcfg.decomposition)
                     print(json.dumps({"decomposition": dover, "convex_parts": len(pieces[key]), "s": time.perf_counter() - t0}), file=sys.stderr, flush=True)
+                # an earlier variant's graphs gone (their graph memory, apart from Warp's pool, trimmed): each variant builds on
+                # the memory the first had (2026-12-24: 32 of 70 GiB were left to the variants after the first at 8k)
+                release_graph_memory(device)
+                free_before = wp.get_device(device).free_memory / 2**30 if cuda else None
                 t0 = time.perf_counter()
                 lift = LiftTest(obj, hands, min(B, args.chunk or B), vcfg, device=device, parts=pieces[key])
                 screen = vcfg.lift.screen_substeps
@@ -215,7 +219,10 @@ def main(argv=None) -> int:
                     "batch": B, "chunk": lift.n_grasps, "variant": over, "decomposition": dover, "convex_parts": len(pieces[key]), "worlds": lift.n_worlds, "grasps_per_s": B / total_s, "grasps_per_s_sim_only": B / sim_s,
                     "grasps_per_s_incl_build": B / (total_s + build_s),
                     "world_steps_per_s": world_steps / sim_s, "validate_s": total_s, "sim_s": sim_s, "build_s": build_s,
-                    "warmup_s": warm_s, "gpu_free_gib_after_build": free_gib, "success_rate": res.success_rate, "held_rate": float(np.mean(res.held)),
+                    "warmup_s": warm_s, "gpu_free_gib_before_build": free_before, "gpu_free_gib_after_build": free_gib,
+                    # after the run: the device's free memory, and what the captured graphs hold of it (their allocations)
+                    "gpu_free_gib_after_run": wp.get_device(device).free_memory / 2**30 if cuda else None,
+                    "gpu_graph_mem_gib": None if graph_memory(device) is None else graph_memory(device) / 2**30, "success_rate": res.success_rate, "held_rate": float(np.mean(res.held)),
                     "failures": res.summary()["failures"], "capacity_rebuilds": res.meta.get("capacity_rebuilds", 0), "capacity_reruns": res.meta.get("capacity_reruns", 0),
                     "solver_limit_trials": res.meta.get("solver_limit_trials", 0),
                     # the solver's load at the end of the run (its last substep): what the collision pipeline handed it

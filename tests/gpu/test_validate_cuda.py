@@ -1,8 +1,8 @@
 """The lift test on CUDA, both collision pipelines (MuJoCo-Warp's once per control step, the default, and every substep),
 the noslip solver, Newton's State synchronized every substep (``state_sync="substep"``), MuJoCo-Warp's determinism and
 the one-tile Hessian (``hessian="one_tile"``; "auto" is MuJoCo-Warp's blocked one on CUDA), the Newton solver's own
-convergence test after every Hessian rebuild (``early_convergence=False``; on by default),
-inside the captured CUDA graph (skipped without CUDA).
+convergence test after every Hessian rebuild (``early_convergence=False``; on by default), MuJoCo-Warp's contexts
+allocated at every call (``kept_scratch=False``; on by default, kept), inside the captured CUDA graph (skipped without CUDA).
 
     python -m pytest tests/gpu -q
 """
@@ -18,7 +18,8 @@ pytestmark = pytest.mark.skipif(wp.get_cuda_device_count() == 0, reason="needs a
 
 @pytest.mark.parametrize("over", [dict(), dict(collide_every=1), dict(contacts="newton", collide_every=16, contact_gap=0.002),
                                   dict(noslip_iterations=10), dict(state_sync="substep"), dict(deterministic=True),
-                                  dict(hessian="one_tile"), dict(early_convergence=False), dict(deterministic=True, early_convergence=False)])
+                                  dict(hessian="one_tile"), dict(early_convergence=False), dict(deterministic=True, early_convergence=False),
+                                  dict(deterministic=True, kept_scratch=False)])
 def test_palm_squeeze_holds_and_far_hands_fail_under_the_graph(over):
     import trimesh
 
@@ -52,6 +53,43 @@ def test_palm_squeeze_holds_and_far_hands_fail_under_the_graph(over):
     if cfg.lift.deterministic and not cfg.lift.early_convergence:  # the test before the rebuild: the same bits as without
         on = LiftTest(box, hands, 2, replace(cfg, lift=replace(cfg.lift, early_convergence=True)), device="cuda")
         np.testing.assert_array_equal(on.run(grasps)["final_q"], again["final_q"])
+    assert (lt._kept is not None) == cfg.lift.kept_scratch
+    if cfg.lift.deterministic and not cfg.lift.kept_scratch:  # the contexts kept: the same bits as allocated at every call
+        kept = LiftTest(box, hands, 2, replace(cfg, lift=replace(cfg.lift, kept_scratch=True)), device="cuda")
+        np.testing.assert_array_equal(kept.run(grasps)["final_q"], again["final_q"])
+        assert kept._kept.contexts == 2
+
+
+def test_kept_scratch_leaves_the_graph_a_fraction_of_the_memory():
+    """LiftProtocol.kept_scratch on CUDA: the captured control step no longer allocates MuJoCo-Warp's collision and
+    solver contexts, so the graph's own memory (CUDA's graph memory pool) is a fraction of what it is with them
+    allocated at every call (on the CPU: 0.05 against 1.05 MB per world and control step)."""
+    import trimesh
+
+    from bimanwarp.config import DEFAULT_VALIDATION as CFG
+    from bimanwarp.device import graph_memory, release_graph_memory
+    from bimanwarp.hand import HandPair
+    from bimanwarp.objects import make_object
+    from bimanwarp.validate import LiftTest
+    from tests.conftest import BOX, palms_on_box
+
+    if graph_memory("cuda") is None:
+        pytest.skip("this Warp has no binding for CUDA's graph memory")
+    hands = HandPair(device="cuda")
+    m = trimesh.creation.box(BOX)
+    box = make_object(m.vertices, m.faces, name="box")
+    grasps = np.repeat(palms_on_box(hands, -0.001), 16, axis=0)
+    used = {}
+    for kept in (False, True):
+        release_graph_memory("cuda")
+        before = graph_memory("cuda")
+        lt = LiftTest(box, hands, len(grasps), replace(CFG, lift=replace(CFG.lift, kept_scratch=kept)), device="cuda")
+        lt.run(grasps, steps=3)
+        assert lt._graphs.get(CFG.lift.substeps) is not None
+        used[kept] = graph_memory("cuda") - before
+        del lt
+    assert used[False] > 0.5e6 * 6 * len(grasps), used  # the collision context alone is ~0.5 MB a world on this box
+    assert used[True] < 0.25 * used[False], used
 
 
 @pytest.mark.parametrize("screen", [8, 6])
