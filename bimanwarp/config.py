@@ -375,6 +375,11 @@ class LiftProtocol:
     #: Off, MuJoCo-Warp allocates them at every collision pass and every solve. On CUDA, the control step's graph then
     #: owns about 1 MB per world of them. The same results, bit for bit. Not part of the dataset config hash.
     kept_scratch: bool = True
+    #: A run's unused worlds (a partly filled chunk; the screen's companion past its re-runs) simulate the last grasp
+    #: with both hands raised 100 m (validate.PARKED_HANDS_OFFSET), out of the object's reach: no contact with the
+    #: object, fewer constraint rows. Off: plain copies of the last world, as before. Their results are ignored either way, so the
+    #: verdicts are the same. Not part of the dataset config hash.
+    park_unused: bool = True
     #: m, detection distance of a pair beyond touching (half on each shape), for a collision pass that serves several
     #: substeps (as every geom's gap with contacts="mujoco": such a contact's row stays inactive until it touches;
     #: unused by MuJoCo-Warp's every-substep detection, K = 1)
@@ -653,7 +658,7 @@ HASH_NEUTRAL = {
 def unused_fields(cfg) -> set[str]:
     """The fields of ``cfg`` that its other settings leave unread (a LiftProtocol's ``contact_gap`` under MuJoCo-Warp's
     detection every substep; the screen's margin and capacity without a screen), and ``state_sync``, ``deterministic``,
-    ``hessian``, ``early_convergence`` and ``kept_scratch``, which change how the substeps run, not what they simulate: :func:`hashed_config` leaves them out, so that two configurations
+    ``hessian``, ``early_convergence``, ``kept_scratch`` and ``park_unused``, which change how the substeps run, not what they simulate: :func:`hashed_config` leaves them out, so that two configurations
     that run the same validator hash the same."""
     if not isinstance(cfg, LiftProtocol):
         return set()
@@ -662,7 +667,7 @@ def unused_fields(cfg) -> set[str]:
         out.add("contact_gap")
     if cfg.screen_substeps == 0:
         out.update(("screen_margin", "screen_capacity"))
-    out.update(("state_sync", "deterministic", "hessian", "early_convergence", "kept_scratch"))  # how the substeps run, not what they simulate: the same physics to float32 round-off, as on another device
+    out.update(("state_sync", "deterministic", "hessian", "early_convergence", "kept_scratch", "park_unused"))  # how the substeps run, not what they simulate: the same physics to float32 round-off, as on another device
     return out
 
 

@@ -871,6 +871,13 @@ def fast_mujoco_warp_host_index() -> int:
     return n
 
 
+#: m: the unused worlds of a lift test (a partly filled chunk, the screen's companion past its re-runs) simulate the last
+#: grasp with both hands raised by this much: the object, falling from the origin for the test's 2 s (under 20 m; 40 m
+#: under the strict protocol's force), never reaches them, so those worlds have no contact with the object and fewer
+#: constraint rows (the hands' joint limits and their own links' contacts are left)
+PARKED_HANDS_OFFSET = 100.0
+
+
 class LiftTest:
     """The paper's lift test for up to ``n_grasps`` grasps of one object: one Newton model of
     ``6 n_grasps`` worlds and its MuJoCo-Warp solver, built once and reused by :meth:`run`.
@@ -981,6 +988,7 @@ class LiftTest:
         self._graphs = {}  # substeps -> the captured CUDA graph of one control step
         self._use_graph = True
         self._companion = None  # the smaller model of the screen's re-runs (companion())
+        self.park_unused = bool(lift.park_unused)  # LiftProtocol.park_unused: a run's unused worlds with their hands parked away
 
     @contextmanager
     def hessian_tiling(self):
@@ -1094,7 +1102,9 @@ class LiftTest:
     # -- running
     def _world_setup(self, pose: np.ndarray, targets: np.ndarray | None, worlds_b: np.ndarray):
         """Per-world joint frames, initial joint coordinates and PD targets (numpy -> device); world w runs grasp
-        ``worlds_b[w]`` (the worlds past them copy the last one; their results are ignored)."""
+        ``worlds_b[w]``. The worlds past them copy the last one with both hands raised by :data:`PARKED_HANDS_OFFSET`
+        (``park_unused``): no contact with the object, so fewer constraint rows and less solver work; their results
+        are ignored."""
         m, W = self.model, len(worlds_b)
         Jt, Ct = self.template_joints, self.template_coords
         Xp = m.joint_X_p.numpy().reshape(self.n_worlds, Jt, 7)
@@ -1113,8 +1123,11 @@ class LiftTest:
                 cols = self.hand_joint_coords[h]
                 q0[:W, cols] = p[worlds_b, h, 9:]
                 self._targets[:W, cols] = tgt[worlds_b, h]
-            if W < self.n_worlds:  # unused worlds: copies of the last one (results ignored)
+            if W < self.n_worlds:  # unused worlds: the last one's grasp, both hands parked away from the object (results ignored)
                 Xp[W:], q0[W:], self._targets[W:] = Xp[W - 1], q0[W - 1], self._targets[W - 1]
+                if self.park_unused:
+                    for h in range(2):
+                        Xp[W:, self.root_joints[h], 2] += PARKED_HANDS_OFFSET
         m.joint_X_p.assign(Xp.reshape(-1, 7))
         m.joint_q.assign(q0.ravel())
         m.joint_qd.zero_()

@@ -522,6 +522,26 @@ def test_kept_scratch_keeps_the_motion_bit_for_bit_and_stops_allocating_every_st
     assert off_bytes > 0.5e6 * lift_box.n_worlds * (steps + 2)
 
 
+def test_park_unused_keeps_the_used_worlds_bit_for_bit_and_empties_the_rest(box, hand_pair, box_grasps, lift_box):
+    """LiftProtocol.park_unused (on by default, the fixture): a run that fills only some worlds (the screen's companion, a
+    partly filled chunk) raises the hands of the rest away from the object. The used worlds' results are the same bits
+    as with plain copies of the last world, and the parked ones end with fewer constraint rows (no contact with the
+    object; the copies keep the squeeze's)."""
+    steps, used = 3, 4  # the first grasp's six trials less two: worlds 4..11 unused
+    mask = np.zeros((2, 6), bool)
+    mask.ravel()[:used] = True
+    copies = LiftTest(box, hand_pair, 2, replace(CFG, lift=replace(CFG.lift, park_unused=False)), device="cpu")
+    assert lift_box.park_unused and not copies.park_unused
+    a, b = lift_box.run(box_grasps, steps=steps, trials=mask), copies.run(box_grasps, steps=steps, trials=mask)
+    for k in ("final_q", "displacement", "rotation"):
+        np.testing.assert_array_equal(a[k], b[k])
+    assert np.isnan(a["displacement"][~mask]).all() and not np.isnan(a["displacement"][mask]).any()
+    rows_parked, rows_copies = lift_box.solver.mjw_data.nefc.numpy(), copies.solver.mjw_data.nefc.numpy()
+    # left: the hands' joint limits and their own links' contacts; gone: every contact with the object
+    assert (rows_parked[used:] < rows_copies[used:]).all(), (rows_parked, rows_copies)
+    np.testing.assert_array_equal(rows_parked[:used], rows_copies[:used])
+
+
 def test_kept_scratch_stays_off_on_an_unchecked_mujoco_warp(box, hand_pair, monkeypatch):
     """On a MuJoCo-Warp release whose contexts it was not checked against, every call allocates its own (as MuJoCo-Warp does)."""
     import mujoco_warp
