@@ -361,9 +361,10 @@ class LiftProtocol:
     #: How MuJoCo-Warp's Newton solver factors each world's Hessian (one of ``HESSIAN_MODES``): the lift test's 50
     #: degrees of freedom (44 hand joints, the object's 6) are just past MuJoCo-Warp's one-tile limit (48), so by its own
     #: choice ("mujoco_warp") it factors them blocked, in 16 x 16 tiles of a 64-wide matrix; "one_tile" factors them as
-    #: one 52-wide tile; "auto" = "one_tile" on the CPU (1.07-1.10x the lift test's speed there, the same verdicts on 96 demo
-    #: grasps: docs/experiments_cpu/one_tile/), "mujoco_warp" on CUDA (not yet timed there: ``bench_validate.py --variant
-    #: hessian=one_tile``). The same physics to float32 round-off; not part of the dataset config hash.
+    #: one 52-wide tile; "auto" = "one_tile" on every device: 1.07-1.10x the lift test's speed on the CPU, the same
+    #: verdicts on 96 demo grasps (docs/experiments_cpu/one_tile/); on an H100 236.2 against 224.7 grasps/s at 1k (the
+    #: same 1,000 verdicts) and 323.7 against 308.1 at 8k (docs/experiments_gpu/2026-12-24c_h100/). The same physics to
+    #: float32 round-off; not part of the dataset config hash.
     hessian: str = "auto"
     #: MuJoCo-Warp's Newton solver rebuilds and factors each world's Hessian at the end of every iteration and only then
     #: tests convergence, so a world that converges in its first iteration (most of them here) pays for a Hessian it never

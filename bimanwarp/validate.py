@@ -820,8 +820,8 @@ ONE_TILE_NV_MAX = 64
 def _one_tile_max(mode: str, nv: int, device) -> int | None:
     """MuJoCo-Warp's ``H_ONE_TILE_MAX`` for a lift test of ``nv`` degrees of freedom per world under
     ``LiftProtocol.hessian`` (None: MuJoCo-Warp's own)."""
-    if mode == "auto":
-        mode = "mujoco_warp" if wp.get_device(device).is_cuda else "one_tile"
+    if mode == "auto":  # one tile on both: 1.06-1.10x on the CPU, 1.05x on an H100 at 1k and at 8k (2026-12-24)
+        mode = "one_tile"
     if mode == "mujoco_warp":
         return None
     if nv > ONE_TILE_NV_MAX:

@@ -12,8 +12,8 @@
 #           instead of calls 3-5 when only #4's timing is wanted: setup, kernel cache, bench_validate.py at VB1 / VB2 grasps
 #           (VV1 / VV2 variants; 2026-12-24: the screen); a short session's whole GPU work in one call after calls 1 and 2
 #   call v2 no carry (right after call v, on its machine)                  tools/device_session.sh callv2
-#           bench_validate.py at VB3 grasps (default 16,000) with VV3's variants (default: base, the screen at 8 and at 6
-#           with a one-tile Hessian; OUT/v3), the rest of the call
+#           bench_validate.py at VB3 grasps (default 14,000) with VV3's variants (default: the screen at 6 with a one-tile
+#           Hessian, then base; OUT/v3), the rest of the call
 #           (GPU_TESTS=S: tests/gpu first, at most S s, OUT/gt)
 #   call 3  carry [".whl2", ".devstage/warp-clang.so.xz", ".devstage/cache", ".devstage/run"]
 #                                                                          tools/device_session.sh call3
@@ -63,17 +63,15 @@ case $step in
     bash "$0" setup
     [ -d .devstage/wcache ] && bash "$0" callwc
     export VS_GRASPS=${VS_GRASPS:-.devstage/run/demo_grasps_q4.npz}  # the H200's 1,024 --oversample 4 grasps, tiled
-    # defaults (the plan of #4's next GPU session, sixth session of 2026-12-24): 8,000 grasps, first the path known to work
-    # on CUDA (Newton's State every substep, MuJoCo-Warp's own convergence test after every Hessian rebuild; every other
-    # line is compared with it), then the default, the default without early_convergence, the screen at 8 with a one-tile
-    # Hessian, the one-tile Hessian alone; 1,000 grasps: the default, without early_convergence, one-tile, the screen at 8
-    # and at 6, determinism, one block dim, the default again (its own run-to-run spread)
-    env OUT=$O/v1 VSUB_BATCH=${VB1:-8000} T_BVAL=${T_V1:-400} VPROF=${VPROF:-0} \
-      VARIANTS="${VV1:-state_sync=substep,early_convergence=False;base;early_convergence=False;$S8;hessian=one_tile}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
-    BD=mjw.block_dim
-    l=$(left 570); [ "$l" -gt 60 ] && env OUT=$O/v2 VSUB_BATCH=${VB2:-1000} T_BVAL=$l VPROF=0 \
-      VARIANTS="${VV2:-base;early_convergence=False;hessian=one_tile;$S8;$S6;deterministic=True;$BD.update_gradient_cholesky_blocked=64;base}" \
-      tools/device_run.sh vsweep >> $O/session.txt 2>&1 ;;
+    # defaults (the plan of #4's next GPU session, seventh session of 2026-12-24): 8,000 grasps in one process (the bench
+    # now gives graph memory back between variants: gpu_free_gib_before_build tells whether that suffices), the screen at
+    # 6 with a one-tile Hessian first (495.4 grasps/s at 14k on an H100 before kept_scratch / park_unused; every other line
+    # is compared with it), then without kept_scratch, without park_unused, the default, the default without kept_scratch;
+    # then VB2 (default 16,000: out of memory before kept_scratch) with the screen at 6
+    env OUT=$O/v1 VSUB_BATCH=${VB1:-8000} T_BVAL=${T_V1:-330} VPROF=${VPROF:-0} \
+      VARIANTS="${VV1:-$S6;$S6,kept_scratch=False;$S6,park_unused=False;base;kept_scratch=False}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
+    l=$(left 570); [ "$l" -gt 60 ] && env OUT=$O/v2 VSUB_BATCH=${VB2:-16000} T_BVAL=$l VPROF=0 \
+      VARIANTS="${VV2:-$S6}" tools/device_run.sh vsweep >> $O/session.txt 2>&1 ;;
   callv2)
     # right after callv, on the machine it set up (no setup here): bench_validate.py at VB3 grasps with VV3's variants (OUT/v3)
     [ -d /root/site/warp ] || { echo "callv2: not the machine callv set up (a cold start): calls 1, 2 and callv first"; exit 3; }
@@ -82,7 +80,7 @@ case $step in
     export GPU_TEST_PATHS=${GPU_TEST_PATHS:-tests/gpu/test_validate_cuda.py}
     [ "${GPU_TESTS:-0}" -gt 0 ] && env OUT=$O/gt T_TESTS=$(cap 570 $GPU_TESTS) tools/device_run.sh tests >> $O/session.txt 2>&1
     export VS_GRASPS=${VS_GRASPS:-.devstage/run/demo_grasps_q4.npz}
-    l=$(left 570); [ "$l" -gt 60 ] && env OUT=$O/v3 VSUB_BATCH=${VB3:-16000} T_BVAL=$l VPROF=0 VARIANTS="${VV3:-base;$S8;$S6}" tools/device_run.sh vsweep >> $O/session.txt 2>&1 ;;
+    l=$(left 570); [ "$l" -gt 60 ] && env OUT=$O/v3 VSUB_BATCH=${VB3:-14000} T_BVAL=$l VPROF=0 VARIANTS="${VV3:-$S6;base}" tools/device_run.sh vsweep >> $O/session.txt 2>&1 ;;
   setup)
     # (call 3 and callv): unpack + install
     cp .whl2/*.whl /root/stage/

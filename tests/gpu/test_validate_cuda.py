@@ -1,6 +1,6 @@
 """The lift test on CUDA, both collision pipelines (MuJoCo-Warp's once per control step, the default, and every substep),
 the noslip solver, Newton's State synchronized every substep (``state_sync="substep"``), MuJoCo-Warp's determinism and
-the one-tile Hessian (``hessian="one_tile"``; "auto" is MuJoCo-Warp's blocked one on CUDA), the Newton solver's own
+MuJoCo-Warp's blocked Hessian (``hessian="mujoco_warp"``; "auto" is one tile on CUDA too), the Newton solver's own
 convergence test after every Hessian rebuild (``early_convergence=False``; on by default), MuJoCo-Warp's contexts
 allocated at every call (``kept_scratch=False``; on by default, kept), inside the captured CUDA graph (skipped without CUDA).
 
@@ -18,7 +18,7 @@ pytestmark = pytest.mark.skipif(wp.get_cuda_device_count() == 0, reason="needs a
 
 @pytest.mark.parametrize("over", [dict(), dict(collide_every=1), dict(contacts="newton", collide_every=16, contact_gap=0.002),
                                   dict(noslip_iterations=10), dict(state_sync="substep"), dict(deterministic=True),
-                                  dict(hessian="one_tile"), dict(early_convergence=False), dict(deterministic=True, early_convergence=False),
+                                  dict(hessian="mujoco_warp"), dict(early_convergence=False), dict(deterministic=True, early_convergence=False),
                                   dict(deterministic=True, kept_scratch=False)])
 def test_palm_squeeze_holds_and_far_hands_fail_under_the_graph(over):
     import trimesh
