@@ -50,13 +50,19 @@ def kernel_times(run: Callable[[], None], n: int) -> dict[str, float]:
     return dict(sorted(acc.items(), key=lambda kv: -kv[1]))
 
 
+def _warp_core(name: str):
+    """A function of Warp's native library by name, or None (another Warp)."""
+    runtime = getattr(getattr(getattr(wp, "_src", None), "context", None), "runtime", None)
+    return getattr(getattr(runtime, "core", None), name, None)
+
+
 def graph_memory(device: str) -> int | None:
-    """Bytes CUDA holds in ``device``'s graph memory pool: what captured graphs allocated inside themselves. CUDA keeps it
-    apart from Warp's pool, and keeps it after the graphs are gone until :func:`release_graph_memory`. None on the CPU,
-    or where this Warp has no binding for it."""
+    """Bytes of ``device``'s graph memory in use: what live captured graphs allocated inside themselves, in CUDA's graph
+    memory pool (apart from Warp's). What destroyed graphs leave reserved there is not counted; it stays out of other
+    allocations' reach until :func:`release_graph_memory`. None on the CPU, or where this Warp has no binding for it."""
     wp.init()
     dev = wp.get_device(device)
-    get = getattr(getattr(wp._src.context.runtime, "core", None), "wp_cuda_device_get_graph_mem_current", None)
+    get = _warp_core("wp_cuda_device_get_graph_mem_current")
     if not dev.is_cuda or get is None:
         return None
     return int(get(dev.ordinal))
@@ -74,6 +80,6 @@ def release_graph_memory(device: str) -> None:
 
     gc.collect()
     wp.synchronize_device(dev)
-    trim = getattr(getattr(wp._src.context.runtime, "core", None), "wp_cuda_device_graph_mem_trim", None)
+    trim = _warp_core("wp_cuda_device_graph_mem_trim")
     if trim is not None:
         trim(dev.ordinal)
