@@ -891,8 +891,8 @@ def _add_validation_args(p, workers: bool = True) -> None:
                         "slower): the same input gives the same bits every run (the CPU does anyway); README 'Validation in Newton'")
     p.add_argument("--hessian", choices=HESSIAN_MODES,
                    help="how MuJoCo-Warp factors each world's 50 x 50 solver Hessian: one_tile = as one tile, mujoco_warp = its own "
-                        "choice (blocked past 48), auto = one_tile on the CPU (1.07-1.10x faster there, the same verdicts), mujoco_warp on "
-                        "CUDA (default auto; the same physics to float32 round-off)")
+                        "choice (blocked past 48), auto = one_tile on every device (CPU 1.07-1.10x, H100 1.05x faster, the same verdicts; "
+                        "mujoco_warp past 64 degrees of freedom per world; default auto; the same physics to float32 round-off)")
     p.add_argument("--noslip", type=int, metavar="N",
                    help="N noslip sweeps per substep: contact friction re-solved without the soft model's creep (default 0, every "
                         "published figure; 10 holds many more grasps; README 'Friction creep')")

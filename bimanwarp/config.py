@@ -377,9 +377,10 @@ class LiftProtocol:
     #: owns about 1 MB per world of them. The same results, bit for bit. Not part of the dataset config hash.
     kept_scratch: bool = True
     #: A run's unused worlds (a partly filled chunk; the screen's companion past its re-runs) simulate the last grasp
-    #: with both hands raised 100 m (validate.PARKED_HANDS_OFFSET), out of the object's reach: no contact with the
-    #: object, fewer constraint rows. Off: plain copies of the last world, as before. Their results are ignored either way, so the
-    #: verdicts are the same. Not part of the dataset config hash.
+    #: with both hands raised 100 m (validate.PARKED_HANDS_OFFSET), without gravity or force: no contact with the
+    #: object, fewer constraint rows. Off: plain copies of the last world, as before. Their results are ignored either
+    #: way. The used worlds' verdicts are the same, unless the contact pool all worlds share overflowed: copies can fill
+    #: it and force a capacity re-run that parked worlds avoid. Not part of the dataset config hash.
     park_unused: bool = True
     #: m, detection distance of a pair beyond touching (half on each shape), for a collision pass that serves several
     #: substeps (as every geom's gap with contacts="mujoco": such a contact's row stays inactive until it touches;

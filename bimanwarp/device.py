@@ -70,15 +70,19 @@ def graph_memory(device: str) -> int | None:
 
 def release_graph_memory(device: str) -> None:
     """Give the graph memory of graphs no longer referenced back to ``device``. This collects Python's garbage (a graph
-    held in a reference cycle), waits for the device (Warp frees a destroyed graph's memory there), and trims CUDA's
-    graph memory pool. A no-op on the CPU."""
+    held in a reference cycle), waits for the device, lets CUDA's callback for each destroyed graph arrive (it runs on a
+    CUDA thread), waits again (Warp frees deferred allocations there), and trims CUDA's graph memory pool: the sequence
+    of Warp's own graph-memory test. A no-op on the CPU."""
     wp.init()
     dev = wp.get_device(device)
     if not dev.is_cuda:
         return
     import gc
+    import time
 
     gc.collect()
+    wp.synchronize_device(dev)
+    time.sleep(0.1)
     wp.synchronize_device(dev)
     trim = _warp_core("wp_cuda_device_graph_mem_trim")
     if trim is not None:

@@ -40,7 +40,7 @@ Solver choices (numbers in :class:`~bimanwarp.config.LiftProtocol`): 16 substeps
 step (dt = 1.04 ms; at 8, about MuJoCo's default 2 ms, marginal grasps slide off that hold at 16
 and 32: the verdicts converge at 16, not at 8), implicitfast integration, **elliptic** friction
 cones with ``impratio`` 10 and MuJoCo's default contact softness (solref 0.02 s, damping ratio 1), the Newton solver's
-50 x 50 Hessian factored as one tile on the CPU and blocked on CUDA (``LiftProtocol.hessian``). With pyramidal cones and
+50 x 50 Hessian factored as one tile (``LiftProtocol.hessian``). With pyramidal cones and
 impratio 1, MuJoCo's soft friction lets a box squeezed 1 mm between two fixed palms (mu = 3)
 creep 9 cm and turn 60 deg in 2 s, which rigid Coulomb friction (and PhysX, the paper's
 simulator) does not do. MuJoCo-Warp's own collision detection runs once per control step (``collide_every`` 0,
@@ -619,8 +619,9 @@ class _KeptScratch:
     With the hooks of :func:`install_kept_scratch_hook`, this test's Data gets the context built at its first call
     every time after. The context is the same one MuJoCo-Warp builds (``prepare_collision_context`` /
     ``create_solver_context``), and the arrays that call creates zeroed are zeroed again. Everything else in it is
-    ``wp.empty`` scratch, which MuJoCo-Warp writes before it reads. So the results are bit for bit the same
-    (tests/test_validate.py).
+    ``wp.empty`` scratch, whose old contents MuJoCo-Warp overwrites or never uses (tile loads of ``cone_weight`` read
+    rows past the written ones and discard them). So the results are bit for bit the same (tests/test_validate.py; on
+    CUDA, tests/gpu under MuJoCo-Warp's determinism).
 
     ``contexts`` counts the contexts built for this Data: two (one collision, one solver context) in a steady run."""
 
@@ -821,7 +822,7 @@ def _one_tile_max(mode: str, nv: int, device) -> int | None:
     """MuJoCo-Warp's ``H_ONE_TILE_MAX`` for a lift test of ``nv`` degrees of freedom per world under
     ``LiftProtocol.hessian`` (None: MuJoCo-Warp's own)."""
     if mode == "auto":  # one tile on both: 1.06-1.10x on the CPU, 1.05x on an H100 at 1k and at 8k (2026-12-24)
-        mode = "one_tile"
+        mode = "one_tile" if nv <= ONE_TILE_NV_MAX else "mujoco_warp"
     if mode == "mujoco_warp":
         return None
     if nv > ONE_TILE_NV_MAX:
@@ -872,9 +873,9 @@ def fast_mujoco_warp_host_index() -> int:
 
 
 #: m: the unused worlds of a lift test (a partly filled chunk, the screen's companion past its re-runs) simulate the last
-#: grasp with both hands raised by this much: the object, falling from the origin for the test's 2 s (under 20 m; 40 m
-#: under the strict protocol's force), never reaches them, so those worlds have no contact with the object and fewer
-#: constraint rows (the hands' joint limits and their own links' contacts are left)
+#: grasp with both hands raised by this much, and without gravity or external force: the object stays at the origin,
+#: out of their reach, so those worlds have no contact with the object and fewer constraint rows (the hands' joint
+#: limits and their own links' contacts are left)
 PARKED_HANDS_OFFSET = 100.0
 
 
@@ -1010,17 +1011,23 @@ class LiftTest:
             mjw_types.H_ONE_TILE_MAX = saved
 
     def _force_array(self, world_trial: np.ndarray) -> np.ndarray:
-        """(worlds x bodies, 6) external wrenches of the strict protocol: the object pushed along its world's trial direction."""
+        """(worlds x bodies, 6) external wrenches of the strict protocol: the object pushed along its world's trial direction
+        (a parked world, trial -1: none)."""
         f = np.zeros((self.n_worlds, self.template_bodies, 6), dtype=np.float32)
-        f[:, self.object_body, :3] = np.asarray(self.lift.directions, dtype=np.float64)[world_trial] * (self.force_per_kg * self.object_mass)
+        run = world_trial >= 0
+        f[run, self.object_body, :3] = np.asarray(self.lift.directions, dtype=np.float64)[world_trial[run]] * (self.force_per_kg * self.object_mass)
         return f.reshape(-1, 6)
 
     def _set_world_trials(self, world_trial: np.ndarray) -> None:
-        """Give every world its trial's gravity (and strict force direction) where the map changed."""
+        """Give every world its trial's gravity (and strict force direction) where the map changed; a parked world
+        (trial -1, ``park_unused``) gets neither."""
         if np.array_equal(world_trial, self._world_trial):
             return
         self._world_trial = world_trial.copy()
-        self.model.set_gravity(self._gravity[world_trial])
+        run = world_trial >= 0
+        g = np.zeros((len(world_trial), 3), dtype=np.float32)
+        g[run] = self._gravity[world_trial[run]]
+        self.model.set_gravity(g)
         self.solver.notify_model_changed(self.newton.ModelFlags.MODEL_PROPERTIES)
         if self._force is not None:
             self._force.assign(self._force_array(world_trial))
@@ -1233,8 +1240,11 @@ class LiftTest:
         lift = self.lift if substeps is None or substeps == self.lift.substeps else replace(self.lift, substeps=int(substeps))
         if not hasattr(self, "_targets"):
             self._targets = m.joint_target_q.numpy().reshape(self.n_worlds, -1).copy()
-        world_trial = np.tile(np.arange(T), self.n_grasps)  # the worlds past the W keep their own trial's gravity
+        # the worlds past the W: parked (no gravity, no force, the hands raised: _world_setup), else their own trial's gravity
+        world_trial = np.tile(np.arange(T), self.n_grasps)
         world_trial[:W] = worlds_t
+        if self.park_unused and self.hands is not None:
+            world_trial[W:] = -1
         self._set_world_trials(world_trial)
         self._world_setup(pose, targets, worlds_b)
         steps = lift.steps if steps is None else int(steps)

@@ -540,6 +540,10 @@ def test_park_unused_keeps_the_used_worlds_bit_for_bit_and_empties_the_rest(box,
     # left: the hands' joint limits and their own links' contacts; gone: every contact with the object
     assert (rows_parked[used:] < rows_copies[used:]).all(), (rows_parked, rows_copies)
     np.testing.assert_array_equal(rows_parked[:used], rows_copies[:used])
+    # no gravity, no force, no hand in reach: a parked world's object has not moved; a copy's has (its trial's gravity)
+    obj = np.arange(lift_box.n_worlds) * lift_box.template_bodies + lift_box.object_body
+    assert np.abs(lift_box.state_0.body_q.numpy()[obj[used:], :3]).max() < 1e-6
+    assert np.abs(copies.state_0.body_q.numpy()[obj[used:], :3]).max() > 1e-5
 
 
 def test_kept_scratch_stays_off_on_an_unchecked_mujoco_warp(box, hand_pair, monkeypatch):

@@ -172,7 +172,7 @@ def main(argv=None) -> int:
             saved = {k: getattr(mjw_types, k) for k in consts}
             for k, v in consts.items():
                 setattr(mjw_types, k, v)
-            lift = None  # (a failed variant's models go here, before the next one's are built)
+            lift = lt = early = None  # (a failed variant's models go here, before the next one's are built)
             try:
                 vcfg = replace(cfg, lift=replace(cfg.lift, **over)) if over else cfg
                 if dover:
@@ -252,7 +252,7 @@ def main(argv=None) -> int:
                     if block_dims:  # as the models ran them (the screen's companion after the lift test's)
                         rec["block_dim"] = {k: [getattr(lt.solver.mjw_model.block_dim, k) for lt in (lift, lift._companion) if lt is not None] for k in block_dims}
                 print(json.dumps(rec, default=str), file=sys.stderr, flush=True)  # survives a time limit on a larger batch
-                del lift
+                del lift, lt, early, res, checker  # every reference to this variant's models (the companion's too) and graphs
             except Exception as e:  # one failing variant (e.g. a setting a new MuJoCo-Warp refuses) costs only its own line
                 if vi == 0:
                     raise  # the first variant is what the others are compared with

@@ -80,14 +80,16 @@ def test_kept_scratch_leaves_the_graph_a_fraction_of_the_memory():
     box = make_object(m.vertices, m.faces, name="box")
     grasps = np.repeat(palms_on_box(hands, -0.001), 16, axis=0)
     used = {}
+    release_graph_memory("cuda")
+    base = graph_memory("cuda")
     for kept in (False, True):
-        release_graph_memory("cuda")
-        before = graph_memory("cuda")
         lt = LiftTest(box, hands, len(grasps), replace(CFG, lift=replace(CFG.lift, kept_scratch=kept)), device="cuda")
         lt.run(grasps, steps=3)
         assert lt._graphs.get(CFG.lift.substeps) is not None
-        used[kept] = graph_memory("cuda") - before
+        used[kept] = graph_memory("cuda") - base
         del lt
+        release_graph_memory("cuda")
+        assert graph_memory("cuda") <= base + 2**20, (kept, graph_memory("cuda"), base)  # that graph's memory given back
     assert used[False] > 0.5e6 * 6 * len(grasps), used  # the collision context alone is ~0.5 MB a world on this box
     assert used[True] < 0.25 * used[False], used
 
