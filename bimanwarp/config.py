@@ -373,8 +373,9 @@ class LiftProtocol:
     #: motion, bit for bit on the CPU. Not part of the dataset config hash.
     early_convergence: bool = True
     #: MuJoCo-Warp's collision and solver contexts for this test's Data built once and kept (validate._KeptScratch).
-    #: Off, MuJoCo-Warp allocates them at every collision pass and every solve. On CUDA, the control step's graph then
-    #: owns about 1 MB per world of them. The same results, bit for bit. Not part of the dataset config hash.
+    #: Off, MuJoCo-Warp allocates them at every collision pass and every solve: 1.05 MB per world and control step on
+    #: the demo basin (measured on the CPU), which on CUDA the control step's captured graph owns. The same results, bit
+    #: for bit. Not part of the dataset config hash.
     kept_scratch: bool = True
     #: A run's unused worlds (a partly filled chunk; the screen's companion past its re-runs) simulate the last grasp
     #: with both hands raised 100 m (validate.PARKED_HANDS_OFFSET), without gravity or force: no contact with the
