@@ -824,7 +824,7 @@ def test_bench_validate_tool_runs_on_cpu(tmp_path, hand_pair, box):
     tool = Path(__file__).resolve().parents[1] / "tools" / "bench_validate.py"
     out = subprocess.run([sys.executable, str(tool), "--device", "cpu", "--grasps", str(f), "--batch", "1", "--steps", "4",
                           "--variant", "base", "--variant", "substeps=4,DecompositionConfig.threshold=0.1,contacts=newton,hessian=mujoco_warp",
-                          "--variant", "mjw.H_ONE_TILE_MAX=52,mjw.block_dim.update_gradient_cholesky=64,screen_substeps=8",
+                          "--variant", "mjw.H_ONE_TILE_MAX=52,mjw.block_dim.update_gradient_cholesky=64,screen_substeps=8,validate.skip_penetrating=True",
                           "--variant", "solver=bogus"],
                          capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
@@ -849,12 +849,16 @@ def test_bench_validate_tool_runs_on_cpu(tmp_path, hand_pair, box):
     assert c["block_dim"] == {"update_gradient_cholesky": [64, 64]}  # a BlockDim field on the model and its companion
     assert "mujoco_warp_constants" not in a and c["screen_reruns"] == 0 and c["companion_worlds"] == 6 and c["agree_success"] == 1.0
     assert c["screen_rerun_s"] == 0.0  # nothing re-run: no companion time
+    assert c["validate_args"] == {"skip_penetrating": True} and c["not_simulated"] == 0  # the squeeze passes the check
     bad = subprocess.run([sys.executable, str(tool), "--device", "cpu", "--grasps", str(f), "--variant", "threshold=0.1"],
                          capture_output=True, text=True, timeout=300)
     assert bad.returncode != 0 and "DecompositionConfig.threshold" in bad.stderr  # two classes' field: named which
     bad = subprocess.run([sys.executable, str(tool), "--device", "cpu", "--grasps", str(f), "--variant", "mjw.block_dim.bogus=64"],
                          capture_output=True, text=True, timeout=300)
     assert bad.returncode != 0 and "BlockDim field" in bad.stderr
+    bad = subprocess.run([sys.executable, str(tool), "--device", "cpu", "--grasps", str(f), "--variant", "validate.workers=2"],
+                         capture_output=True, text=True, timeout=300)
+    assert bad.returncode != 0 and "validate.NAME=True|False" in bad.stderr
     # --chunk: one model of 2 grasps reused for a batch of 3 (two chunks); the world-steps count all 3 grasps' worlds
     out = subprocess.run([sys.executable, str(tool), "--device", "cpu", "--grasps", str(f), "--batch", "3", "--chunk", "2",
                           "--steps", "2"], capture_output=True, text=True, timeout=600)

@@ -40,6 +40,8 @@ MJW_CONSTANTS = ("H_ONE_TILE_MAX",)
 #: ``update_gradient_cholesky_blocked`` 32, ``update_gradient_JTDAJ_sparse`` 128, ``linesearch_iterative`` 32), set on the
 #: variant's built models (the lift test's and the screen's companion) before the first step captures their graphs
 BLOCK_DIM_PREFIX = "block_dim."
+#: the keyword arguments of bimanwarp.validate.validate a variant may set (``validate.NAME=True|False``)
+VALIDATE_ARGS = ("skip_penetrating",)
 
 
 def _block_dims() -> set[str]:
@@ -56,16 +58,23 @@ def split_mjw(mjw: dict) -> tuple[dict, dict]:
     return consts, {k[len(BLOCK_DIM_PREFIX):]: v for k, v in mjw.items() if k.startswith(BLOCK_DIM_PREFIX)}
 
 
-def parse_variant(text: str) -> tuple[dict, dict, dict]:
+def parse_variant(text: str) -> tuple[dict, dict, dict, dict]:
     """``"solver=cg,DecompositionConfig.threshold=0.1"`` -> (LiftProtocol overrides ``{"solver": "cg"}``,
-    DecompositionConfig overrides ``{"threshold": 0.1}``, MuJoCo-Warp constants ``{}``); ``"base"`` -> empty dicts;
-    ``mjw.H_ONE_TILE_MAX=52`` sets that :data:`MJW_CONSTANTS` entry while the variant's model is built and run,
-    ``mjw.block_dim.linesearch_iterative=64`` that field of the built models' ``block_dim``."""
+    DecompositionConfig overrides ``{"threshold": 0.1}``, MuJoCo-Warp constants ``{}``, validate() arguments ``{}``);
+    ``"base"`` -> empty dicts; ``mjw.H_ONE_TILE_MAX=52`` sets that :data:`MJW_CONSTANTS` entry while the variant's model
+    is built and run, ``mjw.block_dim.linesearch_iterative=64`` that field of the built models' ``block_dim``;
+    ``validate.skip_penetrating=True`` passes that argument to :func:`bimanwarp.validate.validate` (the grasps that fail
+    the penetration check not simulated: the same verdicts, no motion reported for them)."""
     from bimanwarp.config import DecompositionConfig, LiftProtocol, parse_overrides
 
-    mjw, rest = {}, []
+    mjw, vkw, rest = {}, {}, []
     for item in ([] if text.strip() == "base" else text.split(",")):
-        if item.strip().startswith("mjw."):
+        if item.strip().startswith("validate."):
+            k, _, v = item.strip()[len("validate."):].partition("=")
+            if k not in VALIDATE_ARGS or v.strip() not in ("True", "False"):
+                raise SystemExit(f"--variant: validate.NAME=True|False with NAME one of {', '.join(VALIDATE_ARGS)}, got {item!r}")
+            vkw[k] = v.strip() == "True"
+        elif item.strip().startswith("mjw."):
             k, _, v = item.strip()[4:].partition("=")
             if not v.strip().isdigit() or not (k in MJW_CONSTANTS or (k.startswith(BLOCK_DIM_PREFIX) and k[len(BLOCK_DIM_PREFIX):] in _block_dims())):
                 raise SystemExit(f"--variant: mjw.NAME=INT with NAME one of {', '.join(MJW_CONSTANTS)} or {BLOCK_DIM_PREFIX}FIELD "
@@ -74,7 +83,7 @@ def parse_variant(text: str) -> tuple[dict, dict, dict]:
         else:
             rest.append(item)
     try:
-        return (*parse_overrides(",".join(rest) or "base", LiftProtocol, DecompositionConfig), mjw)
+        return (*parse_overrides(",".join(rest) or "base", LiftProtocol, DecompositionConfig), mjw, vkw)
     except ValueError as e:
         raise SystemExit(f"--variant: {e}") from None
 
@@ -167,7 +176,7 @@ def main(argv=None) -> int:
     results, first = [], {}
     for B in batches:
         pose = np.resize(base, (B, base.shape[1])).astype(np.float32)
-        for vi, (over, dover, mjw) in enumerate(variants):
+        for vi, (over, dover, mjw, vkw) in enumerate(variants):
             consts, block_dims = split_mjw(mjw)
             saved = {k: getattr(mjw_types, k) for k in consts}
             for k, v in consts.items():
@@ -209,7 +218,7 @@ def main(argv=None) -> int:
                 for e in early:  # LiftProtocol.early_convergence: the Hessian rebuilds skipped, counted from here
                     e.skipped.zero_()
                 t0 = time.perf_counter()
-                res = validate(obj, pose, hands, vcfg, lift_test=lift)
+                res = validate(obj, pose, hands, vcfg, lift_test=lift, **vkw)
                 wp.synchronize_device(device)
                 total_s = time.perf_counter() - t0
                 sim_s = res.meta["sim_seconds"]
@@ -247,6 +256,8 @@ def main(argv=None) -> int:
                 results.append(rec)
                 # the Hessian's padded width: 64 = MuJoCo-Warp's blocked Cholesky, 52 = one tile (LiftProtocol.hessian)
                 rec["nv_pad"] = int(lift.solver.mjw_model.nv_pad)
+                if vkw:  # validate()'s arguments (validate.NAME=...): with skip_penetrating, meta's count of grasps not simulated
+                    rec.update(validate_args=vkw, not_simulated=res.meta.get("not_simulated", 0))
                 if mjw:
                     rec["mujoco_warp_constants"] = mjw
                     if block_dims:  # as the models ran them (the screen's companion after the lift test's)

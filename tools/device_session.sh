@@ -66,10 +66,11 @@ case $step in
     # defaults (the plan of #4's next GPU session, seventh session of 2026-12-24): 8,000 grasps in one process (the bench
     # now gives graph memory back between variants: gpu_free_gib_before_build tells whether that suffices), the screen at
     # 6 with a one-tile Hessian first (495.4 grasps/s at 14k on an H100 before kept_scratch / park_unused; every other line
-    # is compared with it), then without kept_scratch, without park_unused, the default, the default without kept_scratch;
+    # is compared with it), then without park_unused, with the penetrating grasps not simulated (validate's
+    # skip_penetrating: their worlds parked), the default, the default without kept_scratch;
     # then VB2 (default 16,000: out of memory before kept_scratch) with the screen at 6
-    env OUT=$O/v1 VSUB_BATCH=${VB1:-8000} T_BVAL=${T_V1:-330} VPROF=${VPROF:-0} \
-      VARIANTS="${VV1:-$S6;$S6,kept_scratch=False;$S6,park_unused=False;base;kept_scratch=False}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
+    env OUT=$O/v1 VSUB_BATCH=${VB1:-8000} T_BVAL=${T_V1:-360} VPROF=${VPROF:-0} \
+      VARIANTS="${VV1:-$S6;$S6,park_unused=False;$S6,validate.skip_penetrating=True;base;kept_scratch=False}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
     l=$(left 570); [ "$l" -gt 60 ] && env OUT=$O/v2 VSUB_BATCH=${VB2:-16000} T_BVAL=$l VPROF=0 \
       VARIANTS="${VV2:-$S6}" tools/device_run.sh vsweep >> $O/session.txt 2>&1 ;;
   callv2)
