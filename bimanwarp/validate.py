@@ -1297,7 +1297,12 @@ class LiftTest:
                 except Exception as e:  # run without a graph rather than fail
                     import warnings
 
-                    warnings.warn(f"CUDA graph capture failed ({e}); stepping the lift test without a graph", stacklevel=2)
+                    hint = ""
+                    if self.lift.deterministic:  # seen on an H100 at 6,000 worlds (2026-12-24): a 7.5 GB sort workspace
+                        hint = (f" LiftProtocol.deterministic at {self.n_worlds} worlds: under capture, Warp's deterministic mode "
+                                "sizes its buffers for the worst case; a smaller LiftProtocol.max_worlds (fewer grasps per model) "
+                                "or deterministic=False keeps the graph")
+                    warnings.warn(f"CUDA graph capture failed ({e}); stepping the lift test without a graph, much slower.{hint}", stacklevel=2)
                     self.state_0, self.state_1 = s0, s1
                     use_graph = self._use_graph = False
                     self._simulate_control_step(lift)
