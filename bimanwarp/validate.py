@@ -620,8 +620,8 @@ class _KeptScratch:
     every time after. The context is the same one MuJoCo-Warp builds (``prepare_collision_context`` /
     ``create_solver_context``), and the arrays that call creates zeroed are zeroed again. Everything else in it is
     ``wp.empty`` scratch, whose old contents MuJoCo-Warp overwrites or never uses (tile loads of ``cone_weight`` read
-    rows past the written ones and discard them). So the results are bit for bit the same (tests/test_validate.py; on
-    CUDA, tests/gpu under MuJoCo-Warp's determinism).
+    rows past the written ones and discard them). So the results are bit for bit the same, also with every float of the
+    kept contexts set to NaN before a run (tests/test_validate.py; on CUDA, tests/gpu under MuJoCo-Warp's determinism).
 
     ``contexts`` counts the contexts built for this Data: two (one collision, one solver context) in a steady run."""
 

@@ -501,13 +501,28 @@ def _bytes_allocated(fn):
 def test_kept_scratch_keeps_the_motion_bit_for_bit_and_stops_allocating_every_step(box, hand_pair, box_grasps, lift_box):
     """LiftProtocol.kept_scratch (on by default, the fixture): MuJoCo-Warp's collision and solver contexts are built once
     for the test's Data. The same bits as a context allocated at every call, in every trial of both hand-built grasps,
-    with one twentieth of the scratch allocated per control step. (On CUDA a control step's graph owns whatever is
-    allocated inside it, so this is that graph's memory.)"""
+    even with every float of the kept contexts set to NaN first, and one twentieth of the scratch allocated per control
+    step. (On CUDA a control step's graph owns whatever is allocated inside it, so this is that graph's memory.)"""
+    import dataclasses
+
+    import warp as wp
+
     steps = 4
     off = LiftTest(box, hand_pair, 2, replace(CFG, lift=replace(CFG.lift, kept_scratch=False)), device="cpu")
     assert off._kept is None and lift_box._kept is not None
     lift_box.run(box_grasps, steps=1)  # the kept contexts exist from here
     built = lift_box._kept.contexts
+    # every float array of the kept contexts filled with NaN: a value MuJoCo-Warp read from an earlier call's scratch
+    # would show (a fresh allocation can hand back the bytes just freed, so equal results alone would not tell)
+    kept = [lift_box._kept.collision, *lift_box._kept.solver.values()]
+    poisoned = 0
+    for ctx in kept:
+        for f in dataclasses.fields(ctx):
+            arr = getattr(ctx, f.name)
+            if isinstance(arr, wp.array) and arr.size and arr.numpy().dtype.kind == "f":
+                arr.assign(np.full(arr.numpy().shape, np.nan, dtype=arr.numpy().dtype))
+                poisoned += 1
+    assert poisoned >= 20  # the collision context's EPA / multi-CCD buffers and the solver's vectors and Hessian
     # the same two calls on both: a run, then one at the screen's coarser substeps (the same Data, so the same contexts)
     on_bytes, a = _bytes_allocated(lambda: (lift_box.run(box_grasps, steps=steps), lift_box.run(box_grasps, steps=2, substeps=4)))
     off.run(box_grasps, steps=1)
