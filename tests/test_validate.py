@@ -855,6 +855,7 @@ def test_bench_validate_tool_runs_on_cpu(tmp_path, hand_pair, box):
     # LiftProtocol.early_convergence (on in both): most Newton iterations end without a Hessian rebuild
     assert 0.25 < a["hessian_rebuilds_skipped_per_world_substep"] <= 1.0
     assert a["world_steps_per_s"] > 0 and 0.0 <= b["agree_trials"] <= 1.0 and "agree_success" not in a
+    assert b["trials_held_only_here"] + b["trials_held_only_first"] == round((1.0 - b["agree_trials"]) * 6)
     # the palm squeeze's load per world: MuJoCo-Warp one contact per palm/finger pair, Newton several per face pair
     assert 0 < a["contacts_per_world_end"] < b["contacts_per_world_end"] and a["constraint_rows_per_world_end"] > 0
     # a MuJoCo-Warp constant for one variant: nv 50 in one 52-wide Hessian tile instead of the blocked 64 (the others

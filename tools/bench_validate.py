@@ -251,6 +251,9 @@ def main(argv=None) -> int:
                 else:
                     rec["agree_success"] = float(np.mean(res.success == first[B].success))
                     rec["agree_trials"] = float(np.mean(res.trial_held == first[B].trial_held))
+                    # the direction of any disagreement: trials held here only (a looser variant) / in the first only
+                    rec["trials_held_only_here"] = int(np.sum(res.trial_held & ~first[B].trial_held))
+                    rec["trials_held_only_first"] = int(np.sum(~res.trial_held & first[B].trial_held))
                 if args.profile > 0 and cuda:
                     rec["kernel_ms_per_control_step"] = kernel_profile(lift, args.profile)
                 results.append(rec)
