@@ -395,7 +395,9 @@ class LiftProtocol:
     #: rebuild with both doubled (validate.CAPACITY_OVERFLOW), never a silent verdict.
     nconmax: int = 128
     njmax: int = 320
-    #: Worlds per Newton model (= 6 x grasps per chunk); bigger batches run in chunks.
+    #: Worlds per Newton model (= 6 x grasps per chunk); bigger batches run in chunks. On CUDA the chunk is also kept
+    #: to what the device's free memory holds (validate.grasps_per_model), so that a smaller GPU runs more chunks
+    #: instead of running out of memory.
     max_worlds: int = 49152
 
     @property

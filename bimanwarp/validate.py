@@ -1511,6 +1511,28 @@ class _LiftCounts:
         self.capacity = max(self.capacity, other.capacity)
 
 
+#: bytes of GPU memory one lift-test world takes at its peak (its share of the model, MuJoCo-Warp's Data and scratch and
+#: the captured graph): on an H100 (2026-12-24, before kept_scratch) 84,000 worlds and the screen's 7,560 ran in its
+#: 79 GiB, so at most 0.93 MB each, and 96,000 + 5,760 did not, so more than 0.83 MB
+CUDA_BYTES_PER_WORLD = 0.93e6
+#: the share of a CUDA device's free memory that one validation plans its models to use
+CUDA_MEMORY_SHARE = 0.8
+
+
+def grasps_per_model(B: int, cfg: ValidationConfig, device, free_bytes: int | None = None) -> int:
+    """Grasps per lift-test model (:func:`validate`'s chunk) for ``B`` grasps: at most ``cfg.lift.max_worlds`` worlds and,
+    on CUDA, what :data:`CUDA_MEMORY_SHARE` of the device's free memory (``free_bytes``, default: the device's now) holds at
+    :data:`CUDA_BYTES_PER_WORLD`, the screen's companion included. At least one grasp."""
+    T = len(cfg.lift.directions)
+    n = min(max(int(B), 1), cfg.lift.max_worlds // T)
+    dev = wp.get_device(device)
+    if dev.is_cuda or free_bytes is not None:
+        free = dev.free_memory if free_bytes is None else int(free_bytes)
+        share = 1.0 + (cfg.lift.screen_capacity if cfg.lift.screen_substeps else 0.0)  # the companion's worlds too
+        n = min(n, int(CUDA_MEMORY_SHARE * free / (CUDA_BYTES_PER_WORLD * T * share)))
+    return max(1, n)
+
+
 def _lift_rows(obj, hands: HandPair, pose: np.ndarray, ok_pen: np.ndarray, cfg: ValidationConfig, lift_test: "LiftTest | None" = None,
                checker: "PenetrationChecker | None" = None, callback=None, parts=None) -> tuple[np.ndarray, np.ndarray, _LiftCounts]:
     """:func:`validate`'s lift test of every grasp of ``pose`` (chunks of ``max_worlds / 6``; the screen's re-runs and the
@@ -1522,7 +1544,7 @@ def _lift_rows(obj, hands: HandPair, pose: np.ndarray, ok_pen: np.ndarray, cfg: 
     checker = checker if checker is not None or cfg.lift.close_fingers <= 0 else PenetrationChecker(obj, hands, cfg.penetration)
     rot_limit = getattr(cfg.lift, "rotation_threshold", None)
     screen = cfg.lift.screen_substeps
-    chunk = lift_test.n_grasps if lift_test is not None else max(1, min(max(B, 1), cfg.lift.max_worlds // T))
+    chunk = lift_test.n_grasps if lift_test is not None else grasps_per_model(B, cfg, hands.device)
     n = _LiftCounts()
     for s in range(0, B, chunk):
         rows = slice(s, s + chunk)
@@ -1673,7 +1695,7 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
 
 __all__ = [
     "REASONS", "HandInertials", "LiftTest", "PenetrationChecker", "PenetrationDepths", "ValidationResult", "classify",
-    "closed_targets", "collision_point_positions", "collision_points", "contact_squeeze_targets", "convex_decomposition", "fast_mujoco_warp_host_index", "hand_inertials", "penetration_depths", "trial_directions",
+    "closed_targets", "collision_point_positions", "collision_points", "contact_squeeze_targets", "convex_decomposition", "fast_mujoco_warp_host_index", "grasps_per_model", "hand_inertials", "penetration_depths", "trial_directions",
     "trials_held", "validate",
 ]
 

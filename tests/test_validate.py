@@ -882,3 +882,19 @@ def test_bench_validate_tool_runs_on_cpu(tmp_path, hand_pair, box):
     (c,) = json.loads(out.stdout.strip().splitlines()[-1])["results"]
     assert (c["batch"], c["chunk"], c["worlds"]) == (3, 2, 12) and c["success_rate"] == a["success_rate"]
     assert c["world_steps_per_s"] == pytest.approx(3 * 6 * 2 * CFG.lift.substeps / c["sim_s"])
+
+
+def test_grasps_per_model_keeps_a_chunk_to_the_gpu_memory():
+    """validate's chunk: at most LiftProtocol.max_worlds / 6 grasps; given a CUDA device's free memory, no more than 80 %
+    of it at the H100's measured bytes per world (the screen's companion counted): a 24 GB card runs 8,192 grasps in
+    three chunks instead of running out of memory, an H100 keeps the max_worlds chunk."""
+    from bimanwarp.validate import CUDA_BYTES_PER_WORLD, grasps_per_model
+
+    cap = CFG.lift.max_worlds // 6
+    assert (grasps_per_model(10_000, CFG, "cpu"), grasps_per_model(5, CFG, "cpu"), grasps_per_model(0, CFG, "cpu")) == (cap, 5, 1)
+    small = grasps_per_model(8192, CFG, "cpu", free_bytes=24e9)
+    assert small == int(0.8 * 24e9 / (CUDA_BYTES_PER_WORLD * 6)) and -(-8192 // small) == 3
+    screen = replace(CFG, lift=replace(CFG.lift, screen_substeps=6, screen_capacity=0.09))
+    assert grasps_per_model(8192, screen, "cpu", free_bytes=24e9) == int(0.8 * 24e9 / (CUDA_BYTES_PER_WORLD * 6 * 1.09))
+    assert grasps_per_model(20_000, CFG, "cpu", free_bytes=78 * 2**30) == cap  # an H100's free memory: max_worlds decides
+    assert grasps_per_model(100, CFG, "cpu", free_bytes=0) == 1
