@@ -1535,7 +1535,7 @@ def grasps_per_model(B: int, cfg: ValidationConfig, device, free_bytes: int | No
 
 def _lift_rows(obj, hands: HandPair, pose: np.ndarray, ok_pen: np.ndarray, cfg: ValidationConfig, lift_test: "LiftTest | None" = None,
                checker: "PenetrationChecker | None" = None, callback=None, parts=None) -> tuple[np.ndarray, np.ndarray, _LiftCounts]:
-    """:func:`validate`'s lift test of every grasp of ``pose`` (chunks of ``max_worlds / 6``; the screen's re-runs and the
+    """:func:`validate`'s lift test of every grasp of ``pose`` (chunks of :func:`grasps_per_model`; the screen's re-runs and the
     capacity re-runs included). ``ok_pen`` (B,): the grasps that pass the penetration check (the others are never
     re-run by a screen). Returns the (B, 6) displacements and rotations and the counts of the run."""
     B = len(pose)
@@ -1620,7 +1620,8 @@ def _lift_in_processes(obj, hands: HandPair, pose: np.ndarray, ok_pen: np.ndarra
 
 def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig = DEFAULT_VALIDATION, device: str | None = None,
              lift_test: LiftTest | None = None, callback=None, skip_penetrating: bool = False, workers: int = 1) -> ValidationResult:
-    """Penetration check and lift test of every grasp (chunks of ``max_worlds / 6`` grasps).
+    """Penetration check and lift test of every grasp (chunks of :func:`grasps_per_model` grasps: ``max_worlds / 6``, on
+    CUDA fewer where the free memory holds fewer).
 
     ``cfg``: :data:`~bimanwarp.config.DEFAULT_VALIDATION` (the paper protocol) or
     :data:`~bimanwarp.config.STRICT_VALIDATION` (squeeze, settle, external force; success also
