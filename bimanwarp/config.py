@@ -383,6 +383,12 @@ class LiftProtocol:
     #: way. The used worlds' verdicts are the same, unless the contact pool all worlds share overflowed: copies can fill
     #: it and force a capacity re-run that parked worlds avoid. Not part of the dataset config hash.
     park_unused: bool = True
+    #: With a screen, over several chunks: each chunk's last companion pass (its trials re-run at the full substeps)
+    #: waits for the next chunk's first run, and on CUDA the two run side by side, each on a CUDA stream of its own
+    #: (validate.run_together): the companion, a small run bound by kernel launches rather than by its worlds, hides
+    #: behind the big one. The same results; off by default until timed on a GPU (``bench_validate.py --chunk N
+    #: --variant ...,overlap_companion=True``). Not part of the dataset config hash.
+    overlap_companion: bool = False
     #: m, detection distance of a pair beyond touching (half on each shape), for a collision pass that serves several
     #: substeps (as every geom's gap with contacts="mujoco": such a contact's row stays inactive until it touches;
     #: unused by MuJoCo-Warp's every-substep detection, K = 1)
@@ -663,7 +669,7 @@ HASH_NEUTRAL = {
 def unused_fields(cfg) -> set[str]:
     """The fields of ``cfg`` that its other settings leave unread (a LiftProtocol's ``contact_gap`` under MuJoCo-Warp's
     detection every substep; the screen's margin and capacity without a screen), and ``state_sync``, ``deterministic``,
-    ``hessian``, ``early_convergence``, ``kept_scratch`` and ``park_unused``, which change how the substeps run, not what they simulate: :func:`hashed_config` leaves them out, so that two configurations
+    ``hessian``, ``early_convergence``, ``kept_scratch``, ``park_unused`` and ``overlap_companion``, which change how the substeps run, not what they simulate: :func:`hashed_config` leaves them out, so that two configurations
     that run the same validator hash the same."""
     if not isinstance(cfg, LiftProtocol):
         return set()
@@ -672,7 +678,7 @@ def unused_fields(cfg) -> set[str]:
         out.add("contact_gap")
     if cfg.screen_substeps == 0:
         out.update(("screen_margin", "screen_capacity"))
-    out.update(("state_sync", "deterministic", "hessian", "early_convergence", "kept_scratch", "park_unused"))  # how the substeps run, not what they simulate: the same physics to float32 round-off, as on another device
+    out.update(("state_sync", "deterministic", "hessian", "early_convergence", "kept_scratch", "park_unused", "overlap_companion"))  # how the substeps run, not what they simulate: the same physics to float32 round-off, as on another device
     return out
 
 

@@ -990,6 +990,7 @@ class LiftTest:
         self._use_graph = True
         self._companion = None  # the smaller model of the screen's re-runs (companion())
         self.park_unused = bool(lift.park_unused)  # LiftProtocol.park_unused: a run's unused worlds with their hands parked away
+        self._stream = None  # the CUDA stream run_together launches this test's control steps on (made at its first use)
 
     @contextmanager
     def hessian_tiling(self):
@@ -1219,6 +1220,14 @@ class LiftTest:
             return self._run(grasps, targets, steps, record, settle_steps, trials, substeps)
 
     def _run(self, grasps, targets, steps, record, settle_steps, trials, substeps) -> dict:
+        run = self._run_stages(grasps, targets, steps, record, settle_steps, trials, substeps)
+        next(run)  # the worlds set up
+        next(run)  # the control steps run (on CUDA: launched)
+        return _last_stage(run)
+
+    def _run_stages(self, grasps, targets, steps, record, settle_steps, trials, substeps):
+        """:meth:`run` in three stages, a generator: the worlds' setup, up to its first ``yield``; the control steps,
+        up to the second; the results, returned. :func:`run_together` interleaves several tests' stages."""
         m, T = self.model, self.n_trials
         if self.hands is not None:
             pose = _pose_array(grasps, self.hands)
@@ -1271,6 +1280,7 @@ class LiftTest:
 
             traj = [snapshot()]
         start = self.state_0.body_q.numpy()[obj_idx]
+        yield
         t0 = time.perf_counter()
         # CUDA: one control step is captured once as a graph and replayed; no host sync in the loop (stepping through
         # SolverMuJoCo.step, state_sync "substep", needs an even number of substeps: the state buffers back in place).
@@ -1313,6 +1323,7 @@ class LiftTest:
                 self._simulate_control_step(lift)
             if record is not None:
                 traj.append(snapshot())
+        yield
         final = self.state_0.body_q.numpy()[obj_idx]
         wp.synchronize_device(self.device)
         seconds = time.perf_counter() - t0
@@ -1345,12 +1356,59 @@ class LiftTest:
         return out
 
 
+def _last_stage(run) -> dict:
+    """The result a :meth:`LiftTest._run_stages` generator returns from its last stage."""
+    try:
+        next(run)
+    except StopIteration as done:
+        return done.value
+    raise RuntimeError("internal: LiftTest._run_stages has more stages than run() drives")
+
+
+def run_together(runs: list) -> list[dict]:
+    """Several :meth:`LiftTest.run` calls, ``[(test, keyword arguments), ...]``, with the same results as one after
+    another. On CUDA, where every test has its control step captured as a graph already and none records motion or
+    pushes the strict protocol's force (both read the host mid-run), all the worlds are set up first, then each test's
+    control steps are launched on a CUDA stream of its own, and the GPU runs them side by side: a small run, bound by
+    kernel launches rather than by its worlds (the screen's companion), hides behind a big one. Each result's
+    ``seconds`` is then the wall time of them all, and ``side_by_side`` True. Elsewhere the runs go one after another."""
+    def concurrent(lt, kw) -> bool:
+        sub = kw.get("substeps") or lt.lift.substeps
+        return (wp.get_device(lt.device).is_cuda and lt._use_graph and lt._graphs.get(sub) is not None
+                and kw.get("record") is None and lt._force is None)
+
+    if len(runs) < 2 or not all(concurrent(lt, kw) for lt, kw in runs):
+        return [lt.run(**kw) for lt, kw in runs]
+    names = ("grasps", "targets", "steps", "record", "settle_steps", "trials", "substeps")
+    stages = []
+    for lt, kw in runs:
+        with lt.hessian_tiling():
+            st = lt._run_stages(*(kw.get(k) for k in names))
+            next(st)  # set up, on the device's stream
+        stages.append(st)
+    wp.synchronize_device(runs[0][0].device)
+    t0 = time.perf_counter()
+    for (lt, _), st in zip(runs, stages):
+        if getattr(lt, "_stream", None) is None:
+            lt._stream = wp.Stream(lt.device)
+        with lt.hessian_tiling(), wp.ScopedStream(lt._stream):
+            next(st)  # its control steps launched on its own stream (no host sync: graph launches only)
+    wp.synchronize_device(runs[0][0].device)
+    seconds = time.perf_counter() - t0
+    out = []
+    for lt, st in zip((lt for lt, _ in runs), stages):
+        with lt.hessian_tiling():
+            out.append(_last_stage(st))
+        out[-1].update(seconds=seconds, side_by_side=True)  # the wall time of them all, in each
+    return out
+
+
 #: :meth:`LiftTest.run`'s outputs with one row per grasp (what a re-run of some grasps replaces)
 _PER_GRASP_KEYS = ("displacement", "rotation", "final_q", "overflow", "solver_limit", "settle_displacement", "settle_rotation")
 
 
 def _run_with_capacity(lift_test: LiftTest, part, targets, rebuilds: int = 0, *, base_nconmax: int | None = None,
-                       trials: np.ndarray | None = None, **run_kw) -> tuple[dict, LiftTest, int]:
+                       trials: np.ndarray | None = None, first: dict | None = None, **run_kw) -> tuple[dict, LiftTest, int]:
     """``lift_test.run``, then the grasps whose worlds report dropped contacts or rows
     (:data:`CAPACITY_OVERFLOW`) run again -- only those, in a model of their own with nconmax and
     njmax doubled, at most :data:`MAX_CAPACITY_REBUILDS` doublings -- and their results replace
@@ -1359,10 +1417,11 @@ def _run_with_capacity(lift_test: LiftTest, part, targets, rebuilds: int = 0, *,
     returned for the next chunks (their grasps would overflow the same); else ``lift_test`` itself.
     The doublings count from ``base_nconmax`` (the protocol's; default ``lift_test``'s own), so a
     grown model kept over chunks does not grow past the bound either.
-    ``trials``: :meth:`LiftTest.run`'s mask (a re-run takes its grasps' rows of it).
+    ``trials``: :meth:`LiftTest.run`'s mask (a re-run takes its grasps' rows of it). ``first``: the result of that
+    first run, made already (:func:`run_together`).
     Returns (result, that LiftTest, ``rebuilds`` + the re-runs made); the result's ``"capacity"`` is
     the largest (nconmax, njmax) used and ``"reruns"`` the grasps re-run, where any were."""
-    r = lift_test.run(part, targets=targets, trials=trials, **run_kw)
+    r = first if first is not None else lift_test.run(part, targets=targets, trials=trials, **run_kw)
     lt, level, keep, record = lift_test.lift, lift_test, lift_test, run_kw.pop("record", None)
     bad = r["overflow"].any(axis=1)
     while bad.any():  # dropped contacts or rows: those grasps' verdicts would be wrong
@@ -1546,6 +1605,27 @@ def _lift_rows(obj, hands: HandPair, pose: np.ndarray, ok_pen: np.ndarray, cfg: 
     screen = cfg.lift.screen_substeps
     chunk = lift_test.n_grasps if lift_test is not None else grasps_per_model(B, cfg, hands.device)
     n = _LiftCounts()
+    nc = cfg.lift.nconmax
+
+    def merge(r, rf, mask):  # a companion pass's trials into the chunk's result
+        r["displacement"][mask], r["rotation"][mask] = rf["displacement"][mask], rf["rotation"][mask]
+
+    def finish(rows, r, runs, done):
+        for x in runs:
+            if "capacity" in x:
+                n.capacity = max(n.capacity, x["capacity"])
+                n.reruns += x["reruns"]
+            n.limited += int(x["solver_limit"].sum())
+            n.sim_seconds += x["seconds"]
+        n.rerun_seconds += sum(x["seconds"] for x in runs[1:])
+        disp[rows], rot[rows] = r["displacement"], r["rotation"]
+        if callback is not None:
+            callback(done, B)
+
+    # LiftProtocol.overlap_companion: a chunk's last companion pass waits for the next chunk's first run, and the two run
+    # side by side (run_together); the pass's seconds are then inside that run's
+    overlap = bool(screen) and cfg.lift.overlap_companion
+    pending = None  # (rows, r, runs, mask, part, targets, companion, its owner, done) of the chunk whose last pass waits
     for s in range(0, B, chunk):
         rows = slice(s, s + chunk)
         part = pose[rows]
@@ -1553,7 +1633,18 @@ def _lift_rows(obj, hands: HandPair, pose: np.ndarray, ok_pen: np.ndarray, cfg: 
             lift_test = LiftTest(obj, hands, len(part), cfg, device=hands.device, parts=parts)
         targets = closed_targets(checker, part, cfg.lift) if cfg.lift.close_fingers > 0 else None
         # with a screen, this first run is at screen_substeps; lift_test stays the chunk's model (its capacity rebuilds too)
-        r, lift_test, n.rebuilds = _run_with_capacity(lift_test, part, targets, n.rebuilds, base_nconmax=cfg.lift.nconmax, substeps=screen or None)
+        first = None
+        if pending is not None:
+            p_rows, p_r, p_runs, p_mask, p_part, p_targets, p_comp, p_owner, p_done = pending
+            first, p_first = run_together([(lift_test, dict(grasps=part, targets=targets, substeps=screen or None)),
+                                           (p_comp, dict(grasps=p_part, targets=p_targets, trials=p_mask))])
+            rf, p_owner._companion, n.rebuilds = _run_with_capacity(p_comp, p_part, p_targets, n.rebuilds, base_nconmax=nc, trials=p_mask, first=p_first)
+            if p_first.get("side_by_side"):  # its time is inside this chunk's run
+                rf["seconds"] -= p_first["seconds"]
+            merge(p_r, rf, p_mask)
+            finish(p_rows, p_r, p_runs + [rf], p_done)
+            pending = None
+        r, lift_test, n.rebuilds = _run_with_capacity(lift_test, part, targets, n.rebuilds, base_nconmax=nc, substeps=screen or None, first=first)
         runs = [r]
         if screen:
             m = cfg.lift.screen_margin
@@ -1566,19 +1657,14 @@ def _lift_rows(obj, hands: HandPair, pose: np.ndarray, ok_pen: np.ndarray, cfg: 
                 mask = np.zeros(again.shape, bool)
                 mask.flat[todo[: comp.n_worlds]] = True
                 todo = todo[comp.n_worlds :]
-                rf, lift_test._companion, n.rebuilds = _run_with_capacity(comp, part, targets, n.rebuilds, base_nconmax=cfg.lift.nconmax, trials=mask)
-                r["displacement"][mask], r["rotation"][mask] = rf["displacement"][mask], rf["rotation"][mask]
+                if overlap and not len(todo) and s + chunk < B:  # the last pass: beside the next chunk's first run
+                    pending = (rows, r, runs, mask, part, targets, comp, lift_test, min(B, s + chunk))
+                    break
+                rf, lift_test._companion, n.rebuilds = _run_with_capacity(comp, part, targets, n.rebuilds, base_nconmax=nc, trials=mask)
+                merge(r, rf, mask)
                 runs.append(rf)
-        for x in runs:
-            if "capacity" in x:
-                n.capacity = max(n.capacity, x["capacity"])
-                n.reruns += x["reruns"]
-            n.limited += int(x["solver_limit"].sum())
-            n.sim_seconds += x["seconds"]
-        n.rerun_seconds += sum(x["seconds"] for x in runs[1:])
-        disp[rows], rot[rows] = r["displacement"], r["rotation"]
-        if callback is not None:
-            callback(min(B, s + chunk), B)
+        if pending is None:
+            finish(rows, r, runs, min(B, s + chunk))
     return disp, rot, n
 
 
@@ -1696,7 +1782,7 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
 
 __all__ = [
     "REASONS", "HandInertials", "LiftTest", "PenetrationChecker", "PenetrationDepths", "ValidationResult", "classify",
-    "closed_targets", "collision_point_positions", "collision_points", "contact_squeeze_targets", "convex_decomposition", "fast_mujoco_warp_host_index", "grasps_per_model", "hand_inertials", "penetration_depths", "trial_directions",
+    "closed_targets", "collision_point_positions", "collision_points", "contact_squeeze_targets", "convex_decomposition", "fast_mujoco_warp_host_index", "grasps_per_model", "hand_inertials", "penetration_depths", "run_together", "trial_directions",
     "trials_held", "validate",
 ]
 

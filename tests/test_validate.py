@@ -695,6 +695,33 @@ def test_screen_reruns_only_what_it_flags_and_keeps_the_verdicts(box, hand_pair,
     np.testing.assert_allclose(t.displacement, box_result.displacement, rtol=1e-5, atol=1e-7)
 
 
+def test_overlap_companion_keeps_every_result_over_chunks(box, hand_pair, box_grasps, monkeypatch):
+    """LiftProtocol.overlap_companion: over two chunks, the first chunk's companion pass (the far hands' six trials at
+    16 substeps) waits for the second chunk's first run (on CUDA they run side by side; on the CPU one after the other).
+    Every trial's result is the same bits as without it, and the screen re-runs the same 12 trials."""
+    grasps = np.concatenate([box_grasps[::-1], box_grasps[::-1]])  # far, squeeze, far, squeeze: two chunks of two
+    base = replace(CFG.lift, screen_substeps=4, screen_capacity=0.5, duration=30 / CFG.lift.control_hz, max_worlds=12)
+    import bimanwarp.validate as V
+
+    together = []
+    run_together = V.run_together
+    monkeypatch.setattr(V, "run_together", lambda runs: together.append([lt.n_worlds for lt, _ in runs]) or run_together(runs))
+    out = {}
+    for overlap in (False, True):
+        cfg = replace(CFG, lift=replace(base, overlap_companion=overlap))
+        done = []
+        out[overlap] = validate(box, grasps, hand_pair, cfg, device="cpu", callback=lambda d, t: done.append((d, t)))
+        assert done == [(2, 4), (4, 4)]  # both chunks reported, in order
+        assert together == ([[12, 6]] if overlap else [])  # the second chunk's first run beside the first's companion
+    a, b = out[True], out[False]
+    np.testing.assert_array_equal(a.displacement, b.displacement)
+    np.testing.assert_array_equal(a.rotation, b.rotation)
+    np.testing.assert_array_equal(a.success, b.success)
+    assert a.meta["screen_reruns"] == b.meta["screen_reruns"] == 12
+    assert list(a.success) == [False, True, False, True]
+    assert 0 < a.meta["screen_rerun_seconds"] < a.meta["sim_seconds"]
+
+
 # ----------------------------------------------------------------------------- Newton's collision pipeline
 NEWTON_CONTACTS = replace(CFG, lift=replace(CFG.lift, contacts="newton", collide_every=CFG.lift.substeps, contact_gap=0.002))
 

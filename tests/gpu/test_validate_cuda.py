@@ -120,3 +120,36 @@ def test_screen_captures_both_substep_counts_and_keeps_the_verdicts(screen):
     assert lt._graphs.get(screen) is not None and lt._use_graph
     comp = lt.companion()  # the one those re-runs used (kept)
     assert comp._graphs.get(cfg.lift.substeps) is not None and comp._use_graph
+
+
+def test_overlap_companion_runs_side_by_side_and_keeps_the_verdicts(monkeypatch):
+    """LiftProtocol.overlap_companion on CUDA, three chunks: the second chunk's companion pass runs beside the third
+    chunk's first run, each on a CUDA stream of its own (run_together; the first pass captures the companion's graph,
+    so it runs one after the other), with the verdicts of the runs one after another."""
+    import trimesh
+
+    import bimanwarp.validate as V
+    from bimanwarp.config import DEFAULT_VALIDATION as CFG
+    from bimanwarp.hand import HandPair
+    from bimanwarp.objects import make_object
+    from tests.conftest import BOX, palms_on_box
+
+    hands = HandPair(device="cuda")
+    m = trimesh.creation.box(BOX)
+    box = make_object(m.vertices, m.faces, name="box")
+    grasps = np.concatenate([palms_on_box(hands, 0.05), palms_on_box(hands, -0.001)] * 3)  # far, squeeze: three chunks
+    base = replace(CFG.lift, screen_substeps=6, screen_capacity=0.5, duration=30 / CFG.lift.control_hz, max_worlds=12)
+    seen = []
+    run_together = V.run_together
+
+    def spy(runs):
+        out = run_together(runs)
+        seen.append([bool(o.get("side_by_side")) for o in out])
+        return out
+
+    monkeypatch.setattr(V, "run_together", spy)
+    r = {o: V.validate(box, grasps, hands, replace(CFG, lift=replace(base, overlap_companion=o)), device="cuda") for o in (False, True)}
+    assert seen == [[False, False], [True, True]], seen
+    np.testing.assert_array_equal(r[True].success, r[False].success)
+    assert list(r[True].success) == [False, True] * 3 and r[True].meta["screen_reruns"] == r[False].meta["screen_reruns"] == 18
+    np.testing.assert_allclose(r[True].displacement[1::2], r[False].displacement[1::2], atol=5e-4)  # the squeezes, to the GPU's order
