@@ -1559,6 +1559,7 @@ class _LiftCounts:
     limited: int = 0  # trials where a solve stopped at an iteration limit
     screened: int = 0  # trials the screen re-ran
     rerun_seconds: float = 0.0  # the screen's re-runs (the companion model, at the protocol's substeps); worker processes: summed
+    side_by_side: int = 0  # companion passes run beside the next chunk's first run (LiftProtocol.overlap_companion, CUDA)
 
     def add(self, other: "_LiftCounts") -> None:
         """Another part's counts (a worker process's): the sums, the largest capacity; ``sim_seconds`` left to the caller."""
@@ -1567,6 +1568,7 @@ class _LiftCounts:
         self.limited += other.limited
         self.screened += other.screened
         self.rerun_seconds += other.rerun_seconds
+        self.side_by_side += other.side_by_side
         self.capacity = max(self.capacity, other.capacity)
 
 
@@ -1638,9 +1640,10 @@ def _lift_rows(obj, hands: HandPair, pose: np.ndarray, ok_pen: np.ndarray, cfg: 
             p_rows, p_r, p_runs, p_mask, p_part, p_targets, p_comp, p_owner, p_done = pending
             first, p_first = run_together([(lift_test, dict(grasps=part, targets=targets, substeps=screen or None)),
                                            (p_comp, dict(grasps=p_part, targets=p_targets, trials=p_mask))])
+            shared = p_first["seconds"] if p_first.get("side_by_side") else 0.0  # inside this chunk's run's time
+            n.side_by_side += bool(p_first.get("side_by_side"))
             rf, p_owner._companion, n.rebuilds = _run_with_capacity(p_comp, p_part, p_targets, n.rebuilds, base_nconmax=nc, trials=p_mask, first=p_first)
-            if p_first.get("side_by_side"):  # its time is inside this chunk's run
-                rf["seconds"] -= p_first["seconds"]
+            rf["seconds"] -= shared  # (rf is p_first, its capacity re-runs' seconds added)
             merge(p_r, rf, p_mask)
             finish(p_rows, p_r, p_runs + [rf], p_done)
             pending = None
@@ -1653,7 +1656,8 @@ def _lift_rows(obj, hands: HandPair, pose: np.ndarray, ok_pen: np.ndarray, cfg: 
             n.screened += int(again.sum())
             todo = np.flatnonzero(again.ravel())
             while len(todo):  # at full substeps in the companion model, as many passes as it takes
-                comp = lift_test.companion(len(todo))
+                # (overlap: the companion at its full size, built once, so that its captured graph is kept over the chunks)
+                comp = lift_test.companion(None if overlap else len(todo))
                 mask = np.zeros(again.shape, bool)
                 mask.flat[todo[: comp.n_worlds]] = True
                 todo = todo[comp.n_worlds :]
@@ -1763,6 +1767,8 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
         meta.update(workers=workers)
     if screen:
         meta.update(screen_substeps=int(screen), screen_reruns=n.screened, screen_rerun_seconds=n.rerun_seconds)
+        if cfg.lift.overlap_companion:
+            meta.update(screen_side_by_side=n.side_by_side)
     if n.limited:  # trials where some substep's solve stopped at LiftProtocol.iterations / ls_iterations (SOLVER_LIMIT)
         meta.update(solver_limit_trials=n.limited)
     if n.rebuilds:

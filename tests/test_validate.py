@@ -720,6 +720,8 @@ def test_overlap_companion_keeps_every_result_over_chunks(box, hand_pair, box_gr
     assert a.meta["screen_reruns"] == b.meta["screen_reruns"] == 12
     assert list(a.success) == [False, True, False, True]
     assert 0 < a.meta["screen_rerun_seconds"] < a.meta["sim_seconds"]
+    # the CPU runs them one after the other (side by side needs CUDA streams), and says so
+    assert a.meta["screen_side_by_side"] == 0 and "screen_side_by_side" not in b.meta
 
 
 # ----------------------------------------------------------------------------- Newton's collision pipeline
