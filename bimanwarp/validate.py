@@ -580,6 +580,22 @@ class _ContactReuse:
                   outputs=[self.local0, self.local1, c.dist, c.pos], device=c.dist.device)
 
 
+def _mujoco_warp_release_in(releases: tuple[str, ...]) -> bool:
+    """Whether the installed MuJoCo-Warp's version starts with one of ``releases`` (the ones a hook was checked against)."""
+    import mujoco_warp
+
+    return str(getattr(mujoco_warp, "__version__", "")).startswith(releases)
+
+
+def _install_wrappers(flag: str, wrappers) -> None:
+    """Put each ``(module, name, wrapper)`` in place of ``module.name``: the wrapper marked with ``flag`` (how a hook
+    tells it is installed already) and ``__wrapped__`` (the function it wraps)."""
+    for module, name, wrapper in wrappers:
+        setattr(wrapper, flag, True)
+        wrapper.__wrapped__ = getattr(module, name)
+        setattr(module, name, wrapper)
+
+
 def install_contact_reuse_hook() -> bool:
     """Wrap MuJoCo-Warp's ``collision_driver.collision`` (looked up by ``forward.fwd_position`` at every call) so
     that a Data carrying a :class:`_ContactReuse` detects or refreshes as it says; any other Data collides as
@@ -600,9 +616,7 @@ def install_contact_reuse_hook() -> bool:
             return collide(m, d, *args, **kwargs)
         return reuse(collide, m, d, *args, **kwargs)
 
-    collision._bimanwarp_reuse_hook = True
-    collision.__wrapped__ = collide
-    cd.collision = collision
+    _install_wrappers("_bimanwarp_reuse_hook", [(cd, "collision", collision)])
     return True
 
 
@@ -666,11 +680,10 @@ def install_kept_scratch_hook() -> bool:
     Data gets fresh ones, as before. Idempotent. Returns False on a MuJoCo-Warp release not in
     :data:`KEPT_SCRATCH_MUJOCO_WARP`, or one without these functions; each call then allocates, as MuJoCo-Warp does."""
     try:
-        import mujoco_warp
         from mujoco_warp._src import collision_driver as cd, solver as mjs
     except ImportError:
         return False
-    if not str(getattr(mujoco_warp, "__version__", "")).startswith(KEPT_SCRATCH_MUJOCO_WARP):
+    if not _mujoco_warp_release_in(KEPT_SCRATCH_MUJOCO_WARP):
         return False
     if not (callable(getattr(cd, "prepare_collision_context", None)) and callable(getattr(mjs, "create_solver_context", None))):
         return False
@@ -688,10 +701,8 @@ def install_kept_scratch_hook() -> bool:
             return create(m, d, inplace_cholesky=inplace_cholesky, dense_hessian=dense_hessian)
         return kept.solver_context(create, m, d, inplace_cholesky, dense_hessian)
 
-    for f, orig in ((prepare_collision_context, prepare), (create_solver_context, create)):
-        f._bimanwarp_kept_scratch = True
-        f.__wrapped__ = orig
-    cd.prepare_collision_context, mjs.create_solver_context = prepare_collision_context, create_solver_context
+    _install_wrappers("_bimanwarp_kept_scratch", [(cd, "prepare_collision_context", prepare_collision_context),
+                                                  (mjs, "create_solver_context", create_solver_context)])
     return True
 
 
@@ -769,11 +780,10 @@ def install_early_convergence_hook() -> bool:
     of each iteration; any other Data solves as before. Idempotent; returns False on a MuJoCo-Warp release not in
     :data:`EARLY_CONVERGENCE_MUJOCO_WARP` or one that lacks a function or attribute used (the option then stays off)."""
     try:
-        import mujoco_warp
         from mujoco_warp._src import smooth, solver as mjs, types as mjt
     except ImportError:
         return False
-    if not str(getattr(mujoco_warp, "__version__", "")).startswith(EARLY_CONVERGENCE_MUJOCO_WARP):
+    if not _mujoco_warp_release_in(EARLY_CONVERGENCE_MUJOCO_WARP):
         return False
     need = (callable(getattr(mjs, "_solver_iteration", None)) and callable(getattr(mjs, "_update_gradient", None))
             and callable(getattr(mjs, "_use_incremental", None)) and callable(getattr(smooth, "factor_solve_i", None))
@@ -802,10 +812,7 @@ def install_early_convergence_hook() -> bool:
             ec.test(m, d, ctx)
         return update_gradient(m, d, ctx, compact=compact, grad=grad)
 
-    for f, orig in ((_solver_iteration, iteration), (_update_gradient, update_gradient)):
-        f._bimanwarp_early_convergence = True
-        f.__wrapped__ = orig
-    mjs._solver_iteration, mjs._update_gradient = _solver_iteration, _update_gradient
+    _install_wrappers("_bimanwarp_early_convergence", [(mjs, "_solver_iteration", _solver_iteration), (mjs, "_update_gradient", _update_gradient)])
     return True
 
 
@@ -818,7 +825,7 @@ _SOLVER_PARTS = ("_scoped_mujoco_warp_execution", "_apply_mjc_control", "_update
 ONE_TILE_NV_MAX = 64
 
 
-def _one_tile_max(mode: str, nv: int, device) -> int | None:
+def _one_tile_max(mode: str, nv: int) -> int | None:
     """MuJoCo-Warp's ``H_ONE_TILE_MAX`` for a lift test of ``nv`` degrees of freedom per world under
     ``LiftProtocol.hessian`` (None: MuJoCo-Warp's own)."""
     if mode == "auto":  # one tile on both: 1.06-1.10x on the CPU, 1.05x on an H100 at 1k and at 8k (2026-12-24)
@@ -926,7 +933,7 @@ class LiftTest:
         fast_mujoco_warp_host_index()
         # LiftProtocol.deterministic: MuJoCo-Warp's (and Newton's contacts') run-to-run determinism on CUDA
         det = wp.DeterministicMode.RUN_TO_RUN if lift.deterministic else wp.DeterministicMode.NOT_GUARANTEED
-        self._one_tile_max = _one_tile_max(lift.hessian, m.joint_dof_count // self.n_worlds, self.device)
+        self._one_tile_max = _one_tile_max(lift.hessian, m.joint_dof_count // self.n_worlds)
         with self.hessian_tiling():
             self.solver = newton.solvers.SolverMuJoCo(
                 m, use_mujoco_cpu=False, nconmax=lift.nconmax, njmax=lift.njmax, cone=lift.cone,
@@ -1389,7 +1396,7 @@ def run_together(runs: list) -> list[dict]:
     wp.synchronize_device(runs[0][0].device)
     t0 = time.perf_counter()
     for (lt, _), st in zip(runs, stages):
-        if getattr(lt, "_stream", None) is None:
+        if lt._stream is None:
             lt._stream = wp.Stream(lt.device)
         with lt.hessian_tiling(), wp.ScopedStream(lt._stream):
             next(st)  # its control steps launched on its own stream (no host sync: graph launches only)

@@ -14,6 +14,15 @@ MuJoCo-Warp's rebuild skips it; every other world goes on as before. The same it
 import warp as wp
 
 
+@wp.func
+def m_inv_norm2(grad: wp.array2d(dtype=float), m_inv_grad: wp.array2d(dtype=float), world: int, nv: int) -> float:
+    """g^T M^-1 g of one world: its gradient against M^-1 g (twice the bound on the Newton decrement's improvement)."""
+    gmg = float(0.0)
+    for i in range(nv):
+        gmg += grad[world, i] * m_inv_grad[world, i]
+    return gmg
+
+
 @wp.kernel
 def mark_converged(
     tolerance: wp.array(dtype=float),
@@ -38,9 +47,7 @@ def mark_converged(
     world = wp.tid()
     if done[world]:
         return
-    gmg = float(0.0)
-    for i in range(nv):
-        gmg += grad[world, i] * m_inv_grad[world, i]
+    gmg = m_inv_norm2(grad, m_inv_grad, world, nv)
     tol = tolerance[world % tolerance.shape[0]]
     scale = inertia_scale[world]
     gain = scale * improvement[world]

@@ -224,6 +224,7 @@ def main(argv=None) -> int:
                 sim_s = res.meta["sim_seconds"]
                 world_steps = B * lift.n_trials * vcfg.lift.steps * vcfg.lift.substeps  # over all chunks
                 niter = lift.solver.mjw_data.solver_niter.numpy()
+                graph_bytes = graph_memory(device)  # the captured graphs' own allocations (None on the CPU)
                 rec = {
                     "batch": B, "chunk": lift.n_grasps, "variant": over, "decomposition": dover, "convex_parts": len(pieces[key]), "worlds": lift.n_worlds, "grasps_per_s": B / total_s, "grasps_per_s_sim_only": B / sim_s,
                     "grasps_per_s_incl_build": B / (total_s + build_s),
@@ -231,7 +232,7 @@ def main(argv=None) -> int:
                     "warmup_s": warm_s, "gpu_free_gib_before_build": free_before, "gpu_free_gib_after_build": free_gib,
                     # after the run: the device's free memory, and what the captured graphs hold of it (their allocations)
                     "gpu_free_gib_after_run": wp.get_device(device).free_memory / 2**30 if cuda else None,
-                    "gpu_graph_mem_gib": None if graph_memory(device) is None else graph_memory(device) / 2**30, "success_rate": res.success_rate, "held_rate": float(np.mean(res.held)),
+                    "gpu_graph_mem_gib": None if graph_bytes is None else graph_bytes / 2**30, "success_rate": res.success_rate, "held_rate": float(np.mean(res.held)),
                     "failures": res.summary()["failures"], "capacity_rebuilds": res.meta.get("capacity_rebuilds", 0), "capacity_reruns": res.meta.get("capacity_reruns", 0),
                     "solver_limit_trials": res.meta.get("solver_limit_trials", 0),
                     # the solver's load at the end of the run (its last substep): what the collision pipeline handed it

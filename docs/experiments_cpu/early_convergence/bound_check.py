@@ -20,6 +20,7 @@ import mujoco_warp._src.solver as mjs  # noqa: E402
 from bimanwarp.config import DEFAULT_VALIDATION as cfg  # noqa: E402
 from bimanwarp.grasps import GraspSet  # noqa: E402
 from bimanwarp.hand import HandPair  # noqa: E402
+from bimanwarp.kernels.early_convergence import m_inv_norm2  # noqa: E402
 from bimanwarp.objects import ObjectModel  # noqa: E402
 from bimanwarp.validate import LiftTest  # noqa: E402
 
@@ -30,9 +31,7 @@ def ratio(done: wp.array(dtype=bool), nd: wp.array(dtype=float), g: wp.array2d(d
     w = wp.tid()
     if done[w]:
         return
-    b = float(0.0)
-    for i in range(nv):
-        b += g[w, i] * mg[w, i]
+    b = m_inv_norm2(g, mg, w, nv)
     if b > 0.0:
         r = nd[w] / b
         wp.atomic_max(worst, 0, r)
