@@ -68,10 +68,10 @@ case $step in
     # 6 with a one-tile Hessian first (495.4 grasps/s at 14k on an H100 before kept_scratch / park_unused; every other line
     # is compared with it), then without park_unused, with the penetrating grasps not simulated (validate's
     # skip_penetrating: their worlds parked), the default, the default without kept_scratch;
-    # then VB2 (default 16,000: out of memory before kept_scratch) with the screen at 6
+    # then VB2 (default 16,000: out of memory before kept_scratch) with the screen at 6 (VC2: in chunks of that many)
     env OUT=$O/v1 VSUB_BATCH=${VB1:-8000} T_BVAL=${T_V1:-360} VPROF=${VPROF:-0} \
       VARIANTS="${VV1:-$S6;$S6,park_unused=False;$S6,validate.skip_penetrating=True;base;kept_scratch=False}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
-    l=$(left 570); [ "$l" -gt 60 ] && env OUT=$O/v2 VSUB_BATCH=${VB2:-16000} T_BVAL=$l VPROF=0 \
+    l=$(left 570); [ "$l" -gt 60 ] && env OUT=$O/v2 VSUB_BATCH=${VB2:-16000} VSUB_CHUNK=${VC2:-} T_BVAL=$l VPROF=0 \
       VARIANTS="${VV2:-$S6}" tools/device_run.sh vsweep >> $O/session.txt 2>&1 ;;
   callv2)
     # right after callv, on the machine it set up (no setup here): bench_validate.py at VB3 grasps with VV3's variants (OUT/v3)
