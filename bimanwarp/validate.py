@@ -133,28 +133,37 @@ MAX_CAPACITY_REBUILDS = 2
 
 # ----------------------------------------------------------------------------- small helpers
 def quat_xyzw_from_matrix(R: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) rotation matrices -> (..., 4) unit quaternions (x, y, z, w), w >= 0."""
+    """(..., 3, 3) rotation matrices -> (..., 4) unit quaternions (x, y, z, w), w >= 0.
+
+    Shepperd's method on the whole batch at once (each matrix takes the branch of its largest of trace, m00, m11, m22:
+    the one whose divisor is far from zero); one array pass per branch, not a Python loop per matrix (at 8,000 grasps
+    the loop took ~0.2 s of every lift-test run's setup)."""
     R = np.asarray(R, dtype=np.float64)
-    flat = R.reshape(-1, 3, 3)
-    out = np.empty((len(flat), 4))
-    for i, m in enumerate(flat):
-        tr = np.trace(m)
-        if tr > 0:
-            s = 2.0 * np.sqrt(tr + 1.0)
-            q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
-        elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-            s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-            q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
-        elif m[1, 1] > m[2, 2]:
-            s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-            q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
-        else:
-            s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-            q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
-        q = np.asarray(q)
-        q /= np.linalg.norm(q)
-        out[i] = -q if q[3] < 0 else q
-    return out.reshape(R.shape[:-2] + (4,))
+    m = R.reshape(-1, 3, 3)
+    m00, m01, m02 = m[:, 0, 0], m[:, 0, 1], m[:, 0, 2]
+    m10, m11, m12 = m[:, 1, 0], m[:, 1, 1], m[:, 1, 2]
+    m20, m21, m22 = m[:, 2, 0], m[:, 2, 1], m[:, 2, 2]
+    tr = m00 + m11 + m22
+    b0 = tr > 0
+    b1 = ~b0 & (m00 > m11) & (m00 > m22)
+    b2 = ~b0 & ~b1 & (m11 > m22)
+    b3 = ~(b0 | b1 | b2)
+    q = np.empty((len(m), 4))
+    with np.errstate(invalid="ignore", divide="ignore"):  # each branch is computed only where it is taken
+        for b, r, comps in (
+            (b0, tr + 1.0, lambda s: (m21 - m12, m02 - m20, m10 - m01, None)),
+            (b1, 1.0 + m00 - m11 - m22, lambda s: (None, m01 + m10, m02 + m20, m21 - m12)),
+            (b2, 1.0 + m11 - m00 - m22, lambda s: (m01 + m10, None, m12 + m21, m02 - m20)),
+            (b3, 1.0 + m22 - m00 - m11, lambda s: (m02 + m20, m12 + m21, None, m10 - m01)),
+        ):
+            if not b.any():
+                continue
+            s = 2.0 * np.sqrt(r[b])
+            for k, c in enumerate(comps(s)):  # the branch's own component is s / 4, the others (difference or sum) / s
+                q[b, k] = 0.25 * s if c is None else c[b] / s
+    q /= np.sqrt(np.einsum("ij,ij->i", q, q))[:, None]
+    q[q[:, 3] < 0] *= -1.0
+    return q.reshape(R.shape[:-2] + (4,))
 
 
 def _pose_array(grasps, hands: HandPair) -> np.ndarray:

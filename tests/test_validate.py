@@ -15,7 +15,7 @@ from bimanwarp.objects import make_object
 from tests.conftest import PALM_HALF_THICKNESS, BOX, palms_on_box
 from bimanwarp.validate import (
     LiftTest, classify, closed_targets, collision_points, convex_decomposition, penetration_depths,
-    PenetrationChecker, validate,
+    PenetrationChecker, quat_xyzw_from_matrix, validate,
 )
 
 CFG = DEFAULT_VALIDATION
@@ -31,6 +31,30 @@ def lift_box(box, hand_pair):
 @pytest.fixture(scope="module")
 def box_result(box, hand_pair, box_grasps, lift_box):
     return validate(box, box_grasps, hand_pair, CFG, lift_test=lift_box)
+
+
+def test_quat_xyzw_from_matrix_every_branch():
+    """The batched Shepperd conversion: each of its four branches (trace > 0; m00, m11, m22 largest: the half turns)
+    gives the quaternion back (up to sign; w >= 0), and batch shapes are kept."""
+    from bimanwarp.hand import quat_to_matrix
+
+    rng = np.random.default_rng(3)
+    q = rng.normal(size=(500, 4))
+    half_turns = np.array([[0.0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1], [1e-3, 1, 0.2, 0], [1, 0, 0, 0]])  # w, x, y, z
+    q = np.concatenate([q, half_turns])
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    R = quat_to_matrix(q)
+    xyzw = quat_xyzw_from_matrix(R)
+    ref = np.concatenate([q[:, 1:], q[:, :1]], axis=1) * np.where(q[:, :1] < 0, -1.0, 1.0)
+    hits = ~((xyzw[:, 3] == 0) & (ref[:, 3] == 0))  # a half turn about an axis has the sign free: compare the matrix
+    np.testing.assert_allclose(xyzw[hits], ref[hits], atol=1e-12)
+    np.testing.assert_allclose(quat_to_matrix(np.concatenate([xyzw[:, 3:], xyzw[:, :3]], axis=1)), R, atol=1e-12)
+    assert (xyzw[:, 3] >= 0).all() and np.allclose(np.linalg.norm(xyzw, axis=1), 1.0)
+    m = R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]
+    tr = m[0] + m[1] + m[2]
+    assert (tr <= 0).sum() >= 3 and {int(np.argmax(np.stack(m)[:, i])) for i in np.flatnonzero(tr <= 0)} == {0, 1, 2}
+    assert quat_xyzw_from_matrix(R[:6].reshape(2, 3, 3, 3)).shape == (2, 3, 4)
+    np.testing.assert_array_equal(quat_xyzw_from_matrix(np.eye(3)), [0.0, 0.0, 0.0, 1.0])
 
 
 # ----------------------------------------------------------------------------- lift test
