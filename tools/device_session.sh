@@ -52,6 +52,8 @@ left() { echo $(( $1 - (600 - CALL_S) - ($(date +%s) - t0) )); }
 cap() { l=$(left $1); [ "$l" -lt "$2" ] || l=$2; echo "$l"; }
 # #4's screen variants timed by callv / callv2: at 8 and at 6 substeps, each with a companion sized to its re-runs and the one-tile Hessian
 S8=screen_substeps=8,screen_capacity=0.06,hessian=one_tile S6=screen_substeps=6,screen_capacity=0.09,hessian=one_tile
+# (S5: the screen at 5, its companion at 0.12 of the worlds: the CPU agreement runs of docs/experiments_cpu/screen/)
+S5=screen_substeps=5,screen_capacity=0.12,hessian=one_tile
 case $step in
   call1) mkdir -p /root/stage && cp .devstage/site.part00 /root/stage/ && ls -la /root/stage ;;
   call2) cp .devstage/site.part01 .whl/*.whl /root/stage/ && ls -la /root/stage ;;
@@ -66,11 +68,11 @@ case $step in
     # defaults (the plan of #4's next GPU session, seventh session of 2026-12-24): 8,000 grasps in one process (the bench
     # now gives graph memory back between variants: gpu_free_gib_before_build tells whether that suffices), the screen at
     # 6 with a one-tile Hessian first (495.4 grasps/s at 14k on an H100 before kept_scratch / park_unused; every other line
-    # is compared with it), then without park_unused, with the penetrating grasps not simulated (validate's
-    # skip_penetrating: their worlds parked), the default, the default without kept_scratch;
+    # is compared with it: trials_held_only_here / _first give the direction of any disagreement), the default, the
+    # screen at 5, the screen at 6 without park_unused, the default without kept_scratch;
     # then VB2 (default 16,000: out of memory before kept_scratch) with the screen at 6 (VC2: in chunks of that many)
     env OUT=$O/v1 VSUB_BATCH=${VB1:-8000} T_BVAL=${T_V1:-360} VPROF=${VPROF:-0} \
-      VARIANTS="${VV1:-$S6;$S6,park_unused=False;$S6,validate.skip_penetrating=True;base;kept_scratch=False}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
+      VARIANTS="${VV1:-$S6;base;$S5;$S6,park_unused=False;kept_scratch=False}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
     l=$(left 570); [ "$l" -gt 60 ] && env OUT=$O/v2 VSUB_BATCH=${VB2:-16000} VSUB_CHUNK=${VC2:-} T_BVAL=$l VPROF=0 \
       VARIANTS="${VV2:-$S6}" tools/device_run.sh vsweep >> $O/session.txt 2>&1 ;;
   callv2)
