@@ -549,6 +549,14 @@ def check_contact_settings(lift: LiftProtocol) -> None:
         raise BimanwarpError(f"LiftProtocol.screen_margin must be in (0, 1], got {lift.screen_margin!r}")
     if not (np.isfinite(lift.screen_capacity) and 0.0 < lift.screen_capacity <= 1.0):
         raise BimanwarpError(f"LiftProtocol.screen_capacity must be in (0, 1], got {lift.screen_capacity!r}")
+    es = lift.screen_early_step
+    if not (isinstance(es, int) and (es == 0 or (sc and 0 < es < lift.steps))):
+        raise BimanwarpError(f"LiftProtocol.screen_early_step must be 0 (off) or, with a screen, a control step in 1..{lift.steps - 1}, got {es!r}")
+    if es and lift.overlap_companion:
+        raise BimanwarpError("LiftProtocol: screen_early_step and overlap_companion exclude each other (each hides the screen's "
+                             "companion behind another run); set one")
+    if not (np.isfinite(lift.screen_early_move) and lift.screen_early_move >= 0.0):
+        raise BimanwarpError(f"LiftProtocol.screen_early_move must be >= 0 m, got {lift.screen_early_move!r}")
     if lift.noslip_iterations > 0 and lift.integrator == "discrete":
         raise BimanwarpError("LiftProtocol.noslip_iterations needs integrator 'euler', 'implicitfast' or 'implicit' "
                              "(MuJoCo-Warp has no noslip solver for the discrete integrator)")
@@ -1241,9 +1249,11 @@ class LiftTest:
         next(run)  # the control steps run (on CUDA: launched)
         return _last_stage(run)
 
-    def _run_stages(self, grasps, targets, steps, record, settle_steps, trials, substeps):
+    def _run_stages(self, grasps, targets, steps, record, settle_steps, trials, substeps, pause_at: int | None = None):
         """:meth:`run` in three stages, a generator: the worlds' setup, up to its first ``yield``; the control steps,
-        up to the second; the results, returned. :func:`run_together` interleaves several tests' stages."""
+        up to the second; the results, returned. :func:`run_together` interleaves several tests' stages.
+        ``pause_at`` K (0 < K < the steps): one more ``yield`` after K control steps, which hands back the (B, T)
+        displacements so far (m; a host sync; NaN for trials not run): ``LiftProtocol.screen_early_step``."""
         m, T = self.model, self.n_trials
         if self.hands is not None:
             pose = _pose_array(grasps, self.hands)
@@ -1296,6 +1306,19 @@ class LiftTest:
 
             traj = [snapshot()]
         start = self.state_0.body_q.numpy()[obj_idx]
+
+        def per_trial(x, fill):  # world values -> (B, T, ...), trials not run = fill
+            out = np.full((B, T) + x.shape[1:], fill, dtype=x.dtype)
+            out[worlds_b, worlds_t] = x[:W]
+            return out
+
+        def moved(q):
+            disp = np.linalg.norm(q[:, :3] - start[:, :3], axis=1)
+            rot = 2 * np.arccos(np.abs(np.sum(q[:, 3:] * start[:, 3:], axis=1)).clip(0, 1))
+            return per_trial(disp, np.nan), per_trial(rot, np.nan)
+
+        if pause_at is not None and not 0 < pause_at < settle + steps:
+            raise BimanwarpError(f"pause_at: a control step in 1..{settle + steps - 1}, got {pause_at}")
         yield
         t0 = time.perf_counter()
         # CUDA: one control step is captured once as a graph and replayed; no host sync in the loop (stepping through
@@ -1305,6 +1328,8 @@ class LiftTest:
         mid = None
         ramp_steps = 0 if self._ramp is None else max(1, int(round(self.lift.target_ramp * self.lift.control_hz)))
         for i in range(settle + steps):
+            if i == pause_at:  # (screen_early_step) the displacements so far: the caller may start a companion pass
+                yield moved(self.state_0.body_q.numpy()[obj_idx])[0]
             if i < ramp_steps:  # outside the captured graph, which reads the same target buffer
                 wp.launch(_lerp, dim=self.control.joint_target_q.shape[0], inputs=[self._ramp[0], self._ramp[1], (i + 1) / ramp_steps],
                           outputs=[self.control.joint_target_q], device=self.device)
@@ -1343,16 +1368,6 @@ class LiftTest:
         final = self.state_0.body_q.numpy()[obj_idx]
         wp.synchronize_device(self.device)
         seconds = time.perf_counter() - t0
-        def per_trial(x, fill):  # world values -> (B, T, ...), trials not run = fill
-            out = np.full((B, T) + x.shape[1:], fill, dtype=x.dtype)
-            out[worlds_b, worlds_t] = x[:W]
-            return out
-
-        def moved(q):
-            disp = np.linalg.norm(q[:, :3] - start[:, :3], axis=1)
-            rot = 2 * np.arccos(np.abs(np.sum(q[:, 3:] * start[:, 3:], axis=1)).clip(0, 1))
-            return per_trial(disp, np.nan), per_trial(rot, np.nan)
-
         disp, rot = moved(final)
         bits = per_trial(self._overflow.numpy(), 0)
         overflow = bits & CAPACITY_OVERFLOW
@@ -1386,36 +1401,56 @@ def run_together(runs: list) -> list[dict]:
     another. On CUDA, where every test has its control step captured as a graph already and none records motion or
     pushes the strict protocol's force (both read the host mid-run), all the worlds are set up first, then each test's
     control steps are launched on a CUDA stream of its own, and the GPU runs them side by side: a small run, bound by
-    kernel launches rather than by its worlds (the screen's companion), hides behind a big one. Each result's
-    ``seconds`` is then the wall time of them all, and ``side_by_side`` True. Elsewhere the runs go one after another."""
+    kernel launches rather than by its worlds (the screen's companion), hides behind a big one (a test smaller than
+    the largest gets a high-priority stream, kept for its next runs). Each result's ``seconds`` is then the wall time of
+    them all, and ``side_by_side`` True. Elsewhere the runs go one after another.
+
+    A run already under way: keyword arguments ``_stages`` (its :meth:`LiftTest._run_stages` generator, past its
+    setup and any pause) and ``substeps`` (its substeps, None for the protocol's); it goes on from there, and its
+    ``seconds`` stay its own (from its first control step)."""
     def concurrent(lt, kw) -> bool:
         sub = kw.get("substeps") or lt.lift.substeps
         return (wp.get_device(lt.device).is_cuda and lt._use_graph and lt._graphs.get(sub) is not None
                 and kw.get("record") is None and lt._force is None)
 
-    if len(runs) < 2 or not all(concurrent(lt, kw) for lt, kw in runs):
-        return [lt.run(**kw) for lt, kw in runs]
     names = ("grasps", "targets", "steps", "record", "settle_steps", "trials", "substeps")
+    if len(runs) < 2 or not all(concurrent(lt, kw) for lt, kw in runs):
+        out = []
+        for lt, kw in runs:
+            if "_stages" in kw:
+                with lt.hessian_tiling():
+                    next(kw["_stages"])
+                    out.append(_last_stage(kw["_stages"]))
+            else:
+                out.append(lt.run(**kw))
+        return out
     stages = []
     for lt, kw in runs:
-        with lt.hessian_tiling():
-            st = lt._run_stages(*(kw.get(k) for k in names))
-            next(st)  # set up, on the device's stream
+        if "_stages" in kw:
+            st = kw["_stages"]
+        else:
+            with lt.hessian_tiling():
+                st = lt._run_stages(*(kw.get(k) for k in names))
+                next(st)  # set up, on the device's stream
         stages.append(st)
     wp.synchronize_device(runs[0][0].device)
     t0 = time.perf_counter()
+    most = max(lt.n_worlds for lt, _ in runs)
     for (lt, _), st in zip(runs, stages):
-        if lt._stream is None:
-            lt._stream = wp.Stream(lt.device)
+        if lt._stream is None:  # a smaller run (the companion) on a high-priority stream: its short kernels go first
+            # (a captured graph launched into a stream takes that stream's priority)
+            lt._stream = wp.Stream(lt.device, priority=-1 if lt.n_worlds < most else 0)
         with lt.hessian_tiling(), wp.ScopedStream(lt._stream):
             next(st)  # its control steps launched on its own stream (no host sync: graph launches only)
     wp.synchronize_device(runs[0][0].device)
     seconds = time.perf_counter() - t0
     out = []
-    for lt, st in zip((lt for lt, _ in runs), stages):
+    for (lt, kw), st in zip(runs, stages):
         with lt.hessian_tiling():
             out.append(_last_stage(st))
-        out[-1].update(seconds=seconds, side_by_side=True)  # the wall time of them all, in each
+        if "_stages" not in kw:
+            out[-1].update(seconds=seconds)  # the wall time of them all, in each
+        out[-1].update(side_by_side=True)
     return out
 
 
@@ -1575,7 +1610,9 @@ class _LiftCounts:
     limited: int = 0  # trials where a solve stopped at an iteration limit
     screened: int = 0  # trials the screen re-ran
     rerun_seconds: float = 0.0  # the screen's re-runs (the companion model, at the protocol's substeps); worker processes: summed
-    side_by_side: int = 0  # companion passes run beside the next chunk's first run (LiftProtocol.overlap_companion, CUDA)
+    side_by_side: int = 0  # companion passes run beside another run (overlap_companion: the next chunk's; screen_early_step: the screen's pass; CUDA)
+    early: int = 0  # trials re-run from the screen's early start (LiftProtocol.screen_early_step)
+    early_flagged: int = 0  # of those, the trials the screen flagged at the end
 
     def add(self, other: "_LiftCounts") -> None:
         """Another part's counts (a worker process's): the sums, the largest capacity; ``sim_seconds`` left to the caller."""
@@ -1585,6 +1622,8 @@ class _LiftCounts:
         self.screened += other.screened
         self.rerun_seconds += other.rerun_seconds
         self.side_by_side += other.side_by_side
+        self.early += other.early
+        self.early_flagged += other.early_flagged
         self.capacity = max(self.capacity, other.capacity)
 
 
@@ -1608,6 +1647,29 @@ def grasps_per_model(B: int, cfg: ValidationConfig, device, free_bytes: int | No
         share = 1.0 + (cfg.lift.screen_capacity if cfg.lift.screen_substeps else 0.0)  # the companion's worlds too
         n = min(n, int(CUDA_MEMORY_SHARE * free / (CUDA_BYTES_PER_WORLD * T * share)))
     return max(1, n)
+
+
+def _screen_early(lift_test: LiftTest, part: np.ndarray, targets, ok: np.ndarray) -> tuple[dict, np.ndarray, dict | None]:
+    """The screen's pass of one chunk with its early start (``LiftProtocol.screen_early_step`` K): K control steps, then
+    the trials that moved most so far (``ok``: of the grasps that pass the penetration check; as many as the companion,
+    built at its full size, has worlds; each moved more than ``screen_early_move``) start their re-run at the full
+    substeps in the companion, beside the rest of the pass (:func:`run_together`). Returns (the pass's result, the (B, T)
+    mask of the early trials, the companion's result of them, None where there were none)."""
+    lift = lift_test.lift
+    with lift_test.hessian_tiling():
+        st = lift_test._run_stages(part, targets, None, None, None, None, lift.screen_substeps, pause_at=lift.screen_early_step)
+        next(st)  # set up
+        so_far = next(st)  # K control steps, then the displacements so far (B, T)
+    score = np.where(ok[:, None] & np.isfinite(so_far), so_far, -1.0)
+    comp = lift_test.companion()
+    early = np.zeros(score.shape, bool)
+    early.flat[np.argsort(-score, axis=None, kind="stable")[: comp.n_worlds]] = True
+    early &= score > lift.screen_early_move
+    if not early.any():
+        return run_together([(lift_test, dict(_stages=st, substeps=lift.screen_substeps))])[0], early, None
+    first, rf = run_together([(lift_test, dict(_stages=st, substeps=lift.screen_substeps)),
+                              (comp, dict(grasps=part, targets=targets, trials=early))])
+    return first, early, rf
 
 
 def _lift_rows(obj, hands: HandPair, pose: np.ndarray, ok_pen: np.ndarray, cfg: ValidationConfig, lift_test: "LiftTest | None" = None,
@@ -1643,6 +1705,7 @@ def _lift_rows(obj, hands: HandPair, pose: np.ndarray, ok_pen: np.ndarray, cfg: 
     # LiftProtocol.overlap_companion: a chunk's last companion pass waits for the next chunk's first run, and the two run
     # side by side (run_together); the pass's seconds are then inside that run's
     overlap = bool(screen) and cfg.lift.overlap_companion
+    early_step = cfg.lift.screen_early_step if screen else 0  # (checked with the protocol: with a screen, not with overlap)
     pending = None  # (rows, r, runs, mask, part, targets, companion, its owner, done) of the chunk whose last pass waits
     for s in range(0, B, chunk):
         rows = slice(s, s + chunk)
@@ -1663,12 +1726,28 @@ def _lift_rows(obj, hands: HandPair, pose: np.ndarray, ok_pen: np.ndarray, cfg: 
             merge(p_r, rf, p_mask)
             finish(p_rows, p_r, p_runs + [rf], p_done)
             pending = None
+        early = early_r = early_comp = None
+        if early_step:  # (overlap is off: no pending pass) the screen's pass, its most moved trials re-run beside it
+            first, early, early_r = _screen_early(lift_test, part, targets, ok_pen[rows])
+            early_comp = lift_test._companion  # (a capacity rebuild below may hand back another model, without one)
         r, lift_test, n.rebuilds = _run_with_capacity(lift_test, part, targets, n.rebuilds, base_nconmax=nc, substeps=screen or None, first=first)
         runs = [r]
         if screen:
             m = cfg.lift.screen_margin
             again = ~trials_held(r["displacement"], r["rotation"], m * cfg.lift.threshold, None if rot_limit is None else m * rot_limit)
             again &= ok_pen[rows, None]  # a grasp that fails the penetration check fails whatever it does here
+            if early_r is not None:  # the early trials' full-substep results stand, flagged or not; the others flagged go on
+                shared = early_r["seconds"] if early_r.get("side_by_side") else 0.0  # inside the pass's own time
+                rf, lift_test._companion, n.rebuilds = _run_with_capacity(early_comp, part, targets, n.rebuilds, base_nconmax=nc,
+                                                                          trials=early, first=early_r)
+                rf["seconds"] -= shared
+                merge(r, rf, early)
+                runs.append(rf)
+                n.screened += int(early.sum())
+                n.early += int(early.sum())
+                n.early_flagged += int((early & again).sum())
+                n.side_by_side += bool(early_r.get("side_by_side"))
+                again &= ~early
             n.screened += int(again.sum())
             todo = np.flatnonzero(again.ravel())
             while len(todo):  # at full substeps in the companion model, as many passes as it takes
@@ -1783,8 +1862,10 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
         meta.update(workers=workers)
     if screen:
         meta.update(screen_substeps=int(screen), screen_reruns=n.screened, screen_rerun_seconds=n.rerun_seconds)
-        if cfg.lift.overlap_companion:
+        if cfg.lift.overlap_companion or cfg.lift.screen_early_step:
             meta.update(screen_side_by_side=n.side_by_side)
+        if cfg.lift.screen_early_step:  # the early start's re-runs, and how many of them the screen flagged at the end
+            meta.update(screen_early_step=int(cfg.lift.screen_early_step), screen_early_reruns=n.early, screen_early_flagged=n.early_flagged)
     if n.limited:  # trials where some substep's solve stopped at LiftProtocol.iterations / ls_iterations (SOLVER_LIMIT)
         meta.update(solver_limit_trials=n.limited)
     if n.rebuilds:

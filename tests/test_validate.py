@@ -748,6 +748,63 @@ def test_overlap_companion_keeps_every_result_over_chunks(box, hand_pair, box_gr
     assert a.meta["screen_side_by_side"] == 0 and "screen_side_by_side" not in b.meta
 
 
+def test_run_paused_mid_way_hands_back_the_motion_so_far_and_goes_on_unchanged(hand_pair, box_grasps, lift_box):
+    """LiftTest._run_stages(pause_at=K), the screen's early start: after K control steps it hands back the (B, 6)
+    displacements so far -- those of a K-step run, bit for bit -- and then finishes as a run without the pause."""
+    with lift_box.hessian_tiling():
+        st = lift_box._run_stages(box_grasps, None, 6, None, None, None, None, pause_at=3)
+        next(st)
+        so_far = next(st)
+        next(st)
+        from bimanwarp.validate import _last_stage
+
+        whole = _last_stage(st)
+    np.testing.assert_array_equal(so_far, lift_box.run(box_grasps, steps=3)["displacement"])
+    np.testing.assert_array_equal(whole["final_q"], lift_box.run(box_grasps, steps=6)["final_q"])
+    assert so_far[1].min() > 1e-3 > so_far[0].max()  # the far hands' box already falls; the squeezed one holds
+
+
+def test_screen_early_start_reruns_the_most_moved_trials_beside_the_pass(box, hand_pair, box_grasps, monkeypatch):
+    """LiftProtocol.screen_early_step: after K control steps of the screen's pass, its most moved trials (as many as the
+    companion has worlds) start their full-substep re-run beside the rest of the pass; the trials flagged at the end
+    and not among them re-run after. Every result is the same bits as the screen's without it where the early trials
+    are the flagged ones; where the companion takes every moved trial, the unflagged ones keep the full run's motion."""
+    import bimanwarp.validate as V
+
+    base = replace(CFG.lift, screen_substeps=4, screen_capacity=0.5, duration=30 / CFG.lift.control_hz)
+    together = []
+    run_together = V.run_together
+    monkeypatch.setattr(V, "run_together", lambda runs: together.append([lt.n_worlds for lt, _ in runs]) or run_together(runs))
+
+    def run(margin=0.5, **early):
+        together.clear()
+        r = validate(box, box_grasps, hand_pair, replace(CFG, lift=replace(base, screen_margin=margin, **early)), device="cpu")
+        return r, list(together)
+
+    plain, _ = run()
+    early, calls = run(screen_early_step=10)
+    assert calls == [[12, 6]]  # the pass (two grasps' 12 worlds) beside the companion (one grasp's six)
+    for k in ("displacement", "rotation", "success", "trial_held"):
+        np.testing.assert_array_equal(getattr(early, k), getattr(plain, k))
+    assert plain.meta["screen_reruns"] == early.meta["screen_reruns"] == 6
+    # the far hands' six trials started early, all flagged at the end; on the CPU one after the other
+    assert (early.meta["screen_early_step"], early.meta["screen_early_reruns"], early.meta["screen_early_flagged"]) == (10, 6, 6)
+    assert early.meta["screen_side_by_side"] == 0 and "screen_early_reruns" not in plain.meta
+    # a tight margin flags the squeeze's trials too: the far hands' go early, the squeeze's after the pass (a second
+    # companion pass): the same bits as the screen's two passes without the early start
+    tight, _ = run(margin=0.01)
+    tight_early, _ = run(margin=0.01, screen_early_step=10)
+    np.testing.assert_array_equal(tight_early.displacement, tight.displacement)
+    assert tight.meta["screen_reruns"] == tight_early.meta["screen_reruns"] > 6 and tight_early.meta["screen_early_flagged"] == 6
+    # a companion of every world and no floor: every trial starts early; the squeeze's, unflagged at the end, keep their
+    # full-substep motion (that of a run without a screen), so every trial's result is the protocol's own
+    everything, _ = run(screen_early_step=10, screen_capacity=1.0, screen_early_move=0.0)
+    full = validate(box, box_grasps, hand_pair, replace(CFG, lift=replace(base, screen_substeps=0)), device="cpu")
+    np.testing.assert_allclose(everything.displacement, full.displacement, rtol=1e-5, atol=1e-7)
+    assert (everything.meta["screen_early_reruns"], everything.meta["screen_early_flagged"], everything.meta["screen_reruns"]) == (12, 6, 12)
+    assert not np.allclose(plain.displacement[0], full.displacement[0], rtol=1e-5, atol=1e-7)  # (the screen's own motion differs)
+
+
 # ----------------------------------------------------------------------------- Newton's collision pipeline
 NEWTON_CONTACTS = replace(CFG, lift=replace(CFG.lift, contacts="newton", collide_every=CFG.lift.substeps, contact_gap=0.002))
 
@@ -847,6 +904,10 @@ def test_noslip_reaches_mujoco_warp_and_stops_the_soft_models_friction_creep(box
     (dict(screen_substeps=6, collide_every=4), "screen_substeps must be 0"),
     (dict(screen_substeps=8, screen_margin=0.0), "screen_margin must be in"),
     (dict(screen_substeps=8, screen_capacity=1.5), "screen_capacity must be in"),
+    (dict(screen_early_step=10), "screen_early_step must be 0"),
+    (dict(screen_substeps=8, screen_early_step=120), "screen_early_step must be 0"),
+    (dict(screen_substeps=8, screen_early_step=10, overlap_companion=True), "exclude each other"),
+    (dict(screen_substeps=8, screen_early_step=10, screen_early_move=-1.0), "screen_early_move must be"),
     (dict(state_sync="never"), "state_sync must be one of"),
     (dict(hessian="dense"), "hessian must be one of"),
 ])

@@ -247,6 +247,9 @@ def main(argv=None) -> int:
                     # and the seconds of sim_s the re-runs took (the rest: the first pass at screen_substeps)
                     rec.update(screen_reruns=res.meta["screen_reruns"], screen_rerun_fraction=res.meta["screen_reruns"] / (B * lift.n_trials),
                                companion_worlds=lift.companion().n_worlds, screen_rerun_s=res.meta["screen_rerun_seconds"])
+                    # LiftProtocol.screen_early_step / overlap_companion: the companion passes run beside another run, and
+                    # the trials re-run from the early start (of them, those the screen flagged at the end)
+                    rec.update({k: res.meta[k] for k in ("screen_side_by_side", "screen_early_reruns", "screen_early_flagged") if k in res.meta})
                 if vi == 0:
                     first[B] = res
                 else:

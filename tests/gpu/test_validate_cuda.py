@@ -157,3 +157,45 @@ def test_overlap_companion_runs_side_by_side_and_keeps_the_verdicts(monkeypatch)
     assert list(r[True].success) == [False, True] * 3 and r[True].meta["screen_reruns"] == r[False].meta["screen_reruns"] >= 18
     assert 0 < r[True].meta["screen_rerun_seconds"] < r[True].meta["sim_seconds"]
     np.testing.assert_allclose(r[True].displacement[1::2], r[False].displacement[1::2], atol=5e-4)  # the squeezes, to the GPU's order
+
+
+def test_screen_early_start_runs_side_by_side_and_keeps_the_verdicts(monkeypatch):
+    """LiftProtocol.screen_early_step on CUDA: with the companion's graph captured (a warm-up run, as the bench's), the
+    far hands' trials start their full-substep re-run beside the rest of the screen's pass, each on a CUDA stream of its
+    own, with the verdicts of the screen without it."""
+    import trimesh
+
+    import bimanwarp.validate as V
+    from bimanwarp.config import DEFAULT_VALIDATION as CFG
+    from bimanwarp.hand import HandPair
+    from bimanwarp.objects import make_object
+    from tests.conftest import BOX, palms_on_box
+
+    hands = HandPair(device="cuda")
+    m = trimesh.creation.box(BOX)
+    box = make_object(m.vertices, m.faces, name="box")
+    grasps = np.concatenate([palms_on_box(hands, 0.05), palms_on_box(hands, -0.001)])  # far, squeeze
+    base = replace(CFG.lift, screen_substeps=6, screen_capacity=0.5, duration=30 / CFG.lift.control_hz)
+    seen = []
+    run_together = V.run_together
+
+    def spy(runs):
+        out = run_together(runs)
+        seen.append([bool(o.get("side_by_side")) for o in out])
+        return out
+
+    r = {}
+    for step in (0, 10):
+        cfg = replace(CFG, lift=replace(base, screen_early_step=step))
+        lt = V.LiftTest(box, hands, 2, cfg, device="cuda")
+        lt.run(grasps, steps=2, substeps=6)  # the graphs captured first: the pass's and the companion's
+        lt.companion().run(grasps[:1], steps=2)
+        monkeypatch.setattr(V, "run_together", spy)
+        r[step] = V.validate(box, grasps, hands, cfg, lift_test=lt)
+        monkeypatch.setattr(V, "run_together", run_together)
+    assert seen == [[True, True]], seen
+    assert r[10].meta["screen_side_by_side"] == 1 and r[10].meta["screen_early_reruns"] == 6 == r[10].meta["screen_early_flagged"]
+    np.testing.assert_array_equal(r[10].success, r[0].success)
+    assert list(r[10].success) == [False, True] and r[10].meta["screen_reruns"] == r[0].meta["screen_reruns"]
+    assert 0 <= r[10].meta["screen_rerun_seconds"] < r[10].meta["sim_seconds"]
+    np.testing.assert_allclose(r[10].displacement[1], r[0].displacement[1], atol=5e-4)  # the squeeze, to the GPU's order
