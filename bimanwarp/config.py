@@ -390,14 +390,16 @@ class LiftProtocol:
     #: --variant ...,overlap_companion=True``). Not part of the dataset config hash.
     overlap_companion: bool = False
     #: With a screen (0 = off, the default until timed on a GPU): after this many control steps of the screen's pass
-    #: (0 < it < the protocol's steps), the trials that moved most so far -- as many as the companion's worlds, each
-    #: moved more than ``screen_early_move`` (m) -- start their re-run at the full substeps in the companion, beside the
-    #: rest of the pass (on CUDA each on a stream of its own: validate.run_together). The trials the screen flags at the
-    #: end that were not among them re-run after it, as without this option. Every trial the screen flags is re-run as
-    #: before; an early one that ends up unflagged keeps its full-substep result (the protocol's own). For one chunk,
-    #: where ``overlap_companion`` has no next chunk to hide behind; the two options exclude each other. Measured on
-    #: the CPU (docs/experiments_cpu/early_companion/): 70-90 % of the flagged trials are among the most moved at step
-    #: 80 of 120.
+    #: (0 < it < the protocol's steps; the strict protocol's settle steps count), the trials that moved most so far -- as
+    #: many as the companion's worlds, each moved more than ``screen_early_move`` (m; the strict protocol: the larger of
+    #: displacement and turn, each over its limit) -- start their re-run at the full substeps in the companion, beside
+    #: the rest of the pass (on CUDA each on a stream of its own: validate.run_together). The trials the screen flags at
+    #: the end that were not among them re-run after it, as without this option. The results are the screen's alone:
+    #: a flagged trial takes its full-substep result, from the early pass or the one after; an early trial left
+    #: unflagged keeps the screen's (its re-run was work for nothing). For one chunk, where ``overlap_companion`` has no
+    #: next chunk to hide behind; the two options exclude each other. The companion is built at its full size. Measured
+    #: on the CPU (docs/experiments_cpu/early_companion/): 79-91 % of the flagged trials are among the most moved at
+    #: step 80 of 120. Not part of the dataset config hash.
     screen_early_step: int = 0
     screen_early_move: float = 5e-4
     #: m, detection distance of a pair beyond touching (half on each shape), for a collision pass that serves several
@@ -673,15 +675,15 @@ HASH_NEUTRAL = {
     "LiftProtocol": {"contacts": "mujoco", "collide_every": 1, "contact_gap": 0.0, "broad_phase": "explicit",
                      "hull_vertices": 64, "multiccd": False, "contact_timeconst": None,
                      "noslip_iterations": 0, "damping": "drive", "screen_substeps": 0, "screen_margin": 0.5,
-                     "screen_capacity": 0.15, "screen_early_step": 0, "screen_early_move": 5e-4},
+                     "screen_capacity": 0.15},
 }
 
 
 def unused_fields(cfg) -> set[str]:
     """The fields of ``cfg`` that its other settings leave unread (a LiftProtocol's ``contact_gap`` under MuJoCo-Warp's
-    detection every substep; the screen's margin, capacity and early start without a screen, its early start's move
-    without an early start), and ``state_sync``, ``deterministic``,
-    ``hessian``, ``early_convergence``, ``kept_scratch``, ``park_unused`` and ``overlap_companion``, which change how the substeps run, not what they simulate: :func:`hashed_config` leaves them out, so that two configurations
+    detection every substep; the screen's margin and capacity without a screen), and ``state_sync``, ``deterministic``,
+    ``hessian``, ``early_convergence``, ``kept_scratch``, ``park_unused``, ``overlap_companion`` and the screen's early start
+    (``screen_early_step``, ``screen_early_move``), which change how the substeps run, not what they simulate: :func:`hashed_config` leaves them out, so that two configurations
     that run the same validator hash the same."""
     if not isinstance(cfg, LiftProtocol):
         return set()
@@ -689,10 +691,9 @@ def unused_fields(cfg) -> set[str]:
     if cfg.contacts == "mujoco" and cfg.collision_period == 1:
         out.add("contact_gap")
     if cfg.screen_substeps == 0:
-        out.update(("screen_margin", "screen_capacity", "screen_early_step", "screen_early_move"))
-    elif cfg.screen_early_step == 0:
-        out.add("screen_early_move")
-    out.update(("state_sync", "deterministic", "hessian", "early_convergence", "kept_scratch", "park_unused", "overlap_companion"))  # how the substeps run, not what they simulate: the same physics to float32 round-off, as on another device
+        out.update(("screen_margin", "screen_capacity"))
+    out.update(("state_sync", "deterministic", "hessian", "early_convergence", "kept_scratch", "park_unused", "overlap_companion",
+                "screen_early_step", "screen_early_move"))  # how the substeps run, not what they simulate: the same physics to float32 round-off, as on another device
     return out
 
 

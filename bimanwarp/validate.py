@@ -550,7 +550,7 @@ def check_contact_settings(lift: LiftProtocol) -> None:
     if not (np.isfinite(lift.screen_capacity) and 0.0 < lift.screen_capacity <= 1.0):
         raise BimanwarpError(f"LiftProtocol.screen_capacity must be in (0, 1], got {lift.screen_capacity!r}")
     es = lift.screen_early_step
-    if not (isinstance(es, int) and (es == 0 or (sc and 0 < es < lift.steps))):
+    if not (isinstance(es, (int, np.integer)) and not isinstance(es, bool) and (es == 0 or (sc and 0 < es < lift.steps))):
         raise BimanwarpError(f"LiftProtocol.screen_early_step must be 0 (off) or, with a screen, a control step in 1..{lift.steps - 1}, got {es!r}")
     if es and lift.overlap_companion:
         raise BimanwarpError("LiftProtocol: screen_early_step and overlap_companion exclude each other (each hides the screen's "
@@ -1252,8 +1252,9 @@ class LiftTest:
     def _run_stages(self, grasps, targets, steps, record, settle_steps, trials, substeps, pause_at: int | None = None):
         """:meth:`run` in three stages, a generator: the worlds' setup, up to its first ``yield``; the control steps,
         up to the second; the results, returned. :func:`run_together` interleaves several tests' stages.
-        ``pause_at`` K (0 < K < the steps): one more ``yield`` after K control steps, which hands back the (B, T)
-        displacements so far (m; a host sync; NaN for trials not run): ``LiftProtocol.screen_early_step``."""
+        ``pause_at`` K (0 < K < the steps; the strict protocol's settle steps count): one more ``yield`` after K control
+        steps, which hands back the (B, T) displacements (m) and turns (rad) so far (a host sync; NaN for trials not
+        run): ``LiftProtocol.screen_early_step``."""
         m, T = self.model, self.n_trials
         if self.hands is not None:
             pose = _pose_array(grasps, self.hands)
@@ -1329,7 +1330,7 @@ class LiftTest:
         ramp_steps = 0 if self._ramp is None else max(1, int(round(self.lift.target_ramp * self.lift.control_hz)))
         for i in range(settle + steps):
             if i == pause_at:  # (screen_early_step) the displacements so far: the caller may start a companion pass
-                yield moved(self.state_0.body_q.numpy()[obj_idx])[0]
+                yield moved(self.state_0.body_q.numpy()[obj_idx])
             if i < ramp_steps:  # outside the captured graph, which reads the same target buffer
                 wp.launch(_lerp, dim=self.control.joint_target_q.shape[0], inputs=[self._ramp[0], self._ramp[1], (i + 1) / ramp_steps],
                           outputs=[self.control.joint_target_q], device=self.device)
@@ -1652,19 +1653,28 @@ def grasps_per_model(B: int, cfg: ValidationConfig, device, free_bytes: int | No
 def _screen_early(lift_test: LiftTest, part: np.ndarray, targets, ok: np.ndarray) -> tuple[dict, np.ndarray, dict | None]:
     """The screen's pass of one chunk with its early start (``LiftProtocol.screen_early_step`` K): K control steps, then
     the trials that moved most so far (``ok``: of the grasps that pass the penetration check; as many as the companion,
-    built at its full size, has worlds; each moved more than ``screen_early_move``) start their re-run at the full
-    substeps in the companion, beside the rest of the pass (:func:`run_together`). Returns (the pass's result, the (B, T)
-    mask of the early trials, the companion's result of them, None where there were none)."""
+    built at its full size, has worlds; each moved more than ``screen_early_move``; the strict protocol: the larger of
+    the displacement and the turn, each over its limit) start their re-run at the full substeps in the companion,
+    beside the rest of the pass (:func:`run_together`). Returns (the pass's result, the (B, T) mask of the early
+    trials, the companion's result of them, None where there were none).
+
+    The companion is built, and on CUDA its control step captured as a graph (two steps of one grasp, results
+    dropped), before the pass starts: a companion without a graph could not run beside it, and its build is no
+    simulation time."""
     lift = lift_test.lift
+    comp = lift_test.companion()
+    if wp.get_device(comp.device).is_cuda and comp._use_graph and comp._graphs.get(comp.lift.substeps) is None:
+        comp.run(part[:1], targets=None if targets is None else targets[:1], steps=2)
     with lift_test.hessian_tiling():
         st = lift_test._run_stages(part, targets, None, None, None, None, lift.screen_substeps, pause_at=lift.screen_early_step)
         next(st)  # set up
-        so_far = next(st)  # K control steps, then the displacements so far (B, T)
-    score = np.where(ok[:, None] & np.isfinite(so_far), so_far, -1.0)
-    comp = lift_test.companion()
+        disp, rot = next(st)  # K control steps, then the motion so far (B, T)
+    rot_limit = getattr(lift, "rotation_threshold", None)
+    score = disp / lift.threshold if rot_limit is None else np.maximum(disp / lift.threshold, rot / rot_limit)
+    score = np.where(ok[:, None] & np.isfinite(score), score, -1.0)
     early = np.zeros(score.shape, bool)
     early.flat[np.argsort(-score, axis=None, kind="stable")[: comp.n_worlds]] = True
-    early &= score > lift.screen_early_move
+    early &= score > lift.screen_early_move / lift.threshold
     if not early.any():
         return run_together([(lift_test, dict(_stages=st, substeps=lift.screen_substeps))])[0], early, None
     first, rf = run_together([(lift_test, dict(_stages=st, substeps=lift.screen_substeps)),
@@ -1730,18 +1740,21 @@ def _lift_rows(obj, hands: HandPair, pose: np.ndarray, ok_pen: np.ndarray, cfg: 
         if early_step:  # (overlap is off: no pending pass) the screen's pass, its most moved trials re-run beside it
             first, early, early_r = _screen_early(lift_test, part, targets, ok_pen[rows])
             early_comp = lift_test._companion  # (a capacity rebuild below may hand back another model, without one)
+        main = lift_test
         r, lift_test, n.rebuilds = _run_with_capacity(lift_test, part, targets, n.rebuilds, base_nconmax=nc, substeps=screen or None, first=first)
         runs = [r]
         if screen:
             m = cfg.lift.screen_margin
             again = ~trials_held(r["displacement"], r["rotation"], m * cfg.lift.threshold, None if rot_limit is None else m * rot_limit)
             again &= ok_pen[rows, None]  # a grasp that fails the penetration check fails whatever it does here
-            if early_r is not None:  # the early trials' full-substep results stand, flagged or not; the others flagged go on
+            if early_r is not None:  # the flagged early trials take their full-substep results (the unflagged keep the
+                # screen's: the results of the screen alone, whatever the chunk's size); the other flagged ones go on
                 shared = early_r["seconds"] if early_r.get("side_by_side") else 0.0  # inside the pass's own time
-                rf, lift_test._companion, n.rebuilds = _run_with_capacity(early_comp, part, targets, n.rebuilds, base_nconmax=nc,
-                                                                          trials=early, first=early_r)
+                rf, kept, n.rebuilds = _run_with_capacity(early_comp, part, targets, n.rebuilds, base_nconmax=nc, trials=early, first=early_r)
+                if lift_test is main:  # (a main model rebuilt with doubled buffers builds its own companion, likewise doubled)
+                    lift_test._companion = kept
                 rf["seconds"] -= shared
-                merge(r, rf, early)
+                merge(r, rf, early & again)
                 runs.append(rf)
                 n.screened += int(early.sum())
                 n.early += int(early.sum())

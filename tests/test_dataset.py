@@ -537,10 +537,9 @@ def test_config_hash_survives_fields_added_at_their_neutral_value():
     off = replace(DEFAULT_VALIDATION, lift=replace(DEFAULT_VALIDATION.lift, screen_margin=0.3, screen_capacity=0.5))
     on = replace(DEFAULT_VALIDATION, lift=replace(DEFAULT_VALIDATION.lift, screen_substeps=8))
     assert h(lift_validator(off)) == h(lift_validator()) != h(lift_validator(on))
-    # its early start: off (0) hashes as the screen alone, whatever its unread move; on, another run (more trials re-run)
-    on_move = replace(on, lift=replace(on.lift, screen_early_move=0.01))
-    early = replace(on, lift=replace(on.lift, screen_early_step=80))
-    assert h(lift_validator(on_move)) == h(lift_validator(on)) != h(lift_validator(early))
+    # its early start (the results of the screen alone, only some re-runs started sooner) is no other run either
+    early = replace(on, lift=replace(on.lift, screen_early_step=80, screen_early_move=0.01))
+    assert h(lift_validator(early)) == h(lift_validator(on))
     # how the substeps are stepped (Newton's State synchronized every substep or once per control step) is no other run
     sub = replace(DEFAULT_VALIDATION, lift=replace(DEFAULT_VALIDATION.lift, state_sync="substep"))
     det = replace(DEFAULT_VALIDATION, lift=replace(DEFAULT_VALIDATION.lift, deterministic=True))

@@ -750,25 +750,27 @@ def test_overlap_companion_keeps_every_result_over_chunks(box, hand_pair, box_gr
 
 def test_run_paused_mid_way_hands_back_the_motion_so_far_and_goes_on_unchanged(hand_pair, box_grasps, lift_box):
     """LiftTest._run_stages(pause_at=K), the screen's early start: after K control steps it hands back the (B, 6)
-    displacements so far -- those of a K-step run, bit for bit -- and then finishes as a run without the pause."""
+    displacements and turns so far -- those of a K-step run, bit for bit -- and then finishes as a run without the pause."""
+    from bimanwarp.validate import _last_stage
+
     with lift_box.hessian_tiling():
         st = lift_box._run_stages(box_grasps, None, 6, None, None, None, None, pause_at=3)
         next(st)
-        so_far = next(st)
+        disp, rot = next(st)
         next(st)
-        from bimanwarp.validate import _last_stage
-
         whole = _last_stage(st)
-    np.testing.assert_array_equal(so_far, lift_box.run(box_grasps, steps=3)["displacement"])
+    three = lift_box.run(box_grasps, steps=3)
+    np.testing.assert_array_equal(disp, three["displacement"])
+    np.testing.assert_array_equal(rot, three["rotation"])
     np.testing.assert_array_equal(whole["final_q"], lift_box.run(box_grasps, steps=6)["final_q"])
-    assert so_far[1].min() > 1e-3 > so_far[0].max()  # the far hands' box already falls; the squeezed one holds
+    assert disp[1].min() > 1e-3 > disp[0].max()  # the far hands' box already falls; the squeezed one holds
 
 
 def test_screen_early_start_reruns_the_most_moved_trials_beside_the_pass(box, hand_pair, box_grasps, monkeypatch):
     """LiftProtocol.screen_early_step: after K control steps of the screen's pass, its most moved trials (as many as the
     companion has worlds) start their full-substep re-run beside the rest of the pass; the trials flagged at the end
-    and not among them re-run after. Every result is the same bits as the screen's without it where the early trials
-    are the flagged ones; where the companion takes every moved trial, the unflagged ones keep the full run's motion."""
+    and not among them re-run after. The results are the screen's alone, bit for bit: with one companion pass or two,
+    and where every trial started early (the unflagged keep the screen's motion)."""
     import bimanwarp.validate as V
 
     base = replace(CFG.lift, screen_substeps=4, screen_capacity=0.5, duration=30 / CFG.lift.control_hz)
@@ -781,28 +783,48 @@ def test_screen_early_start_reruns_the_most_moved_trials_beside_the_pass(box, ha
         r = validate(box, box_grasps, hand_pair, replace(CFG, lift=replace(base, screen_margin=margin, **early)), device="cpu")
         return r, list(together)
 
+    def same(a, b, reruns=True):
+        for k in ("displacement", "rotation", "success", "trial_held"):
+            np.testing.assert_array_equal(getattr(a, k), getattr(b, k))
+        assert not reruns or a.meta["screen_reruns"] == b.meta["screen_reruns"]
+
     plain, _ = run()
     early, calls = run(screen_early_step=10)
     assert calls == [[12, 6]]  # the pass (two grasps' 12 worlds) beside the companion (one grasp's six)
-    for k in ("displacement", "rotation", "success", "trial_held"):
-        np.testing.assert_array_equal(getattr(early, k), getattr(plain, k))
-    assert plain.meta["screen_reruns"] == early.meta["screen_reruns"] == 6
+    same(early, plain)
+    assert plain.meta["screen_reruns"] == 6
     # the far hands' six trials started early, all flagged at the end; on the CPU one after the other
     assert (early.meta["screen_early_step"], early.meta["screen_early_reruns"], early.meta["screen_early_flagged"]) == (10, 6, 6)
     assert early.meta["screen_side_by_side"] == 0 and "screen_early_reruns" not in plain.meta
     # a tight margin flags the squeeze's trials too: the far hands' go early, the squeeze's after the pass (a second
-    # companion pass): the same bits as the screen's two passes without the early start
+    # companion pass), as the screen's own two passes
     tight, _ = run(margin=0.01)
     tight_early, _ = run(margin=0.01, screen_early_step=10)
-    np.testing.assert_array_equal(tight_early.displacement, tight.displacement)
-    assert tight.meta["screen_reruns"] == tight_early.meta["screen_reruns"] > 6 and tight_early.meta["screen_early_flagged"] == 6
-    # a companion of every world and no floor: every trial starts early; the squeeze's, unflagged at the end, keep their
-    # full-substep motion (that of a run without a screen), so every trial's result is the protocol's own
+    same(tight_early, tight)
+    assert tight.meta["screen_reruns"] > 6 and tight_early.meta["screen_early_flagged"] == 6
+    # a companion of every world: at the default floor (0.5 mm) only the far hands' trials start early (the squeeze has
+    # barely moved by step 10); with no floor every trial does, and the squeeze's, unflagged, keep the screen's motion
+    floor, _ = run(screen_early_step=10, screen_capacity=1.0)
     everything, _ = run(screen_early_step=10, screen_capacity=1.0, screen_early_move=0.0)
-    full = validate(box, box_grasps, hand_pair, replace(CFG, lift=replace(base, screen_substeps=0)), device="cpu")
-    np.testing.assert_allclose(everything.displacement, full.displacement, rtol=1e-5, atol=1e-7)
-    assert (everything.meta["screen_early_reruns"], everything.meta["screen_early_flagged"], everything.meta["screen_reruns"]) == (12, 6, 12)
-    assert not np.allclose(plain.displacement[0], full.displacement[0], rtol=1e-5, atol=1e-7)  # (the screen's own motion differs)
+    same(floor, plain)
+    same(everything, plain, reruns=False)
+    assert floor.meta["screen_early_reruns"] == 6 and (everything.meta["screen_early_reruns"], everything.meta["screen_early_flagged"]) == (12, 6)
+    assert everything.meta["screen_reruns"] == 12  # (every trial re-run once, six of them for nothing)
+
+
+def test_screen_early_start_takes_only_grasps_that_pass_the_penetration_check(box, hand_pair, box_grasps):
+    """_screen_early's pick: a grasp that fails the penetration check never starts early (it fails whatever it does),
+    and none moved less than screen_early_move does; with nothing to re-run, the pass alone runs on."""
+    from bimanwarp.validate import _screen_early
+
+    cfg = replace(CFG, lift=replace(CFG.lift, screen_substeps=4, screen_capacity=0.5, duration=20 / CFG.lift.control_hz,
+                                    screen_early_step=10))
+    lt = LiftTest(box, hand_pair, 2, cfg, device="cpu")
+    first, early, rf = _screen_early(lt, box_grasps, None, np.array([True, False]))  # the far hands "penetrating"
+    assert not early.any() and rf is None  # and the squeeze below the 0.5 mm floor at step 10
+    assert first["displacement"][1].min() > 0.01  # the pass ran to its end: the far hands' box fell
+    first, early, rf = _screen_early(lt, box_grasps, None, np.array([True, True]))
+    assert early[1].all() and not early[0].any() and np.isfinite(rf["displacement"][early]).all()
 
 
 # ----------------------------------------------------------------------------- Newton's collision pipeline

@@ -13,7 +13,7 @@
 #           (VV1 / VV2 variants; 2026-12-24: the screen); a short session's whole GPU work in one call after calls 1 and 2
 #   call v2 no carry (right after call v, on its machine)                  tools/device_session.sh callv2
 #           bench_validate.py at VB3 grasps (default 8,000, one model; VC3: in chunks of that many) with VV3's variants
-#           (default: the screen at 6, and at 6 and 5 with screen_early_step=80; OUT/v3), the rest of the call
+#           (default: the screen at 6 and at 5, each without and with screen_early_step=80; OUT/v3), the rest of the call
 #           (GPU_TESTS=S: tests/gpu first, at most S s, OUT/gt)
 #   call 3  carry [".whl2", ".devstage/warp-clang.so.xz", ".devstage/cache", ".devstage/run"]
 #                                                                          tools/device_session.sh call3
@@ -83,11 +83,11 @@ case $step in
     export GPU_TEST_PATHS=${GPU_TEST_PATHS:-tests/gpu/test_validate_cuda.py}
     [ "${GPU_TESTS:-0}" -gt 0 ] && env OUT=$O/gt T_TESTS=$(cap 570 $GPU_TESTS) tools/device_run.sh tests >> $O/session.txt 2>&1
     export VS_GRASPS=${VS_GRASPS:-.devstage/run/demo_grasps_q4.npz}
-    # (default: 8,000 grasps, one model: the screen at 6, then at 6 and at 5 with screen_early_step=80, its most moved
-    # trials' re-run beside the rest of the pass; VB3=14000 VC3=7000 VV3="$S6;$S6,overlap_companion=True": two models of
+    # (default: 8,000 grasps, one model: the screen at 6 and at 5, each without and with screen_early_step=80, its most
+    # moved trials' re-run beside the rest of the pass; VB3=14000 VC3=7000 VV3="$S6;$S6,overlap_companion=True": two models of
     # 7,000, the first chunk's companion pass beside the second chunk's first run)
     l=$(left 570); [ "$l" -gt 60 ] && env OUT=$O/v3 VSUB_BATCH=${VB3:-8000} VSUB_CHUNK=${VC3:-} T_BVAL=$l VPROF=0 \
-      VARIANTS="${VV3:-$S6;$S6,screen_early_step=80;$S5,screen_early_step=80}" tools/device_run.sh vsweep >> $O/session.txt 2>&1 ;;
+      VARIANTS="${VV3:-$S6;$S6,screen_early_step=80;$S5;$S5,screen_early_step=80}" tools/device_run.sh vsweep >> $O/session.txt 2>&1 ;;
   setup)
     # (call 3 and callv): unpack + install
     cp .whl2/*.whl /root/stage/

@@ -28,15 +28,16 @@ for f in sys.argv[1:]:
     if late.any():
         b, t = np.nonzero(late)
         print("  flagged but within 2 mm at step 30:", [(int(i), int(j), round(float(moved[30, i, j]) * 1000, 2), round(float(moved[-1, i, j]) * 1000, 1)) for i, j in zip(b, t)])
-    # the early start as validate makes it: the most moved trials at step K, as many as a companion of `cap` x the
-    # worlds has, each moved more than LiftProtocol.screen_early_move
+    # the early start as validate makes it: the most moved trials at step K, as many as the companion has worlds (its
+    # grasps: ceil(screen_capacity x the grasps), six worlds each), each moved more than LiftProtocol.screen_early_move
+    # (flagged caught / unflagged taken too: re-runs for nothing, their results the screen's)
     for cap in (0.09, 0.12, 0.15):
-        n = int(cap * moved.shape[1] * moved.shape[2])
+        n = int(np.ceil(moved.shape[1] * cap)) * moved.shape[2]
         row = []
         for K in (40, 60, 70, 80, 90, 100):
             score = np.where(mask, moved[K], -1.0).ravel()
             early = np.zeros(score.shape, bool)
             early[np.argsort(-score, kind="stable")[:n]] = True
             early = (early & (score > lift.screen_early_move)).reshape(flagged.shape)
-            row.append(f"K={K}: {int((early & flagged).sum())}/{int(flagged.sum())}")
-        print(f"  most moved at step K, companion {cap} x the worlds ({n}):  " + "  ".join(row))
+            row.append(f"K={K}: {int((early & flagged).sum())}/{int(flagged.sum())} +{int((early & ~flagged).sum())}")
+        print(f"  most moved at step K, companion {cap} x the grasps ({n} worlds):  " + "  ".join(row))

@@ -1,6 +1,6 @@
 """When does a trial the screen flags first show it? The screen's pass (LiftProtocol.screen_substeps) with every
 grasp recorded: the object's displacement after every control step, against the trials flagged at the end
-(moved more than screen_margin x threshold, or penetrating grasps excluded as validate does).
+(moved more than screen_margin x threshold, penetrating grasps excluded as validate does).
 
     python docs/experiments_cpu/early_companion/when_flagged.py GRASPS.npz LO HI SUBSTEPS OUT.npz
 """
