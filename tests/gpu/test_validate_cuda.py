@@ -139,13 +139,7 @@ def test_overlap_companion_runs_side_by_side_and_keeps_the_verdicts(monkeypatch)
     box = make_object(m.vertices, m.faces, name="box")
     grasps = np.concatenate([palms_on_box(hands, 0.05), palms_on_box(hands, -0.001)] * 3)  # far, squeeze: three chunks
     base = replace(CFG.lift, screen_substeps=6, screen_capacity=0.5, duration=30 / CFG.lift.control_hz, max_worlds=12)
-    seen = []
-    run_together = V.run_together
-
-    def spy(runs):
-        out = run_together(runs)
-        seen.append([bool(o.get("side_by_side")) for o in out])
-        return out
+    seen, spy, run_together = _side_by_side_spy(V)
 
     monkeypatch.setattr(V, "run_together", spy)
     r = {o: V.validate(box, grasps, hands, replace(CFG, lift=replace(base, overlap_companion=o)), device="cuda") for o in (False, True)}
@@ -176,13 +170,7 @@ def test_screen_early_start_runs_side_by_side_and_keeps_the_verdicts(monkeypatch
     box = make_object(m.vertices, m.faces, name="box")
     grasps = np.concatenate([palms_on_box(hands, 0.05), palms_on_box(hands, -0.001)])  # far, squeeze
     base = replace(CFG.lift, screen_substeps=6, screen_capacity=0.5, duration=30 / CFG.lift.control_hz)
-    seen = []
-    run_together = V.run_together
-
-    def spy(runs):
-        out = run_together(runs)
-        seen.append([bool(o.get("side_by_side")) for o in out])
-        return out
+    seen, spy, run_together = _side_by_side_spy(V)
 
     r = {}
     for step in (0, 10):
@@ -199,3 +187,15 @@ def test_screen_early_start_runs_side_by_side_and_keeps_the_verdicts(monkeypatch
     assert list(r[10].success) == [False, True] and r[10].meta["screen_reruns"] == r[0].meta["screen_reruns"]
     assert 0 <= r[10].meta["screen_rerun_seconds"] < r[10].meta["sim_seconds"]
     np.testing.assert_allclose(r[10].displacement[1], r[0].displacement[1], atol=5e-4)  # the squeeze, to the GPU's order
+
+
+def _side_by_side_spy(V):
+    """([per run_together call: its runs' side_by_side], a stand-in for V.run_together that records them, the original)."""
+    seen, run_together = [], V.run_together
+
+    def spy(runs):
+        out = run_together(runs)
+        seen.append([bool(o.get("side_by_side")) for o in out])
+        return out
+
+    return seen, spy, run_together
