@@ -277,3 +277,20 @@ def test_strict_ab_tool_runs_on_cpu(tmp_path, hand_pair, box, box_grasps):
     assert res["start"] == 0
     bad = subprocess.run([sys.executable, str(tool), str(f), "--start", "2", "--device", "cpu"], capture_output=True, text=True, timeout=600)
     assert bad.returncode != 0 and "--start must be in [0, 2)" in bad.stderr
+
+
+def test_screen_early_start_counts_the_settle_steps_and_keeps_the_screens_results(box, hand_pair, box_grasps):
+    """LiftProtocol.screen_early_step under the strict protocol: K counts from t = 0, settle steps included (15 here).
+    Paused inside the settle phase nothing has moved yet, so nothing starts early; paused four steps into the force
+    phase the far hands' six trials do. The results are the screen's alone either way, bit for bit."""
+    from dataclasses import replace
+
+    base = replace(CFG.lift, screen_substeps=4, screen_capacity=0.5, duration=20 / CFG.lift.control_hz)
+    plain = validate(box, box_grasps, hand_pair, replace(CFG, lift=base), device="cpu")
+    assert CFG.lift.settle_steps == 15
+    for k, n in ((10, 0), (19, 6)):
+        r = validate(box, box_grasps, hand_pair, replace(CFG, lift=replace(base, screen_early_step=k)), device="cpu")
+        np.testing.assert_array_equal(r.displacement, plain.displacement)
+        np.testing.assert_array_equal(r.rotation, plain.rotation)
+        np.testing.assert_array_equal(r.success, plain.success)
+        assert r.meta["screen_early_reruns"] == n and r.meta["screen_reruns"] == plain.meta["screen_reruns"] == 6
