@@ -1700,6 +1700,14 @@ def _lift_rows(obj, hands: HandPair, pose: np.ndarray, ok_pen: np.ndarray, cfg: 
     def merge(r, rf, mask):  # a companion pass's trials into the chunk's result
         r["displacement"][mask], r["rotation"][mask] = rf["displacement"][mask], rf["rotation"][mask]
 
+    def beside(comp, part, targets, mask, res):  # a companion pass run_together made: its capacity re-runs, and where it
+        # ran beside another run its seconds are inside that run's, so only the re-runs' count here
+        shared = res["seconds"] if res.get("side_by_side") else 0.0
+        n.side_by_side += bool(res.get("side_by_side"))
+        rf, kept, n.rebuilds = _run_with_capacity(comp, part, targets, n.rebuilds, base_nconmax=nc, trials=mask, first=res)
+        rf["seconds"] -= shared  # (rf is res, its capacity re-runs' seconds added)
+        return rf, kept
+
     def finish(rows, r, runs, done):
         for x in runs:
             if "capacity" in x:
@@ -1729,10 +1737,7 @@ def _lift_rows(obj, hands: HandPair, pose: np.ndarray, ok_pen: np.ndarray, cfg: 
             p_rows, p_r, p_runs, p_mask, p_part, p_targets, p_comp, p_owner, p_done = pending
             first, p_first = run_together([(lift_test, dict(grasps=part, targets=targets, substeps=screen or None)),
                                            (p_comp, dict(grasps=p_part, targets=p_targets, trials=p_mask))])
-            shared = p_first["seconds"] if p_first.get("side_by_side") else 0.0  # inside this chunk's run's time
-            n.side_by_side += bool(p_first.get("side_by_side"))
-            rf, p_owner._companion, n.rebuilds = _run_with_capacity(p_comp, p_part, p_targets, n.rebuilds, base_nconmax=nc, trials=p_mask, first=p_first)
-            rf["seconds"] -= shared  # (rf is p_first, its capacity re-runs' seconds added)
+            rf, p_owner._companion = beside(p_comp, p_part, p_targets, p_mask, p_first)  # (inside this chunk's run's time)
             merge(p_r, rf, p_mask)
             finish(p_rows, p_r, p_runs + [rf], p_done)
             pending = None
@@ -1749,17 +1754,14 @@ def _lift_rows(obj, hands: HandPair, pose: np.ndarray, ok_pen: np.ndarray, cfg: 
             again &= ok_pen[rows, None]  # a grasp that fails the penetration check fails whatever it does here
             if early_r is not None:  # the flagged early trials take their full-substep results (the unflagged keep the
                 # screen's: the results of the screen alone, whatever the chunk's size); the other flagged ones go on
-                shared = early_r["seconds"] if early_r.get("side_by_side") else 0.0  # inside the pass's own time
-                rf, kept, n.rebuilds = _run_with_capacity(early_comp, part, targets, n.rebuilds, base_nconmax=nc, trials=early, first=early_r)
+                rf, kept = beside(early_comp, part, targets, early, early_r)  # (inside the pass's own time)
                 if lift_test is main:  # (a main model rebuilt with doubled buffers builds its own companion, likewise doubled)
                     lift_test._companion = kept
-                rf["seconds"] -= shared
                 merge(r, rf, early & again)
                 runs.append(rf)
                 n.screened += int(early.sum())
                 n.early += int(early.sum())
                 n.early_flagged += int((early & again).sum())
-                n.side_by_side += bool(early_r.get("side_by_side"))
                 again &= ~early
             n.screened += int(again.sum())
             todo = np.flatnonzero(again.ravel())
