@@ -64,7 +64,17 @@ case $step in
     # carry [".whl2", ".devstage/warp-clang.so.xz", ".devstage/cache", ".devstage/run", ".devstage/wcache"]
     bash "$0" setup
     [ -d .devstage/wcache ] && bash "$0" callwc
+    # how many CUDA modules this machine still compiles (the carried cache's misses; tools/prewarm_cuda_cache.py)
+    touch /tmp/bw_wc_marker; echo "cubins carried: $(find /root/.cache/warp -name '*.cubin' 2>/dev/null | wc -l)" >> $O/session.txt
     export VS_GRASPS=${VS_GRASPS:-.devstage/run/demo_grasps_q4.npz}  # the H200's 1,024 --oversample 4 grasps, tiled
+    # a checkout without them (they were never committed: a GPU output): the same command here first (seeded; 54 s of
+    # synthesis on an H200), its .npz kept (written before the USD stage) and brought back (OUT/demo_grasps_q4.npz)
+    if [ ! -f "$VS_GRASPS" ]; then
+      timeout $(cap 570 ${T_Q4:-150}) python3 -m bimanwarp.cli synth --batch 1024 --oversample 4 --device cuda \
+        --out /tmp/bw/demo_q4/demo_grasps.usdc > $O/synth_q4.log 2>&1
+      mkdir -p "$(dirname "$VS_GRASPS")" && cp /tmp/bw/demo_q4/demo_grasps.npz "$VS_GRASPS" && cp "$VS_GRASPS" $O/demo_grasps_q4.npz
+      echo "q4 grasps: $(left 0 | tr -d -) s" >> $O/session.txt
+    fi
     # defaults (the plan of #4's next GPU session, from the ninth session of 2026-12-24): 8,000 grasps in one process
     # (the bench gives graph memory back between variants), the screen at 6 first (468.2 grasps/s on an H100 before the
     # vectorized quat_xyzw_from_matrix, which took ~0.2 s of every run's setup; every later line is compared with it:
@@ -75,7 +85,8 @@ case $step in
     env OUT=$O/v1 VSUB_BATCH=${VB1:-8000} T_BVAL=${T_V1:-330} VPROF=${VPROF:-0} \
       VARIANTS="${VV1:-$S6;$S5;$S6,screen_early_step=80;$S5,screen_early_step=80}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
     l=$(left 570); [ "$l" -gt 60 ] && env OUT=$O/v2 VSUB_BATCH=${VB2:-14000} VSUB_CHUNK=${VC2:-} T_BVAL=$l VPROF=0 \
-      VARIANTS="${VV2:-$S6}" tools/device_run.sh vsweep >> $O/session.txt 2>&1 ;;
+      VARIANTS="${VV2:-$S6}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
+    echo "cubins compiled on this machine: $(find /root/.cache/warp -name '*.cubin' -newer /tmp/bw_wc_marker | wc -l)" >> $O/session.txt ;;
   callv2)
     # right after callv, on the machine it set up (no setup here): bench_validate.py at VB3 grasps with VV3's variants (OUT/v3)
     [ -d /root/site/warp ] || { echo "callv2: not the machine callv set up (a cold start): calls 1, 2 and callv first"; exit 3; }
