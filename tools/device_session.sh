@@ -3,10 +3,12 @@
 # 30 s after a call ends). Prepare on the CPU machine first: tools/device_stage.sh. Then:
 #   call 1  carry [".devstage/site.part00"]                               tools/device_session.sh call1
 #   call 2  carry [".devstage/site.part01", ".whl"]                       tools/device_session.sh call2
-#   call wc carry [".devstage/wcache"]   (only if an earlier session brought Warp's kernel cache back; any time before call 3)
-#                                                                          tools/device_session.sh callwc
-#           puts the CUDA kernels an earlier machine compiled (MuJoCo-Warp's, Newton's, ours: ~200 s of compilation on a
-#           fresh machine) into Warp's cache; Warp checks each module's hash, so a stale entry is only recompiled
+#   call wc carry [".devstage/wcache"]   (only if .devstage/wcache exists and call 3's / call v's carry has no room for it; any
+#                                         time before call 3)     tools/device_session.sh callwc
+#           puts CUDA kernels (MuJoCo-Warp's, Newton's, ours: ~200 s of compilation on a fresh machine) into Warp's cache:
+#           those an earlier machine compiled (WCACHE=1 brings them back) or those tools/prewarm_cuda_cache.py compiled for
+#           sm_90 on the CPU machine (tools/device_stage.sh PREWARM=1); Warp names each binary by its module's hash, so a
+#           stale or missing entry is only compiled as before; their setup unpacks a .devstage/wcache there (carried or left by call wc)
 #   call v  carry [".whl2", ".devstage/warp-clang.so.xz", ".devstage/cache", ".devstage/run", ".devstage/wcache"]
 #                                                                          tools/device_session.sh callv
 #           instead of calls 3-5 when only #4's timing is wanted: setup, kernel cache, bench_validate.py at VB1 / VB2 grasps
@@ -63,7 +65,6 @@ case $step in
     # (OUT/v1, OUT/v2; T_V1 / T_V2 s each, VPROF control steps of kernel profile)
     # carry [".whl2", ".devstage/warp-clang.so.xz", ".devstage/cache", ".devstage/run", ".devstage/wcache"]
     bash "$0" setup
-    [ -d .devstage/wcache ] && bash "$0" callwc
     # how many CUDA modules this machine still compiles (the carried cache's misses; tools/prewarm_cuda_cache.py)
     touch /tmp/bw_wc_marker; echo "cubins carried: $(find /root/.cache/warp -name '*.cubin' 2>/dev/null | wc -l)" >> $O/session.txt
     export VS_GRASPS=${VS_GRASPS:-.devstage/run/demo_grasps_q4.npz}  # the H200's 1,024 --oversample 4 grasps, tiled
@@ -112,6 +113,7 @@ case $step in
     python3 -m pip install -q --no-index --no-deps --target /root/site2 /root/stage/*.whl 2>&1 | tail -2
     mkdir -p "$BIMANWARP_CACHE" && cp -r .devstage/cache/. "$BIMANWARP_CACHE"/
     for d in kernels usd_assets; do [ -e bimanwarp/$d ] || ln -s ../$d bimanwarp/$d; done
+    [ -d .devstage/wcache ] && bash "$0" callwc
     echo "setup $(left 0 | tr -d -) s"; exit 0 ;;
   call3)
     bash "$0" setup
@@ -177,7 +179,7 @@ case $step in
     l=$(cap 560 120); [ -f /tmp/bw/ckpt_b/last.pt ] && [ "$l" -gt 60 ] && env OUT=$O/s DDPM_CKPT=/tmp/bw/ckpt_b T_SAMPLE=$l tools/device_run.sh sample >> $O/session.txt 2>&1
     l=$(left 560); [ "$l" -gt 90 ] && env OUT=$O/v VSUB_BATCH=1000 T_BVAL=$l VPROF=2 tools/device_run.sh vsweep >> $O/session.txt 2>&1 ;;
   callwc)
-    mkdir -p /root/.cache/warp && cat .devstage/wcache/wcache.tar.xz.part* | xz -dc | tar -x -C /root/.cache/warp && du -sh /root/.cache/warp ;;
+    mkdir -p /root/.cache/warp && cat .devstage/wcache/wcache.tar.xz.part* | xz -dc | tar -x -C /root/.cache/warp && du -sh /root/.cache/warp; exit 0 ;;
   *) echo "unknown step $step" >&2; exit 2 ;;
 esac
 # WCACHE=1 (call 4's default): Warp's kernel cache back as <= 3 parts of 15 MB (OUT/wc/; the tool's files are at most

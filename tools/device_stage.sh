@@ -10,6 +10,10 @@
 #                                         experiments' objects) and of the demo object
 #   - .devstage/run/demo_grasps.npz       48 default demo-basin grasps (CPU synthesis, ~6 min beside the rest):
 #                                         what device_session.sh call3 times the lift test's pipelines on
+#   - .devstage/wcache/                   (PREWARM=1 only; ~35 min more on 2 cores) Warp's CUDA kernel cache for sm_90, made
+#                                         here without a GPU by tools/prewarm_cuda_cache.py on a one-grasp CPU run of
+#                                         bench_validate.py (synthesis and the lift test with the screen): what
+#                                         device_session.sh callwc unpacks (~3 MB of xz; callv carries it)
 # Then tools/device_session.sh lists the calls. Rerunning skips what is there.
 set -euo pipefail
 cd "$(git rev-parse --show-toplevel)"
@@ -44,3 +48,10 @@ wait $p1 $p2 $p3
 mkdir -p .devstage/run && cp "$demo/demo_grasps.npz" .devstage/run/
 mkdir -p .devstage/cache && cp -r "$BIMANWARP_CACHE"/coacd "$BIMANWARP_CACHE"/objects .devstage/cache/
 ls -la .devstage .whl .whl2; du -sh .devstage/cache
+if [ "${PREWARM:-0}" = 1 ] && [ ! -d .devstage/wcache ]; then
+  wc=/tmp/bimanwarp_stage_wcache; rm -rf "$wc"
+  python tools/prewarm_cuda_cache.py --arch 90 --out "$wc" -- tools/bench_validate.py --device cpu --batch 1 --synth-batch 1 \
+    --synth-steps 20 --steps 2 --variant screen_substeps=6,screen_capacity=0.09,hessian=one_tile | tail -1
+  mkdir -p .devstage/wcache.tmp && tar -C "$wc" -cf - . | xz -T2 -6 | split -b 15000000 -d - .devstage/wcache.tmp/wcache.tar.xz.part
+  mv .devstage/wcache.tmp .devstage/wcache && du -sh .devstage/wcache
+fi

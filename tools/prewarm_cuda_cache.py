@@ -13,8 +13,9 @@ CPU launch, compiles the same module for ``sm_<arch>`` (CUBIN, what Warp picks w
 Warp's CUDA toolkit, as on the lent H100s: driver 580 / CUDA 13.0 against Warp 1.20's 13.4; ``--ptx`` for PTX instead)
 at the block size a CUDA launch of it would use (the launch's ``block_dim``, else the module's; both where they differ).
 At the end it compiles every other module Warp knows at its own block size, and copies the module folders that hold a
-CUDA binary into ``--out`` (default: only report them), in the layout of Warp's cache: ``tar -C OUT -cf - .`` unpacked
-into the GPU machine's ``~/.cache/warp`` (tools/device_session.sh callwc).
+CUDA binary into ``--out`` (default: only report them) as ``OUT/<Warp version>/<module>/``, the layout under Warp's
+``~/.cache/warp``: ``tar -C OUT -cf - .`` unpacked there on the GPU machine (tools/device_stage.sh PREWARM=1 packs it
+for tools/device_session.sh callwc).
 
 A module whose kernels differ on CUDA (MuJoCo-Warp picks some block sizes and fused kernels by device, SM count and
 number of worlds) gets another hash there and is compiled on the GPU as before: nothing wrong can be loaded, as the
@@ -127,7 +128,7 @@ def main(argv=None) -> int:
     size = sum(os.path.getsize(os.path.join(cache, d, f)) for d in folders for f in os.listdir(os.path.join(cache, d)))
     if args.out:
         for d in folders:
-            dst = os.path.join(args.out, d)
+            dst = os.path.join(args.out, os.path.basename(os.path.normpath(cache)), d)
             os.makedirs(dst, exist_ok=True)
             for f in os.listdir(os.path.join(cache, d)):
                 # the CUDA binary and its metadata; not the CPU object code
