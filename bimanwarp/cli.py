@@ -510,7 +510,12 @@ def _validation_config(args, obj=None):
         over["directions"] = tuple(tuple(float(x) for x in d) for d in trial_directions(k, seed=getattr(args, "seed", 0) or 0))
     cfg = replace(base, lift=replace(lift, **over))
     check_contact_settings(cfg.lift)  # the lift test's own check of these settings, before a model is built
-    return cfg
+    # --screen-substeps "auto" (the default): as validate() resolves it on the device (5 on CUDA, off on the CPU), for
+    # the printed settings and the valid_screen_substeps the files record
+    import warp as wp
+
+    from .device import resolve_device
+    return cfg.on_device(wp.get_device(resolve_device(getattr(args, "device", None))).is_cuda)
 
 
 def _run_validation(con, obj, grasps, args, usd_path, npz_path):
@@ -888,10 +893,10 @@ def _add_validation_args(p, workers: bool = True) -> None:
                    help="physics steps per 60 Hz control step (default 16, dt 1.04 ms; 8 = the figures before 2026-12-23, twice as fast "
                         "but not converged: marginal grasps slide off; README 'Validation in Newton')")
     p.add_argument("--screen-substeps", type=int, metavar="N",
-                   help="screen every trial at N substeps first (e.g. 6) and re-run at --substeps only those that fail there or "
-                        "move more than 1 cm (default 0: off): the same verdicts on 1,000 of 1,000 grasps checked at N = 6; at "
-                        "8,000 grasps 1.45x faster on an H100 with N = 6 (468 against 324 grasps/s, both with the one-tile "
-                        "Hessian); README 'Validation in Newton'")
+                   help="screen every trial at N substeps first and re-run at --substeps only those that fail there or "
+                        "move more than 1 cm; 0 = off; default -1 (auto): 5 on CUDA under the paper protocol, off on the CPU and "
+                        "under --protocol strict. On an H100 at 8,000 grasps 503-506 against 307 grasps/s, every verdict the same "
+                        "on 3,500 of 3,500 grasps; README 'Validation in Newton'")
     p.add_argument("--deterministic", action="store_true",
                    help="MuJoCo-Warp's run-to-run determinism on CUDA (canonical contact order, deterministic reductions; "
                         "slower): the same input gives the same bits every run (the CPU does anyway); README 'Validation in Newton'")

@@ -5,7 +5,7 @@ Later stages (energy weights, MALA schedule, validation protocols) add their dat
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields, is_dataclass
+from dataclasses import dataclass, field, fields, is_dataclass, replace
 
 #: Definition of an object's *diameter*, used everywhere (scaling, experiments): the largest
 #: distance between two points of the object, i.e. the largest distance between two vertices
@@ -177,6 +177,9 @@ CONTACT_PIPELINES = ("mujoco", "newton")  #: the choices of ``LiftProtocol.conta
 DAMPING_MODES = ("drive", "joint")  #: the choices of ``LiftProtocol.damping``
 STATE_SYNC_MODES = ("control", "substep")  #: the choices of ``LiftProtocol.state_sync``
 HESSIAN_MODES = ("auto", "one_tile", "mujoco_warp")  #: the choices of ``LiftProtocol.hessian``
+SCREEN_AUTO = -1  #: ``LiftProtocol.screen_substeps`` "auto": :data:`SCREEN_AUTO_CUDA` on CUDA, off on the CPU
+#: the substeps of the "auto" screen on CUDA (the paper protocol; 1.64x on an H100 at 8,000 grasps, the same verdicts)
+SCREEN_AUTO_CUDA = 5
 ENGINES = ("mujoco_warp", "mujoco_c")  #: the choices of ``LiftProtocol.engine``
 
 
@@ -269,16 +272,21 @@ class LiftProtocol:
     #: soft contacts: a slow creep turns into a slide at 8), with either damping mode and with multiccd
     #: contacts too (README "Validation in Newton").
     substeps: int = 16
-    #: Screening (0 = off, the default): every trial runs first at this many substeps (fewer than ``substeps``), and
+    #: Screening (0 = off; -1 = "auto", the default: :data:`SCREEN_AUTO_CUDA` substeps on CUDA, off on the CPU, see
+    #: :meth:`on_device`): every trial runs first at this many substeps (fewer than ``substeps``), and
     #: only the trials that fail there -- or move more than ``screen_margin`` x the thresholds -- run again at
     #: ``substeps``, whose result then stands. A coarser step is the stricter test (soft-contact creep turns into a
     #: slide sooner; on the CPU and GPU runs of README "Validation in Newton", every grasp whose verdict changes with
     #: the substeps fails at the coarser and holds at the finer), so a trial held at the screen is held at ``substeps``
     #: and the verdicts are those of ``substeps`` everywhere; the trials held at the screen keep the screen's motion.
-    #: The re-runs use a second, smaller model (``screen_capacity`` x the worlds; more re-runs take more passes).
-    screen_substeps: int = 0
+    #: The re-runs use a second, smaller model (``screen_capacity`` x the worlds; more re-runs take more passes; 0.12:
+    #: the screen at 5 re-runs ~9 % of the demo grasps' trials).
+    #: On an H100 at 8,000 grasps the screen at 5 validates 502.7 / 505.8 grasps/s against 307 without (2026-12-24,
+    #: docs/experiments_gpu/2026-12-24d_h100/), every verdict the same on 3,500 of 3,500 grasps; on the CPU, where the
+    #: tests run, "auto" keeps every trial at ``substeps``.
+    screen_substeps: int = -1
     screen_margin: float = 0.5
-    screen_capacity: float = 0.15
+    screen_capacity: float = 0.12
     #: Success: object displacement relative to the hands (object frame) below this in every trial (m).
     threshold: float = 0.02
     friction: float = 3.0  #: hands and object (the object's own value is ignored by the protocol)
@@ -435,6 +443,16 @@ class LiftProtocol:
     def dt(self) -> float:
         return 1.0 / (self.control_hz * self.substeps)
 
+    def on_device(self, cuda: bool) -> "LiftProtocol":
+        """This protocol as it runs on a CUDA device (``cuda``) or the CPU: ``screen_substeps`` "auto" (-1) becomes
+        :data:`SCREEN_AUTO_CUDA` on CUDA -- where that is fewer than ``substeps`` and, with ``collide_every``, a multiple
+        of it, and under MuJoCo-Warp -- else 0 (off); any other value is kept."""
+        if self.screen_substeps != SCREEN_AUTO:
+            return self
+        k = SCREEN_AUTO_CUDA
+        ok = cuda and self.engine == "mujoco_warp" and k < self.substeps and (self.collide_every == 0 or k % self.collide_every == 0)
+        return replace(self, screen_substeps=k if ok else 0)
+
     @property
     def collision_period(self) -> int:
         """Substeps per collision pass: ``collide_every``, or ``substeps`` where it is 0 (one pass per control step); 1
@@ -487,6 +505,11 @@ class ValidationConfig:
     lift: LiftProtocol = field(default_factory=LiftProtocol)
     penetration: PenetrationCheck = field(default_factory=PenetrationCheck)
     decomposition: DecompositionConfig = field(default_factory=DecompositionConfig)
+
+    def on_device(self, cuda: bool) -> "ValidationConfig":
+        """This configuration as it runs on a CUDA device or the CPU (:meth:`LiftProtocol.on_device`)."""
+        lift = self.lift.on_device(cuda)
+        return self if lift is self.lift else replace(self, lift=lift)
 
 
 DEFAULT_VALIDATION = ValidationConfig()
@@ -568,6 +591,9 @@ class StrictProtocol(LiftProtocol):
     gravity: float = 0.0  #: no gravity: the external force replaces it
     threshold: float = 0.05  #: m, translation limit
     rotation_threshold: float = 0.2617993877991494  #: rad (15 deg)
+    #: no screen on either device: the squeeze moves every trial, a fifth to a quarter of them re-ran at the full
+    #: substeps and the screen was slower than none (docs/experiments_cpu/screen/)
+    screen_substeps: int = 0
     close_fingers: float = 0.1  #: rad: the squeeze (always on in this protocol)
     close_distance: float = 0.005  #: m: contacts (collision points) this close to the object squeeze
     #: Measured on the same 64 of the 1,024 ``--oversample 4`` demo-basin grasps (Warp CPU): joint
@@ -703,8 +729,12 @@ def unused_fields(cfg) -> set[str]:
         out.add("contact_gap")
     if cfg.engine == "mujoco_c":  # MuJoCo C detects every substep whatever it says (collision_period 1: no contact_gap either)
         out.add("collide_every")
-    if cfg.screen_substeps == 0:
+    if cfg.screen_substeps <= 0:
         out.update(("screen_margin", "screen_capacity"))
+    if cfg.screen_substeps == SCREEN_AUTO:
+        # "auto" hashes as no screen (the validator before it): a screened trial's verdict is that of ``substeps``
+        # (every verdict the same on 3,500 of 3,500 grasps on an H100), and a dataset resumes on either device
+        out.add("screen_substeps")
     out.update(("state_sync", "deterministic", "hessian", "early_convergence", "kept_scratch", "park_unused", "overlap_companion",
                 "screen_early_step", "screen_early_move"))  # how the substeps run, not what they simulate: the same physics to float32 round-off, as on another device
     return out

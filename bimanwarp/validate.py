@@ -105,7 +105,7 @@ import numpy as np
 import warp as wp
 
 from .assets import MIRROR, HandSpec
-from .config import BROAD_PHASES, CONTACT_PIPELINES, collision_pass_text, DAMPING_MODES, DEFAULT_VALIDATION, ENGINES, HESSIAN_MODES, SQUEEZE_RULES, STATE_SYNC_MODES, DecompositionConfig, LiftProtocol, PenetrationCheck, ValidationConfig
+from .config import BROAD_PHASES, CONTACT_PIPELINES, collision_pass_text, DAMPING_MODES, DEFAULT_VALIDATION, ENGINES, HESSIAN_MODES, SCREEN_AUTO, SCREEN_AUTO_CUDA, SQUEEZE_RULES, STATE_SYNC_MODES, DecompositionConfig, LiftProtocol, PenetrationCheck, ValidationConfig
 from .device import resolve_device
 from .errors import BimanwarpError
 from .hand import HandPair, fk_numpy, matrix_from_rot6d, quat_to_matrix
@@ -550,9 +550,10 @@ def check_contact_settings(lift: LiftProtocol) -> None:
     if not (isinstance(lift.noslip_iterations, int) and 0 <= lift.noslip_iterations <= 1000):
         raise BimanwarpError(f"LiftProtocol.noslip_iterations must be an integer in [0, 1000], got {lift.noslip_iterations!r}")
     sc = lift.screen_substeps
-    if not (isinstance(sc, int) and (sc == 0 or (1 <= sc < lift.substeps and (lift.collide_every == 0 or sc % lift.collide_every == 0)))):
-        raise BimanwarpError(f"LiftProtocol.screen_substeps must be 0 (off) or fewer than substeps ({lift.substeps}) and a multiple of "
-                             f"collide_every ({lift.collide_every}), got {sc!r}")
+    if not (isinstance(sc, int) and (sc in (0, SCREEN_AUTO) or (1 <= sc < lift.substeps and (lift.collide_every == 0 or sc % lift.collide_every == 0)))):
+        raise BimanwarpError(f"LiftProtocol.screen_substeps must be 0 (off), -1 (auto: {SCREEN_AUTO_CUDA} on CUDA, off on the CPU) or "
+                             f"fewer than substeps ({lift.substeps}) and a multiple of collide_every ({lift.collide_every}), got {sc!r}")
+    sc = max(sc, 0)  # (auto: the checks below as without a screen; on_device() resolves it where the lift test runs)
     if not (np.isfinite(lift.screen_margin) and 0.0 < lift.screen_margin <= 1.0):
         raise BimanwarpError(f"LiftProtocol.screen_margin must be in (0, 1], got {lift.screen_margin!r}")
     if not (np.isfinite(lift.screen_capacity) and 0.0 < lift.screen_capacity <= 1.0):
@@ -1047,9 +1048,11 @@ class LiftTest:
         import newton
 
         self.newton = newton
+        self.device = resolve_device(device if device is not None else (hands.device if hands is not None else None))
+        check_contact_settings(cfg.lift)  # (before on_device: one message for a bad screen_substeps)
+        cfg = cfg.on_device(wp.get_device(self.device).is_cuda)  # screen_substeps "auto": 5 on CUDA, off on the CPU
         self.obj, self.hands, self.cfg = obj, hands, cfg
         lift = self.lift = cfg.lift
-        self.device = resolve_device(device if device is not None else (hands.device if hands is not None else None))
         self.n_trials = len(lift.directions)
         if n_grasps < 1:
             raise BimanwarpError(f"n_grasps must be >= 1, got {n_grasps}")
@@ -1790,6 +1793,7 @@ def grasps_per_model(B: int, cfg: ValidationConfig, device, free_bytes: int | No
     T = len(cfg.lift.directions)
     n = min(max(int(B), 1), cfg.lift.max_worlds // T)
     dev = wp.get_device(device)
+    cfg = cfg.on_device(dev.is_cuda)  # (screen_substeps "auto")
     if dev.is_cuda or free_bytes is not None:
         free = dev.free_memory if free_bytes is None else int(free_bytes)
         share = 1.0 + (cfg.lift.screen_capacity if cfg.lift.screen_substeps else 0.0)  # the companion's worlds too
@@ -1987,9 +1991,12 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
     grasps and its own models; Warp's CPU kernels use one core, so N cores run about N x as fast, with the verdicts of
     one process (every world is simulated on its own). ``meta["workers"]`` records N.
     """
+    hands = hands or (lift_test.hands if lift_test is not None else HandPair(device=device))
+    check_contact_settings(cfg.lift)
+    # LiftProtocol.screen_substeps "auto": 5 on CUDA, off on the CPU (the device the lift test runs on)
+    cfg = cfg.on_device(wp.get_device(lift_test.device if lift_test is not None else hands.device).is_cuda)
     if lift_test is not None and lift_test.cfg != cfg:
         raise BimanwarpError("validate: lift_test was built with another ValidationConfig than cfg")
-    hands = hands or (lift_test.hands if lift_test is not None else HandPair(device=device))
     pose = _pose_array(grasps, hands)
     B = len(pose)
     checker = PenetrationChecker(obj, hands, cfg.penetration)

@@ -126,6 +126,12 @@ def test_mujoco_warp_host_index_rebinding_changes_no_result(lift_box, box_grasps
     assert fast_mujoco_warp_host_index() == len(mods)  # and it rebinds them again
 
 
+def test_screen_auto_is_off_on_the_cpu(lift_box):
+    """The default screen ("auto") runs every trial at the protocol's substeps on the CPU: the model built here has none."""
+    assert CFG.lift.screen_substeps == -1
+    assert lift_box.lift.screen_substeps == 0 and lift_box.cfg == CFG.on_device(False)
+
+
 def test_object_mass_is_density_times_volume(box, lift_box):
     m = lift_box.model
     mass = m.body_mass.numpy().reshape(lift_box.n_worlds, -1)[:, lift_box.object_body]

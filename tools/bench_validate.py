@@ -199,7 +199,7 @@ def main(argv=None) -> int:
                 free_before = wp.get_device(device).free_memory / 2**30 if cuda else None
                 t0 = time.perf_counter()
                 lift = LiftTest(obj, hands, min(B, args.chunk or B), vcfg, device=device, parts=pieces[key])
-                screen = vcfg.lift.screen_substeps
+                screen = lift.lift.screen_substeps  # as it runs on this device (screen_substeps "auto": 5 on CUDA, off on the CPU)
                 if screen:  # the screen's companion model is part of the build, as the main one is
                     lift.companion()
                 for lt in (lift, lift._companion):  # block dims: on the built models, before any graph is captured
@@ -228,7 +228,7 @@ def main(argv=None) -> int:
                 niter = lift.solver.mjw_data.solver_niter.numpy()
                 graph_bytes = graph_memory(device)  # the captured graphs' own allocations (None on the CPU)
                 rec = {
-                    "batch": B, "chunk": lift.n_grasps, "variant": over, "decomposition": dover, "convex_parts": len(pieces[key]), "worlds": lift.n_worlds, "grasps_per_s": B / total_s, "grasps_per_s_sim_only": B / sim_s,
+                    "batch": B, "chunk": lift.n_grasps, "variant": over, "screen_substeps": screen, "decomposition": dover, "convex_parts": len(pieces[key]), "worlds": lift.n_worlds, "grasps_per_s": B / total_s, "grasps_per_s_sim_only": B / sim_s,
                     "grasps_per_s_incl_build": B / (total_s + build_s),
                     "world_steps_per_s": world_steps / sim_s, "validate_s": total_s, "sim_s": sim_s, "build_s": build_s,
                     "warmup_s": warm_s, "gpu_free_gib_before_build": free_before, "gpu_free_gib_after_build": free_gib,
