@@ -510,12 +510,9 @@ def _validation_config(args, obj=None):
         over["directions"] = tuple(tuple(float(x) for x in d) for d in trial_directions(k, seed=getattr(args, "seed", 0) or 0))
     cfg = replace(base, lift=replace(lift, **over))
     check_contact_settings(cfg.lift)  # the lift test's own check of these settings, before a model is built
-    # --screen-substeps "auto" (the default): as validate() resolves it on the device (5 on CUDA, off on the CPU), for
-    # the printed settings and the valid_screen_substeps the files record
-    import warp as wp
-
-    from .device import resolve_device
-    return cfg.on_device(wp.get_device(resolve_device(getattr(args, "device", None))).is_cuda)
+    # (--screen-substeps "auto", the default, stays "auto": validate() resolves it on its device, and a dataset's
+    # config hash takes it as no screen)
+    return cfg
 
 
 def _run_validation(con, obj, grasps, args, usd_path, npz_path):
@@ -527,7 +524,13 @@ def _run_validation(con, obj, grasps, args, usd_path, npz_path):
     from .usd import write_grasp_arrays
     from .validate import validate
 
-    cfg = _validation_config(args, obj)
+    import warp as wp
+
+    from .device import resolve_device
+
+    # --screen-substeps "auto" (the default) as validate() resolves it on this device (5 on CUDA, off on the CPU): the
+    # printed settings and the valid_screen_substeps the files record
+    cfg = _validation_config(args, obj).on_device(wp.get_device(resolve_device(args.device)).is_cuda)
     strict = hasattr(cfg.lift, "force_per_kg")
     what = (f"strict protocol: squeeze, then {cfg.lift.force_per_kg:g} N/kg external force" if strict
             else f"paper protocol: gravity {cfg.lift.gravity:g} m/s^2")

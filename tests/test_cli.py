@@ -279,7 +279,8 @@ def test_contacts_flag_reaches_the_protocol():
     with pytest.raises(BimanwarpError, match="collide_every must be 0"):
         cfg("--collide-every", "3")
     ds = _validation_config(build_parser().parse_args(["dataset", "--validate", "--substeps", "32", "--screen-substeps", "8"])).lift
-    assert (ds.substeps, ds.screen_substeps, base.screen_substeps) == (32, 8, 0)  # the screen: off by default
+    # the screen: "auto" by default (5 on CUDA, off on the CPU: validate() resolves it; a dataset hashes it as none)
+    assert (ds.substeps, ds.screen_substeps, base.screen_substeps) == (32, 8, -1)
     assert cfg("--deterministic").deterministic and not base.deterministic  # MuJoCo-Warp's determinism: off by default
     assert (base.hessian, cfg("--hessian", "mujoco_warp").hessian, cfg("--hessian", "one_tile").hessian) == ("auto", "mujoco_warp", "one_tile")
     # --workers: validate / synth / sample (CPU processes); not on dataset, whose Ray workers take the cores

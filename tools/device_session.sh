@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # One GPU session's work in five back-to-back calls of the device tool (the machine is given back
 # 30 s after a call ends). Prepare on the CPU machine first: tools/device_stage.sh. Then:
-#   call 1  carry [".devstage/site.part00"]                               tools/device_session.sh call1
+#   call 1  carry [".devstage/site.part00"] (+ ".devstage/wcache")        tools/device_session.sh call1
 #   call 2  carry [".devstage/site.part01", ".whl"]                       tools/device_session.sh call2
 #   call wc carry [".devstage/wcache"]   (only if .devstage/wcache exists and call 3's / call v's carry has no room for it; any
 #                                         time before call 3)     tools/device_session.sh callwc
@@ -9,10 +9,10 @@
 #           those an earlier machine compiled (WCACHE=1 brings them back) or those tools/prewarm_cuda_cache.py compiled for
 #           sm_90 on the CPU machine (tools/device_stage.sh PREWARM=1); Warp names each binary by its module's hash, so a
 #           stale or missing entry is only compiled as before; their setup unpacks a .devstage/wcache there (carried or left by call wc)
-#   call v  carry [".whl2", ".devstage/warp-clang.so.xz", ".devstage/cache", ".devstage/run", ".devstage/wcache"]
-#                                                                          tools/device_session.sh callv
+#   call v  carry [".whl2", ".devstage/warp-clang.so.xz", ".devstage/cache", ".devstage/run"] (with .devstage/wcache the
+#           carry passes 64 MiB: carry that in call 1, beside site.part00)   tools/device_session.sh callv
 #           instead of calls 3-5 when only #4's timing is wanted: setup, kernel cache, bench_validate.py at VB1 / VB2 grasps
-#           (VV1 / VV2 variants; default 8,000 then 14,000: the screen); a short session's whole GPU work in one call after calls 1 and 2
+#           (VV1 / VV2 variants; default 8,000 then 1,000, the defaults); a short session's whole GPU work in one call after calls 1 and 2
 #   call v2 no carry (right after call v, on its machine)                  tools/device_session.sh callv2
 #           bench_validate.py at VB3 grasps (default 14,000, one model; VC3: in chunks of that many) with VV3's variants
 #           (default: the screen at 5 with and without screen_early_step=80; OUT/v3), the rest of the call
@@ -70,23 +70,24 @@ case $step in
     export VS_GRASPS=${VS_GRASPS:-.devstage/run/demo_grasps_q4.npz}  # the H200's 1,024 --oversample 4 grasps, tiled
     # a checkout without them (they were never committed: a GPU output): the same command here first (seeded; 54 s of
     # synthesis on an H200), its .npz kept (written before the USD stage) and brought back (OUT/demo_grasps_q4.npz)
+    # (docs/experiments_gpu/2026-12-24d_h100/demo_grasps_q4.npz: the grasps that command made on an H100, committed)
+    q4=docs/experiments_gpu/2026-12-24d_h100/demo_grasps_q4.npz
+    [ -f "$VS_GRASPS" ] || [ ! -f $q4 ] || { mkdir -p "$(dirname "$VS_GRASPS")" && cp $q4 "$VS_GRASPS"; }
     if [ ! -f "$VS_GRASPS" ]; then
       timeout $(cap 570 ${T_Q4:-150}) python3 -m bimanwarp.cli synth --batch 1024 --oversample 4 --device cuda \
         --out /tmp/bw/demo_q4/demo_grasps.usdc > $O/synth_q4.log 2>&1
       mkdir -p "$(dirname "$VS_GRASPS")" && cp /tmp/bw/demo_q4/demo_grasps.npz "$VS_GRASPS" && cp "$VS_GRASPS" $O/demo_grasps_q4.npz
       echo "q4 grasps: $(left 0 | tr -d -) s" >> $O/session.txt
     fi
-    # defaults (the plan of #4's next GPU session, from the ninth session of 2026-12-24): 8,000 grasps in one process
-    # (the bench gives graph memory back between variants), the screen at 6 first (468.2 grasps/s on an H100 before the
-    # vectorized quat_xyzw_from_matrix, which took ~0.2 s of every run's setup; every later line is compared with it:
-    # trials_held_only_here / _first give the direction of any disagreement), the screen at 5 (its pass ~1/6 shorter:
-    # the likeliest >= 500 at 8,000), then each with its most moved trials' re-run started after 80 control steps
-    # (screen_early_step; T_V1 s with the kernels' compilation); then VB2 (default 14,000: 495.4 with the screen at 6 on
-    # an H100 before the vectorized quaternions) with the screen at 6 (VC2: in chunks of that many)
-    env OUT=$O/v1 VSUB_BATCH=${VB1:-8000} T_BVAL=${T_V1:-330} VPROF=${VPROF:-0} \
-      VARIANTS="${VV1:-$S6;$S5;$S6,screen_early_step=80;$S5,screen_early_step=80}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
-    l=$(left 570); [ "$l" -gt 60 ] && env OUT=$O/v2 VSUB_BATCH=${VB2:-14000} VSUB_CHUNK=${VC2:-} T_BVAL=$l VPROF=0 \
-      VARIANTS="${VV2:-$S6}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
+    # defaults (from the tenth session of 2026-12-24): VB1 = 8,000 grasps with the defaults ("base": on CUDA the screen
+    # at 5, "auto"; 505.6 grasps/s on an H100) alone. Each variant in its own process (VV1 of one variant; callv
+    # again, or a loop of device_run.sh vsweep as docs/experiments_gpu/2026-12-24d_h100/ did): in one process every
+    # variant after the first ran out of GPU memory at 8,000 (the first left 33.9 of 78.6 GiB free after its run, of
+    # which 0.09 GiB was graph memory). Then VB2 (default 1,000) with the defaults (VC2: in chunks of that many)
+    env OUT=$O/v1 VSUB_BATCH=${VB1:-8000} T_BVAL=${T_V1:-200} VPROF=${VPROF:-0} \
+      VARIANTS="${VV1:-base}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
+    l=$(left 570); [ "$l" -gt 60 ] && env OUT=$O/v2 VSUB_BATCH=${VB2:-1000} VSUB_CHUNK=${VC2:-} T_BVAL=$l VPROF=0 \
+      VARIANTS="${VV2:-base}" tools/device_run.sh vsweep >> $O/session.txt 2>&1
     echo "cubins compiled on this machine: $(find /root/.cache/warp -name '*.cubin' -newer /tmp/bw_wc_marker | wc -l)" >> $O/session.txt ;;
   callv2)
     # right after callv, on the machine it set up (no setup here): bench_validate.py at VB3 grasps with VV3's variants (OUT/v3)

@@ -33,7 +33,8 @@ def test_palm_squeeze_holds_and_far_hands_fail_under_the_graph(over):
     m = trimesh.creation.box(BOX)
     box = make_object(m.vertices, m.faces, name="box")
     grasps = np.concatenate([palms_on_box(hands, -0.001), palms_on_box(hands, 0.05)])
-    cfg = replace(CFG, lift=replace(CFG.lift, **over))
+    # every trial at the protocol's substeps (no screen: "auto" screens at 5 on CUDA; test_default_screen_on_cuda)
+    cfg = replace(CFG, lift=replace(CFG.lift, **{"screen_substeps": 0, **over}))
     lt = LiftTest(box, hands, 2, cfg, device="cuda")
     r = validate(box, grasps, hands, cfg, lift_test=lt)
     assert lt._graphs.get(cfg.lift.substeps) is not None and lt._use_graph  # captured (collision passes included), no eager fallback
@@ -60,6 +61,32 @@ def test_palm_squeeze_holds_and_far_hands_fail_under_the_graph(over):
         assert kept._kept.contexts == 2
 
 
+def test_default_screen_on_cuda():
+    """The paper protocol's default screen ("auto") on CUDA: every trial first at 5 substeps under its own captured
+    graph, the far hands' falling trials re-run at 16 in the companion (its graph too); the squeeze holds, the far
+    hands fail, as without the screen."""
+    import trimesh
+
+    from bimanwarp.config import DEFAULT_VALIDATION as CFG, SCREEN_AUTO_CUDA
+    from bimanwarp.hand import HandPair
+    from bimanwarp.objects import make_object
+    from bimanwarp.validate import LiftTest, validate
+    from tests.conftest import BOX, palms_on_box
+
+    hands = HandPair(device="cuda")
+    m = trimesh.creation.box(BOX)
+    box = make_object(m.vertices, m.faces, name="box")
+    grasps = np.concatenate([palms_on_box(hands, -0.001), palms_on_box(hands, 0.05)])
+    lt = LiftTest(box, hands, 2, CFG, device="cuda")
+    assert lt.lift.screen_substeps == SCREEN_AUTO_CUDA and lt.cfg == CFG.on_device(True)
+    r = validate(box, grasps, hands, CFG, lift_test=lt)
+    assert lt._graphs.get(SCREEN_AUTO_CUDA) is not None and lt._use_graph
+    assert lt._companion is not None and lt._companion._graphs.get(CFG.lift.substeps) is not None
+    assert r.meta["screen_substeps"] == SCREEN_AUTO_CUDA and r.meta["screen_reruns"] >= 4  # the far hands' falls at least
+    assert r.held[0] and r.success[0], r.displacement[0]
+    assert not r.held[1] and np.all(r.displacement[1, [0, 1, 4, 5]] > 10.0)
+
+
 def test_kept_scratch_leaves_the_graph_a_fraction_of_the_memory():
     """LiftProtocol.kept_scratch on CUDA: the captured control step no longer allocates MuJoCo-Warp's collision and
     solver contexts, so the graph's own memory (CUDA's graph memory pool) is a fraction of what it is with them
@@ -78,12 +105,14 @@ def test_kept_scratch_leaves_the_graph_a_fraction_of_the_memory():
     hands = HandPair(device="cuda")
     m = trimesh.creation.box(BOX)
     box = make_object(m.vertices, m.faces, name="box")
-    grasps = np.repeat(palms_on_box(hands, -0.001), 16, axis=0)
+    # 96 grasps (576 worlds): CUDA's graph memory pool grows in 32 MiB blocks (H100, 2026-12-24: 16 grasps gave 96 MiB
+    # allocating against one 32 MiB block kept, a third), so the allocating path must dwarf a block
+    grasps = np.repeat(palms_on_box(hands, -0.001), 96, axis=0)
     used = {}
     release_graph_memory("cuda")
     base = graph_memory("cuda")
     for kept in (False, True):
-        lt = LiftTest(box, hands, len(grasps), replace(CFG, lift=replace(CFG.lift, kept_scratch=kept)), device="cuda")
+        lt = LiftTest(box, hands, len(grasps), replace(CFG, lift=replace(CFG.lift, kept_scratch=kept, screen_substeps=0)), device="cuda")
         lt.run(grasps, steps=3)
         assert lt._graphs.get(CFG.lift.substeps) is not None
         used[kept] = graph_memory("cuda") - base
