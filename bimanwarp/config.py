@@ -178,7 +178,8 @@ DAMPING_MODES = ("drive", "joint")  #: the choices of ``LiftProtocol.damping``
 STATE_SYNC_MODES = ("control", "substep")  #: the choices of ``LiftProtocol.state_sync``
 HESSIAN_MODES = ("auto", "one_tile", "mujoco_warp")  #: the choices of ``LiftProtocol.hessian``
 SCREEN_AUTO = -1  #: ``LiftProtocol.screen_substeps`` "auto": :data:`SCREEN_AUTO_CUDA` on CUDA, off on the CPU
-#: the substeps of the "auto" screen on CUDA (the paper protocol; 1.64x on an H100 at 8,000 grasps, the same verdicts)
+#: the substeps of the "auto" screen on CUDA (the paper protocol; on an H100 1.41x at 3,500 grasps, every verdict the same,
+#: and 505.6 grasps/s at 8,000 against 308.1 without a screen in the session before)
 SCREEN_AUTO_CUDA = 5
 ENGINES = ("mujoco_warp", "mujoco_c")  #: the choices of ``LiftProtocol.engine``
 

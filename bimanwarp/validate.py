@@ -49,7 +49,7 @@ simulator) does not do. MuJoCo-Warp's own collision detection runs once per cont
 a 2 mm detection gap) and its contacts are refreshed on the substeps between (:class:`_ContactReuse`; the
 verdicts of detection every substep, ``collide_every`` 1, on 151 of 152 CPU-checked grasps). The hand links feel gravity too (their weight deflects a PD-held
 finger by ~2e-5 rad). Worlds with fewer grasps than the model holds replay the last grasp.
-Optional screen (``LiftProtocol.screen_substeps``, off by default): every trial at fewer substeps first, then only the
+Screen (``LiftProtocol.screen_substeps``; by default at 5 substeps on CUDA, off on the CPU): every trial at fewer substeps first, then only the
 trials that fail there or move past ``screen_margin`` x the limits again at the protocol's substeps, in a smaller
 companion model (:meth:`LiftTest.companion`) into whose worlds :meth:`LiftTest.run` packs any (grasp, trial) pairs.
 
