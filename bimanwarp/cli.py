@@ -528,9 +528,9 @@ def _run_validation(con, obj, grasps, args, usd_path, npz_path):
 
     from .device import resolve_device
 
-    # --screen-substeps "auto" (the default) as validate() resolves it on this device (5 on CUDA, off on the CPU): the
-    # printed settings and the valid_screen_substeps the files record
-    cfg = _validation_config(args, obj).on_device(wp.get_device(resolve_device(args.device)).is_cuda)
+    # --screen-substeps "auto" (the default) as validate() resolves it on this device for these grasps (5 on CUDA for
+    # 1,000 or more, else off): the printed settings and the valid_screen_substeps the files record
+    cfg = _validation_config(args, obj).on_device(wp.get_device(resolve_device(args.device)).is_cuda, len(grasps))
     strict = hasattr(cfg.lift, "force_per_kg")
     what = (f"strict protocol: squeeze, then {cfg.lift.force_per_kg:g} N/kg external force" if strict
             else f"paper protocol: gravity {cfg.lift.gravity:g} m/s^2")
@@ -897,8 +897,8 @@ def _add_validation_args(p, workers: bool = True) -> None:
                         "but not converged: marginal grasps slide off; README 'Validation in Newton')")
     p.add_argument("--screen-substeps", type=int, metavar="N",
                    help="screen every trial at N substeps first and re-run at --substeps only those that fail there or "
-                        "move more than 1 cm; 0 = off; default -1 (auto): 5 on CUDA under the paper protocol, off on the CPU and "
-                        "under --protocol strict. On an H100 at 8,000 grasps 503-506 against 307 grasps/s, every verdict the same "
+                        "move more than 1 cm; 0 = off; default -1 (auto): 5 on CUDA under the paper protocol for 1,000 grasps or more, "
+                        "else off (the CPU, --protocol strict, fewer grasps). On an H100 at 8,000 grasps 503-506 against 307 grasps/s, every verdict the same "
                         "on 3,500 of 3,500 grasps; README 'Validation in Newton'")
     p.add_argument("--deterministic", action="store_true",
                    help="MuJoCo-Warp's run-to-run determinism on CUDA (canonical contact order, deterministic reductions; "

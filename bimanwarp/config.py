@@ -177,10 +177,15 @@ CONTACT_PIPELINES = ("mujoco", "newton")  #: the choices of ``LiftProtocol.conta
 DAMPING_MODES = ("drive", "joint")  #: the choices of ``LiftProtocol.damping``
 STATE_SYNC_MODES = ("control", "substep")  #: the choices of ``LiftProtocol.state_sync``
 HESSIAN_MODES = ("auto", "one_tile", "mujoco_warp")  #: the choices of ``LiftProtocol.hessian``
-SCREEN_AUTO = -1  #: ``LiftProtocol.screen_substeps`` "auto": :data:`SCREEN_AUTO_CUDA` on CUDA, off on the CPU
+SCREEN_AUTO = -1  #: ``LiftProtocol.screen_substeps`` "auto": :data:`SCREEN_AUTO_CUDA` on CUDA (1,000 grasps or more), else off
 #: the substeps of the "auto" screen on CUDA (the paper protocol; on an H100 1.41x at 3,500 grasps, every verdict the same,
 #: and 505.6 grasps/s at 8,000 against 308.1 without a screen in the session before)
 SCREEN_AUTO_CUDA = 5
+#: ... for lift tests of at least this many grasps: where the screen was timed faster on a GPU (1,000 and up; H100: 250.3
+#: against 224.7 grasps/s at 1k with the screen at 6, 2026-12-24c). Below, its companion's pass at the full substeps,
+#: bound by kernel launches, may cost more than the screen saves (not timed); the datasets' and sweeps' 128 grasps an
+#: object run unscreened, as before.
+SCREEN_AUTO_MIN_GRASPS = 1000
 ENGINES = ("mujoco_warp", "mujoco_c")  #: the choices of ``LiftProtocol.engine``
 
 
@@ -273,8 +278,8 @@ class LiftProtocol:
     #: soft contacts: a slow creep turns into a slide at 8), with either damping mode and with multiccd
     #: contacts too (README "Validation in Newton").
     substeps: int = 16
-    #: Screening (0 = off; -1 = "auto", the default: :data:`SCREEN_AUTO_CUDA` substeps on CUDA, off on the CPU, see
-    #: :meth:`on_device`): every trial runs first at this many substeps (fewer than ``substeps``), and
+    #: Screening (0 = off; -1 = "auto", the default: :data:`SCREEN_AUTO_CUDA` substeps on CUDA for lift tests of
+    #: :data:`SCREEN_AUTO_MIN_GRASPS` grasps or more, else off, see :meth:`on_device`): every trial runs first at this many substeps (fewer than ``substeps``), and
     #: only the trials that fail there -- or move more than ``screen_margin`` x the thresholds -- run again at
     #: ``substeps``, whose result then stands. A coarser step is the stricter test (soft-contact creep turns into a
     #: slide sooner; on the CPU and GPU runs of README "Validation in Newton", every grasp whose verdict changes with
@@ -444,14 +449,16 @@ class LiftProtocol:
     def dt(self) -> float:
         return 1.0 / (self.control_hz * self.substeps)
 
-    def on_device(self, cuda: bool) -> "LiftProtocol":
-        """This protocol as it runs on a CUDA device (``cuda``) or the CPU: ``screen_substeps`` "auto" (-1) becomes
-        :data:`SCREEN_AUTO_CUDA` on CUDA -- where that is fewer than ``substeps`` and, with ``collide_every``, a multiple
-        of it, and under MuJoCo-Warp -- else 0 (off); any other value is kept."""
+    def on_device(self, cuda: bool, n_grasps: int) -> "LiftProtocol":
+        """This protocol as it runs on a CUDA device (``cuda``) or the CPU for a lift test of ``n_grasps`` grasps:
+        ``screen_substeps`` "auto" (-1) becomes :data:`SCREEN_AUTO_CUDA` on CUDA for at least
+        :data:`SCREEN_AUTO_MIN_GRASPS` grasps -- where that is fewer than ``substeps`` and, with ``collide_every``, a
+        multiple of it, and under MuJoCo-Warp -- else 0 (off); any other value is kept."""
         if self.screen_substeps != SCREEN_AUTO:
             return self
         k = SCREEN_AUTO_CUDA
-        ok = cuda and self.engine == "mujoco_warp" and k < self.substeps and (self.collide_every == 0 or k % self.collide_every == 0)
+        ok = (cuda and int(n_grasps) >= SCREEN_AUTO_MIN_GRASPS and self.engine == "mujoco_warp" and k < self.substeps
+              and (self.collide_every == 0 or k % self.collide_every == 0))
         return replace(self, screen_substeps=k if ok else 0)
 
     @property
@@ -507,9 +514,9 @@ class ValidationConfig:
     penetration: PenetrationCheck = field(default_factory=PenetrationCheck)
     decomposition: DecompositionConfig = field(default_factory=DecompositionConfig)
 
-    def on_device(self, cuda: bool) -> "ValidationConfig":
-        """This configuration as it runs on a CUDA device or the CPU (:meth:`LiftProtocol.on_device`)."""
-        lift = self.lift.on_device(cuda)
+    def on_device(self, cuda: bool, n_grasps: int) -> "ValidationConfig":
+        """This configuration as it runs on a CUDA device or the CPU for ``n_grasps`` grasps (:meth:`LiftProtocol.on_device`)."""
+        lift = self.lift.on_device(cuda, n_grasps)
         return self if lift is self.lift else replace(self, lift=lift)
 
 

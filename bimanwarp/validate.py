@@ -49,7 +49,7 @@ simulator) does not do. MuJoCo-Warp's own collision detection runs once per cont
 a 2 mm detection gap) and its contacts are refreshed on the substeps between (:class:`_ContactReuse`; the
 verdicts of detection every substep, ``collide_every`` 1, on 151 of 152 CPU-checked grasps). The hand links feel gravity too (their weight deflects a PD-held
 finger by ~2e-5 rad). Worlds with fewer grasps than the model holds replay the last grasp.
-Screen (``LiftProtocol.screen_substeps``; by default at 5 substeps on CUDA, off on the CPU): every trial at fewer substeps first, then only the
+Screen (``LiftProtocol.screen_substeps``; by default at 5 substeps on CUDA for 1,000 grasps or more, else off): every trial at fewer substeps first, then only the
 trials that fail there or move past ``screen_margin`` x the limits again at the protocol's substeps, in a smaller
 companion model (:meth:`LiftTest.companion`) into whose worlds :meth:`LiftTest.run` packs any (grasp, trial) pairs.
 
@@ -551,7 +551,7 @@ def check_contact_settings(lift: LiftProtocol) -> None:
         raise BimanwarpError(f"LiftProtocol.noslip_iterations must be an integer in [0, 1000], got {lift.noslip_iterations!r}")
     sc = lift.screen_substeps
     if not (isinstance(sc, int) and (sc in (0, SCREEN_AUTO) or (1 <= sc < lift.substeps and (lift.collide_every == 0 or sc % lift.collide_every == 0)))):
-        raise BimanwarpError(f"LiftProtocol.screen_substeps must be 0 (off), -1 (auto: {SCREEN_AUTO_CUDA} on CUDA, off on the CPU) or "
+        raise BimanwarpError(f"LiftProtocol.screen_substeps must be 0 (off), -1 (auto: {SCREEN_AUTO_CUDA} on CUDA for 1,000 grasps or more, else off) or "
                              f"fewer than substeps ({lift.substeps}) and a multiple of collide_every ({lift.collide_every}), got {sc!r}")
     sc = max(sc, 0)  # (auto: the checks below as without a screen; on_device() resolves it where the lift test runs)
     if not (np.isfinite(lift.screen_margin) and 0.0 < lift.screen_margin <= 1.0):
@@ -1050,7 +1050,8 @@ class LiftTest:
         self.newton = newton
         self.device = resolve_device(device if device is not None else (hands.device if hands is not None else None))
         check_contact_settings(cfg.lift)  # (before on_device: one message for a bad screen_substeps)
-        cfg = cfg.on_device(wp.get_device(self.device).is_cuda)  # screen_substeps "auto": 5 on CUDA, off on the CPU
+        # screen_substeps "auto": 5 on CUDA for 1,000 grasps or more, else off
+        cfg = cfg.on_device(wp.get_device(self.device).is_cuda, n_grasps)
         self.obj, self.hands, self.cfg = obj, hands, cfg
         lift = self.lift = cfg.lift
         self.n_trials = len(lift.directions)
@@ -1793,7 +1794,7 @@ def grasps_per_model(B: int, cfg: ValidationConfig, device, free_bytes: int | No
     T = len(cfg.lift.directions)
     n = min(max(int(B), 1), cfg.lift.max_worlds // T)
     dev = wp.get_device(device)
-    cfg = cfg.on_device(dev.is_cuda)  # (screen_substeps "auto")
+    cfg = cfg.on_device(dev.is_cuda, B)  # (screen_substeps "auto")
     if dev.is_cuda or free_bytes is not None:
         free = dev.free_memory if free_bytes is None else int(free_bytes)
         share = 1.0 + (cfg.lift.screen_capacity if cfg.lift.screen_substeps else 0.0)  # the companion's worlds too
@@ -1993,9 +1994,7 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
     """
     hands = hands or (lift_test.hands if lift_test is not None else HandPair(device=device))
     check_contact_settings(cfg.lift)
-    # LiftProtocol.screen_substeps "auto": 5 on CUDA, off on the CPU (the device the lift test runs on)
-    cfg = cfg.on_device(wp.get_device(lift_test.device if lift_test is not None else hands.device).is_cuda)
-    if lift_test is not None and lift_test.cfg != cfg:
+    if lift_test is not None and lift_test.cfg != cfg.on_device(wp.get_device(lift_test.device).is_cuda, lift_test.n_grasps):
         raise BimanwarpError("validate: lift_test was built with another ValidationConfig than cfg")
     pose = _pose_array(grasps, hands)
     B = len(pose)
@@ -2006,6 +2005,9 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
     ok_pen = ~pen.penetrating(cfg.penetration)
     sim = np.flatnonzero(ok_pen) if skip_penetrating else np.arange(B)
     S = len(sim)
+    # LiftProtocol.screen_substeps "auto": 5 on CUDA for lift tests of 1,000 grasps or more (the prebuilt one's size, or
+    # the grasps simulated), else off
+    cfg = lift_test.cfg if lift_test is not None else cfg.on_device(wp.get_device(hands.device).is_cuda, S)
     rot_limit = getattr(cfg.lift, "rotation_threshold", None)
     screen = cfg.lift.screen_substeps
     workers = int(workers)

@@ -58,28 +58,31 @@ def test_parse_overrides_optional_and_unsupported_fields():
 
 def test_screen_auto_resolves_per_device_and_hashes_as_no_screen():
     """``LiftProtocol.screen_substeps`` -1 ("auto", the paper protocol's default): the screen at SCREEN_AUTO_CUDA on
-    CUDA, off on the CPU, under the strict protocol, under MuJoCo C and where it does not divide into collide_every;
-    an explicit value is kept. "auto" hashes as the validator without a screen (datasets made before it resume)."""
+    CUDA for lift tests of SCREEN_AUTO_MIN_GRASPS grasps or more; off on the CPU, for fewer grasps, under the strict
+    protocol, under MuJoCo C and where it does not divide into collide_every; an explicit value is kept. "auto" hashes
+    as the validator without a screen (datasets made before it resume)."""
     from dataclasses import replace
 
-    from bimanwarp.config import DEFAULT_VALIDATION, SCREEN_AUTO, SCREEN_AUTO_CUDA, STRICT_VALIDATION, hashed_config
+    from bimanwarp.config import (DEFAULT_VALIDATION, SCREEN_AUTO, SCREEN_AUTO_CUDA, SCREEN_AUTO_MIN_GRASPS, STRICT_VALIDATION,
+                                  hashed_config)
     from bimanwarp.errors import BimanwarpError
     from bimanwarp.validate import check_contact_settings
 
-    lift = DEFAULT_VALIDATION.lift
-    assert lift.screen_substeps == SCREEN_AUTO and SCREEN_AUTO_CUDA == 5
-    assert DEFAULT_VALIDATION.on_device(True).lift.screen_substeps == SCREEN_AUTO_CUDA
-    assert DEFAULT_VALIDATION.on_device(False).lift.screen_substeps == 0
-    assert DEFAULT_VALIDATION.on_device(True).lift == replace(lift, screen_substeps=5)  # nothing else changes
-    assert STRICT_VALIDATION.on_device(True) is STRICT_VALIDATION and STRICT_VALIDATION.lift.screen_substeps == 0
+    lift, n = DEFAULT_VALIDATION.lift, SCREEN_AUTO_MIN_GRASPS
+    assert lift.screen_substeps == SCREEN_AUTO and (SCREEN_AUTO_CUDA, n) == (5, 1000)
+    assert DEFAULT_VALIDATION.on_device(True, n).lift.screen_substeps == SCREEN_AUTO_CUDA
+    assert DEFAULT_VALIDATION.on_device(True, 8000).lift == replace(lift, screen_substeps=5)  # nothing else changes
+    assert DEFAULT_VALIDATION.on_device(True, n - 1).lift.screen_substeps == 0  # a small batch: launch-bound, unscreened
+    assert DEFAULT_VALIDATION.on_device(False, 8000).lift.screen_substeps == 0
+    assert STRICT_VALIDATION.on_device(True, 8000) is STRICT_VALIDATION and STRICT_VALIDATION.lift.screen_substeps == 0
     for over in ({"collide_every": 2}, {"engine": "mujoco_c"}, {"substeps": 4}):
-        assert replace(lift, **over).on_device(True).screen_substeps == 0, over
-    assert replace(lift, collide_every=1).on_device(True).screen_substeps == 5
-    assert replace(lift, screen_substeps=6).on_device(True).screen_substeps == 6
-    assert replace(lift, screen_substeps=6).on_device(False).screen_substeps == 6
+        assert replace(lift, **over).on_device(True, 8000).screen_substeps == 0, over
+    assert replace(lift, collide_every=1).on_device(True, 8000).screen_substeps == 5
+    assert replace(lift, screen_substeps=6).on_device(True, 2).screen_substeps == 6  # an explicit screen: any batch, any device
+    assert replace(lift, screen_substeps=6).on_device(False, 2).screen_substeps == 6
     before = replace(lift, screen_substeps=0, screen_capacity=0.15)  # the default until 2026-12-24
-    assert hashed_config(lift) == hashed_config(before) == hashed_config(lift.on_device(False))
-    assert hashed_config(lift.on_device(True)) != hashed_config(before)  # an explicit screen is another validator
+    assert hashed_config(lift) == hashed_config(before) == hashed_config(lift.on_device(False, 8000))
+    assert hashed_config(lift.on_device(True, 8000)) != hashed_config(before)  # an explicit screen is another validator
     check_contact_settings(lift)
     with pytest.raises(BimanwarpError, match="auto"):
         check_contact_settings(replace(lift, screen_substeps=-2))

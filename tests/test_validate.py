@@ -129,7 +129,7 @@ def test_mujoco_warp_host_index_rebinding_changes_no_result(lift_box, box_grasps
 def test_screen_auto_is_off_on_the_cpu(lift_box):
     """The default screen ("auto") runs every trial at the protocol's substeps on the CPU: the model built here has none."""
     assert CFG.lift.screen_substeps == -1
-    assert lift_box.lift.screen_substeps == 0 and lift_box.cfg == CFG.on_device(False)
+    assert lift_box.lift.screen_substeps == 0 and lift_box.cfg == CFG.on_device(False, 2)
 
 
 def test_object_mass_is_density_times_volume(box, lift_box):

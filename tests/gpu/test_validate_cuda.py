@@ -62,12 +62,12 @@ def test_palm_squeeze_holds_and_far_hands_fail_under_the_graph(over):
 
 
 def test_default_screen_on_cuda():
-    """The paper protocol's default screen ("auto") on CUDA: every trial first at 5 substeps under its own captured
-    graph, the far hands' falling trials re-run at 16 in the companion (its graph too); the squeeze holds, the far
-    hands fail, as without the screen."""
+    """The paper protocol's default screen ("auto") on CUDA, for 1,000 grasps: every trial first at 5 substeps under its
+    own captured graph, the far hands' falling trials re-run at 16 in the companion (its graph too); the squeezes hold,
+    the far hands fail, as without the screen. A lift test of fewer grasps has no screen."""
     import trimesh
 
-    from bimanwarp.config import DEFAULT_VALIDATION as CFG, SCREEN_AUTO_CUDA
+    from bimanwarp.config import DEFAULT_VALIDATION as CFG, SCREEN_AUTO_CUDA, SCREEN_AUTO_MIN_GRASPS
     from bimanwarp.hand import HandPair
     from bimanwarp.objects import make_object
     from bimanwarp.validate import LiftTest, validate
@@ -76,15 +76,17 @@ def test_default_screen_on_cuda():
     hands = HandPair(device="cuda")
     m = trimesh.creation.box(BOX)
     box = make_object(m.vertices, m.faces, name="box")
-    grasps = np.concatenate([palms_on_box(hands, -0.001), palms_on_box(hands, 0.05)])
-    lt = LiftTest(box, hands, 2, CFG, device="cuda")
-    assert lt.lift.screen_substeps == SCREEN_AUTO_CUDA and lt.cfg == CFG.on_device(True)
+    assert LiftTest(box, hands, SCREEN_AUTO_MIN_GRASPS - 1, CFG, device="cuda").lift.screen_substeps == 0
+    h = SCREEN_AUTO_MIN_GRASPS // 2
+    grasps = np.concatenate([np.repeat(palms_on_box(hands, -0.001), h, axis=0), np.repeat(palms_on_box(hands, 0.05), h, axis=0)])
+    lt = LiftTest(box, hands, len(grasps), CFG, device="cuda")
+    assert lt.lift.screen_substeps == SCREEN_AUTO_CUDA and lt.cfg == CFG.on_device(True, len(grasps))
     r = validate(box, grasps, hands, CFG, lift_test=lt)
     assert lt._graphs.get(SCREEN_AUTO_CUDA) is not None and lt._use_graph
     assert lt._companion is not None and lt._companion._graphs.get(CFG.lift.substeps) is not None
-    assert r.meta["screen_substeps"] == SCREEN_AUTO_CUDA and r.meta["screen_reruns"] >= 4  # the far hands' falls at least
-    assert r.held[0] and r.success[0], r.displacement[0]
-    assert not r.held[1] and np.all(r.displacement[1, [0, 1, 4, 5]] > 10.0)
+    assert r.meta["screen_substeps"] == SCREEN_AUTO_CUDA and r.meta["screen_reruns"] >= 4 * h  # the far hands' falls at least
+    assert np.all(r.held[:h]) and np.all(r.success[:h]), r.displacement[:h].max()
+    assert not np.any(r.held[h:]) and np.all(r.displacement[h:, [0, 1, 4, 5]] > 10.0)
 
 
 def test_kept_scratch_leaves_the_graph_a_fraction_of_the_memory():
