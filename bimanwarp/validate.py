@@ -1049,7 +1049,6 @@ class LiftTest:
 
         self.newton = newton
         self.device = resolve_device(device if device is not None else (hands.device if hands is not None else None))
-        check_contact_settings(cfg.lift)  # (before on_device: one message for a bad screen_substeps)
         # screen_substeps "auto": 5 on CUDA for 1,000 grasps or more, else off
         cfg = cfg.on_device(wp.get_device(self.device).is_cuda, n_grasps)
         self.obj, self.hands, self.cfg = obj, hands, cfg
@@ -1993,7 +1992,6 @@ def validate(obj, grasps, hands: HandPair | None = None, cfg: ValidationConfig =
     one process (every world is simulated on its own). ``meta["workers"]`` records N.
     """
     hands = hands or (lift_test.hands if lift_test is not None else HandPair(device=device))
-    check_contact_settings(cfg.lift)
     if lift_test is not None and lift_test.cfg != cfg.on_device(wp.get_device(lift_test.device).is_cuda, lift_test.n_grasps):
         raise BimanwarpError("validate: lift_test was built with another ValidationConfig than cfg")
     pose = _pose_array(grasps, hands)

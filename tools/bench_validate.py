@@ -199,7 +199,7 @@ def main(argv=None) -> int:
                 free_before = wp.get_device(device).free_memory / 2**30 if cuda else None
                 t0 = time.perf_counter()
                 lift = LiftTest(obj, hands, min(B, args.chunk or B), vcfg, device=device, parts=pieces[key])
-                screen = lift.lift.screen_substeps  # as it runs on this device (screen_substeps "auto": 5 on CUDA, off on the CPU)
+                screen = lift.lift.screen_substeps  # as it runs here (screen_substeps "auto": 5 on CUDA for 1,000 grasps or more, else off)
                 if screen:  # the screen's companion model is part of the build, as the main one is
                     lift.companion()
                 for lt in (lift, lift._companion):  # block dims: on the built models, before any graph is captured

@@ -63,14 +63,14 @@ case $step in
     # one call for #4's timing after call 1 and 2: the setup of call 3, the kernel cache an earlier machine compiled
     # (.devstage/wcache, carried), then bench_validate.py at VB1 grasps with VV1's variants and at VB2 with VV2's
     # (OUT/v1, OUT/v2; T_V1 / T_V2 s each, VPROF control steps of kernel profile)
-    # carry [".whl2", ".devstage/warp-clang.so.xz", ".devstage/cache", ".devstage/run", ".devstage/wcache"]
+    # carry [".whl2", ".devstage/warp-clang.so.xz", ".devstage/cache", ".devstage/run"] (.devstage/wcache: in call 1)
     bash "$0" setup
     # how many CUDA modules this machine still compiles (the carried cache's misses; tools/prewarm_cuda_cache.py)
     touch /tmp/bw_wc_marker; echo "cubins carried: $(find /root/.cache/warp -name '*.cubin' 2>/dev/null | wc -l)" >> $O/session.txt
-    export VS_GRASPS=${VS_GRASPS:-.devstage/run/demo_grasps_q4.npz}  # the H200's 1,024 --oversample 4 grasps, tiled
-    # a checkout without them (they were never committed: a GPU output): the same command here first (seeded; 54 s of
-    # synthesis on an H200), its .npz kept (written before the USD stage) and brought back (OUT/demo_grasps_q4.npz)
-    # (docs/experiments_gpu/2026-12-24d_h100/demo_grasps_q4.npz: the grasps that command made on an H100, committed)
+    export VS_GRASPS=${VS_GRASPS:-.devstage/run/demo_grasps_q4.npz}  # 1,024 --oversample 4 demo grasps, tiled
+    # default: the ones an H100 made on 2026-12-24 (docs/experiments_gpu/2026-12-24d_h100/demo_grasps_q4.npz, committed);
+    # without either file, the same command here first (seeded; 30.8 s of synthesis on an H100), its .npz kept (written
+    # before the USD stage) and brought back (OUT/demo_grasps_q4.npz)
     q4=docs/experiments_gpu/2026-12-24d_h100/demo_grasps_q4.npz
     [ -f "$VS_GRASPS" ] || [ ! -f $q4 ] || { mkdir -p "$(dirname "$VS_GRASPS")" && cp $q4 "$VS_GRASPS"; }
     if [ ! -f "$VS_GRASPS" ]; then

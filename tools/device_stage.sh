@@ -13,7 +13,7 @@
 #   - .devstage/wcache/                   (PREWARM=1 only; ~35 min more on 2 cores) Warp's CUDA kernel cache for sm_90, made
 #                                         here without a GPU by tools/prewarm_cuda_cache.py on a one-grasp CPU run of
 #                                         bench_validate.py (synthesis and the lift test with the screen): what
-#                                         device_session.sh callwc unpacks (~3 MB of xz; callv carries it)
+#                                         device_session.sh's setup unpacks (~5 MB of xz; call 1 carries it)
 # Then tools/device_session.sh lists the calls. Rerunning skips what is there.
 set -euo pipefail
 cd "$(git rev-parse --show-toplevel)"

@@ -33,7 +33,7 @@ def test_palm_squeeze_holds_and_far_hands_fail_under_the_graph(over):
     m = trimesh.creation.box(BOX)
     box = make_object(m.vertices, m.faces, name="box")
     grasps = np.concatenate([palms_on_box(hands, -0.001), palms_on_box(hands, 0.05)])
-    # every trial at the protocol's substeps (no screen: "auto" screens at 5 on CUDA; test_default_screen_on_cuda)
+    # every trial at the protocol's substeps, pinned (2 grasps get no "auto" screen anyway; test_default_screen_on_cuda)
     cfg = replace(CFG, lift=replace(CFG.lift, **{"screen_substeps": 0, **over}))
     lt = LiftTest(box, hands, 2, cfg, device="cuda")
     r = validate(box, grasps, hands, cfg, lift_test=lt)
